@@ -36,9 +36,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from tm_core import tm6, transfer
+from tm_core import ordinates, tm6, transfer
 from tm_core.fresnel import fresnel_dielectric
-from tm_core.ggx import sample_vndf, smith_g1
 from tm_core.hg import hg_to_ggx, sample_hg
 from tm_core.lobes import Lobes
 from tm_core.stack import Component, Stack
@@ -83,24 +82,8 @@ def _ss_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     """Single-scattering (R, T) albedos of a rough dielectric on ``mu_grid`` nodes, light arriving
     from the side of index 1 into relative index ``eta`` (Walter 2007, VNDF expectation of
     F G1(reflected) and (1 - F) G1(refracted), as ``tm_core.mc_kernels.dielectric_sample``)."""
-    mu = _mu_grid()
-    n_u = 48
-    u = (np.arange(n_u) + 0.5) / n_u
-    u1, u2 = np.meshgrid(u, u, indexing="ij")
-    u1, u2 = u1.ravel(), u2.ravel()
-    m = np.maximum(mu, 1e-6)[:, None]
-    wi = np.stack(np.broadcast_arrays(np.sqrt(1 - m * m), 0.0 * m, m), axis=-1)  # (M, 1, 3)
-    h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])  # (M, U, 3)
-    c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
-    fr = fresnel_dielectric(c, eta)
-    yr_z = 2.0 * c * h[..., 2] - wi[..., 2]
-    sin2_t = (1.0 - c * c) / (eta * eta)
-    cos_t = np.sqrt(np.maximum(1.0 - sin2_t, 0.0))
-    yt = -wi / eta + (c / eta - cos_t)[..., None] * h
-    yt_z = yt[..., 2] / np.linalg.norm(yt, axis=-1)
-    g_r = np.where(yr_z > 1e-7, smith_g1(np.abs(yr_z), alpha), 0.0)
-    g_t = np.where((yt_z < -1e-7) & (fr < 1.0), smith_g1(np.abs(yt_z), alpha), 0.0)
-    return np.mean(fr * g_r, axis=1), np.mean((1.0 - fr) * g_t, axis=1)
+    _, w_r, _, w_t = ordinates.vndf_scatter(_mu_grid(), alpha, eta, n_u=32)
+    return np.mean(w_r, axis=1), np.mean(w_t, axis=1)
 
 
 @lru_cache(maxsize=256)
@@ -109,23 +92,9 @@ def _return_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray, np.
     of each refracted direction (a smooth base): per incident cosine node, the expectations over
     the single-scattering transmitted distribution of T_ss and R_ss from below (and R_ss in the
     escape cone), each divided by T_ss(mu)."""
-    mu = _mu_grid()
-    n_u = 48
-    u = (np.arange(n_u) + 0.5) / n_u
-    u1, u2 = np.meshgrid(u, u, indexing="ij")
-    u1, u2 = u1.ravel(), u2.ravel()
-    m = np.maximum(mu, 1e-6)[:, None]
-    wi = np.stack(np.broadcast_arrays(np.sqrt(1 - m * m), 0.0 * m, m), axis=-1)
-    h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
-    c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
-    fr = fresnel_dielectric(c, eta)
-    sin2_t = (1.0 - c * c) / (eta * eta)
-    cos_t = np.sqrt(np.maximum(1.0 - sin2_t, 0.0))
-    yt = -wi / eta + (c / eta - cos_t)[..., None] * h
-    yt_z = yt[..., 2] / np.linalg.norm(yt, axis=-1)
-    w = np.where((yt_z < -1e-7) & (fr < 1.0), smith_g1(np.abs(yt_z), alpha), 0.0) * (1.0 - fr)
-    r_b, t_b = ss_dielectric(np.abs(yt_z), alpha, 1.0 / eta)
-    cone = np.abs(yt_z) > np.sqrt(max(1.0 - 1.0 / (eta * eta), 0.0))
+    _, _, yt_z, w = ordinates.vndf_scatter(_mu_grid(), alpha, eta, n_u=32)
+    r_b, t_b = ss_dielectric(yt_z, alpha, 1.0 / eta)
+    cone = yt_z > np.sqrt(max(1.0 - 1.0 / (eta * eta), 0.0))
     den = np.maximum(w.sum(axis=1), 1e-300)
     return (w * t_b).sum(1) / den, (w * r_b).sum(1) / den, (w * r_b * cone).sum(1) / den
 
@@ -690,42 +659,10 @@ def _deltas(cl: list[_Comp | None], facs, slots, n: int, n_ch: int):
     return D[:, 0], D[:, 1]
 
 
-def stack_to_lobes(
-    stack: Stack,
-    cos_theta_i: np.ndarray,
-    *,
-    microfacet: str | None = None,
-    fgd=None,
-    tir=None,
-) -> Lobes:
-    """tmx GGX lobe mixture of ``stack`` for incident cosines ``cos_theta_i`` (docs/tmx.md).
-
-    Parameters
-    ----------
-    stack : Stack
-        Dielectrics and media over a conductor base, top to bottom.
-    cos_theta_i : (...) ndarray
-        Incident cosines in (0, 1].
-    microfacet : {"ss", "conserving"}, optional
-        Rough dielectric transmission: single-scattering GGX (the ground truth's convention,
-        the default) or TM6's energy-conserving 1 - FGD.
-    fgd, tir : callable, optional
-        Replacement tables as in :func:`tm_core.tm6.tm6_result` (tests).
-
-    Returns
-    -------
-    Lobes
-        The layout of :func:`tm_core.tm6.stack_to_lobes` (1 + 3 (K - 1) lobes; trapped light is
-        reported in the forward lobes of the component where it escapes the partial stack).
-    """
-    if microfacet is None:
-        microfacet = "ss" if FEATURES["ss"] else "conserving"
-    if microfacet not in MICROFACET:
-        raise ValueError(f"microfacet: must be one of {MICROFACET}, got {microfacet!r}")
-    fgd, tir = tm6._tables(fgd, tir)
+def _class_lobes(stack: Stack, mu0: np.ndarray, microfacet: str, fgd, tir):
+    """The four-class model at the flat cosines ``mu0``: (energy (N, L, C), alpha (N, L), slots,
+    top) with the lobe energies from its own adding pass (docs/tmx.md, "flux classes")."""
     comps = tm6._check(stack)
-    mu_in = np.asarray(cos_theta_i, dtype=float)
-    mu0 = mu_in.reshape(-1)
     n, n_ch = mu0.size, stack.n_channels
     slots = top = None
     energy = alpha = np.zeros(0)
@@ -741,5 +678,119 @@ def stack_to_lobes(
             dR, dRG = _deltas(cl, facs, slots, mu.size, n_ch)
             energy[lo : lo + CHUNK] = np.moveaxis(np.maximum(dR, 0.0), -1, 0)
             alpha[lo : lo + CHUNK] = hg_to_ggx(tm6._lobe_g(dR, dRG)).T
-    assert slots is not None  # noqa: S101
+    return energy, alpha, slots, top
+
+
+#: Incident angles (degrees) at which the flux classes are evaluated for the lobe split and
+#: shapes; other angles interpolate linearly in the angle (docs/tmx.md, "lobes").
+SHAPE_THETA_DEG = np.concatenate([np.linspace(0.0, 88.0, 45), [89.0, 89.9]])
+
+
+@lru_cache(maxsize=64)
+def _shape_nodes(stack: Stack, microfacet: str):
+    """Per-component energy shares (M, L, C) and roughnesses (M, L) of the lobes at the angles
+    ``SHAPE_THETA_DEG``, and the layout (slots, top, component of each lobe)."""
+    fgd, tir = tm6._tables(None, None)
+    energy, alpha, slots, top = _class_lobes(
+        stack, np.cos(np.radians(SHAPE_THETA_DEG)), microfacet, fgd, tir)
+    return _shares(energy, slots), alpha, slots, top
+
+
+def _shares(energy: np.ndarray, slots) -> np.ndarray:
+    """Each lobe's share of its component's energy (..., L, C); a component without energy gives
+    its whole share to its first lobe."""
+    comp = np.array([k for k, _ in slots])
+    share = np.zeros_like(energy)
+    for k in np.unique(comp):
+        sel = np.flatnonzero(comp == k)
+        tot = energy[..., sel, :].sum(axis=-2, keepdims=True)
+        share[..., sel, :] = np.divide(energy[..., sel, :], tot, out=np.zeros_like(energy[..., sel, :]),
+                                       where=tot > 1e-300)
+        share[..., sel[0], :] = np.where(tot[..., 0, :] > 1e-300, share[..., sel[0], :], 1.0)
+    return share
+
+
+def _top_albedos(stack: Stack, mu0: np.ndarray, microfacet: str):
+    """Exact (r, t) (N, C) of a rough top component for the ordinate solution (None if smooth or
+    a medium): r = FGD (the integral of the exact top lobe, as :func:`tm_core.bsdf.albedo`),
+    t the single-scattering (``ss``) or 1 - FGD (``conserving``) transmission."""
+    top = next(c for c in stack.components() if not c.is_null)
+    if top.kind == "medium" or top.alpha < ordinates.SMOOTH_ALPHA:
+        return None
+    fgd, _ = tm6._tables(None, None)
+    n_ch = stack.n_channels
+    mu = mu0[:, None]
+    r = np.broadcast_to(fgd(mu, top.alpha, top.eta[None, :], top.kappa[None, :]), (mu0.size, n_ch))
+    if top.kind == "conductor":
+        return r, np.zeros_like(r)
+    if microfacet == "conserving":
+        return r, 1.0 - r
+    eta = float(np.mean(top.eta))
+    return r, np.broadcast_to(ss_dielectric(mu, top.alpha, eta)[1], r.shape)
+
+
+def stack_to_lobes(
+    stack: Stack,
+    cos_theta_i: np.ndarray,
+    *,
+    microfacet: str | None = None,
+    energies: str = "ordinates",
+    fgd=None,
+    tir=None,
+) -> Lobes:
+    """tmx GGX lobe mixture of ``stack`` for incident cosines ``cos_theta_i`` (docs/tmx.md).
+
+    Parameters
+    ----------
+    stack : Stack
+        Dielectrics and media over a conductor base, top to bottom.
+    cos_theta_i : (...) ndarray
+        Incident cosines in (0, 1].
+    microfacet : {"ss", "conserving"}, optional
+        Rough dielectric transmission: single-scattering GGX (the ground truth's convention,
+        the default) or TM6's energy-conserving 1 - FGD.
+    energies : {"ordinates", "classes"}
+        Where the components' energies come from: the N-flux ordinate solution
+        (:mod:`tm_core.ordinates`, the model) or the four flux classes alone (the model as it was
+        before the ordinates; kept for the comparison in docs/tmx.md). With "classes" the lobes
+        are evaluated at ``cos_theta_i`` directly, not interpolated.
+    fgd, tir : callable, optional
+        Replacement tables as in :func:`tm_core.tm6.tm6_result` (tests; only with "classes").
+
+    Returns
+    -------
+    Lobes
+        The layout of :func:`tm_core.tm6.stack_to_lobes` (1 + 3 (K - 1) lobes; trapped light is
+        reported in the forward lobes). The energy of component c is the difference of the
+        ordinate reflectances of the partial stacks 0..c and 0..c-1 (lobe 0 of a top interface
+        is its exact microfacet BRDF), split among its lobes by the four classes' shares; the
+        shares and roughnesses are interpolated in the incident angle from ``SHAPE_THETA_DEG``.
+    """
+    if microfacet is None:
+        microfacet = "ss" if FEATURES["ss"] else "conserving"
+    if microfacet not in MICROFACET:
+        raise ValueError(f"microfacet: must be one of {MICROFACET}, got {microfacet!r}")
+    if energies not in ("ordinates", "classes"):
+        raise ValueError(f"energies: must be 'ordinates' or 'classes', got {energies!r}")
+    mu_in = np.asarray(cos_theta_i, dtype=float)
+    mu0 = mu_in.reshape(-1)
+    if energies == "classes":
+        fgd, tir = tm6._tables(fgd, tir)
+        energy, alpha, slots, top = _class_lobes(stack, mu0, microfacet, fgd, tir)
+        return tm6._make_lobes(mu_in, energy, alpha, slots, top)
+    if fgd is not None or tir is not None:
+        raise ValueError("fgd, tir: only with energies='classes'")
+    tm6._check(stack)
+    share_n, alpha_n, slots, top = _shape_nodes(stack, microfacet)
+    theta = np.degrees(np.arccos(np.clip(mu0, 0.0, 1.0)))
+    k1 = np.clip(np.searchsorted(SHAPE_THETA_DEG, theta), 1, SHAPE_THETA_DEG.size - 1)
+    t = np.clip((theta - SHAPE_THETA_DEG[k1 - 1])
+                / (SHAPE_THETA_DEG[k1] - SHAPE_THETA_DEG[k1 - 1]), 0.0, 1.0)
+    share = share_n[k1 - 1] * (1.0 - t)[:, None, None] + share_n[k1] * t[:, None, None]
+    alpha = alpha_n[k1 - 1] * (1.0 - t)[:, None] + alpha_n[k1] * t[:, None]
+    R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
+                                       top=_top_albedos(stack, mu0, microfacet))  # (N, K, C)
+    dR = np.maximum(np.diff(R, axis=-2, prepend=0.0), 0.0)
+    comp = np.array([k for k, _ in slots])
+    energy = share * dR[:, comp]
     return tm6._make_lobes(mu_in, energy, alpha, slots, top)

@@ -42,19 +42,34 @@ LOSSLESS = [
 ]
 
 
+#: A smooth perfect mirror (|F - 1| < 1e-15) for the furnaces.
+MIRROR = Conductor(1.0, 1e8, 0.0)
+
+
 @pytest.mark.parametrize("layers", LOSSLESS, ids=range(len(LOSSLESS)))
 def test_white_furnace_conserving_is_exact(layers):
-    """Energy-conserving interfaces over an exact rho = 1 base: everything comes back."""
-    stack = Stack((*layers, Conductor(1.0, 1.0, 0.2)))
-    lobes = tmx.stack_to_lobes(stack, MU, microfacet="conserving", fgd=mirror_base)
+    """Energy-conserving interfaces, lossless media, a perfect mirror: everything comes back, in
+    the lobe energies and in the mixture's integral (whose top lobe is integrated by the table)."""
+    stack = Stack((*layers, MIRROR))
+    lobes = tmx.stack_to_lobes(stack, MU, microfacet="conserving")
     np.testing.assert_allclose(lobes.energy.sum(axis=-2), 1.0, atol=1e-9)
+    np.testing.assert_allclose(bsdf.albedo(lobes), 1.0, atol=1e-9)
 
 
 @pytest.mark.parametrize("layers", [LOSSLESS[0], LOSSLESS[2], LOSSLESS[3]], ids=range(3))
 def test_white_furnace_smooth_ss_is_exact(layers):
     """Smooth interfaces lose nothing in the single-scattering convention either."""
+    lobes = tmx.stack_to_lobes(Stack((*layers, MIRROR)), MU)
+    np.testing.assert_allclose(lobes.energy.sum(axis=-2), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("layers", LOSSLESS, ids=range(len(LOSSLESS)))
+def test_class_model_furnace_is_exact(layers):
+    """The four flux classes alone (energies="classes", which give tmx its lobe split) conserve
+    energy too, over an exact rho = 1 base injected through the tables."""
     stack = Stack((*layers, Conductor(1.0, 1.0, 0.2)))
-    lobes = tmx.stack_to_lobes(stack, MU, fgd=mirror_base)
+    lobes = tmx.stack_to_lobes(stack, MU, microfacet="conserving", energies="classes",
+                               fgd=mirror_base)
     np.testing.assert_allclose(lobes.energy.sum(axis=-2), 1.0, atol=1e-9)
 
 
@@ -69,9 +84,10 @@ def test_ss_rough_coat_loses_energy_like_mc():
     mu = np.cos(np.radians(GOLDEN["thetas_deg"]))
     ss = albedo(stack, mu)
     cons = albedo(stack, mu, microfacet="conserving")
-    assert np.all(cons > 0.99)
+    np.testing.assert_allclose(cons, 1.0, atol=1e-3)  # the mirror's own loss (k = 1e3)
     assert np.all(ss < cons - 0.1)
-    assert np.all(np.abs(ss - np.array(g["value"])) < 0.1)
+    err = np.max(np.array(g["stderr"]))
+    assert np.all(np.abs(ss - np.array(g["value"])) < 0.01 + 3.0 * err)
 
 
 @pytest.mark.parametrize("alpha", [0.0, 0.2, 0.5])
@@ -93,9 +109,11 @@ def test_smooth_coat_smooth_conductor_is_exact(microfacet):
     mu_t = np.sqrt(1.0 - (1.0 - MU**2) / 1.5**2)
     rho = fresnel_conductor(mu_t[:, None], np.array(n) / 1.5, np.array(k) / 1.5)
     exact = f + (1 - f) ** 2 * rho / (1 - f * rho)
-    got = albedo(stack, microfacet=microfacet)
-    # the FGD/TIR tables' interpolation error (tm6 has the same) is the only difference
-    np.testing.assert_allclose(got, exact, atol=5e-4)
+    lobes = tmx.stack_to_lobes(stack, MU, microfacet=microfacet)
+    # the ordinate solution carries a smooth stack's beam exactly
+    np.testing.assert_allclose(lobes.energy.sum(axis=-2), exact, rtol=1e-12)
+    # the mixture's integral takes the top lobe's from the FGD table (its interpolation error)
+    np.testing.assert_allclose(bsdf.albedo(lobes), exact, atol=5e-4)
 
 
 def test_batched_equals_one_at_a_time():
@@ -126,6 +144,10 @@ def test_api_dispatch_and_bad_option():
     np.testing.assert_allclose(tm_core.albedo(stack, MU, model="tmx"), albedo(stack))
     with pytest.raises(ValueError, match="microfacet"):
         tmx.stack_to_lobes(stack, MU, microfacet="nope")
+    with pytest.raises(ValueError, match="energies"):
+        tmx.stack_to_lobes(stack, MU, energies="nope")
+    with pytest.raises(ValueError, match="fgd"):
+        tmx.stack_to_lobes(stack, MU, fgd=mirror_base)
 
 
 def test_normal_backscatter_limits():
@@ -181,3 +203,19 @@ def test_closer_to_mc_than_tm6(name):
     e_tmx = np.mean(np.abs(albedo(stack, mu) - mc))
     e_tm6 = np.mean(np.abs(tm_core.albedo(stack, mu, model="tm6") - mc))
     assert e_tmx < e_tm6 - 3.0 * float(err.max())
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN["stacks"]))
+def test_agrees_with_mc(name):
+    """Every golden albedo (5 angles x 3 channels) within 0.01 + 3 mc standard errors of the mc
+    value, and the mean error below 0.004 (the study of docs/tmx.md measures mean 0.0012, max
+    0.0086 over 57 stacks)."""
+    from service.commands._common import load_stack
+
+    g = GOLDEN["stacks"][name]
+    stack = load_stack(ROOT / g["file"])
+    mu = np.cos(np.radians(GOLDEN["thetas_deg"]))
+    mc, err = np.array(g["value"]), np.array(g["stderr"])
+    e = np.abs(albedo(stack, mu) - mc)
+    assert np.all(e < 0.01 + 3.0 * err), e.max()
+    assert e.mean() < 0.004

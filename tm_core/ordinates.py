@@ -1,0 +1,498 @@
+"""N-flux (discrete-ordinate) transfer matrices: the energy solver of ``model="tmx"``.
+
+TM6 and its four-class extension carry light in a handful of fluxes per depth, each with one
+path cosine; the measured errors of both (``docs/tmx.md``) come from what those few numbers cannot
+hold: the angular distribution of light trapped under a coat, the path lengths of diffuse light,
+the part of HG scattering that crosses the horizontal. This module keeps the transfer-matrix
+formalism (per-component matrices on a flux vector, media from a thin-slab generator and a matrix
+exponential, composition by the adding form) but lets the flux vector resolve the polar angle:
+one flux per *ordinate*, i.e. per bin of the Snell invariant s = n sin(theta), in each direction.
+
+Why s: across a smooth interface s is conserved, and so is the flux in an s-bin (the etendue
+n^2 mu dmu dphi = s ds dphi is invariant), so with one set of s-bins shared by every region a
+smooth interface is a *diagonal* matrix (Fresnel on the diagonal, total internal reflection where
+s >= n_below) and nothing is smeared. A region of index n uses the bins with s < n; the bins are
+Gauss-Legendre in the region cosine mu on each segment between consecutive indices of the stack
+(so each segment is resolved in the region where it is most grazing). Every matrix holds the
+fraction of the flux of an input bin that leaves in each output bin (the azimuthal mean, Fourier
+order 0, is all the energy needs), so column sums are directional albedos and energy
+conservation is exact when the component conserves it.
+
+Components (each from both sides where light can arrive, in the microfacet convention of
+``tm_core.mc``):
+
+* smooth dielectric interface (alpha < 1e-3): diagonal Fresnel reflection and transmission;
+* rough dielectric: the single-scattering GGX interaction of Walter et al. 2007 (VNDF from the
+  arrival side, F(x.h) G1 of the leaving direction, uncorrelated Smith), integrated by a
+  deterministic quadrature of the VNDF sampler's uniforms and binned by outgoing s;
+  ``microfacet="conserving"`` rescales the transmission so that R + T = 1 per bin (TM6's 1 - FGD);
+* medium: the order-0 HG phase matrix (deterministic quadrature over HG quantiles and azimuth,
+  binned), the generator G = [[-S_t + P S_s, P' S_s], [-P' S_s, S_t - P S_s]] (S = sigma / mu per
+  bin) exponentiated over a thin slab and doubled to the thickness (adding of identical slabs,
+  no overflow at any optical depth);
+* conductor base: diagonal exact Fresnel (smooth) or single-scattering GGX (rough).
+
+The incident light is a collimated beam at s0 = n0 sin(theta_i), which is generally not an
+ordinate. It is carried exactly, as a *beam* (a flux with its own direction), through smooth
+interfaces and the unscattered part of media (the Airy sum of a smooth stack is exact). What it
+sheds at a rough interface, a rough base or by scattering is the component's scattered response
+to a beam at s0, interpolated between the responses of the two neighbouring ordinates, and is
+carried on by the ordinate system. Because the ordinate system does not depend on theta_i, its
+response is reduced once per stack to one number per ordinate (the *importance* of a flux in
+each bin at each level for the reflectance of each partial stack), and the per-direction work is
+a scalar adding pass for the beam plus interpolation: constant cost per direction.
+
+Returned: the cumulative reflectances R_0c of the partial stacks 0..c (light transmitted below
+component c lost, spec 2.7), whose differences are the energies of the components' lobes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import scipy.linalg
+
+from tm_core.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.ggx import sample_vndf, smith_g1
+from tm_core.hg import sample_hg
+from tm_core.stack import Component, Stack
+
+__all__ = ["Grid", "N_SEGMENT", "grid", "partial_reflectances", "vndf_scatter", "vndf_uniforms"]
+
+#: Ordinates per segment of the Snell invariant (between consecutive indices of the stack).
+N_SEGMENT = 16
+#: Below this roughness an interface or base is smooth (a delta event, as ``tm_core.mc``).
+SMOOTH_ALPHA = 1e-3
+#: Quadrature sizes (per ordinate): VNDF uniforms per axis, HG quantiles, azimuths on [0, pi].
+N_VNDF = 40
+N_HG = 96
+N_AZ = 24
+#: Largest optical depth per ordinate cosine of the thin slab that is exponentiated.
+THIN = 0.5
+
+
+# --------------------------------------------------------------------------------------------
+# The ordinates
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Grid:
+    """Ordinates shared by all regions of a stack.
+
+    ``s`` (n,) ascending Snell invariants of the ordinates, ``edges`` (n + 1,) their bin edges
+    (the bins have the ordinates' quadrature weights in the measure s ds), ``breaks`` the sorted
+    distinct indices of the stack's regions.
+    """
+
+    breaks: tuple[float, ...]
+    s: np.ndarray
+    edges: np.ndarray
+
+    def count(self, n: float) -> int:
+        """Number of ordinates inside a region of index ``n`` (those with s < n)."""
+        return int(np.searchsorted(self.s, n))
+
+    def mu(self, n: float) -> np.ndarray:
+        """Cosines of the ordinates of a region of index ``n`` (ascending s, descending mu)."""
+        m = self.count(n)
+        return np.sqrt(np.maximum(1.0 - np.square(self.s[:m] / n), 0.0))
+
+
+@lru_cache(maxsize=64)
+def grid(breaks: tuple[float, ...], n_segment: int = N_SEGMENT) -> Grid:
+    """Ordinates for the sorted distinct region indices ``breaks``: ``n_segment`` Gauss-Legendre
+    cosines on each segment [b_(j-1), b_j] of s (b_0 = 0), in the region of index b_j."""
+    x, w = np.polynomial.legendre.leggauss(n_segment)
+    s_all, e_all = [], [np.zeros(1)]
+    lo = 0.0
+    for b in breaks:
+        mu_hi = np.sqrt(max(1.0 - (lo / b) ** 2, 0.0))
+        mu = 0.5 * mu_hi * (x + 1.0)[::-1]  # descending mu = ascending s
+        wm = 0.5 * mu_hi * w[::-1]
+        s_all.append(b * np.sqrt(1.0 - mu * mu))
+        measure = b * b * wm * mu  # weight in s ds
+        edges = np.sqrt(lo * lo + 2.0 * np.cumsum(measure))
+        edges[-1] = b
+        e_all.append(edges)
+        lo = b
+    return Grid(breaks, np.concatenate(s_all), np.concatenate(e_all))
+
+
+def _bins(g: Grid, m: int, s: np.ndarray) -> np.ndarray:
+    """Bin index (< m) of each Snell invariant ``s`` among the first ``m`` ordinates."""
+    return np.minimum(np.searchsorted(g.edges[1:m], s, side="right"), m - 1)
+
+
+def _deposit(g: Grid, m: int, s: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(..., m, n_in) matrix: weights ``w`` (..., n_in, Q) binned by the invariants ``s``
+    (n_in, Q) into the first ``m`` ordinates, averaged over the Q quadrature points."""
+    n_in, q = s.shape
+    idx = (_bins(g, m, s) * n_in + np.arange(n_in)[:, None]).ravel()
+    lead = w.shape[:-2]
+    flat = w.reshape((-1, n_in * q))
+    out = np.stack([np.bincount(idx, weights=row, minlength=m * n_in) for row in flat])
+    return out.reshape(lead + (m, n_in)) / q
+
+
+# --------------------------------------------------------------------------------------------
+# Component matrices (cached per parameter set and ordinate grid; direction-independent)
+# --------------------------------------------------------------------------------------------
+@lru_cache(maxsize=8)
+def vndf_uniforms(n_u: int) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint rule over the VNDF sampler's uniforms, flat (n_u^2 / 2,) each: u1 (azimuth of the
+    visible normal) on [0, 1/2) only, since an incidence in the x-z plane makes the azimuths
+    phi and -phi give the same leaving cosines; u2 on [0, 1)."""
+    u1 = (np.arange(n_u // 2) + 0.5) / n_u
+    u2 = (np.arange(n_u) + 0.5) / n_u
+    return tuple(a.ravel() for a in np.meshgrid(u1, u2, indexing="ij"))  # type: ignore[return-value]
+
+
+def _unit_cos(mu: np.ndarray) -> np.ndarray:
+    """Directions (M, 1, 3) pointing away, in the x-z plane, with cosines ``mu`` (M,)."""
+    m = np.maximum(mu, 1e-6)[:, None]
+    return np.stack(np.broadcast_arrays(np.sqrt(1 - m * m), 0.0 * m, m), axis=-1)
+
+
+def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
+    """Single-scattering rough dielectric interaction (Walter 2007, as ``tm_core.mc``) for light
+    arriving with cosines ``mu`` (M,) from the side of index 1 into relative index ``eta``, by a
+    midpoint rule over ``n_u`` x ``n_u`` VNDF uniforms (:func:`vndf_uniforms`).
+
+    Returns (|cos| reflected, weight F G1; |cos| refracted, weight (1 - F) G1), each (M, Q);
+    invalid directions have weight 0. The mean weights are the R_ss, T_ss albedos.
+    """
+    u1, u2 = vndf_uniforms(n_u)
+    wi = _unit_cos(np.asarray(mu, dtype=float))
+    h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
+    c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
+    fr = fresnel_dielectric(c, eta)
+    yr_z = 2.0 * c * h[..., 2] - wi[..., 2]
+    cos_t = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
+    yt = -wi / eta + (c / eta - cos_t)[..., None] * h
+    yt_z = yt[..., 2] / np.linalg.norm(yt, axis=-1)
+    w_r = np.where(yr_z > 1e-7, fr * smith_g1(np.abs(yr_z), alpha), 0.0)
+    w_t = np.where((yt_z < -1e-7) & (fr < 1.0), (1.0 - fr) * smith_g1(np.abs(yt_z), alpha), 0.0)
+    return np.clip(np.abs(yr_z), 0.0, 1.0), w_r, np.clip(np.abs(yt_z), 0.0, 1.0), w_t
+
+
+def _s_of(mu: np.ndarray, n: float) -> np.ndarray:
+    return n * np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
+
+
+@lru_cache(maxsize=256)
+def _interface(alpha: float, n_a: float, n_b: float, g: Grid, microfacet: str):
+    """Grid matrices (R, T, R', T') (out, in) of a dielectric interface (index n_a above, n_b
+    below) and their scattered (non-specular) parts."""
+    m_a, m_b = g.count(n_a), g.count(n_b)
+    mu_a, mu_b = g.mu(n_a), g.mu(n_b)
+    if alpha < SMOOTH_ALPHA:
+        f_a = fresnel_dielectric(mu_a, n_b / n_a)
+        f_b = fresnel_dielectric(mu_b, n_a / n_b)
+        k = np.arange(min(m_a, m_b))
+        T = np.zeros((m_b, m_a))
+        Tb = np.zeros((m_a, m_b))
+        T[k, k] = 1.0 - f_a[k]
+        Tb[k, k] = 1.0 - f_b[k]
+        full = (np.diag(f_a), T, np.diag(f_b), Tb)
+        return full, tuple(np.zeros_like(x) for x in full)
+    out = []
+    for n_x, n_y, m_x, m_y, mu_x in ((n_a, n_b, m_a, m_b, mu_a), (n_b, n_a, m_b, m_a, mu_b)):
+        zr, wr, zt, wt = vndf_scatter(mu_x, alpha, n_y / n_x)
+        R = _deposit(g, m_x, _s_of(zr, n_x), wr)
+        T = _deposit(g, m_y, _s_of(zt, n_y), wt)
+        if microfacet == "conserving":  # transmission rescaled per column: R + T = 1
+            r_sum, t_sum = R.sum(0), T.sum(0)
+            T = T * np.divide(1.0 - r_sum, t_sum, out=np.zeros_like(t_sum), where=t_sum > 0)
+            R = R * np.where(t_sum > 0, 1.0, 1.0 / np.maximum(r_sum, 1e-300))
+        out += [R, T]
+    full = tuple(out)
+    return full, full
+
+
+@lru_cache(maxsize=256)
+def _conductor(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...], n_a: float, g: Grid):
+    """Grid reflection matrix (C, out, in) of the conductor base and its scattered part."""
+    mu = g.mu(n_a)
+    e, k = np.asarray(eta)[:, None], np.asarray(kappa)[:, None]
+    if alpha < SMOOTH_ALPHA:
+        R = fresnel_conductor(mu[None, :], e, k)[:, None, :] * np.eye(mu.size)
+        return R, np.zeros_like(R)
+    u1, u2 = vndf_uniforms(N_VNDF)
+    wi = _unit_cos(mu)
+    h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
+    c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
+    yz = 2.0 * c * h[..., 2] - wi[..., 2]
+    g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), alpha), 0.0)
+    fr = fresnel_conductor(c[None], e[..., None], k[..., None])  # (C, M, Q)
+    R = _deposit(g, mu.size, _s_of(np.clip(yz, 0.0, 1.0), n_a), fr * g1[None])
+    return R, R
+
+
+@lru_cache(maxsize=128)
+def _phase(gg: float, n: float, g: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Order-0 HG phase matrices of a region: (P_same, P_reverse) (out, in), the fractions of the
+    light scattered from a down ordinate that leave down / up (columns of the sum are 1)."""
+    mu = g.mu(n)
+    c = sample_hg(np.asarray(gg), (np.arange(N_HG) + 0.5) / N_HG)[None, :, None]  # to the beam
+    cos_phi = np.cos(np.pi * (np.arange(N_AZ) + 0.5) / N_AZ)[None, None, :]
+    z = (mu[:, None, None] * c + np.sqrt(1.0 - mu * mu)[:, None, None]
+         * np.sqrt(np.maximum(1.0 - c * c, 0.0)) * cos_phi).reshape(mu.size, -1)
+    s = _s_of(np.clip(np.abs(z), 0.0, 1.0), n)
+    down = (z > 0).astype(float)
+    return _deposit(g, mu.size, s, down), _deposit(g, mu.size, s, 1.0 - down)
+
+
+@lru_cache(maxsize=256)
+def _medium(sigma_s: tuple[float, ...], sigma_a: tuple[float, ...], gg: float, d: float, n: float,
+            g: Grid):
+    """Grid matrices (R, T) (C, m, m) of a homogeneous HG slab (the same from both sides), and
+    the unscattered transmission (C, m) on the ordinates."""
+    mu = g.mu(n)
+    m = mu.size
+    ss = np.asarray(sigma_s)[:, None]
+    st = ss + np.asarray(sigma_a)[:, None]
+    spec = np.exp(-st * d / mu[None, :])
+    eye = np.eye(m)
+    if np.all(ss == 0.0):
+        return np.zeros((ss.shape[0], m, m)), spec[:, None, :] * eye, spec
+    p_same, p_rev = _phase(gg, n, g)
+    S = (ss / mu)[:, None, :]  # (C, 1, m): scales the input columns
+    Sig = (st / mu)[:, None, :] * eye
+    gen = np.empty((ss.shape[0], 2 * m, 2 * m))
+    gen[:, :m, :m] = -Sig + p_same * S
+    gen[:, :m, m:] = p_rev * S
+    gen[:, m:, :m] = -p_rev * S
+    gen[:, m:, m:] = Sig - p_same * S
+    tau = float(np.max(st / mu)) * d
+    k = max(0, int(np.ceil(np.log2(max(tau / THIN, 1.0)))))
+    M = scipy.linalg.expm(gen * (d / 2.0**k))
+    R = -np.linalg.solve(M[:, m:, m:], M[:, m:, :m])
+    T = M[:, :m, :m] + M[:, :m, m:] @ R
+    for _ in range(k):  # doubling: two identical slabs
+        TX = T @ np.linalg.inv(eye - R @ R)
+        R = R + TX @ R @ T
+        T = TX @ T
+    return R, T, spec
+
+
+# --------------------------------------------------------------------------------------------
+# The stack
+# --------------------------------------------------------------------------------------------
+@dataclass(eq=False)
+class _Op:
+    """One component on the grid: matrices (C, out, in) for light from above (R: up above, T: down
+    below) and from below (Rb: down below, Tb: up above), their scattered parts (``*_s``), and the
+    region indices above and below."""
+
+    comp: Component
+    n_a: float
+    n_b: float
+    R: np.ndarray
+    T: np.ndarray | None
+    Rb: np.ndarray | None
+    Tb: np.ndarray | None
+    R_s: np.ndarray
+    T_s: np.ndarray | None
+    Rb_s: np.ndarray | None
+    Tb_s: np.ndarray | None
+
+
+def _ops(comp: Component, g: Grid, n_ch: int, microfacet: str) -> _Op:
+    if comp.kind == "interface":
+        (R, T, Rb, Tb), (R_s, T_s, Rb_s, Tb_s) = _interface(
+            float(comp.alpha), comp.n_above, comp.n_below, g, microfacet)
+        mats = (np.broadcast_to(x, (n_ch,) + x.shape) for x in (R, T, Rb, Tb, R_s, T_s, Rb_s, Tb_s))
+        return _Op(comp, comp.n_above, comp.n_below, *mats)
+    if comp.kind == "medium":
+        R, T, spec = _medium(tuple(map(float, comp.sigma_s)), tuple(map(float, comp.sigma_a)),
+                             float(comp.g), float(comp.thickness), comp.n_above, g)
+        T_s = T - spec[:, None, :] * np.eye(spec.shape[-1])
+        return _Op(comp, comp.n_above, comp.n_above, R, T, R, T, R, T_s, R, T_s)
+    if comp.kind == "conductor":
+        R, R_s = _conductor(float(comp.alpha), tuple(map(float, comp.eta)),
+                            tuple(map(float, comp.kappa)), comp.n_above, g)
+        return _Op(comp, comp.n_above, float("nan"), R, None, None, None, R_s, None, None, None)
+    raise ValueError(f"layers[{comp.layer}]: a {comp.kind} base is not supported by tmx")
+
+
+def _beam(op: _Op, s0: np.ndarray, n_ch: int):
+    """Beam scalars (N, C) r, t, r', t' of a component for the beam at invariant ``s0`` (N,)."""
+    c = op.comp
+    mu_a = np.sqrt(np.maximum(1.0 - np.square(s0 / op.n_a), 0.0))[:, None]
+    zero = np.zeros((s0.size, n_ch))
+    if c.kind == "interface":
+        if c.alpha >= SMOOTH_ALPHA:
+            return zero, zero, zero, zero
+        mu_b = np.sqrt(np.maximum(1.0 - np.square(s0 / op.n_b), 0.0))[:, None]
+        f_a = fresnel_dielectric(mu_a, op.n_b / op.n_a)
+        f_b = fresnel_dielectric(mu_b, op.n_a / op.n_b)
+        one = np.ones((1, n_ch))
+        return f_a * one, (1.0 - f_a) * one, f_b * one, (1.0 - f_b) * one
+    if c.kind == "medium":
+        st = (np.asarray(c.sigma_s) + np.asarray(c.sigma_a))[None, :]
+        with np.errstate(divide="ignore"):
+            t = np.exp(-st * c.thickness / np.maximum(mu_a, 1e-300))
+        return zero, t, zero, t
+    if c.alpha >= SMOOTH_ALPHA:
+        return zero, zero, zero, zero
+    r = fresnel_conductor(mu_a, np.asarray(c.eta)[None, :], np.asarray(c.kappa)[None, :])
+    return r, zero, zero, zero
+
+
+def _interp(g: Grid, n: float, s0: np.ndarray):
+    """Linear interpolation weights of ``s0`` (N,) between the ordinates of a region of index n,
+    in the region's cosine (smooth at grazing, where s is not): (k0, k1, t), values at s0 =
+    (1 - t) v[k0] + t v[k1]; clamped at the ends."""
+    x = -g.mu(n)  # ascending
+    x0 = -np.sqrt(np.maximum(1.0 - np.square(s0 / n), 0.0))
+    k1 = np.clip(np.searchsorted(x, x0), 1, x.size - 1)
+    k0 = k1 - 1
+    t = np.clip((x0 - x[k0]) / (x[k1] - x[k0]), 0.0, 1.0)
+    return k0, k1, t
+
+
+def _at(table: np.ndarray, w) -> np.ndarray:
+    """table (K, C, m) at the interpolation weights ``w`` of N directions -> (K, N, C)."""
+    k0, k1, t = w
+    return np.swapaxes(table[..., k0] * (1.0 - t) + table[..., k1] * t, -1, -2)
+
+
+def _importance(ops: list[_Op], u0: np.ndarray, m_lev: list[int]):
+    """Shed tables of the ordinate system. For each component j: A_j (K, C, m_j) over the
+    ordinates above j (a beam arriving from above) and B_j (K, C, m_(j+1)) over those below j
+    (from below): the reflectance of partial stack c (axis 0; zero for c < j) due to a unit flux
+    of the component's scattered response to a beam at each ordinate. ``u0`` (C, m_0): escape
+    weights of the top ordinates (1: flux). Also A_T (K, C, m_0): the part of A_0 due to the
+    light the top component transmits (the rest of A_0 is its reflection, escaping at once)."""
+    K = len(ops)
+    n_ch = u0.shape[0]
+    eyes = {m: np.eye(m) for m in set(m_lev)}
+    # Top-down: escape weights u_j of an up flux at level j (above component j), and the
+    # reflectance R'_(0..j-1) from below of the components above it (Ru_j).
+    u, Ru = [u0], [np.zeros((n_ch, m_lev[0], m_lev[0]))]
+    for j in range(K - 1):
+        op = ops[j]
+        XTb = np.linalg.solve(eyes[m_lev[j]] - op.R @ Ru[j], op.Tb)
+        u.append(np.einsum("cm,cmk->ck", u[j], XTb))
+        Ru.append(op.Rb + op.T @ Ru[j] @ XTb)
+    A = [np.zeros((K, n_ch, m_lev[j])) for j in range(K)]
+    A_T = np.zeros((K, n_ch, m_lev[0]))  # the transmitted part of A_0 alone
+    B = [np.zeros((K, n_ch, m_lev[j + 1])) if j < K - 1 else None for j in range(K)]
+    for c in range(K):
+        S_next = imp_next = None  # substack j+1..c: reflectance from above, importance of up flux
+        for j in range(c, -1, -1):
+            op = ops[j]
+            if S_next is None:
+                S = op.R
+            else:
+                Y = np.linalg.solve(eyes[m_lev[j + 1]] - op.Rb @ S_next, op.T)
+                S = op.R + op.Tb @ S_next @ Y
+            # importance of an up flux at level j: u_j (I - S Ru_j)^-1, S = R_(j..c) from above
+            lhs = np.swapaxes(eyes[m_lev[j]] - S @ Ru[j], -1, -2)
+            imp = np.linalg.solve(lhs, u[j][..., None])[..., 0]
+            A[j][c] = np.einsum("cm,cmk->ck", imp, op.R_s)
+            if S_next is not None:
+                dn = np.einsum("cm,cmk->ck", imp_next, S_next)  # importance of a down flux
+                shed = np.einsum("cm,cmk->ck", dn, op.T_s)
+                A[j][c] += shed
+                if j == 0:
+                    A_T[c] = shed
+                B[j][c] = (np.einsum("cm,cmk->ck", dn, op.Rb_s)
+                           + np.einsum("cm,cmk->ck", imp, op.Tb_s))
+            S_next, imp_next = S, imp
+    return A, B, A_T
+
+
+@lru_cache(maxsize=64)
+def _system(stack: Stack, microfacet: str, n_segment: int):
+    """The direction-independent part for a stack: grid, component matrices, shed tables."""
+    comps = stack.components()
+    n_ch = stack.n_channels
+    idx = {c.n_above for c in comps} | {c.n_below for c in comps if c.kind == "interface"}
+    g = grid(tuple(sorted(idx)), n_segment)
+    active = [i for i, c in enumerate(comps) if not c.is_null]
+    ops = [_ops(comps[i], g, n_ch, microfacet) for i in active]
+    m_lev = [g.count(op.n_a) for op in ops]
+    A, B, A_T = _importance(ops, np.ones((n_ch, m_lev[0])), m_lev)
+    # A medium's sheds per unit of collided beam (1 - unscattered transmission): smooth in the
+    # cosine, so the interpolation times the exact collided fraction at s0 keeps a lossless
+    # medium exactly conservative (the unscattered part alone varies fast near grazing).
+    for j, op in enumerate(ops):
+        if op.comp.kind == "medium":
+            coll = 1.0 - np.diagonal(op.T, axis1=-2, axis2=-1) + np.diagonal(op.T_s, axis1=-2, axis2=-1)
+            inv = np.divide(1.0, coll, out=np.zeros_like(coll), where=coll > 1e-300)
+            A[j] = A[j] * inv[None]
+            if B[j] is not None:
+                B[j] = B[j] * inv[None]
+    t_sum = ops[0].T_s.sum(axis=-2) if ops[0].T_s is not None else None
+    return g, ops, A, B, A_T, t_sum, active, len(comps)
+
+
+def partial_reflectances(
+    stack: Stack, cos_theta_i: np.ndarray, *, microfacet: str = "ss", n_segment: int = N_SEGMENT,
+    top: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Cumulative reflectances of the partial stacks 0..c.
+
+    Parameters
+    ----------
+    stack : Stack
+        Dielectrics and media over a conductor base.
+    cos_theta_i : (...) incident cosines in (0, 1]
+    microfacet : "ss" (single-scattering GGX, as ``tm_core.mc``) or "conserving" (R + T = 1 for
+        every rough interface, TM6's convention)
+    n_segment : ordinates per segment of the Snell invariant
+    top : optional (r0, t0), each (N, C) for the flat directions: the exact directional
+        reflection and transmission albedos of a rough top component (interface or conductor),
+        used for its first interaction instead of the interpolation between ordinates (so that
+        a mixture whose top lobe is the exact microfacet BRDF integrates consistently)
+
+    Returns
+    -------
+    (..., K, C) the reflectance of partial stack c (components 0..c of ``stack.components()``, the
+    light transmitted below c lost; a null component repeats the previous value). The last one is
+    the directional albedo.
+    """
+    mu_in = np.asarray(cos_theta_i, dtype=float)
+    mu0 = mu_in.reshape(-1)
+    n_ch, n0 = stack.n_channels, stack.ambient_ior
+    g, ops, A, B, A_T, t_sum, active, n_comps = _system(stack, microfacet, n_segment)
+    K = len(ops)
+    # Per direction: the beam by scalar adding, for every partial stack c at once (axis 0).
+    N = mu0.size
+    s0 = n0 * np.sqrt(np.maximum(1.0 - mu0 * mu0, 0.0))
+    beams = [_beam(op, s0, n_ch) for op in ops]
+    last = np.arange(K)[:, None, None]  # partial stack c ends at component c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = [np.zeros((K, N, n_ch))] * (K + 1)  # beam reflectance of the stack j..c from above
+        for j in range(K - 1, -1, -1):
+            r, t, rb, tb = beams[j]
+            new = r + tb * rho[j + 1] * t / (1.0 - rb * rho[j + 1])
+            rho[j] = np.where(last >= j, new, 0.0)
+        R = rho[0].copy()  # (K, N, C): the beam escaping specularly
+        D = np.ones((K, N, n_ch))  # beam flux arriving at component j from above
+        for j in range(K):
+            r, t, rb, tb = beams[j]
+            D_next = t * D / (1.0 - rb * rho[j + 1])
+            w_a = _interp(g, ops[j].n_a, s0)
+            if j == 0 and top is not None and ops[0].R_s.any():
+                # the rough top's first interaction with its exact albedos: reflection escapes,
+                # the transmitted shed keeps its interpolated distribution, scaled to t0
+                r0, t0 = top
+                R += r0[None]
+                if t_sum is not None:
+                    ts = _at(t_sum[None], w_a)[0]
+                    scale = np.divide(t0, ts, out=np.zeros_like(ts), where=ts > 1e-12)
+                    R += scale[None] * _at(A_T, w_a)
+            else:
+                coll = 1.0 - t if ops[j].comp.kind == "medium" else 1.0
+                R += D * coll * _at(A[j], w_a)
+            if j < K - 1:  # the beam coming back up to j from below
+                coll = 1.0 - tb if ops[j].comp.kind == "medium" else 1.0
+                R += rho[j + 1] * D_next * coll * _at(B[j], _interp(g, ops[j].n_b, s0))
+            D = D_next
+    R = np.moveaxis(R, 0, 1)  # (N, K, C)
+    pos = np.searchsorted(np.asarray(active), np.arange(n_comps), side="right") - 1
+    out = np.where(pos[None, :, None] >= 0, R[:, np.maximum(pos, 0)], 0.0)
+    return out.reshape(mu_in.shape + (n_comps, n_ch))
