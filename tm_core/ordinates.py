@@ -125,27 +125,35 @@ def _bins(g: Grid, m: int, s: np.ndarray) -> np.ndarray:
 
 
 def _deposit(g: Grid, m: int, s: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(..., m, n_in) matrix: weights ``w`` (..., n_in, Q) binned by the invariants ``s``
-    (n_in, Q) into the first ``m`` ordinates, averaged over the Q quadrature points."""
+    """(..., m, n_in) matrix: weights ``w`` (..., n_in, Q) (quadrature weights included) binned
+    by the invariants ``s`` (n_in, Q) into the first ``m`` ordinates, summed over the Q points."""
     n_in, q = s.shape
     idx = (_bins(g, m, s) * n_in + np.arange(n_in)[:, None]).ravel()
     lead = w.shape[:-2]
     flat = w.reshape((-1, n_in * q))
     out = np.stack([np.bincount(idx, weights=row, minlength=m * n_in) for row in flat])
-    return out.reshape(lead + (m, n_in)) / q
+    return out.reshape(lead + (m, n_in))
 
 
 # --------------------------------------------------------------------------------------------
 # Component matrices (cached per parameter set and ordinate grid; direction-independent)
 # --------------------------------------------------------------------------------------------
 @lru_cache(maxsize=8)
-def vndf_uniforms(n_u: int) -> tuple[np.ndarray, np.ndarray]:
-    """Midpoint rule over the VNDF sampler's uniforms, flat (n_u^2 / 2,) each: u1 (azimuth of the
-    visible normal) on [0, 1/2) only, since an incidence in the x-z plane makes the azimuths
-    phi and -phi give the same leaving cosines; u2 on [0, 1)."""
+def vndf_uniforms(n_u: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quadrature over the VNDF sampler's uniforms: (u1, u2, weight), flat (n_u^2 / 2,) each,
+    weights summing to 1. u1 (azimuth of the visible normal) by the midpoint rule on [0, 1/2)
+    only: an incidence in the x-z plane makes the azimuths phi and -phi give the same leaving
+    cosines. u2 = 1 - (1 - v)^2 with v by the midpoint rule: the nodes crowd towards u2 = 1, the
+    rim of the visible cap, where the grazing microfacets of the masking loss are (the plain
+    midpoint rule overestimates the albedo of alpha = 0.05 gold by 2.6e-3 with 40 nodes; this one
+    is within 5e-4 of the FGD table for alpha 0.02-0.5)."""
     u1 = (np.arange(n_u // 2) + 0.5) / n_u
-    u2 = (np.arange(n_u) + 0.5) / n_u
-    return tuple(a.ravel() for a in np.meshgrid(u1, u2, indexing="ij"))  # type: ignore[return-value]
+    v = (np.arange(n_u) + 0.5) / n_u
+    u2 = 1.0 - (1.0 - v) ** 2
+    w2 = 2.0 * (1.0 - v) / n_u
+    a, b = np.meshgrid(u1, u2, indexing="ij")
+    w = np.broadcast_to(w2 / (n_u // 2), a.shape)
+    return a.ravel(), b.ravel(), w.ravel().copy()
 
 
 def _unit_cos(mu: np.ndarray) -> np.ndarray:
@@ -159,10 +167,11 @@ def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
     arriving with cosines ``mu`` (M,) from the side of index 1 into relative index ``eta``, by a
     midpoint rule over ``n_u`` x ``n_u`` VNDF uniforms (:func:`vndf_uniforms`).
 
-    Returns (|cos| reflected, weight F G1; |cos| refracted, weight (1 - F) G1), each (M, Q);
-    invalid directions have weight 0. The mean weights are the R_ss, T_ss albedos.
+    Returns (|cos| reflected, weight F G1; |cos| refracted, weight (1 - F) G1), each (M, Q),
+    the weights including the quadrature's; invalid directions have weight 0. The sums of the
+    weights are the R_ss, T_ss albedos.
     """
-    u1, u2 = vndf_uniforms(n_u)
+    u1, u2, q = vndf_uniforms(n_u)
     wi = _unit_cos(np.asarray(mu, dtype=float))
     h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
     c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
@@ -171,8 +180,8 @@ def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
     cos_t = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
     yt = -wi / eta + (c / eta - cos_t)[..., None] * h
     yt_z = yt[..., 2] / np.linalg.norm(yt, axis=-1)
-    w_r = np.where(yr_z > 1e-7, fr * smith_g1(np.abs(yr_z), alpha), 0.0)
-    w_t = np.where((yt_z < -1e-7) & (fr < 1.0), (1.0 - fr) * smith_g1(np.abs(yt_z), alpha), 0.0)
+    w_r = np.where(yr_z > 1e-7, fr * smith_g1(np.abs(yr_z), alpha), 0.0) * q
+    w_t = np.where((yt_z < -1e-7) & (fr < 1.0), (1.0 - fr) * smith_g1(np.abs(yt_z), alpha), 0.0) * q
     return np.clip(np.abs(yr_z), 0.0, 1.0), w_r, np.clip(np.abs(yt_z), 0.0, 1.0), w_t
 
 
@@ -218,14 +227,14 @@ def _conductor(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...], n
     if alpha < SMOOTH_ALPHA:
         R = fresnel_conductor(mu[None, :], e, k)[:, None, :] * np.eye(mu.size)
         return R, np.zeros_like(R)
-    u1, u2 = vndf_uniforms(N_VNDF)
+    u1, u2, q = vndf_uniforms(N_VNDF)
     wi = _unit_cos(mu)
     h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
     c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
     yz = 2.0 * c * h[..., 2] - wi[..., 2]
     g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), alpha), 0.0)
     fr = fresnel_conductor(c[None], e[..., None], k[..., None])  # (C, M, Q)
-    R = _deposit(g, mu.size, _s_of(np.clip(yz, 0.0, 1.0), n_a), fr * g1[None])
+    R = _deposit(g, mu.size, _s_of(np.clip(yz, 0.0, 1.0), n_a), fr * (g1 * q)[None])
     return R, R
 
 
@@ -239,8 +248,8 @@ def _phase(gg: float, n: float, g: Grid) -> tuple[np.ndarray, np.ndarray]:
     z = (mu[:, None, None] * c + np.sqrt(1.0 - mu * mu)[:, None, None]
          * np.sqrt(np.maximum(1.0 - c * c, 0.0)) * cos_phi).reshape(mu.size, -1)
     s = _s_of(np.clip(np.abs(z), 0.0, 1.0), n)
-    down = (z > 0).astype(float)
-    return _deposit(g, mu.size, s, down), _deposit(g, mu.size, s, 1.0 - down)
+    down = (z > 0) / float(z.shape[1])
+    return _deposit(g, mu.size, s, down), _deposit(g, mu.size, s, 1.0 / z.shape[1] - down)
 
 
 @lru_cache(maxsize=256)

@@ -83,7 +83,7 @@ def _ss_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     from the side of index 1 into relative index ``eta`` (Walter 2007, VNDF expectation of
     F G1(reflected) and (1 - F) G1(refracted), as ``tm_core.mc_kernels.dielectric_sample``)."""
     _, w_r, _, w_t = ordinates.vndf_scatter(_mu_grid(), alpha, eta, n_u=32)
-    return np.mean(w_r, axis=1), np.mean(w_t, axis=1)
+    return np.sum(w_r, axis=1), np.sum(w_t, axis=1)
 
 
 @lru_cache(maxsize=256)
