@@ -1,59 +1,249 @@
-"""Cost of ``model="tmx"`` against ``model="tm6"``: ``tm_core.lobes`` on the same batch.
+"""Cost of ``model="tmx"`` against ``model="tm6"`` (issue 7: tmx ``lobes`` within 2x of tm6 on the same batch).
 
-For each stack of the validation suite (and the two-coat stack alone), both models are timed
-side by side on one batch of incident cosines (default 1024, uniform in (0.05, 1]) as the best of
-``--repeat`` calls after a warm-up call (tables and caches loaded), alternating the models so that
-load from other processes hits both alike. Prints per stack the two times and the ratio
-tmx / tm6, and the ratio of the summed times.
+Run: ``.venv/bin/python benchmarks/bench_tmx.py [--repeat N] [--json PATH|-] [--strict]``
 
-Usage: ``python benchmarks/bench_tmx.py [--n 1024] [--repeat 5]``.
+For each of the 13 stacks of ``examples/validation/`` (read with ``service.commands._common.load_stack``)
+and batches of 1, 1024 and 100 000 incident cosines spread over (0, 1) (midpoints
+``(i + 0.5) / n``; one direction is mu = 0.5), ``tm_core.lobes(stack, mu, model=...)`` is timed for
+tm6 and tmx side by side: in each repeat the two models are called alternately (the order swapped
+every repeat, a ``gc.collect()`` before each call, outside the timer), and the best of the repeats
+is kept. Times are process CPU time (``time.process_time``: waiting for a core on this shared
+machine is not counted). Printed per stack: both times and the ratio tmx / tm6; per batch size the
+ratio of the summed times and the worst per-stack ratio.
+
+tmx does two kinds of work: per stack (quadratures of interfaces, phase functions and media,
+the ordinate system and its importance tables, the four-class model at 47 fixed angles; all kept
+in ``functools`` caches of ``tm_core.tmx`` and ``tm_core.ordinates``) and per direction (a scalar
+adding pass and interpolation). tm6 has no per-stack cache of its own; both models share the
+per-parameter-set caches of ``tm_core.tables`` (FGD rows ``_FIXED_ROWS``, TIR slices ``_tir_slice``).
+So three cases are timed:
+
+* ``warm``: the same stack called again, every cache filled by an untimed call first (what a
+  renderer or an exporter that evaluates one material many times sees);
+* ``cold``: every ``functools`` cache of ``tm_core.tmx`` and ``tm_core.ordinates`` (found by
+  introspection: each module-level function of those modules with ``cache_clear``) cleared before
+  each timed tmx call; the tables' caches stay filled for both models (tm6 gets no treatment
+  because it has nothing of its own to clear): the first call of a new material;
+* ``cold-all``: as ``cold`` and in addition the tables' per-parameter caches (``_FIXED_ROWS``,
+  ``_tir_slice``) cleared before each timed call of *both* models. ``tables.load_tables`` (reading
+  the packaged npz once per process) is never cleared.
+
+Peak memory is the ``tracemalloc`` peak of one call on 1e5 directions: tm6, tmx warm and tmx cold.
+
+Target (issue 7): tmx within 2x of tm6 on the same batch. A verdict is printed per batch size and
+case for the summed times ("total") and for every stack ("each"); ``--strict`` exits 1 if a total
+is missed. ``--json PATH`` writes a summary (``-``: to stdout, the tables then go to stderr).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
+import json
+import os
+import sys
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
 
 import tm_core
+from tm_core import ordinates, tables, tmx
 
 ROOT = Path(__file__).resolve().parents[1]
+BATCHES = (1, 1024, 100_000)
+MODES = ("warm", "cold", "cold-all")
+MODELS = ("tm6", "tmx")
+TARGET = 2.0
+#: Default repeats (best of) per case and batch size.
+REPEATS = {"warm": {1: 21, 1024: 11, 100_000: 3}, "cold": {1: 5, 1024: 5, 100_000: 3}}
+CLOCK = time.process_time
 
 
-def best_time(stack, mu, model, repeat):
-    tm_core.lobes(stack, mu, model=model)  # warm-up
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        tm_core.lobes(stack, mu, model=model)
-        best = min(best, time.perf_counter() - t0)
+def tmx_caches() -> list:
+    """Every ``functools`` cache of ``tm_core.tmx`` and ``tm_core.ordinates`` (module-level
+    functions defined there that have ``cache_clear``)."""
+    out = []
+    for mod in (tmx, ordinates):
+        for obj in vars(mod).values():
+            if callable(getattr(obj, "cache_clear", None)) and getattr(obj, "__module__", "") == mod.__name__:
+                out.append(obj)
+    return out
+
+
+TMX_CACHES = tmx_caches()
+
+
+def clear_tmx() -> None:
+    for fn in TMX_CACHES:
+        fn.cache_clear()
+    assert all(fn.cache_info().currsize == 0 for fn in TMX_CACHES)
+
+
+def clear_tables() -> None:
+    """The per-parameter-set caches of ``tm_core.tables`` (shared by tm6 and tmx)."""
+    tables._FIXED_ROWS.clear()
+    tables._tir_slice.cache_clear()
+
+
+def prepare(mode: str, model: str) -> None:
+    """Untimed set-up before one timed call of ``model`` in case ``mode``."""
+    if mode in ("cold", "cold-all") and model == "tmx":
+        clear_tmx()
+    if mode == "cold-all":
+        clear_tables()
+    gc.collect()
+
+
+def cosines(n: int) -> np.ndarray:
+    """``n`` incident cosines spread over (0, 1): midpoints (i + 0.5) / n."""
+    return (np.arange(n) + 0.5) / n
+
+
+def time_pair(stack, mu: np.ndarray, mode: str, repeat: int) -> dict[str, float]:
+    """Best CPU time of ``tm_core.lobes`` per model, the models called alternately."""
+    for m in MODELS:  # fill every cache (tables, tmx systems, first-touch allocations)
+        tm_core.lobes(stack, mu, model=m)
+    best = {m: np.inf for m in MODELS}
+    for r in range(repeat):
+        for m in (MODELS if r % 2 == 0 else MODELS[::-1]):
+            prepare(mode, m)
+            t0 = CLOCK()
+            tm_core.lobes(stack, mu, model=m)
+            best[m] = min(best[m], CLOCK() - t0)
     return best
 
 
-def main(argv=None) -> int:
+def peak_mib(stack, mu: np.ndarray, model: str, cold: bool) -> float:
+    tm_core.lobes(stack, mu, model=model)  # caches filled
+    if cold:
+        clear_tmx()
+    gc.collect()
+    tracemalloc.start()
+    tm_core.lobes(stack, mu, model=model)
+    peak = tracemalloc.get_traced_memory()[1] / 2**20
+    tracemalloc.stop()
+    return peak
+
+
+def main(argv: list[str] | None = None) -> int:
     from service.commands._common import load_stack
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--n", type=int, default=1024)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=0, help="repeats (best of) per case (default: auto, "
+                    "warm 21/11/3, cold 5/5/3 for 1/1024/1e5 directions)")
+    ap.add_argument("--batches", type=int, nargs="+", default=list(BATCHES))
+    ap.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    ap.add_argument("--stacks", nargs="+", default=None, help="only the stacks whose name contains one of these")
+    ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc peaks")
+    ap.add_argument("--json", metavar="PATH", help="write a JSON summary (- for stdout)")
+    ap.add_argument("--strict", action="store_true", help="exit 1 if a total misses the target")
     args = ap.parse_args(argv)
-    mu = np.linspace(0.05, 1.0, args.n)
-    tot = {"tm6": 0.0, "tmx": 0.0}
-    print(f"{'stack':32s} {'tm6 ms':>8s} {'tmx ms':>8s} {'ratio':>6s}")
-    for p in sorted((ROOT / "examples" / "validation").glob("*.json")):
-        stack = load_stack(p)
-        t = {}
-        for _ in range(2):  # alternate
-            for m in ("tm6", "tmx"):
-                t[m] = min(t.get(m, np.inf), best_time(stack, mu, m, args.repeat))
-        for m in t:
-            tot[m] += t[m]
-        print(f"{p.stem:32s} {t['tm6'] * 1e3:8.2f} {t['tmx'] * 1e3:8.2f} {t['tmx'] / t['tm6']:6.2f}")
-    print(f"{'TOTAL':32s} {tot['tm6'] * 1e3:8.2f} {tot['tmx'] * 1e3:8.2f} {tot['tmx'] / tot['tm6']:6.2f}")
-    return 0
+    out = sys.stderr if args.json == "-" else sys.stdout
+
+    def say(*a) -> None:
+        print(*a, file=out, flush=True)
+
+    paths = sorted((ROOT / "examples" / "validation").glob("*.json"))
+    if args.stacks:
+        paths = [p for p in paths if any(s in p.stem for s in args.stacks)]
+    stacks = {p.stem: load_stack(p) for p in paths}
+    load0 = os.getloadavg()
+    say(f"tmx vs tm6 lobes cost: numpy {np.__version__}, CPU time (process_time), best of alternating "
+        f"repeats; ratio = tmx / tm6 on the same batch; load average "
+        f"{' '.join(f'{v:.2f}' for v in load0)} on {os.cpu_count()} CPUs")
+    say(f"tmx caches cleared in 'cold': {', '.join(f.__module__.split('.')[-1] + '.' + f.__name__ for f in TMX_CACHES)}")
+    say("'cold-all' also clears tables._FIXED_ROWS and tables._tir_slice before every call of both models")
+
+    res: dict = {}
+    verdicts: dict = {}
+    cpu0 = CLOCK()
+    for mode in args.modes:
+        say()
+        say(f"== {mode} ==")
+        head = f"{'stack':28s}" + "".join(f" | {'tm6 ms':>9s} {'tmx ms':>9s} {'ratio':>6s}" for _ in args.batches)
+        say(f"{'':28s}" + "".join(f" | {f'{n} directions':^26s}" for n in args.batches))
+        say(head)
+        say("-" * len(head))
+        res[mode] = {}
+        for name, stack in stacks.items():
+            row = f"{name:28s}"
+            for n in args.batches:
+                rep = args.repeat or REPEATS["warm" if mode == "warm" else "cold"].get(n, 3)
+                t = time_pair(stack, cosines(n), mode, rep)
+                res[mode].setdefault(n, {})[name] = t
+                row += f" | {t['tm6'] * 1e3:9.3f} {t['tmx'] * 1e3:9.3f} {t['tmx'] / t['tm6']:6.2f}"
+            say(row)
+        tot = f"{'TOTAL (sum)':28s}"
+        worst = f"{'worst stack ratio':28s}"
+        verdicts[mode] = {}
+        for n in args.batches:
+            per = res[mode][n]
+            s6 = sum(v["tm6"] for v in per.values())
+            sx = sum(v["tmx"] for v in per.values())
+            ratios = {k: v["tmx"] / v["tm6"] for k, v in per.items()}
+            wk = max(ratios, key=ratios.get)
+            tot += f" | {s6 * 1e3:9.3f} {sx * 1e3:9.3f} {sx / s6:6.2f}"
+            worst += f" | {wk[:19]:>19s} {ratios[wk]:6.2f}"
+            verdicts[mode][n] = {
+                "tm6_total_s": s6, "tmx_total_s": sx, "ratio_total": sx / s6,
+                "ratio_min": min(ratios.values()), "ratio_max": ratios[wk], "worst_stack": wk,
+                "stacks_over_target": sorted(k for k, r in ratios.items() if r > TARGET),
+                "met_total": sx / s6 <= TARGET, "met_each": ratios[wk] <= TARGET,
+            }
+        say("-" * len(head))
+        say(tot)
+        say(worst)
+
+    say()
+    say(f"target: tmx within {TARGET:g}x of tm6 on the same batch (total = ratio of the summed times; "
+        f"each = every stack)")
+    for mode in args.modes:
+        for n in args.batches:
+            v = verdicts[mode][n]
+            say(f"  {mode:8s} n={n:<7d} total {v['ratio_total']:6.2f}  {'met' if v['met_total'] else 'MISSED':6s}"
+                f"  each: {v['ratio_min']:.2f}..{v['ratio_max']:.2f} "
+                f"{'met' if v['met_each'] else 'MISSED (' + str(len(v['stacks_over_target'])) + ' stacks over)'}")
+
+    mem: dict = {}
+    if not args.no_memory:
+        n = 100_000
+        mu = cosines(n)
+        say()
+        say(f"peak memory of one call on {n} directions (tracemalloc, MiB):")
+        say(f"  {'stack':28s} {'tm6':>7s} {'tmx warm':>9s} {'tmx cold':>9s}")
+        for name, stack in stacks.items():
+            mem[name] = {"tm6": peak_mib(stack, mu, "tm6", False), "tmx_warm": peak_mib(stack, mu, "tmx", False),
+                         "tmx_cold": peak_mib(stack, mu, "tmx", True)}
+            m = mem[name]
+            say(f"  {name:28s} {m['tm6']:7.1f} {m['tmx_warm']:9.1f} {m['tmx_cold']:9.1f}")
+        mx = {k: max(m[k] for m in mem.values()) for k in ("tm6", "tmx_warm", "tmx_cold")}
+        say(f"  {'max':28s} {mx['tm6']:7.1f} {mx['tmx_warm']:9.1f} {mx['tmx_cold']:9.1f}")
+    load1 = os.getloadavg()
+    say()
+    say(f"benchmark CPU time {CLOCK() - cpu0:.1f} s; load average at the end "
+        f"{' '.join(f'{v:.2f}' for v in load1)}")
+
+    if args.json:
+        summary = {
+            "what": "tm_core.lobes CPU time, tmx vs tm6, best of alternating repeats",
+            "numpy": np.__version__, "cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": load1,
+            "batches": args.batches, "target_ratio": TARGET,
+            "tmx_caches_cleared_cold": [f"{f.__module__}.{f.__name__}" for f in TMX_CACHES],
+            "tables_caches_cleared_cold_all": ["tm_core.tables._FIXED_ROWS", "tm_core.tables._tir_slice"],
+            "times_s": {mode: {str(n): per for n, per in r.items()} for mode, r in res.items()},
+            "summary": {mode: {str(n): v for n, v in r.items()} for mode, r in verdicts.items()},
+            "peak_mib_1e5": mem,
+        }
+        text = json.dumps(summary, indent=1, sort_keys=True)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n")
+    missed = any(not v["met_total"] for r in verdicts.values() for v in r.values())
+    return 1 if (missed and args.strict) else 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())
