@@ -34,6 +34,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import tm_core  # noqa: E402
+import tm_core.api  # noqa: E402
+
+#: Not a public model: tmx's four flux classes alone (its energies before the ordinates).
+tm_core.api.MODELS.setdefault("tmx-classes", "tm_core.tmx:class_lobes")
 from tm_core.presets import PRESETS  # noqa: E402
 from tm_core.stack import Conductor, Dielectric, Medium, Stack  # noqa: E402
 
@@ -338,9 +342,18 @@ def main(argv: list[str] | None = None) -> int:
                     help="write tests/tm_core/data/tmx_golden.json from the mc cache and exit")
     ap.add_argument("--ablate", default="", help="comma-separated tm_core.tmx.FEATURES to switch off")
     ap.add_argument("--enable", default="", help="comma-separated tm_core.tmx.FEATURES to switch on")
-    ap.add_argument("--models", default=",".join(MODELS), help="comma-separated analytic models")
+    ap.add_argument("--models", default=",".join(MODELS),
+                    help="comma-separated analytic models (also tmx-classes: tmx's four flux classes "
+                         "alone, without the ordinate energies)")
+    ap.add_argument("--n-segment", type=int, default=0,
+                    help="ordinates per segment of the Snell invariant for tmx (default: "
+                         "tm_core.ordinates.N_SEGMENT), for the convergence study")
     args = ap.parse_args(argv)
     models = tuple(args.models.split(","))
+    if args.n_segment:
+        from tm_core import ordinates
+
+        ordinates.N_SEGMENT = args.n_segment
     if args.ablate:
         from tm_core import tmx
 

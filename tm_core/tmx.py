@@ -789,8 +789,15 @@ def stack_to_lobes(
     share = share_n[k1 - 1] * (1.0 - t)[:, None, None] + share_n[k1] * t[:, None, None]
     alpha = alpha_n[k1 - 1] * (1.0 - t)[:, None] + alpha_n[k1] * t[:, None]
     R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
+                                       n_segment=ordinates.N_SEGMENT,
                                        top=_top_albedos(stack, mu0, microfacet))  # (N, K, C)
     dR = np.maximum(np.diff(R, axis=-2, prepend=0.0), 0.0)
     comp = np.array([k for k, _ in slots])
     energy = share * dR[:, comp]
     return tm6._make_lobes(mu_in, energy, alpha, slots, top)
+
+
+def class_lobes(stack: Stack, cos_theta_i: np.ndarray) -> Lobes:
+    """The four flux classes alone (``energies="classes"``): tmx as it was before the ordinate
+    energies, kept for the comparisons of docs/tmx.md (``scripts/accuracy_study.py``)."""
+    return stack_to_lobes(stack, cos_theta_i, energies="classes")
