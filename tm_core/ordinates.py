@@ -52,7 +52,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import scipy.linalg
 
 from tm_core.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.ggx import sample_vndf, smith_g1
@@ -66,10 +65,11 @@ N_SEGMENT = 16
 #: Below this roughness an interface or base is smooth (a delta event, as ``tm_core.mc``).
 SMOOTH_ALPHA = 1e-3
 #: Quadrature sizes (per ordinate): VNDF uniforms per axis, HG quantiles, azimuths on [0, pi].
-N_VNDF = 40
+N_VNDF = 32
 N_HG = 96
 N_AZ = 24
-#: Largest optical depth per ordinate cosine of the thin slab that is exponentiated.
+#: Largest optical depth per ordinate cosine of the thin slab that is exponentiated (0.5 keeps
+#: the generator's 1-norm times the thickness <= 1, as ``_expm_unit`` needs).
 THIN = 0.5
 
 
@@ -252,6 +252,23 @@ def _phase(gg: float, n: float, g: Grid) -> tuple[np.ndarray, np.ndarray]:
     return _deposit(g, mu.size, s, down), _deposit(g, mu.size, s, 1.0 / z.shape[1] - down)
 
 
+def _expm_unit(x: np.ndarray) -> np.ndarray:
+    """exp(x) for (..., n, n) matrices of 1-norm <= 1: the Taylor series to order 15 (truncation
+    < 1 / 16! = 5e-14), by Paterson-Stockmeyer in powers of x^4 (7 products instead of scipy's
+    scaling and squaring, which this norm does not need)."""
+    eye = np.eye(x.shape[-1])
+    x2 = x @ x
+    pw = (eye, x, x2, x2 @ x)
+    x4 = x2 @ x2
+    coef = [1.0]
+    for i in range(1, 16):
+        coef.append(coef[-1] / i)
+    out = sum(coef[12 + i] * pw[i] for i in range(4))
+    for j in (2, 1, 0):
+        out = sum(coef[4 * j + i] * pw[i] for i in range(4)) + out @ x4
+    return out
+
+
 @lru_cache(maxsize=256)
 def _medium(sigma_s: tuple[float, ...], sigma_a: tuple[float, ...], gg: float, d: float, n: float,
             g: Grid):
@@ -273,9 +290,9 @@ def _medium(sigma_s: tuple[float, ...], sigma_a: tuple[float, ...], gg: float, d
     gen[:, :m, m:] = p_rev * S
     gen[:, m:, :m] = -p_rev * S
     gen[:, m:, m:] = Sig - p_same * S
-    tau = float(np.max(st / mu)) * d
+    tau = float(np.max(st / mu)) * d  # the generator's 1-norm is <= 2 tau / d
     k = max(0, int(np.ceil(np.log2(max(tau / THIN, 1.0)))))
-    M = scipy.linalg.expm(gen * (d / 2.0**k))
+    M = _expm_unit(gen * (d / 2.0**k))
     R = -np.linalg.solve(M[:, m:, m:], M[:, m:, :m])
     T = M[:, :m, :m] + M[:, :m, m:] @ R
     for _ in range(k):  # doubling: two identical slabs
