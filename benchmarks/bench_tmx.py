@@ -46,6 +46,8 @@ import time
 import tracemalloc
 from pathlib import Path
 
+import subprocess
+
 import numpy as np
 
 import tm_core
@@ -127,6 +129,26 @@ def peak_mib(stack, mu: np.ndarray, model: str, cold: bool) -> float:
     return peak
 
 
+BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def blas_threads() -> str:
+    v = os.environ.get("OPENBLAS_NUM_THREADS")
+    return v if v else f"default (unset: OpenBLAS uses up to {os.cpu_count()} threads)"
+
+
+def git_state() -> str:
+    """HEAD commit and whether tm_core has uncommitted changes (others edit the same tree)."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "tm_core"], cwd=ROOT,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown (no git)"
+    return head + (" + uncommitted changes in tm_core" if dirty else " (tm_core clean)")
+
+
 def main(argv: list[str] | None = None) -> int:
     from service.commands._common import load_stack
 
@@ -139,7 +161,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc peaks")
     ap.add_argument("--json", metavar="PATH", help="write a JSON summary (- for stdout)")
     ap.add_argument("--strict", action="store_true", help="exit 1 if a total misses the target")
+    ap.add_argument("--blas-threads", type=int, default=0, metavar="N",
+                    help="re-run with OPENBLAS_NUM_THREADS=N (the thread pool is fixed when numpy is "
+                    "imported); tmx's per-stack work is small-matrix BLAS, whose idle threads spin and "
+                    "count as CPU time on a busy machine")
     args = ap.parse_args(argv)
+    if args.blas_threads and os.environ.get("OPENBLAS_NUM_THREADS") != str(args.blas_threads):
+        env = dict(os.environ, **{v: str(args.blas_threads) for v in BLAS_VARS})
+        rest = sys.argv[1:] if argv is None else list(argv)
+        os.execve(sys.executable, [sys.executable, str(Path(__file__).resolve())] + rest, env)
     out = sys.stderr if args.json == "-" else sys.stdout
 
     def say(*a) -> None:
@@ -153,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     say(f"tmx vs tm6 lobes cost: numpy {np.__version__}, CPU time (process_time), best of alternating "
         f"repeats; ratio = tmx / tm6 on the same batch; load average "
         f"{' '.join(f'{v:.2f}' for v in load0)} on {os.cpu_count()} CPUs")
+    say(f"code: {git_state()}; BLAS threads: {blas_threads()}")
     say(f"tmx caches cleared in 'cold': {', '.join(f.__module__.split('.')[-1] + '.' + f.__name__ for f in TMX_CACHES)}")
     say("'cold-all' also clears tables._FIXED_ROWS and tables._tir_slice before every call of both models")
 
@@ -228,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         summary = {
             "what": "tm_core.lobes CPU time, tmx vs tm6, best of alternating repeats",
-            "numpy": np.__version__, "cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": load1,
+            "numpy": np.__version__, "cpus": os.cpu_count(), "code": git_state(),
+            "blas_threads": blas_threads(), "loadavg_start": load0, "loadavg_end": load1,
             "batches": args.batches, "target_ratio": TARGET,
             "tmx_caches_cleared_cold": [f"{f.__module__}.{f.__name__}" for f in TMX_CACHES],
             "tables_caches_cleared_cold_all": ["tm_core.tables._FIXED_ROWS", "tm_core.tables._tir_slice"],
