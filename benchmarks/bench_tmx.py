@@ -237,6 +237,19 @@ def main(argv: list[str] | None = None) -> int:
                 f"  each: {v['ratio_min']:.2f}..{v['ratio_max']:.2f} "
                 f"{'met' if v['met_each'] else 'MISSED (' + str(len(v['stacks_over_target'])) + ' stacks over)'}")
 
+    setup: dict = {}
+    if "warm" in res:
+        for mode in ("cold", "cold-all"):
+            if mode not in res:
+                continue
+            n = min(args.batches)
+            setup[mode] = {k: res[mode][n][k]["tmx"] - res["warm"][n][k]["tmx"] for k in stacks}
+            v = sorted(setup[mode].values())
+            wk = max(setup[mode], key=setup[mode].get)
+            say(f"  tmx per-stack set-up in {mode!r} (cold - warm tmx time at n={n}): median "
+                f"{v[len(v) // 2] * 1e3:.1f} ms, max {v[-1] * 1e3:.1f} ms ({wk}); tm6 at n={n}: median "
+                f"{sorted(r['tm6'] for r in res['warm'][n].values())[len(v) // 2] * 1e3:.2f} ms")
+
     mem: dict = {}
     if not args.no_memory:
         n = 100_000
@@ -266,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
             "tables_caches_cleared_cold_all": ["tm_core.tables._FIXED_ROWS", "tm_core.tables._tir_slice"],
             "times_s": {mode: {str(n): per for n, per in r.items()} for mode, r in res.items()},
             "summary": {mode: {str(n): v for n, v in r.items()} for mode, r in verdicts.items()},
-            "peak_mib_1e5": mem,
+            "peak_mib_1e5": mem, "tmx_setup_s": setup,
         }
         text = json.dumps(summary, indent=1, sort_keys=True)
         if args.json == "-":
