@@ -384,6 +384,20 @@ def _at(table: np.ndarray, w) -> np.ndarray:
     return np.swapaxes(table[..., k0] * (1.0 - t) + table[..., k1] * t, -1, -2)
 
 
+def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    """num / den, 0 where den = 0: the beam between two total reflectors, which it cannot have
+    entered (num = 0 there)."""
+    return np.divide(num, den, out=np.zeros(np.broadcast_shapes(num.shape, den.shape)),
+                     where=den > 0.0)
+
+
+#: Relative leak added to the diagonal of every (I - loop) matrix: ordinates that are totally
+#: reflected on both sides of a lossless region are a closed loop (a singular matrix) that no
+#: light reaches; with the leak their importance is the series limit 0, and any other loop
+#: changes by 1e-12 of itself.
+LEAK = 1e-12
+
+
 def _importance(ops: list[_Op], u0: np.ndarray, m_lev: list[int]):
     """Shed tables of the ordinate system. For each component j: A_j (K, C, m_j) over the
     ordinates above j (a beam arriving from above) and B_j (K, C, m_(j+1)) over those below j
@@ -393,7 +407,7 @@ def _importance(ops: list[_Op], u0: np.ndarray, m_lev: list[int]):
     light the top component transmits (the rest of A_0 is its reflection, escaping at once)."""
     K = len(ops)
     n_ch = u0.shape[0]
-    eyes = {m: np.eye(m) for m in set(m_lev)}
+    eyes = {m: (1.0 + LEAK) * np.eye(m) for m in set(m_lev)}
     # Top-down: escape weights u_j of an up flux at level j (above component j), and the
     # reflectance R'_(0..j-1) from below of the components above it (Ru_j).
     u, Ru = [u0], [np.zeros((n_ch, m_lev[0], m_lev[0]))]
@@ -494,13 +508,13 @@ def partial_reflectances(
         rho = [np.zeros((K, N, n_ch))] * (K + 1)  # beam reflectance of the stack j..c from above
         for j in range(K - 1, -1, -1):
             r, t, rb, tb = beams[j]
-            new = r + tb * rho[j + 1] * t / (1.0 - rb * rho[j + 1])
+            new = r + _ratio(tb * rho[j + 1] * t, 1.0 - rb * rho[j + 1])
             rho[j] = np.where(last >= j, new, 0.0)
         R = rho[0].copy()  # (K, N, C): the beam escaping specularly
         D = np.ones((K, N, n_ch))  # beam flux arriving at component j from above
         for j in range(K):
             r, t, rb, tb = beams[j]
-            D_next = t * D / (1.0 - rb * rho[j + 1])
+            D_next = _ratio(t * D, 1.0 - rb * rho[j + 1])
             w_a = _interp(g, ops[j].n_a, s0)
             if j == 0 and top is not None and ops[0].R_s.any():
                 # the rough top's first interaction with its exact albedos: reflection escapes,

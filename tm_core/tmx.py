@@ -726,7 +726,8 @@ def _top_albedos(stack: Stack, mu0: np.ndarray, microfacet: str):
     if microfacet == "conserving":
         return r, 1.0 - r
     eta = float(np.mean(top.eta))
-    return r, np.broadcast_to(ss_dielectric(mu, top.alpha, eta)[1], r.shape)
+    t = np.broadcast_to(ss_dielectric(mu, top.alpha, eta)[1], r.shape)
+    return r, np.minimum(t, 1.0 - r)  # the table and the quadrature agree to ~1e-4
 
 
 def stack_to_lobes(

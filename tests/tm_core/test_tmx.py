@@ -219,3 +219,27 @@ def test_agrees_with_mc(name):
     e = np.abs(albedo(stack, mu) - mc)
     assert np.all(e < 0.01 + 3.0 * err), e.max()
     assert e.mean() < 0.004
+
+
+EDGE = [
+    # a lossless high-index layer between two lower-index smooth interfaces: ordinates totally
+    # reflected on both sides form a closed loop (a singular matrix before the leak)
+    Stack((Dielectric(0.0279, 0.01), Dielectric(2.149, 0.0), Dielectric(0.1448, 0.0),
+           Dielectric(1.4367, 1.0), Conductor(1.654, 3.0, 0.5))),
+    Stack((Dielectric(1.6132, 0.0), Medium(1.0, (0.22, 0.26, 0.0), (0.0, 0.19, 0.0), -0.33),
+           Dielectric(1.202, 0.0), Conductor(2.78, 1000.0, 0.05))),
+    # the beam cannot enter a region of lower index than the ambient's (0 / 0 before the guard)
+    Stack((Dielectric(0.34, 0.0), Dielectric(2.008, 0.0), Conductor(2.57, 3.0, 1.0)), ambient_ior=1.33),
+    # alpha = 1e-3 (rough, just): the top's tabulated r and quadrature t must not sum above 1
+    Stack((Dielectric(1.632, 0.001), Medium(1.0, (0.0114, 0.015, 0.0), (0.0, 0.008, 0.0), -0.648),
+           Conductor(1.564, 1000.0, 0.0)), ambient_ior=0.5),
+]
+
+
+@pytest.mark.parametrize("stack", EDGE, ids=range(len(EDGE)))
+def test_edge_stacks_physical(stack):
+    """Stacks a fuzz over the schema's ranges found: finite, non-negative, albedo <= 1."""
+    lobes = tmx.stack_to_lobes(stack, np.array([1.0, 0.7, 0.3, 0.05, 1e-3]))
+    a = bsdf.albedo(lobes)
+    assert np.all(np.isfinite(lobes.energy)) and np.all(lobes.energy >= 0)
+    assert np.all(np.isfinite(a)) and np.all(a <= 1.0 + 1e-9)
