@@ -1,33 +1,27 @@
 """``model="tmx"``: a transfer-matrix layered model that fixes the measured deficiencies of TM6.
 
-Same formalism as :mod:`tm_core.tm6` (constant cost, noise-free, linear flux transport through
-per-component matrices, lobes from differences of cumulative reflectances, GGX lobe mixtures for
-:mod:`tm_core.bsdf`), with four flux classes instead of three (``docs/tmx.md``):
+Same formalism and interface as :mod:`tm_core.tm6` (constant cost per direction, noise-free,
+linear flux transport through per-component matrices, lobes from the differences of cumulative
+reflectances of partial stacks, GGX lobe mixtures for :mod:`tm_core.bsdf`, TM6's ``Lobes``
+layout), in two parts (``docs/tmx.md``):
 
-* ``P`` primary (never scattered by a medium; its factors are TM6's, spec 2.3-2.4),
-* ``F``, ``B`` the scattered forward / backward families (even / odd number of back-scatters),
-* ``T`` trapped: light reflected back down by a dielectric coat from below. It keeps the memory of
-  its angular distribution (the part beyond the critical angle) and re-escapes at its own rate.
+* the components' lobe **energies** come from the N-flux discrete-ordinate solution of
+  :mod:`tm_core.ordinates` (one flux per bin of the Snell invariant instead of six), which agrees
+  with the Monte Carlo reference to its noise;
+* the **split** of a component's energy among its primary / forward / backward lobes and the
+  lobes' roughnesses come from a four-flux-class extension of TM6, evaluated at fixed angles
+  (``SHAPE_THETA_DEG``) and interpolated. Its classes: ``P`` primary (never scattered by a
+  medium; TM6's factors), ``F``, ``B`` the scattered forward / backward families, ``T`` trapped
+  (light reflected back down by a coat from below, re-escaping at its own rate); its changes
+  against TM6: the ground truth's single-scattering microfacet transmission
+  (``microfacet="ss"``, default; ``"conserving"`` keeps TM6's 1 - FGD), TIR memory (class T),
+  diffuse transport of scattered light (E6), the normal-relative HG split (pitfall 14) and
+  delta-Eddington beams and forward peak, the substack's returned asymmetry for the TIR of light
+  coming back. ``energies="classes"`` gives this model with its own energies (for comparison).
 
-Changes against TM6, in order of measured effect (each derived in ``docs/tmx.md``):
-
-1. the microfacet convention of the ground truth (``microfacet="ss"``, default): rough dielectric
-   transmission is the single-scattering GGX transmission albedo (Walter et al. 2007, uncorrelated
-   Smith, as ``tm_core.mc``), not 1 - FGD; ``microfacet="conserving"`` keeps TM6's 1 - FGD;
-2. TIR memory: the ``T`` class (escape from the trapped distribution's own statistics);
-3. diffuse transport for scattered light: path factor 2 for F, B; hemispherical base and
-   interface averages for diffuse light; the internal diffuse escape (errata E6);
-4. the normal-relative back / forward split of HG scattering (pitfall 14) for the collimated
-   beams, its hemispherical average for diffuse light; no tau clamp (E3);
-5. collimated beams spread by a rough interface or base are split delta-Eddington style into a
-   retained part (the mean direction's path) and a diffuse part (path factor 2);
-6. the HG forward peak f = g^2 stays in the beam (delta-Eddington scaling of each medium);
-7. the TIR of light coming back up to a coat uses the asymmetry the whole substack below returns
-   (a bottom-up primary-only pass), not the next reflecting component's alone.
-
-The four-class system of each component is composed top-down with the adding (star-product) form
-of the transfer-matrix relation, which solves the same linear system as a product of transfer
-matrices but never forms the exponentially growing ``1/T`` entries (no overflow, no scaling).
+Both are composed with the adding (star-product) form of the transfer-matrix relation, which
+solves the same linear system as a product of transfer matrices without forming the
+exponentially growing ``1/T`` entries.
 """
 
 from __future__ import annotations
