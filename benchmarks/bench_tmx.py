@@ -183,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     say(f"tmx vs tm6 lobes cost: numpy {np.__version__}, CPU time (process_time), best of alternating "
         f"repeats; ratio = tmx / tm6 on the same batch; load average "
         f"{' '.join(f'{v:.2f}' for v in load0)} on {os.cpu_count()} CPUs")
-    say(f"code: {git_state()}; BLAS threads: {blas_threads()}")
+    code0 = git_state()
+    say(f"code: {code0}; BLAS threads: {blas_threads()}")
     say(f"tmx caches cleared in 'cold': {', '.join(f.__module__.split('.')[-1] + '.' + f.__name__ for f in TMX_CACHES)}")
     say("'cold-all' also clears tables._FIXED_ROWS and tables._tir_slice before every call of both models")
 
@@ -265,6 +266,9 @@ def main(argv: list[str] | None = None) -> int:
         mx = {k: max(m[k] for m in mem.values()) for k in ("tm6", "tmx_warm", "tmx_cold")}
         say(f"  {'max':28s} {mx['tm6']:7.1f} {mx['tmx_warm']:9.1f} {mx['tmx_cold']:9.1f}")
     load1 = os.getloadavg()
+    code1 = git_state()
+    if code1 != code0:  # modules are imported once, but say that the tree moved during the run
+        say(f"\nnote: the tree changed during the run (now {code1}); the run used the code as imported at the start")
     say()
     say(f"benchmark CPU time {CLOCK() - cpu0:.1f} s; load average at the end "
         f"{' '.join(f'{v:.2f}' for v in load1)}")
@@ -272,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         summary = {
             "what": "tm_core.lobes CPU time, tmx vs tm6, best of alternating repeats",
-            "numpy": np.__version__, "cpus": os.cpu_count(), "code": git_state(),
+            "numpy": np.__version__, "cpus": os.cpu_count(), "code": code0, "code_at_end": code1,
             "blas_threads": blas_threads(), "loadavg_start": load0, "loadavg_end": load1,
             "batches": args.batches, "target_ratio": TARGET,
             "tmx_caches_cleared_cold": [f"{f.__module__}.{f.__name__}" for f in TMX_CACHES],
