@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import statistics
 import os
 import sys
 import time
@@ -103,17 +104,22 @@ def cosines(n: int) -> np.ndarray:
     return (np.arange(n) + 0.5) / n
 
 
+#: Timed calls whose lobes differed from the warm-up call's (caches must not change results).
+MISMATCHES: list[str] = []
+
+
 def time_pair(stack, mu: np.ndarray, mode: str, repeat: int) -> dict[str, float]:
     """Best CPU time of ``tm_core.lobes`` per model, the models called alternately."""
-    for m in MODELS:  # fill every cache (tables, tmx systems, first-touch allocations)
-        tm_core.lobes(stack, mu, model=m)
+    ref = {m: tm_core.lobes(stack, mu, model=m) for m in MODELS}  # fill every cache
     best = {m: np.inf for m in MODELS}
     for r in range(repeat):
         for m in (MODELS if r % 2 == 0 else MODELS[::-1]):
             prepare(mode, m)
             t0 = CLOCK()
-            tm_core.lobes(stack, mu, model=m)
+            out = tm_core.lobes(stack, mu, model=m)
             best[m] = min(best[m], CLOCK() - t0)
+            if not (np.array_equal(out.energy, ref[m].energy) and np.array_equal(out.alpha, ref[m].alpha)):
+                MISMATCHES.append(f"{stack.name or '?'} {m} {mode} n={mu.size}")
     return best
 
 
@@ -238,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"  each: {v['ratio_min']:.2f}..{v['ratio_max']:.2f} "
                 f"{'met' if v['met_each'] else 'MISSED (' + str(len(v['stacks_over_target'])) + ' stacks over)'}")
 
+    say(f"  results of every timed call equal to the warm-up call's (energy, alpha): "
+        f"{'yes' if not MISMATCHES else 'NO: ' + ', '.join(MISMATCHES)}")
     setup: dict = {}
     if "warm" in res:
         for mode in ("cold", "cold-all"):
@@ -245,11 +253,11 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             n = min(args.batches)
             setup[mode] = {k: res[mode][n][k]["tmx"] - res["warm"][n][k]["tmx"] for k in stacks}
-            v = sorted(setup[mode].values())
             wk = max(setup[mode], key=setup[mode].get)
             say(f"  tmx per-stack set-up in {mode!r} (cold - warm tmx time at n={n}): median "
-                f"{v[len(v) // 2] * 1e3:.1f} ms, max {v[-1] * 1e3:.1f} ms ({wk}); tm6 at n={n}: median "
-                f"{sorted(r['tm6'] for r in res['warm'][n].values())[len(v) // 2] * 1e3:.2f} ms")
+                f"{statistics.median(setup[mode].values()) * 1e3:.1f} ms, max {setup[mode][wk] * 1e3:.1f} ms "
+                f"({wk}); tm6 at n={n}: median "
+                f"{statistics.median(r['tm6'] for r in res['warm'][n].values()) * 1e3:.2f} ms")
 
     mem: dict = {}
     if not args.no_memory:
@@ -283,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
             "tables_caches_cleared_cold_all": ["tm_core.tables._FIXED_ROWS", "tm_core.tables._tir_slice"],
             "times_s": {mode: {str(n): per for n, per in r.items()} for mode, r in res.items()},
             "summary": {mode: {str(n): v for n, v in r.items()} for mode, r in verdicts.items()},
-            "peak_mib_1e5": mem, "tmx_setup_s": setup,
+            "peak_mib_1e5": mem, "tmx_setup_s": setup, "result_mismatches": MISMATCHES,
         }
         text = json.dumps(summary, indent=1, sort_keys=True)
         if args.json == "-":
