@@ -1,10 +1,10 @@
-"""Cost of ``model="tmx"`` against ``model="tm6"`` (issue 7: tmx ``lobes`` within 2x of tm6 on the same batch).
+"""Cost of ``model="tmx"`` against ``model="tm6"`` (issue 7: within 2x of tm6 on the same batch).
 
 Run: ``.venv/bin/python benchmarks/bench_tmx.py [--repeat N] [--json PATH|-] [--strict]``
 
-For each of the 13 stacks of ``examples/validation/`` (read with ``service.commands._common.load_stack``)
-and batches of 1, 1024 and 100 000 incident cosines spread over (0, 1) (midpoints
-``(i + 0.5) / n``; one direction is mu = 0.5), ``tm_core.lobes(stack, mu, model=...)`` is timed for
+For each of the 13 stacks of ``examples/validation/`` (read with
+``service.commands._common.load_stack``) and batches of 1, 1024 and 100 000 incident cosines spread
+over (0, 1) (midpoints ``(i + 0.5) / n``; one direction is mu = 0.5), ``tm_core.lobes`` is timed for
 tm6 and tmx side by side: in each repeat the two models are called alternately (the order swapped
 every repeat, a ``gc.collect()`` before each call, outside the timer), and the best of the repeats
 is kept. Times are process CPU time (``time.process_time``: waiting for a core on this shared
@@ -15,7 +15,7 @@ tmx does two kinds of work: per stack (quadratures of interfaces, phase function
 the ordinate system and its importance tables, the four-class model at 47 fixed angles; all kept
 in ``functools`` caches of ``tm_core.tmx`` and ``tm_core.ordinates``) and per direction (a scalar
 adding pass and interpolation). tm6 has no per-stack cache of its own; both models share the
-per-parameter-set caches of ``tm_core.tables`` (FGD rows ``_FIXED_ROWS``, TIR slices ``_tir_slice``).
+per-parameter-set caches of ``tm_core.tables`` (FGD rows ``_FIXED_ROWS``, TIR ``_tir_slice``).
 So three cases are timed:
 
 * ``warm``: the same stack called again, every cache filled by an untimed call first (what a
@@ -40,14 +40,13 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import statistics
 import os
+import statistics
+import subprocess
 import sys
 import time
 import tracemalloc
 from pathlib import Path
-
-import subprocess
 
 import numpy as np
 
@@ -70,7 +69,8 @@ def tmx_caches() -> list:
     out = []
     for mod in (tmx, ordinates):
         for obj in vars(mod).values():
-            if callable(getattr(obj, "cache_clear", None)) and getattr(obj, "__module__", "") == mod.__name__:
+            mine = getattr(obj, "__module__", "") == mod.__name__
+            if mine and callable(getattr(obj, "cache_clear", None)):
                 out.append(obj)
     return out
 
@@ -118,7 +118,8 @@ def time_pair(stack, mu: np.ndarray, mode: str, repeat: int) -> dict[str, float]
             t0 = CLOCK()
             out = tm_core.lobes(stack, mu, model=m)
             best[m] = min(best[m], CLOCK() - t0)
-            if not (np.array_equal(out.energy, ref[m].energy) and np.array_equal(out.alpha, ref[m].alpha)):
+            if not (np.array_equal(out.energy, ref[m].energy)
+                    and np.array_equal(out.alpha, ref[m].alpha)):
                 MISMATCHES.append(f"{stack.name or '?'} {m} {mode} n={mu.size}")
     return best
 
@@ -146,10 +147,12 @@ def blas_threads() -> str:
 def git_state() -> str:
     """HEAD commit and whether tm_core has uncommitted changes (others edit the same tree)."""
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "tm_core"], cwd=ROOT,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        def git(*a: str) -> str:
+            return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True,
+                                  check=True).stdout.strip()
+
+        head = git("rev-parse", "--short", "HEAD")
+        dirty = git("status", "--porcelain", "--", "tm_core")
     except (OSError, subprocess.CalledProcessError):
         return "unknown (no git)"
     return head + (" + uncommitted changes in tm_core" if dirty else " (tm_core clean)")
@@ -159,18 +162,19 @@ def main(argv: list[str] | None = None) -> int:
     from service.commands._common import load_stack
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=0, help="repeats (best of) per case (default: auto, "
-                    "warm 21/11/3, cold 5/5/3 for 1/1024/1e5 directions)")
+    ap.add_argument("--repeat", type=int, default=0, help="repeats (best of) per case (default: "
+                    "auto, warm 21/11/3, cold 5/5/3 for 1/1024/1e5 directions)")
     ap.add_argument("--batches", type=int, nargs="+", default=list(BATCHES))
     ap.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
-    ap.add_argument("--stacks", nargs="+", default=None, help="only the stacks whose name contains one of these")
+    ap.add_argument("--stacks", nargs="+", default=None,
+                    help="only the stacks whose name contains one of these")
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc peaks")
     ap.add_argument("--json", metavar="PATH", help="write a JSON summary (- for stdout)")
     ap.add_argument("--strict", action="store_true", help="exit 1 if a total misses the target")
     ap.add_argument("--blas-threads", type=int, default=0, metavar="N",
-                    help="re-run with OPENBLAS_NUM_THREADS=N (the thread pool is fixed when numpy is "
-                    "imported); tmx's per-stack work is small-matrix BLAS, whose idle threads spin and "
-                    "count as CPU time on a busy machine")
+                    help="re-run with OPENBLAS_NUM_THREADS=N (the pool is fixed when numpy is "
+                    "imported); tmx's per-stack work is small-matrix BLAS, whose idle threads "
+                    "spin and count as CPU time on a busy machine")
     args = ap.parse_args(argv)
     if args.blas_threads and os.environ.get("OPENBLAS_NUM_THREADS") != str(args.blas_threads):
         env = dict(os.environ, **{v: str(args.blas_threads) for v in BLAS_VARS})
@@ -186,13 +190,15 @@ def main(argv: list[str] | None = None) -> int:
         paths = [p for p in paths if any(s in p.stem for s in args.stacks)]
     stacks = {p.stem: load_stack(p) for p in paths}
     load0 = os.getloadavg()
-    say(f"tmx vs tm6 lobes cost: numpy {np.__version__}, CPU time (process_time), best of alternating "
-        f"repeats; ratio = tmx / tm6 on the same batch; load average "
+    say(f"tmx vs tm6 lobes cost: numpy {np.__version__}, CPU time (process_time), best of "
+        f"alternating repeats; ratio = tmx / tm6 on the same batch; load average "
         f"{' '.join(f'{v:.2f}' for v in load0)} on {os.cpu_count()} CPUs")
     code0 = git_state()
     say(f"code: {code0}; BLAS threads: {blas_threads()}")
-    say(f"tmx caches cleared in 'cold': {', '.join(f.__module__.split('.')[-1] + '.' + f.__name__ for f in TMX_CACHES)}")
-    say("'cold-all' also clears tables._FIXED_ROWS and tables._tir_slice before every call of both models")
+    names = ", ".join(f"{f.__module__.split('.')[-1]}.{f.__name__}" for f in TMX_CACHES)
+    say(f"tmx caches cleared in 'cold': {names}")
+    say("'cold-all' also clears tables._FIXED_ROWS and tables._tir_slice before every call of "
+        "both models")
 
     res: dict = {}
     verdicts: dict = {}
@@ -200,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     for mode in args.modes:
         say()
         say(f"== {mode} ==")
-        head = f"{'stack':28s}" + "".join(f" | {'tm6 ms':>9s} {'tmx ms':>9s} {'ratio':>6s}" for _ in args.batches)
+        head = f"{'stack':28s}" + "".join(
+            f" | {'tm6 ms':>9s} {'tmx ms':>9s} {'ratio':>6s}" for _ in args.batches)
         say(f"{'':28s}" + "".join(f" | {f'{n} directions':^26s}" for n in args.batches))
         say(head)
         say("-" * len(head))
@@ -235,14 +242,16 @@ def main(argv: list[str] | None = None) -> int:
         say(worst)
 
     say()
-    say(f"target: tmx within {TARGET:g}x of tm6 on the same batch (total = ratio of the summed times; "
-        f"each = every stack)")
+    say(f"target: tmx within {TARGET:g}x of tm6 on the same batch (total = ratio of the summed "
+        f"times; each = every stack)")
     for mode in args.modes:
         for n in args.batches:
             v = verdicts[mode][n]
-            say(f"  {mode:8s} n={n:<7d} total {v['ratio_total']:6.2f}  {'met' if v['met_total'] else 'MISSED':6s}"
-                f"  each: {v['ratio_min']:.2f}..{v['ratio_max']:.2f} "
-                f"{'met' if v['met_each'] else 'MISSED (' + str(len(v['stacks_over_target'])) + ' stacks over)'}")
+            over = len(v["stacks_over_target"])
+            each = "met" if v["met_each"] else f"MISSED ({over} stacks over)"
+            say(f"  {mode:8s} n={n:<7d} total {v['ratio_total']:6.2f}  "
+                f"{'met' if v['met_total'] else 'MISSED':6s}  each: "
+                f"{v['ratio_min']:.2f}..{v['ratio_max']:.2f} {each}")
 
     say(f"  results of every timed call equal to the warm-up call's (energy, alpha): "
         f"{'yes' if not MISMATCHES else 'NO: ' + ', '.join(MISMATCHES)}")
@@ -254,10 +263,11 @@ def main(argv: list[str] | None = None) -> int:
             n = min(args.batches)
             setup[mode] = {k: res[mode][n][k]["tmx"] - res["warm"][n][k]["tmx"] for k in stacks}
             wk = max(setup[mode], key=setup[mode].get)
+            med = statistics.median(setup[mode].values())
+            med6 = statistics.median(r["tm6"] for r in res["warm"][n].values())
             say(f"  tmx per-stack set-up in {mode!r} (cold - warm tmx time at n={n}): median "
-                f"{statistics.median(setup[mode].values()) * 1e3:.1f} ms, max {setup[mode][wk] * 1e3:.1f} ms "
-                f"({wk}); tm6 at n={n}: median "
-                f"{statistics.median(r['tm6'] for r in res['warm'][n].values()) * 1e3:.2f} ms")
+                f"{med * 1e3:.1f} ms, max {setup[mode][wk] * 1e3:.1f} ms ({wk}); tm6 at n={n}: "
+                f"median {med6 * 1e3:.2f} ms")
 
     mem: dict = {}
     if not args.no_memory:
@@ -267,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
         say(f"peak memory of one call on {n} directions (tracemalloc, MiB):")
         say(f"  {'stack':28s} {'tm6':>7s} {'tmx warm':>9s} {'tmx cold':>9s}")
         for name, stack in stacks.items():
-            mem[name] = {"tm6": peak_mib(stack, mu, "tm6", False), "tmx_warm": peak_mib(stack, mu, "tmx", False),
+            mem[name] = {"tm6": peak_mib(stack, mu, "tm6", False),
+                         "tmx_warm": peak_mib(stack, mu, "tmx", False),
                          "tmx_cold": peak_mib(stack, mu, "tmx", True)}
             m = mem[name]
             say(f"  {name:28s} {m['tm6']:7.1f} {m['tmx_warm']:9.1f} {m['tmx_cold']:9.1f}")
@@ -276,7 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     load1 = os.getloadavg()
     code1 = git_state()
     if code1 != code0:  # modules are imported once, but say that the tree moved during the run
-        say(f"\nnote: the tree changed during the run (now {code1}); the run used the code as imported at the start")
+        say(f"\nnote: the tree changed during the run (now {code1}); the run used the code as "
+            "imported at the start")
     say()
     say(f"benchmark CPU time {CLOCK() - cpu0:.1f} s; load average at the end "
         f"{' '.join(f'{v:.2f}' for v in load1)}")
@@ -288,7 +300,8 @@ def main(argv: list[str] | None = None) -> int:
             "blas_threads": blas_threads(), "loadavg_start": load0, "loadavg_end": load1,
             "batches": args.batches, "target_ratio": TARGET,
             "tmx_caches_cleared_cold": [f"{f.__module__}.{f.__name__}" for f in TMX_CACHES],
-            "tables_caches_cleared_cold_all": ["tm_core.tables._FIXED_ROWS", "tm_core.tables._tir_slice"],
+            "tables_caches_cleared_cold_all": ["tm_core.tables._FIXED_ROWS",
+                                               "tm_core.tables._tir_slice"],
             "times_s": {mode: {str(n): per for n, per in r.items()} for mode, r in res.items()},
             "summary": {mode: {str(n): v for n, v in r.items()} for mode, r in verdicts.items()},
             "peak_mib_1e5": mem, "tmx_setup_s": setup, "result_mismatches": MISMATCHES,
