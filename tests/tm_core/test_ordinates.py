@@ -636,7 +636,8 @@ MC_STACKS = {
 }
 
 
-@pytest.mark.parametrize("name", list(MC_STACKS))
+@pytest.mark.parametrize("name", [pytest.param(k, marks=pytest.mark.slow) if k == "spectral sigma"
+                                  else k for k in MC_STACKS])
 def test_agrees_with_monte_carlo(name):
     """|R - mc| <= 4 sigma + ALLOW, with and without the exact top albedos of tm_core.tmx
     (40000 walks per direction, seed 0)."""
@@ -648,6 +649,7 @@ def test_agrees_with_monte_carlo(name):
         assert np.all(excess <= 4.0 * est.stderr), (R, est.value, est.stderr)
 
 
+@pytest.mark.slow
 def test_converges_in_n_segment():
     """The default n_segment = 16 is within ALLOW of n_segment = 32 on the MC stacks (measured
     max 1.8e-3, "eta < 1 inside" at mu = 0.07)."""
@@ -680,3 +682,20 @@ def test_forward_peaked_medium_default_resolution():
     a = ordinates.partial_reflectances(G95, mu)[:, -1]
     b = ordinates.partial_reflectances(G95, mu, n_segment=64)[:, -1]
     np.testing.assert_allclose(a, b, atol=ALLOW)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "near-smooth rough interfaces at grazing incidence: Dielectric(1.5, 1e-3) over "
+    "Conductor(0.5, 2, 1e-3), with tmx's exact top albedos: mu = 0.02 gives 0.9044 "
+    "(n_segment 64: 0.9104), mc 0.9137 +- 0.0013; mu = 0.005: 0.9437 vs 0.9508 +- 0.0009; "
+    "alpha 3e-3, mu = 0.02: 0.8914 vs 0.9005 +- 0.0013 (alpha 0.01: within 1.2 sigma). The rough "
+    "top dominates (over a smooth base: 0.9042 vs 0.9101 +- 0.0014; smooth top over the rough "
+    "base: within 1.8 sigma): its nearly specular transmission is binned to ordinates whose "
+    "grazing exit cosines (0.0053, 0.028) bracket the beam's 0.02, where the exit "
+    "transmission varies fast"))
+def test_near_smooth_rough_coat_at_grazing_incidence():
+    st = Stack((Dielectric(1.5, 1e-3), Conductor(0.5, 2.0, 1e-3)))
+    mu = np.array([0.02, 0.005])
+    est = mc.albedo(st, mu, n_samples=40_000, seed=0)
+    R = ordinates.partial_reflectances(st, mu, top=tmx._top_albedos(st, mu, "ss"))[:, -1]
+    assert np.all(np.abs(R - est.value) - ALLOW <= 4.0 * est.stderr), (R, est.value, est.stderr)
