@@ -309,18 +309,19 @@ def print_table(summary: dict, models=MODELS) -> None:
                   "| max", " ".join(f"{x:.4f}" for x in d[f"{m}_max_by_angle"]))
 
 
+#: Suite stacks on which tests/tm_core/test_tmx.py requires tmx to beat tm6 by 3 standard errors.
 GOLDEN = ("lossless_rough_coat_mirror", "rough_coat_copper", "scattering_absorbing_copper",
           "fig1_g000", "two_coats_titanium", "thin_medium_aluminium")
 
 
 def write_golden(stacks) -> None:
-    """The mc albedo of a few suite stacks (from the cache) for tests/tm_core/test_tmx.py."""
+    """The mc albedo of the suite stacks (from the cache) for tests/tm_core/test_tmx.py."""
     cache = _load(CACHE)
     out = {"command": "scripts/accuracy_study.py --mc-only && scripts/accuracy_study.py --golden",
            "mc": f"tm_core.mc.albedo(stack, cos(thetas), n_samples={MC_SAMPLES}, seed=1000 + index)",
-           "thetas_deg": list(THETAS_DEG), "stacks": {}}
+           "thetas_deg": list(THETAS_DEG), "closer_than_tm6": list(GOLDEN), "stacks": {}}
     for i, (src, name, s) in enumerate(stacks):
-        if name in GOLDEN:
+        if src == "suite":
             ref = cache[_key(s, f"{THETAS_DEG}|{MC_SAMPLES}|{1000 + i}")]
             out["stacks"][name] = {"file": f"examples/validation/{name}.json",
                                    "value": ref["value"], "stderr": ref["stderr"]}
