@@ -699,3 +699,18 @@ def test_near_smooth_rough_coat_at_grazing_incidence():
     est = mc.albedo(st, mu, n_samples=40_000, seed=0)
     R = ordinates.partial_reflectances(st, mu, top=tmx._top_albedos(st, mu, "ss"))[:, -1]
     assert np.all(np.abs(R - est.value) - ALLOW <= 4.0 * est.stderr), (R, est.value, est.stderr)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "partial_reflectances does not validate its arguments: microfacet='foo' is silently 'ss', "
+    "n_segment=1 returns nan (at mu = 0.5: _interp divides by x[1] - x[0] of one ordinate), "
+    "cos_theta_i = 1.5 or -0.2 return numbers (0.4365, 0.3198 for a rough coat over a base)"))
+@pytest.mark.parametrize("kwargs", [{"microfacet": "foo"}, {"n_segment": 1},
+                                    {"cos_theta_i": np.array([1.5])},
+                                    {"cos_theta_i": np.array([-0.2])}])
+def test_invalid_arguments_raise(kwargs):
+    st = Stack((Dielectric(1.5, 0.3), Conductor(0.5, 2.0, 0.2)))
+    kw = {"cos_theta_i": np.array([0.5])} | kwargs
+    mu = kw.pop("cos_theta_i")
+    with pytest.raises(ValueError):
+        ordinates.partial_reflectances(st, mu, **kw)
