@@ -714,3 +714,40 @@ def test_invalid_arguments_raise(kwargs):
     mu = kw.pop("cos_theta_i")
     with pytest.raises(ValueError):
         ordinates.partial_reflectances(st, mu, **kw)
+
+
+@pytest.mark.parametrize("layers, tol", [
+    ((Dielectric(1.5, 0.3), Medium(1.0, (0.5, 2.0), (0.1, 0.0), 0.5), Dielectric(1.0, 0.2),
+      Medium(0.5, 1.0, 0.2, -0.3), Conductor((0.2, 0.4), (3.0, 2.4), 0.2)), 1e-13),
+    (STACK_A.layers, 2e-4)])
+def test_partial_stack_is_the_stack_over_a_black_base(layers, tol):
+    """R_0c (spec 2.7: light transmitted below component c lost) equals the albedo of the layers
+    0..c over an index-matched black base (Conductor(n, 0): F = 0, everything enters and is
+    absorbed). Exact when the truncated stack has the same region indices (the same grid);
+    otherwise the grids differ (STACK_A without its 1.3 layer: measured <= 8.6e-5)."""
+    st = Stack(layers)
+    mu = np.array([1.0, 0.6, 0.2, 0.04])
+    R = ordinates.partial_reflectances(st, mu)
+    n = 1.0
+    for c, layer in enumerate(layers[:-1]):
+        n = layer.ior if isinstance(layer, Dielectric) else n
+        black = Stack(layers[: c + 1] + (Conductor(n, 0.0, 0.0),))
+        Rc = ordinates.partial_reflectances(black, mu)
+        for k in (-1, -2):  # the black base adds nothing
+            np.testing.assert_allclose(np.broadcast_to(Rc[:, k], R[:, c].shape), R[:, c],
+                                       atol=tol)
+
+
+def test_first_partial_is_the_top_albedo():
+    """R_00 of a rough top is its single-scattering reflectance: exactly r0 with ``top=``,
+    within the interpolation between ordinates (and the VNDF rule) without; checked against
+    the brute-force quadrature (measured <= 1.2e-3 without top at mu in [0.05, 1])."""
+    st = Stack((Dielectric(1.5, 0.3), Medium(1.0, 1.0, 0.1, 0.3), GOLD))
+    mu = np.array([1.0, 0.77, 0.45, 0.2, 0.05])
+    r, t = brute_albedo(mu, 0.3, lambda c: fresnel_dielectric(c, 1.5), 1.5, n=200)
+    R = ordinates.partial_reflectances(st, mu)
+    np.testing.assert_allclose(R[:, 0], np.repeat(r[:, None], 3, 1), atol=2e-3)
+    r0, t0 = np.repeat(r[:, None], 3, 1), np.repeat(t[:, None], 3, 1)
+    Rt = ordinates.partial_reflectances(st, mu, top=(r0, t0))
+    np.testing.assert_allclose(Rt[:, 0], r0, atol=1e-15)
+    np.testing.assert_allclose(Rt, R, atol=3e-3)
