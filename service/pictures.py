@@ -22,6 +22,7 @@ import numpy as np
 
 from tm_core import bsdf as core_bsdf
 from tm_core import lobes as core_lobes
+from tm_core.api import DEFAULT_MODEL, MODELS
 from tm_core.lobes import Lobes
 from tm_core.stack import Stack
 
@@ -138,7 +139,7 @@ class Network:
     albedo: Callable[[np.ndarray], np.ndarray]
 
 
-def exported_network(stack: Stack, max_lobes: int = 8, model: str = "tm6") -> Network:
+def exported_network(stack: Stack, max_lobes: int = 8, model: str = DEFAULT_MODEL) -> Network:
     """The network ``usd_export`` writes for ``stack``, evaluated as MaterialX renders it."""
     from usd_export import fit_stack
     from usd_export import network as mx_network
@@ -146,7 +147,7 @@ def exported_network(stack: Stack, max_lobes: int = 8, model: str = "tm6") -> Ne
     fit = fit_stack(stack, max_lobes=max_lobes, model=model)
     lobes = fit.lobes
     return Network(
-        label=f"exported network ({len(lobes)} lobes)",
+        label=f"exported network ({len(lobes)} lobes of {model})",
         fcos=lambda wi, wo: mx_network.evaluate(lobes, wi, wo),
         albedo=lambda mu: mx_network.albedo(lobes, mu),
     )
@@ -160,7 +161,7 @@ def render_sphere(
     env: str = "sky",
     spp: int = 64,
     seed: int = 0,
-    model: str = "tm6",
+    model: str = DEFAULT_MODEL,
     network: Network | None = None,
 ) -> SphereImage:
     """Render ``stack`` on a sphere (and, with ``network``, the same sphere with that BRDF).
@@ -253,7 +254,7 @@ def preview_png(
     env: str = "sky",
     spp: int = 64,
     seed: int = 0,
-    model: str = "tm6",
+    model: str = DEFAULT_MODEL,
     network: Network | None = None,
 ) -> tuple[bytes, SphereImage]:
     """The preview picture as PNG bytes: the model's sphere, and beside it the network's.
@@ -298,8 +299,10 @@ def preview_png(
 
 #: Incident angles of the in-plane slices of ``plot_png``.
 PLOT_THETA_I = (0.0, 30.0, 60.0)
-#: Models that ``plot_png`` can overlay; "mc" is drawn with error bars.
-COMPARE_MODELS = ("belcour", "mc")
+#: Models that ``plot_png`` can overlay: every analytic model and "mc" (drawn with error bars).
+COMPARE_MODELS = (*MODELS, "mc")
+#: Line styles of the overlaid analytic models, in the order given.
+_COMPARE_STYLES = ("-.", (0, (5, 2)), (0, (1, 1)), (0, (3, 1, 1, 1, 1, 1)))
 
 
 def in_plane_directions(theta_i_deg: float, theta_o_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -314,7 +317,7 @@ def in_plane_directions(theta_i_deg: float, theta_o_deg: np.ndarray) -> tuple[np
 def plot_png(
     stack: Stack,
     *,
-    model: str = "tm6",
+    model: str = DEFAULT_MODEL,
     network: Network | None = None,
     compare: tuple[str, ...] = (),
     mc_samples: int = 20_000,
@@ -335,6 +338,8 @@ def plot_png(
     for name in compare:
         if name not in COMPARE_MODELS:
             raise ValueError(f"compare: must be among {COMPARE_MODELS}, got {name!r}")
+    analytic = [name for name in compare if name != "mc"]
+    compare_style = {n: _COMPARE_STYLES[i % len(_COMPARE_STYLES)] for i, n in enumerate(analytic)}
     theta_o = np.linspace(-85.0, 85.0, 69)
     theta_a = np.linspace(0.0, 85.0, 18)
     steps = len(PLOT_THETA_I) * (1 + ("mc" in compare)) + 1
@@ -366,13 +371,14 @@ def plot_png(
                 curves.append(("mc", est.value * cos_o, ":", est.stderr * cos_o))
                 tick()
             else:
-                curves.append((name, core_brdf(stack, wi, wo, model=name) * cos_o, "-.", None))
+                curves.append((name, core_brdf(stack, wi, wo, model=name) * cos_o,
+                               compare_style[name], None))
         for label, values, style, err in curves:
             for c in range(values.shape[-1]):
                 color = channel_colors[c % 3]
                 lab = label if c == 0 else None
                 if err is None:
-                    ax.plot(theta_o, values[:, c], style, color=color, label=lab, lw=1.2)
+                    ax.plot(theta_o, values[:, c], linestyle=style, color=color, label=lab, lw=1.2)
                 else:
                     ax.errorbar(theta_o, values[:, c], yerr=err[:, c], fmt=".", ms=2,
                                 color=color, label=lab, elinewidth=0.6, alpha=0.8)
@@ -396,12 +402,13 @@ def plot_png(
             est = mc.albedo(stack, mu, n_samples=mc_samples, seed=seed)
             series.append(("mc", est.value, ":", est.stderr))
         else:
-            series.append((name, core_albedo(stack, mu, model=name), "-.", None))
+            series.append((name, core_albedo(stack, mu, model=name), compare_style[name], None))
     for label, values, style, err in series:
         for c in range(values.shape[-1]):
             lab = label if c == 0 else None
             if err is None:
-                ax.plot(theta_a, values[:, c], style, color=channel_colors[c % 3], label=lab)
+                ax.plot(theta_a, values[:, c], linestyle=style, color=channel_colors[c % 3],
+                        label=lab)
             else:
                 ax.errorbar(theta_a, values[:, c], yerr=err[:, c], fmt="o", ms=2,
                             color=channel_colors[c % 3], label=lab)

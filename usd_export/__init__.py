@@ -2,10 +2,10 @@
 
 Entry points
 ------------
-convert(stacks, fmt, max_lobes=8, sphere=True, names=None, model="tm6") -> ConvertResult
+convert(stacks, fmt, max_lobes=8, sphere=True, names=None, model="tmx") -> ConvertResult
     Fit each stack's lobes to MaterialX ``generalized_schlick_bsdf`` nodes and serialise them as
     one ``.usda`` / ``.usdc`` material library or one ``.mtlx`` document (bytes, deterministic).
-fit_stack(stack, max_lobes=8, model="tm6") -> MaterialFit
+fit_stack(stack, max_lobes=8, model="tmx") -> MaterialFit
     Only the fit, with its errors (``usd_export.pipeline``).
 network.evaluate / network.albedo
     NumPy evaluator of the exported network as MaterialX GLSL renders it (the measuring stick).
@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import tm_core
+from tm_core.api import DEFAULT_MODEL
 from usd_export.io import write_atomic
 from usd_export.names import material_name, sanitize, unique_names
 from usd_export.network import GSLobe
@@ -167,7 +168,8 @@ def warm_up() -> None:
 
 
 def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = 8,
-            sphere: bool = True, names: Sequence[str] | None = None, model: str = "tm6",
+            sphere: bool = True, names: Sequence[str] | None = None,
+            model: str = DEFAULT_MODEL,
             balance: float | None = BALANCE) -> ConvertResult:
     """Fit and serialise ``stacks`` as one material library.
 
@@ -179,7 +181,9 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = 8,
     sphere : bool                         add a preview sphere per material (USD formats)
     names : sequence of str, optional     material names (default: ``stack.name`` or "Material"),
                                           sanitised and made unique
-    model : str                           the tm_core model the lobes come from
+    model : str                           the tm_core model the lobes come from (default
+                                          ``tm_core.api.DEFAULT_MODEL``, tmx); recorded as
+                                          ``model`` in each material's provenance
     balance : float >= 0 or None          joint colour balance weight (``fit_stack``); None or
                                           0: every lobe fitted on its own
 

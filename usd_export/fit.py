@@ -1,7 +1,7 @@
 """Model lobes -> ``generalized_schlick_bsdf`` parameters (pure NumPy).
 
-The model's lobes have energies (and, for TM6, roughnesses) that depend on the incident angle;
-a MaterialX network has constants. Each exported lobe (one model lobe or a merged group) gets
+The model's lobes have energies (and, for tm6 and tmx, roughnesses) that depend on the incident
+angle; a MaterialX network has constants. Each exported lobe (one model lobe or a merged group) gets
 
 * one constant GGX roughness ``alpha``: the energy-weighted mean of the group's roughness over
   the incident angles (weighted by the cosine-weighted hemisphere measure mu dmu, i.e. by how much

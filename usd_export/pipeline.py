@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import tm_core
+from tm_core.api import DEFAULT_MODEL
 from tm_core.lobes import Lobes
 from usd_export import network
 from usd_export.fit import FIT_THETA_DEG, LobeTarget, fit_targets, merge_targets, round_sig
@@ -229,11 +230,14 @@ def fit_lobes(lobes: Lobes, max_lobes: int = 8, balance: float | None = BALANCE
     return exported, per, [g.members for g in groups], own
 
 
-def fit_stack(stack: tm_core.Stack, max_lobes: int = 8, model: str = "tm6",
+def fit_stack(stack: tm_core.Stack, max_lobes: int = 8, model: str = DEFAULT_MODEL,
               timings: dict[str, float] | None = None,
               clock: Callable[[], float] = time.perf_counter,
               balance: float | None = BALANCE) -> MaterialFit:
     """Fit ``stack`` (module docstring) and measure the errors.
+
+    ``model``: the ``tm_core`` model whose lobes are fitted (default ``tm_core.api.DEFAULT_MODEL``,
+    tmx); the errors are measured against that model and ``MaterialFit.model`` records it.
 
     ``timings``, if given, receives the seconds spent in "model" (the model's lobes and
     albedo), "fit" (targets, merging, fitting) and "measure" (the BRDF error grid), added to

@@ -24,11 +24,13 @@ from typing import Any, TextIO
 import numpy as np
 
 import tm_core
+from tm_core.api import DEFAULT_MODEL
 from service.progress import ProgressBar
 from service.schema import StackError, StackSpec, check_model_support, parse_spec
 
 __all__ = [
     "ANALYTIC_MODELS",
+    "DEFAULT_MODEL",
     "MODELS",
     "CLIError",
     "add_model_arguments",
@@ -46,7 +48,11 @@ __all__ = [
     "write_json",
 ]
 
-ANALYTIC_MODELS = ("tm6", "belcour")
+#: The analytic models offered by the commands, the default first (``tm_core.api``).
+ANALYTIC_MODELS: tuple[str, ...] = (
+    DEFAULT_MODEL,
+    *(m for m in tm_core.MODELS if m != DEFAULT_MODEL),
+)
 MODELS = (*ANALYTIC_MODELS, "mc")
 DEFAULT_SAMPLES = 100_000
 DEFAULT_SEED = 0
@@ -157,9 +163,13 @@ def add_stack_argument(parser: argparse.ArgumentParser) -> None:
 def add_model_arguments(
     parser: argparse.ArgumentParser, models: Sequence[str] = MODELS, mc: bool = True
 ) -> None:
-    """``--model`` (default tm6) and, if ``mc``, ``--samples``, ``--seed``, ``--quiet``."""
+    """``--model`` (default ``DEFAULT_MODEL``, tmx) and, if ``mc``, ``--samples``, ``--seed``,
+    ``--quiet``."""
     parser.add_argument(
-        "--model", choices=list(models), default="tm6", help="model to evaluate (default: tm6)"
+        "--model",
+        choices=list(models),
+        default=DEFAULT_MODEL,
+        help=f"model to evaluate (default: {DEFAULT_MODEL}; tm6 is the paper's six-flux model)",
     )
     if mc:
         parser.add_argument(

@@ -1,6 +1,6 @@
-"""``layertm albedo STACK.json --theta 0 30 60 75 [--model tm6|belcour|mc] [--json]``.
+"""``layertm albedo STACK.json --theta 0 30 60 75 [--model tmx|tm6|belcour|mc] [--json]``.
 
-JSON: ``{"model": "tm6", "theta_deg": [...], "albedo": [[r, g, b], ...]}``; for ``--model mc``
+JSON: ``{"model": "tmx", "theta_deg": [...], "albedo": [[r, g, b], ...]}``; for ``--model mc``
 also ``"stderr"`` (same shape: one standard error per value), ``"samples"`` and ``"seed"``.
 """
 
@@ -15,6 +15,7 @@ import numpy as np
 
 import tm_core
 from service.commands._common import (
+    DEFAULT_MODEL,
     add_model_arguments,
     add_stack_argument,
     angle,
@@ -35,7 +36,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "albedo",
         help="directional albedo of a stack per channel",
         description="Directional albedo (hemispherical reflectance for light incident at theta) "
-        "per channel, from the tm6 or belcour model or the Monte Carlo reference (mc).",
+        f"per channel, from an analytic model ({DEFAULT_MODEL}, the default, tm6 or belcour) or "
+        "the Monte Carlo reference (mc).",
     )
     add_stack_argument(p)
     p.add_argument(
@@ -54,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 def albedo_json(
     stack: tm_core.Stack,
     theta_deg: list[float],
-    model: str = "tm6",
+    model: str = DEFAULT_MODEL,
     samples: int = 100_000,
     seed: int = 0,
     quiet: bool = False,

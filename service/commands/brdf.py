@@ -1,9 +1,10 @@
-"""``layertm brdf STACK.json --theta-i 30 --wo 40,180 60,0 [--model tm6|belcour|mc] [--json]``.
+"""``layertm brdf STACK.json --theta-i 30 --wo 40,180 60,0 [--model tmx|tm6|belcour|mc]
+[--json]``.
 
 wi = (sin ti, 0, cos ti) and wo = (sin to cos po, sin to sin po, cos to): phi 180 is the mirror
 side, phi 0 the retro-reflection side. f is the BRDF without cosines.
 
-JSON: ``{"model": "tm6", "theta_i_deg": 30, "wo_deg": [[40, 180], [60, 0]],
+JSON: ``{"model": "tmx", "theta_i_deg": 30, "wo_deg": [[40, 180], [60, 0]],
 "f": [[r, g, b], ...]}``; for ``--model mc`` also ``"stderr"``, ``"samples"`` and ``"seed"``.
 """
 
@@ -18,6 +19,7 @@ import numpy as np
 
 import tm_core
 from service.commands._common import (
+    DEFAULT_MODEL,
     add_model_arguments,
     add_stack_argument,
     angle,
@@ -63,7 +65,7 @@ def brdf_json(
     stack: tm_core.Stack,
     theta_i_deg: float,
     wo_deg: list[tuple[float, float]],
-    model: str = "tm6",
+    model: str = DEFAULT_MODEL,
     samples: int = 100_000,
     seed: int = 0,
     quiet: bool = False,

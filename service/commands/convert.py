@@ -1,5 +1,5 @@
 """``layertm convert STACK.json [MORE.json ...] -o OUT.usda|OUT.usdc|OUT.mtlx [--max-lobes N]
-[--no-sphere] [--model tm6|belcour] [--balance LAM] [--json]``.
+[--no-sphere] [--model tmx|tm6|belcour] [--balance LAM] [--json]``.
 
 Fits each stack's lobes to MaterialX ``generalized_schlick_bsdf`` nodes (``usd_export``) and
 writes one material library; the format comes from the extension. The file is written
@@ -16,6 +16,7 @@ from typing import Any
 
 from service.commands._common import (
     ANALYTIC_MODELS,
+    DEFAULT_MODEL,
     CLIError,
     cli_command,
     format_table,
@@ -43,8 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    help="at most N exported lobes per material (default 8)")
     p.add_argument("--no-sphere", action="store_true",
                    help="do not add a preview sphere bound to each material (USD formats)")
-    p.add_argument("--model", choices=list(ANALYTIC_MODELS), default="tm6",
-                   help="model whose lobes are exported (default: tm6)")
+    p.add_argument("--model", choices=list(ANALYTIC_MODELS), default=DEFAULT_MODEL,
+                   help=f"model whose lobes are exported (default: {DEFAULT_MODEL}; the "
+                   "provenance of each material records it)")
     p.add_argument("--balance", type=_balance, default=None, metavar="LAM",
                    help="joint colour balance: weight of each lobe's own energy curve against "
                    "the material's total albedo (default 0.05; smaller follows the total "
@@ -99,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(_table(result.materials))
         print(f"wrote {args.output} ({fmt}, {len(result.data)} bytes, "
-              f"{len(result.materials)} material{'s' if len(result.materials) != 1 else ''})")
+              f"{len(result.materials)} material{'s' if len(result.materials) != 1 else ''}, "
+              f"model {args.model})")
     sys.stdout.flush()
     return 0

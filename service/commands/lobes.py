@@ -1,4 +1,5 @@
-"""``layertm lobes STACK.json --theta 30 [--json]``: the GGX lobe mixture of a stack.
+"""``layertm lobes STACK.json --theta 30 [--model tmx|tm6|belcour] [--json]``: the GGX lobe
+mixture of a stack (default model tmx).
 
 JSON (one angle): ``{"theta_deg": 30, "lobes": [{"weight": [r, g, b], "alpha": a,
 "retro": false, "flux": "primary", "component": k}, ...], "albedo": [r, g, b]}``; with several
@@ -16,6 +17,7 @@ import numpy as np
 import tm_core
 from service.commands._common import (
     ANALYTIC_MODELS,
+    DEFAULT_MODEL,
     add_model_arguments,
     add_stack_argument,
     angle,
@@ -52,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 
 def lobes_json(
-    stack: tm_core.Stack, theta_deg: list[float], model: str = "tm6"
+    stack: tm_core.Stack, theta_deg: list[float], model: str = DEFAULT_MODEL
 ) -> list[dict[str, Any]]:
     """One ``{"theta_deg", "lobes", "albedo"}`` object per incidence angle."""
     mu = np.cos(np.radians(theta_deg))

@@ -1,4 +1,5 @@
-"""``layertm plot STACK.json -o LOBES.png [--compare belcour,mc]``: lobe slices and albedo."""
+"""``layertm plot STACK.json -o LOBES.png [--model tmx|tm6|belcour] [--compare tm6,belcour,mc]``:
+lobe slices and albedo."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import argparse
 
 from service import pictures
 from service.commands._common import (
+    ANALYTIC_MODELS,
+    DEFAULT_MODEL,
     CLIError,
     add_stack_argument,
     cli_command,
@@ -33,12 +36,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         description="In-plane BRDF slices (f cos theta_o) at theta_i = 0, 30 and 60 degrees for "
         "the model and the exported lobe network, and albedo against the incidence angle; "
         "--compare overlays belcour and/or the Monte Carlo reference (with error bars).",
-        epilog="example: layertm plot examples/dusty_gold.json -o lobes.png --compare belcour,mc",
+        epilog="example: layertm plot examples/dusty_gold.json -o lobes.png --compare tm6,mc",
     )
     add_stack_argument(p)
     p.add_argument("-o", "--output", required=True, metavar="LOBES.png", help="PNG to write")
+    p.add_argument("--model", choices=list(ANALYTIC_MODELS), default=DEFAULT_MODEL,
+                   help=f"model plotted and fitted for the exported network (default "
+                   f"{DEFAULT_MODEL})")
     p.add_argument("--compare", type=_models, default=(), metavar="MODELS",
-                   help="comma-separated models to overlay: belcour, mc")
+                   help="comma-separated models to overlay: "
+                   f"{', '.join(pictures.COMPARE_MODELS)}")
     p.add_argument("--samples", type=positive_int, default=20_000,
                    help="Monte Carlo walks per point for --compare mc (default 20000)")
     p.add_argument("--seed", type=int, default=0, help="Monte Carlo seed (default 0)")
@@ -54,10 +61,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not str(args.output).lower().endswith(".png"):
         raise CLIError(f"-o/--output: must name a .png file, got {args.output}")
-    stack = load_stack(args.stack, model="tm6")
-    network = pictures.exported_network(stack, max_lobes=args.max_lobes)
+    stack = load_stack(args.stack, model=args.model)
+    network = pictures.exported_network(stack, max_lobes=args.max_lobes, model=args.model)
+    compare = tuple(m for m in args.compare if m != args.model)  # the model is drawn already
     with mc_progress("plot", quiet=args.quiet) as bar:
-        png = pictures.plot_png(stack, network=network, compare=args.compare,
+        png = pictures.plot_png(stack, model=args.model, network=network, compare=compare,
                                 mc_samples=args.samples, seed=args.seed, progress=bar)
     write_atomic(args.output, png)
     return 0

@@ -1,4 +1,5 @@
-"""``layertm preview STACK.json -o PREVIEW.png [--size 512] [--light THETA,PHI] [--env uniform|sky]``.
+"""``layertm preview STACK.json -o PREVIEW.png [--size 512] [--light THETA,PHI] [--env uniform|sky]
+[--model tmx|tm6|belcour]``.
 
 Renders a sphere with the model's BRDF (left) and with the exported lobe network (right), under a
 directional light plus an environment importance-sampled through the model's ``sample``/``pdf``.
@@ -11,6 +12,8 @@ import sys
 
 from service import pictures
 from service.commands._common import (
+    ANALYTIC_MODELS,
+    DEFAULT_MODEL,
     CLIError,
     add_stack_argument,
     cli_command,
@@ -51,8 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--spp", type=positive_int, default=64,
                    help="environment samples per pixel (default 64)")
     p.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
-    p.add_argument("--model", choices=["tm6", "belcour"], default="tm6",
-                   help="model rendered on the left (default tm6)")
+    p.add_argument("--model", choices=list(ANALYTIC_MODELS), default=DEFAULT_MODEL,
+                   help=f"model rendered on the left, and fitted for the network on the right "
+                   f"(default {DEFAULT_MODEL})")
     p.add_argument("--max-lobes", type=positive_int, default=8,
                    help="lobes of the exported network (default 8)")
     p.add_argument("--model-only", action="store_true",

@@ -15,7 +15,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 import tm_core
-from service.commands._common import MAX_THETA_DEG, jsonable
+from service.commands._common import ANALYTIC_MODELS, DEFAULT_MODEL, MAX_THETA_DEG, jsonable
 from service.routes._errors import ProblemError
 from service.schema import Number, StackError, StackSpec, check_model_support
 from service.settings import LIMITS
@@ -43,8 +43,16 @@ Angle = Annotated[
     ),
 ]
 
-Model = Literal["tm6", "belcour"]
-ModelOrMC = Literal["tm6", "belcour", "mc"]
+#: The analytic models a request may name (the CLI's ``ANALYTIC_MODELS``; a test checks that
+#: they are the same), and the same with the Monte Carlo reference.
+Model = Literal["tmx", "tm6", "belcour"]
+ModelOrMC = Literal["tmx", "tm6", "belcour", "mc"]
+#: OpenAPI text of a ``model`` field: the choices and the default.
+MODEL_DESCRIPTION = (
+    f"Analytic model: {DEFAULT_MODEL} (default), "
+    + ", ".join(m for m in ANALYTIC_MODELS if m != DEFAULT_MODEL)
+    + " (tm6: the paper's six-flux model; belcour: the Belcour 2018 baseline)."
+)
 
 
 class RequestModel(BaseModel):
@@ -146,4 +154,6 @@ def finite_json(body: Any) -> JSONResponse:
     return JSONResponse(jsonable(body))
 
 
-__all__ += ["ERROR_RESPONSES", "LIMITS", "Model", "ModelOrMC"]
+__all__ += [
+    "DEFAULT_MODEL", "ERROR_RESPONSES", "LIMITS", "MODEL_DESCRIPTION", "Model", "ModelOrMC"
+]

@@ -21,7 +21,14 @@ import tm_core
 from service.commands._common import DEFAULT_SAMPLES, DEFAULT_SEED
 from service.commands.albedo import albedo_json
 from service.commands.brdf import brdf_json
-from service.routes._common import LIMITS, MCTimeLimit, ModelOrMC, RequestModel
+from service.routes._common import (
+    DEFAULT_MODEL,
+    LIMITS,
+    MODEL_DESCRIPTION,
+    MCTimeLimit,
+    ModelOrMC,
+    RequestModel,
+)
 
 #: Paths per angle or direction when ``model="mc"`` and ``samples`` is not given (the CLI's).
 DEFAULT_MC_SAMPLES = DEFAULT_SAMPLES
@@ -31,7 +38,8 @@ class MCFields(RequestModel):
     """``model`` plus the Monte Carlo ``samples`` and ``seed`` (used only by ``model="mc"``)."""
 
     model: ModelOrMC = Field(
-        "tm6", description="tm6 or belcour (analytic), or mc (Monte Carlo reference, with stderr)."
+        DEFAULT_MODEL,
+        description=MODEL_DESCRIPTION + " Or mc: the Monte Carlo reference, with stderr.",
     )
     samples: int = Field(
         DEFAULT_MC_SAMPLES,

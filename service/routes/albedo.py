@@ -15,7 +15,8 @@ router = APIRouter(tags=["model"])
 
 
 class AlbedoRequest(MCFields):
-    """A stack, the incident angles and the model (tm6, belcour or the mc reference)."""
+    """A stack, the incident angles and the model (tmx by default, tm6, belcour or the mc
+    reference)."""
 
     stack: StackSpec
     theta_deg: list[Angle] = Field(

@@ -24,7 +24,16 @@ from fastapi.responses import Response
 from pydantic import Field
 
 import usd_export
-from service.routes._common import ERROR_RESPONSES, LIMITS, RequestModel, core_stack, run_cpu
+from service.routes._common import (
+    DEFAULT_MODEL,
+    ERROR_RESPONSES,
+    LIMITS,
+    MODEL_DESCRIPTION,
+    Model,
+    RequestModel,
+    core_stack,
+    run_cpu,
+)
 from service.schema import StackSpec
 
 router = APIRouter(tags=["conversion"])
@@ -47,6 +56,11 @@ class ConvertRequest(RequestModel):
         strict=True,
         description=f"At most this many GGX lobes in the material (1 to {LIMITS.max_lobes}).",
     )
+    model: Model = Field(
+        DEFAULT_MODEL,
+        description="Model whose lobes are exported (recorded in the material's provenance). "
+        + MODEL_DESCRIPTION,
+    )
 
 
 def safe_filename(name: str, ext: str) -> str:
@@ -56,10 +70,12 @@ def safe_filename(name: str, ext: str) -> str:
     return f"{stem}.{ext}"
 
 
-def _convert(stack: object, fmt: str, max_lobes: int) -> tuple[bytes, str]:
+def _convert(
+    stack: object, fmt: str, max_lobes: int, model: str = DEFAULT_MODEL
+) -> tuple[bytes, str]:
     import usd_export
 
-    result = usd_export.convert([stack], fmt, max_lobes=max_lobes)
+    result = usd_export.convert([stack], fmt, max_lobes=max_lobes, model=model)
     return result.data, result.materials[0].name
 
 
@@ -87,10 +103,10 @@ def warm_up() -> None:
     },
 )
 async def convert(body: ConvertRequest, request: Request) -> Response:
-    """The stack's GGX lobe mixture as a file: a UsdShade material (usda/usdc, with a preview
-    sphere) or a MaterialX document (mtlx)."""
-    stack = core_stack(body.stack, "tm6")
-    data, name = await run_cpu(request, _convert, stack, body.format, body.max_lobes)
+    """The stack's GGX lobe mixture (of `model`, default tmx) as a file: a UsdShade material
+    (usda/usdc, with a preview sphere) or a MaterialX document (mtlx)."""
+    stack = core_stack(body.stack, body.model)
+    data, name = await run_cpu(request, _convert, stack, body.format, body.max_lobes, body.model)
     filename = safe_filename(name, body.format)
     return Response(
         data,

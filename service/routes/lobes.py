@@ -10,6 +10,8 @@ from service.commands.lobes import lobes_json
 from service.routes._common import (
     ERROR_RESPONSES,
     LIMITS,
+    DEFAULT_MODEL,
+    MODEL_DESCRIPTION,
     Angle,
     Model,
     RequestModel,
@@ -31,7 +33,7 @@ class LobesRequest(RequestModel):
         max_length=LIMITS.max_angles,
         description=f"Incident polar angles, degrees (1 to {LIMITS.max_angles}).",
     )
-    model: Model = Field("tm6", description="Analytic model: tm6 or belcour.")
+    model: Model = Field(DEFAULT_MODEL, description=MODEL_DESCRIPTION)
 
 
 @router.post("/v1/lobes", summary="Lobes of a stack per incident angle", responses=ERROR_RESPONSES)

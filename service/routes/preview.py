@@ -15,6 +15,8 @@ from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
 from service.routes._common import (
+    DEFAULT_MODEL,
+    MODEL_DESCRIPTION,
     ERROR_RESPONSES,
     LIMITS,
     Angle,
@@ -48,7 +50,11 @@ class PreviewRequest(RequestModel):
     )
     env: Literal["uniform", "sky"] = Field("sky", description="Environment: uniform or sky.")
     seed: int = Field(0, ge=0, le=2**32 - 1, strict=True, description="Seed of the samples.")
-    model: Model = Field("tm6", description="Model rendered on the left: tm6 or belcour.")
+    model: Model = Field(
+        DEFAULT_MODEL,
+        description="Model rendered on the left and fitted for the network on the right. "
+        + MODEL_DESCRIPTION,
+    )
     network: bool = Field(
         True, description="Also render the exported MaterialX lobe network, on the right."
     )

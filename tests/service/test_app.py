@@ -172,15 +172,15 @@ def test_lobes_are_the_models_lobes(client: TestClient) -> None:
 
     r = client.post("/v1/lobes", json={"stack": DUSTY_GOLD, "theta_deg": [0, 30, 60]})
     assert r.status_code == 200, r.text
-    assert r.json() == lobes_json(parse_stack(DUSTY_GOLD), [0, 30, 60], "tm6")
+    assert r.json() == lobes_json(parse_stack(DUSTY_GOLD), [0, 30, 60], "tmx")  # the default
     first = r.json()[0]
     assert first["theta_deg"] == 0
-    lob = tm_core.lobes(parse_stack(DUSTY_GOLD), 1.0)
+    lob = tm_core.lobes(parse_stack(DUSTY_GOLD), 1.0, model="tmx")
     assert len(first["lobes"]) == lob.n_lobes
     np.testing.assert_allclose([e["weight"] for e in first["lobes"]], lob.energy)
 
 
-@pytest.mark.parametrize("model", ["tm6", "belcour"])
+@pytest.mark.parametrize("model", ["tmx", "tm6", "belcour"])
 def test_albedo_analytic(client: TestClient, model: str) -> None:
     r = client.post("/v1/albedo", json={"stack": DUSTY_GOLD, "theta_deg": [0, 45, 80], "model": model})
     assert r.status_code == 200, r.text
@@ -249,7 +249,7 @@ def test_brdf_matches_the_core(client: TestClient) -> None:
     wo = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1)
     expected = tm_core.brdf(parse_stack(DUSTY_GOLD), np.broadcast_to(wi, wo.shape), wo)
     np.testing.assert_allclose(body["f"], expected)
-    assert body["theta_i_deg"] == 30 and body["wo_deg"] == wo_deg and body["model"] == "tm6"
+    assert body["theta_i_deg"] == 30 and body["wo_deg"] == wo_deg and body["model"] == "tmx"
 
 
 def test_diffuse_base_only_for_mc(client: TestClient) -> None:
@@ -257,7 +257,7 @@ def test_diffuse_base_only_for_mc(client: TestClient) -> None:
     r = client.post("/v1/albedo", json={"stack": stack, "theta_deg": [0]})
     assert r.status_code == 422
     assert problems(r) == [
-        ("stack.layers[1]", "a diffuse base is not supported by tm6 (only the mc model accepts it)")
+        ("stack.layers[1]", "a diffuse base is not supported by tmx (only the mc model accepts it)")
     ]
 
 

@@ -87,14 +87,14 @@ def test_lobes_several_angles_give_one_object_per_angle(capsys):
 def test_lobes_table(capsys):
     code, out, err = run(capsys, "lobes", DUSTY, "--theta", "30")
     assert code == 0 and err == ""
-    assert out.startswith("dusty_gold: tm6 lobes at theta_i = 30 deg")
+    assert out.startswith("dusty_gold: tmx lobes at theta_i = 30 deg")  # the default model
     assert "weight R" in out and "primary" in out and "albedo" in out
 
 
 # --------------------------------------------------------------------------- albedo
 
 
-@pytest.mark.parametrize("model", ["tm6", "belcour"])
+@pytest.mark.parametrize("model", ["tmx", "tm6", "belcour"])
 def test_albedo_json(capsys, dusty, model):
     data = run_json(capsys, "albedo", DUSTY, "--theta", "0", "30", "60", "75", "--model", model)
     assert set(data) == {"model", "theta_deg", "albedo"}
@@ -123,7 +123,7 @@ def test_albedo_table(capsys):
     code, out, _ = run(capsys, "albedo", DUSTY, "--theta", "0", "45")
     assert code == 0
     lines = out.splitlines()
-    assert lines[0] == "dusty_gold: directional albedo (tm6)"
+    assert lines[0] == "dusty_gold: directional albedo (tmx)"  # the default model
     assert lines[1].split() == ["theta_deg", "albedo", "R", "albedo", "G", "albedo", "B"]
     assert lines[3].split()[0] == "0" and lines[4].split()[0] == "45"
 
@@ -140,7 +140,7 @@ def test_direction_convention():
     np.testing.assert_allclose(wo[2], [0, 0, 1], atol=1e-15)
 
 
-@pytest.mark.parametrize("model", ["tm6", "belcour"])
+@pytest.mark.parametrize("model", ["tmx", "tm6", "belcour"])
 def test_brdf_json(capsys, dusty, model):
     data = run_json(
         capsys, "brdf", DUSTY, "--theta-i", "30", "--wo", "40,180", "60,0", "--model", model
@@ -173,7 +173,7 @@ def test_brdf_table(capsys):
     code, out, _ = run(capsys, "brdf", DUSTY, "--theta-i", "30", "--wo", "40,180", "60,0")
     assert code == 0
     lines = out.splitlines()
-    assert lines[0].startswith("dusty_gold: BRDF f(wi, wo) [1/sr] at theta_i = 30 deg (tm6)")
+    assert lines[0].startswith("dusty_gold: BRDF f(wi, wo) [1/sr] at theta_i = 30 deg (tmx)")
     assert lines[3].split()[:2] == ["40", "180"] and lines[4].split()[:2] == ["60", "0"]
 
 
@@ -211,13 +211,16 @@ def test_schema_problems_are_listed_with_field_paths(capsys, tmp_path):
     ]
 
 
-def test_diffuse_base_is_rejected_for_tm6_with_a_field_error(capsys, tmp_path):
+@pytest.mark.parametrize(("argv", "model"), [([], "tmx"), (["--model", "tm6"], "tm6")])
+def test_diffuse_base_is_rejected_for_analytic_models_with_a_field_error(
+    capsys, tmp_path, argv, model
+):
     path = tmp_path / "lambert.json"
     layers = [{"type": "dielectric", "ior": 1.5}, {"type": "diffuse", "albedo": 0.5}]
     path.write_text(json.dumps({"layers": layers}))
-    err = fail(capsys, "albedo", str(path))
+    err = fail(capsys, "albedo", str(path), *argv)
     assert err == (
-        f"layertm: error: {path}: layers[1]: a diffuse base is not supported by tm6 "
+        f"layertm: error: {path}: layers[1]: a diffuse base is not supported by {model} "
         "(only the mc model accepts it)\n"
     )
 

@@ -113,6 +113,59 @@ def test_synthetic_fit_is_within_its_bounds(synthetic_model):
     assert e.brdf_rel_l1 < 0.075
 
 
+# --------------------------------------------------------------------------- the default model
+
+def _provenance_model(data: bytes, fmt: str, tmp_path: Path, name: str) -> str:
+    if fmt == "mtlx":
+        import MaterialX as mx
+
+        doc = mx.createDocument()
+        mx.readFromXmlString(doc, data.decode())
+        return json.loads(doc.getNode(name).getDocString())["model"]
+    stage = _reopen(data, fmt, tmp_path, stem=f"prov_{fmt}")
+    return stage.GetPrimAtPath(f"/World/Looks/{name}").GetCustomDataByKey("layertm:model")
+
+
+@pytest.mark.parametrize("fmt", usd_export.FORMATS)
+def test_convert_defaults_to_tmx_and_records_the_model(fmt, tmp_path):
+    from tm_core.api import DEFAULT_MODEL
+
+    assert DEFAULT_MODEL == "tmx"
+    stack = Stack((Dielectric(1.5, 0.2), Conductor((0.2, 0.5, 1.3), (3.4, 2.2, 1.9), 0.1)),
+                  name="coat")
+    default = usd_export.convert([stack], fmt)
+    assert [m.model for m in default.materials] == ["tmx"]
+    assert _provenance_model(default.data, fmt, tmp_path, "coat") == "tmx"
+    assert default.data == usd_export.convert([stack], fmt, model="tmx").data
+    tm6 = usd_export.convert([stack], fmt, model="tm6")
+    assert [m.model for m in tm6.materials] == ["tm6"]
+    assert _provenance_model(tm6.data, fmt, tmp_path, "coat") == "tm6"
+    # tm6's own numbers: the fit of tm6's lobes, not tmx's
+    assert tm6.materials[0].errors == usd_export.fit_stack(stack, model="tm6").errors
+    assert tm6.materials[0].errors != default.materials[0].errors
+
+
+def test_cli_convert_defaults_to_tmx_and_model_tm6_still_works(tmp_path, capsys):
+    from service.schema import parse_stack
+
+    stack = parse_stack(EXAMPLES[0].read_bytes())
+    runs = {}
+    for argv in ([], ["--model", "tm6"], ["--model", "belcour"]):
+        out = tmp_path / f"x{len(runs)}.usda"
+        code, stdout, err = _cli(["convert", str(EXAMPLES[0]), "-o", str(out), "--json", *argv],
+                                 capsys)
+        assert code == 0, err
+        model = argv[1] if argv else "tmx"
+        rep = json.loads(stdout)["materials"][0]
+        assert rep["model"] == model
+        assert _provenance_model(out.read_bytes(), "usda", tmp_path, rep["name"]) == model
+        assert rep["fit"] == usd_export.fit_stack(stack, model=model).errors.to_dict()
+        runs[model] = rep["fit"]
+    assert runs["tmx"] != runs["tm6"]
+    code, stdout, _ = _cli(["convert", str(EXAMPLES[0]), "-o", str(tmp_path / "y.usda")], capsys)
+    assert code == 0 and stdout.rstrip().endswith("model tmx)")
+
+
 # --------------------------------------------------------------------------- the CLI
 
 
@@ -191,16 +244,25 @@ def test_cli_interrupt_mid_write_leaves_previous_file(tmp_path, capsys, monkeypa
 
 # --------------------------------------------------------------------------- the example stacks
 
+#: The example fits are measured for the default model (tmx) and for ``model="tm6"``, which
+#: must still give tm6's own numbers.
+FIT_MODELS = ("tmx", "tm6")
+
+
 @pytest.fixture(scope="module")
 def example_fits():
     from service.schema import parse_stack
 
-    return {p.stem: usd_export.fit_stack(parse_stack(p.read_bytes())) for p in EXAMPLES}
+    stacks = {p.stem: parse_stack(p.read_bytes()) for p in EXAMPLES}
+    fits = {("tmx", n): usd_export.fit_stack(s) for n, s in stacks.items()}  # the default model
+    fits |= {("tm6", n): usd_export.fit_stack(s, model="tm6") for n, s in stacks.items()}
+    return fits
 
 
 def test_examples_fit_errors_are_finite_and_albedo_conserves(example_fits):
-    assert len(example_fits) == len(EXAMPLES) >= 5
-    for name, f in example_fits.items():
+    assert len(example_fits) == len(FIT_MODELS) * len(EXAMPLES) >= 10
+    for (model, name), f in example_fits.items():
+        assert f.model == model, name   # the default is tmx; tm6 on request
         assert np.all(np.isfinite(f.albedo_export)), name
         assert f.albedo_export.max() <= 1.0 + 1e-6, name
         assert 1 <= len(f.lobes) <= 8
@@ -210,47 +272,85 @@ def test_examples_fit_errors_are_finite_and_albedo_conserves(example_fits):
         mu = np.cos(np.radians(f.theta_deg))
         np.testing.assert_allclose(network.albedo(f.lobes, mu)[:, :f.albedo_model.shape[-1]],
                                    f.albedo_export, atol=1e-9)
+        # ... against the albedo of the model named
+        np.testing.assert_allclose(f.albedo_model, tm_core.albedo(_stack(name), mu, model=model),
+                                   rtol=1e-12)
 
 
-# Measured with this fitter (tm6 lobes, default max_lobes 8, joint balance) and stated as
-# bounds with ~25 % margin: (albedo rms, albedo max, BRDF relative L1). Where the 0.01 energy
-# target is missed it is by at most 0.021: a rough base lobe under a coat loses its energy
-# towards grazing (the coat's transmission) faster than any generalized_schlick lobe can,
-# because its Schlick curve is evaluated at V.H and visible microfacet normals keep V.H large
-# at grazing view angles; the joint balance moves that energy into the other lobes, which
-# follows the total albedo to ~0.02 at the price of the BRDF shape (L1 0.13-0.21).
+def _stack(name: str) -> Stack:
+    from service.schema import parse_stack
+
+    return parse_stack((ROOT / "examples" / f"{name}.json").read_bytes())
+
+
+# Measured with this fitter (default max_lobes 8, joint balance) and stated as bounds with ~25 %
+# margin: (albedo rms, albedo max, BRDF relative L1), the errors of the exported network against
+# the model it was fitted to. `layertm convert examples/NAME.json -o x.usda [--model tm6]`
+# prints them. Where the 0.01 energy target is missed, it is missed because a rough base lobe
+# under a coat loses its energy towards grazing (the coat's transmission) faster than any
+# generalized_schlick lobe can: its Schlick curve is evaluated at V.H and visible microfacet
+# normals keep V.H large at grazing view angles; the joint balance moves that energy into the
+# other lobes, which follows the total albedo to ~0.01-0.04 at the price of the BRDF shape.
+# tmx's lobes are harder to fit than tm6's: its base lobes fall faster towards grazing (tmx
+# follows the reference's single-scattering coats, which lose energy there), so its misses
+# are larger and the worst angle is 89 deg.
 EXAMPLE_BOUNDS = {
-    "coated_gold": (0.011, 0.022, 0.20),         # measured 0.0086, 0.0171 (89 deg), 0.157
-    "dusty_gold": (0.010, 0.026, 0.19),          # measured 0.0078, 0.0205 (80 deg), 0.147
-    "lacquered_copper": (0.0087, 0.018, 0.16),   # measured 0.0069, 0.0142 (89 deg), 0.126
-    "pigmented_aluminium": (0.0065, 0.0115, 0.16),  # measured 0.0052, 0.0091 (74 deg), 0.127
-    "two_coat_chromium": (0.0075, 0.016, 0.26),  # measured 0.0059, 0.0126 (76 deg), 0.205
+    "tmx": {
+        "coated_gold": (0.013, 0.031, 0.22),          # measured 0.0104, 0.0248 (89 deg), 0.177
+        "dusty_gold": (0.0123, 0.045, 0.20),          # measured 0.0099, 0.0357 (89 deg), 0.162
+        "lacquered_copper": (0.0102, 0.032, 0.15),    # measured 0.0081, 0.0254 (89 deg), 0.119
+        "pigmented_aluminium": (0.0075, 0.0195, 0.125),  # measured 0.0060, 0.0156 (0 deg), 0.099
+        "two_coat_chromium": (0.0044, 0.016, 0.183),  # measured 0.0035, 0.0128 (89 deg), 0.146
+    },
+    "tm6": {
+        "coated_gold": (0.011, 0.022, 0.20),          # measured 0.0086, 0.0171 (89 deg), 0.157
+        "dusty_gold": (0.010, 0.026, 0.19),           # measured 0.0078, 0.0205 (80 deg), 0.147
+        "lacquered_copper": (0.0087, 0.018, 0.16),    # measured 0.0069, 0.0142 (89 deg), 0.126
+        "pigmented_aluminium": (0.0065, 0.0115, 0.16),  # measured 0.0052, 0.0091 (74 deg), 0.127
+        "two_coat_chromium": (0.0075, 0.016, 0.26),   # measured 0.0059, 0.0126 (76 deg), 0.205
+    },
 }
-MISSES_TARGET = ["coated_gold", "dusty_gold", "lacquered_copper", "two_coat_chromium"]
+#: Examples whose exported albedo misses the issue-4 target (within 0.01 of the model at every
+#: angle), with the measured worst error: a strict xfail each, so a fit that starts meeting the
+#: target is noticed (XPASS) and the mark removed.
+MISSES_TARGET = {
+    "tmx": {"coated_gold": "0.0248 at 89 deg", "dusty_gold": "0.0357 at 89 deg",
+            "lacquered_copper": "0.0254 at 89 deg", "pigmented_aluminium": "0.0156 at 0 deg",
+            "two_coat_chromium": "0.0128 at 89 deg"},
+    "tm6": {"coated_gold": "0.0171 at 89 deg", "dusty_gold": "0.0205 at 80 deg",
+            "lacquered_copper": "0.0142 at 89 deg", "two_coat_chromium": "0.0126 at 76 deg"},
+}
 
 
-@pytest.mark.parametrize("name", sorted(EXAMPLE_BOUNDS))
-def test_example_fit_errors_within_stated_bounds(name, example_fits):
-    rms, mx, l1 = EXAMPLE_BOUNDS[name]
-    e = example_fits[name].errors
+@pytest.mark.parametrize(("model", "name"),
+                         [(m, n) for m in FIT_MODELS for n in sorted(EXAMPLE_BOUNDS[m])])
+def test_example_fit_errors_within_stated_bounds(model, name, example_fits):
+    rms, mx, l1 = EXAMPLE_BOUNDS[model][name]
+    e = example_fits[model, name].errors
     assert e.albedo_rms <= rms and e.albedo_max <= mx and e.brdf_rel_l1 <= l1, e
 
 
-def test_pigmented_aluminium_meets_the_energy_target(example_fits):
-    d = example_fits["pigmented_aluminium"]
+def _target_cases():
+    for model in FIT_MODELS:
+        for name in sorted(EXAMPLE_BOUNDS[model]):
+            miss = MISSES_TARGET[model].get(name)
+            marks = () if miss is None else pytest.mark.xfail(
+                strict=True, reason=f"issue 4 energy target (exported albedo within 0.01 of "
+                f"{model} at every angle) is missed by {miss}: Schlick at V.H cannot follow the "
+                "coat's grazing transmission loss of a rough base lobe")
+            yield pytest.param(model, name, marks=marks, id=f"{model}-{name}")
+
+
+@pytest.mark.parametrize(("model", "name"), list(_target_cases()))
+def test_example_meets_the_energy_target(model, name, example_fits):
+    d = example_fits[model, name]
     assert np.abs(d.albedo_export - d.albedo_model).max() <= 0.01
+    assert d.errors.albedo_max <= 0.01
 
 
-@pytest.mark.parametrize("name", MISSES_TARGET)
-@pytest.mark.xfail(strict=True, reason="issue 4 energy target (exported albedo within 0.01 of "
-                   "tm6 at every angle) is missed by up to 0.021 on coated stacks: Schlick at "
-                   "V.H cannot follow the coat's grazing transmission loss of a rough base lobe")
-def test_example_meets_the_energy_target(name, example_fits):
-    assert example_fits[name].errors.albedo_max <= 0.01
-
-
-def test_a_bare_conductor_meets_the_energy_target():
+@pytest.mark.parametrize("model", FIT_MODELS)
+def test_a_bare_conductor_meets_the_energy_target(model):
     gold = Stack((Conductor((0.18, 0.42, 1.37), (3.42, 2.35, 1.77), 0.05),), name="gold")
-    f = usd_export.fit_stack(gold)
+    f = usd_export.fit_stack(gold, model=model)
     assert len(f.lobes) == 1
     assert f.errors.albedo_max <= 0.01 and f.errors.brdf_rel_l1 <= 0.02
