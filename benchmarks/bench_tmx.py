@@ -28,6 +28,10 @@ So three cases are timed:
   ``_tir_slice``) cleared before each timed call of *both* models. ``tables.load_tables`` (reading
   the packaged npz once per process) is never cleared.
 
+``--modes ... fresh`` adds the first call in a new Python process (imports and the stack file
+loaded first; the packaged tables are read by that call for both models): what a one-shot CLI run
+pays beyond start-up.
+
 Peak memory is the ``tracemalloc`` peak of one call on 1e5 directions: tm6, tmx warm and tmx cold.
 
 Target (issue 7): tmx within 2x of tm6 on the same batch. A verdict is printed per batch size and
@@ -55,11 +59,14 @@ from tm_core import ordinates, tables, tmx
 
 ROOT = Path(__file__).resolve().parents[1]
 BATCHES = (1, 1024, 100_000)
-MODES = ("warm", "cold", "cold-all")
+MODES = ("warm", "cold", "cold-all", "fresh")
+#: The cases run by default ("fresh", a new Python process per call, is opt-in: ~1 min more).
+DEFAULT_MODES = ("warm", "cold", "cold-all")
 MODELS = ("tm6", "tmx")
 TARGET = 2.0
 #: Default repeats (best of) per case and batch size.
-REPEATS = {"warm": {1: 21, 1024: 11, 100_000: 3}, "cold": {1: 5, 1024: 5, 100_000: 3}}
+REPEATS = {"warm": {1: 21, 1024: 11, 100_000: 3}, "cold": {1: 5, 1024: 5, 100_000: 3},
+           "fresh": {1: 3, 1024: 3, 100_000: 2}}
 CLOCK = time.process_time
 
 
@@ -124,6 +131,30 @@ def time_pair(stack, mu: np.ndarray, mode: str, repeat: int) -> dict[str, float]
     return best
 
 
+def fresh_child(path: str, model: str, n: int) -> None:
+    """In a new process: CPU time of the first ``lobes`` call after the imports and the stack
+    file are loaded (the packaged tables are read by that call, for both models)."""
+    from service.commands._common import load_stack
+
+    stack = load_stack(path)
+    mu = cosines(n)
+    t0 = CLOCK()
+    tm_core.lobes(stack, mu, model=model)
+    print(repr(CLOCK() - t0))
+
+
+def time_fresh(path: Path, n: int, repeat: int) -> dict[str, float]:
+    """Best CPU time of the first call in a fresh process per model (what a one-shot CLI run
+    pays beyond start-up and imports), the models alternating."""
+    best = {m: np.inf for m in MODELS}
+    for r in range(repeat):
+        for m in (MODELS if r % 2 == 0 else MODELS[::-1]):
+            out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--fresh-child",
+                                  str(path), m, str(n)], capture_output=True, text=True, check=True)
+            best[m] = min(best[m], float(out.stdout.strip().splitlines()[-1]))
+    return best
+
+
 def peak_mib(stack, mu: np.ndarray, model: str, cold: bool) -> float:
     tm_core.lobes(stack, mu, model=model)  # caches filled
     if cold:
@@ -165,7 +196,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=0, help="repeats (best of) per case (default: "
                     "auto, warm 21/11/3, cold 5/5/3 for 1/1024/1e5 directions)")
     ap.add_argument("--batches", type=int, nargs="+", default=list(BATCHES))
-    ap.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    ap.add_argument("--modes", nargs="+", choices=MODES, default=list(DEFAULT_MODES),
+                    help="cases to time (default: warm cold cold-all; 'fresh': the first call in "
+                    "a new process, tables loading included, for both models)")
+    ap.add_argument("--fresh-child", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--stacks", nargs="+", default=None,
                     help="only the stacks whose name contains one of these")
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc peaks")
@@ -176,6 +210,9 @@ def main(argv: list[str] | None = None) -> int:
                     "imported); tmx's per-stack work is small-matrix BLAS, whose idle threads "
                     "spin and count as CPU time on a busy machine")
     args = ap.parse_args(argv)
+    if args.fresh_child:
+        fresh_child(args.fresh_child[0], args.fresh_child[1], int(args.fresh_child[2]))
+        return 0
     if args.blas_threads and os.environ.get("OPENBLAS_NUM_THREADS") != str(args.blas_threads):
         env = dict(os.environ, **{v: str(args.blas_threads) for v in BLAS_VARS})
         rest = sys.argv[1:] if argv is None else list(argv)
@@ -189,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.stacks:
         paths = [p for p in paths if any(s in p.stem for s in args.stacks)]
     stacks = {p.stem: load_stack(p) for p in paths}
+    files = {p.stem: p for p in paths}
     load0 = os.getloadavg()
     say(f"tmx vs tm6 lobes cost: numpy {np.__version__}, CPU time (process_time), best of "
         f"alternating repeats; ratio = tmx / tm6 on the same batch; load average "
@@ -215,8 +253,11 @@ def main(argv: list[str] | None = None) -> int:
         for name, stack in stacks.items():
             row = f"{name:28s}"
             for n in args.batches:
-                rep = args.repeat or REPEATS["warm" if mode == "warm" else "cold"].get(n, 3)
-                t = time_pair(stack, cosines(n), mode, rep)
+                rep = args.repeat or REPEATS.get(mode, REPEATS["cold"]).get(n, 3)
+                if mode == "fresh":
+                    t = time_fresh(files[name], n, rep)
+                else:
+                    t = time_pair(stack, cosines(n), mode, rep)
                 res[mode].setdefault(n, {})[name] = t
                 row += f" | {t['tm6'] * 1e3:9.3f} {t['tmx'] * 1e3:9.3f} {t['tmx'] / t['tm6']:6.2f}"
             say(row)
@@ -253,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'met' if v['met_total'] else 'MISSED':6s}  each: "
                 f"{v['ratio_min']:.2f}..{v['ratio_max']:.2f} {each}")
 
-    say(f"  results of every timed call equal to the warm-up call's (energy, alpha): "
+    say(f"  results of every in-process timed call equal to the warm-up call's (energy, alpha): "
         f"{'yes' if not MISMATCHES else 'NO: ' + ', '.join(MISMATCHES)}")
     setup: dict = {}
     if "warm" in res:
@@ -290,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
         say(f"\nnote: the tree changed during the run (now {code1}); the run used the code as "
             "imported at the start")
     say()
-    say(f"benchmark CPU time {CLOCK() - cpu0:.1f} s; load average at the end "
+    say(f"benchmark CPU time (this process) {CLOCK() - cpu0:.1f} s; load average at the end "
         f"{' '.join(f'{v:.2f}' for v in load1)}")
 
     if args.json:
