@@ -187,8 +187,26 @@ def _tables(fgd: FgdFn | None, tir: TirFn | None) -> tuple[FgdFn, TirFn]:
     return fgd, tir
 
 
+@dataclass(frozen=True)
+class AsymmetryMaps:
+    """The maps between GGX roughness, lobe asymmetry and refraction used by :func:`_factors`:
+    ``g_of_alpha`` (the asymmetry of a microfacet lobe), ``alpha_of_g`` (its inverse, for the TIR
+    tables), ``refract(g, ratio)`` (the asymmetry after a smooth refraction, ratio = n_i / n_j).
+    The defaults are the paper's fits G(alpha), alpha(g), h (spec 2.4-2.5); ``tm_core.tmx``
+    passes its own (docs/tmx.md)."""
+
+    g_of_alpha: Callable[[np.ndarray], np.ndarray] = ggx_to_hg
+    alpha_of_g: Callable[[np.ndarray], np.ndarray] = hg_to_ggx
+    refract: Callable[[np.ndarray, np.ndarray], np.ndarray] = refract_asymmetry
+
+
+#: TM6's maps (the paper's fits).
+TM6_MAPS = AsymmetryMaps()
+
+
 def _factors(
-    comps: list[Component], mu0: np.ndarray, n_ch: int, fgd: FgdFn, tir: TirFn, keep: bool
+    comps: list[Component], mu0: np.ndarray, n_ch: int, fgd: FgdFn, tir: TirFn, keep: bool,
+    maps: AsymmetryMaps = TM6_MAPS,
 ) -> list[_Factors]:
     """Steps 1-3: cosines, component factors and their matrices, for a flat batch (N,)."""
     # 1-2. Mean-direction cosines and component factors (spec 2.3).
@@ -206,9 +224,9 @@ def _factors(
                 s_up = np.abs(mu - eta * mu_t) / mu
                 f.e = {"r": r, "mu_t": mu_t}
                 f.g = {
-                    "r": np.full(mu.shape, float(ggx_to_hg(comp.alpha))),
-                    "t": ggx_to_hg(0.5 * s_dn * comp.alpha),
-                    "t_up": ggx_to_hg(0.5 * s_up * comp.alpha),
+                    "r": np.full(mu.shape, float(maps.g_of_alpha(comp.alpha))),
+                    "t": maps.g_of_alpha(0.5 * s_dn * comp.alpha),
+                    "t_up": maps.g_of_alpha(0.5 * s_up * comp.alpha),
                 }
                 mu = mu_t
             facs.append(f)
@@ -218,7 +236,7 @@ def _factors(
             f = _Factors("conductor", mu)
             rho = fgd(mu[None, :], np.asarray(comp.alpha), comp.eta[:, None], comp.kappa[:, None])
             rho = np.minimum(np.maximum(np.broadcast_to(rho, (n_ch, mu.size)), 0.0), RHO_MAX)  # (C, N)
-            g_c = float(ggx_to_hg(comp.alpha))
+            g_c = float(maps.g_of_alpha(comp.alpha))
             f.e = {"rho": rho.T, "rho2": np.stack([rho, rho * g_c])}  # (N, C), (2, C, N)
             f.g = {"r": np.full(mu.shape, g_c)}
             facs.append(f)
@@ -241,12 +259,12 @@ def _factors(
         g_media = _media_g_tf(media, mu0.shape)
         g_next = facs[j].g["r"]
         g_t, g_tu = f.g["t"], f.g["t_up"]
-        A_j = refract_asymmetry(A, 1.0 / eta) * g_t
+        A_j = maps.refract(A, 1.0 / eta) * g_t
         A_jR = A_j * g_next
-        A_jRT = refract_asymmetry(A_jR, eta) * g_tu
-        As_j = refract_asymmetry(A_s, 1.0 / eta) * g_t
+        A_jRT = maps.refract(A_jR, eta) * g_tu
+        As_j = maps.refract(A_s, 1.0 / eta) * g_t
         As_jR = As_j * g_media * g_next * g_media
-        As_jRT = refract_asymmetry(As_jR, eta) * g_tu
+        As_jRT = maps.refract(As_jR, eta) * g_tu
         f.g.update(
             t_eff=_ratio(A_j, A),
             t_up_eff=_ratio(A_jRT, A_jR),
@@ -258,7 +276,7 @@ def _factors(
         e = {"r": r, "t": t, "r_up": r, "t_up": t, "rs": r, "ts": t, "rs_up": r, "ts_up": t}
         if eta < 1.0:
             # Going down into a rarer medium: TIR of the incoming lobes (alpha of A, A_s; E4).
-            x = tir(np.concatenate([mu_i, mu_i]), hg_to_ggx(np.concatenate([A, A_s])), np.asarray(eta))
+            x = tir(np.concatenate([mu_i, mu_i]), maps.alpha_of_g(np.concatenate([A, A_s])), np.asarray(eta))
             x = np.minimum(np.maximum(np.asarray(x).reshape(2, -1), 0.0), 1.0)
             e["r"], e["t"] = r + x[0] * t, t - x[0] * t
             e["rs"], e["ts"] = r + x[1] * t, t - x[1] * t
@@ -266,7 +284,7 @@ def _factors(
             # Coming back up from the denser layer: TIR of the lobes reflected from below.
             x = tir(
                 np.concatenate([mu_t, mu_t]),
-                hg_to_ggx(np.concatenate([A_jR, As_jR])),
+                maps.alpha_of_g(np.concatenate([A_jR, As_jR])),
                 np.asarray(1.0 / eta),
             )
             x = np.minimum(np.maximum(np.asarray(x).reshape(2, -1), 0.0), 1.0)

@@ -30,9 +30,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from tm_core import ordinates, tm6, transfer
+from tm_core import belcour, ordinates, tm6, transfer
 from tm_core.fresnel import fresnel_dielectric
-from tm_core.hg import hg_to_ggx, sample_hg
+from tm_core.hg import sample_hg
 from tm_core.lobes import Lobes
 from tm_core.stack import Component, Stack
 
@@ -51,8 +51,10 @@ NC = 4  # flux classes
 #: "first_return": the specular share of trapped light from the exact single-scattering first
 #: return of the light a coat transmitted (ss only); "first_return_escape" (off: measured all-stack
 #: mean 0.0124 -> 0.0121 but max 0.087 -> 0.104) also takes the primary's escape from it.
+#: "variance": the class model's asymmetries in one unit system, g = exp(-variance) with Belcour
+#: 2018's lobe variances (off: TM6's fits G(alpha), alpha(g), h and the physical HG g).
 FEATURES = {"ss": True, "trap": True, "split": True, "beams": True, "returned": True,
-            "delta": True, "first_return": True, "first_return_escape": False}
+            "delta": True, "first_return": True, "first_return_escape": False, "variance": True}
 P, F, B, T = range(NC)
 #: Directions per block (as tm6.CHUNK).
 CHUNK = 4096
@@ -180,6 +182,41 @@ def normal_backscatter(mu: np.ndarray, g: float) -> tuple[np.ndarray, float]:
     """
     tab, u_d = _backscatter_table(float(g))
     return np.interp(np.asarray(mu, dtype=float), _mu_grid(), tab), u_d
+
+
+# --------------------------------------------------------------------------------------------
+# Lobe asymmetries in variance units (docs/tmx.md, "Asymmetries as variances")
+# --------------------------------------------------------------------------------------------
+def g_of_alpha(alpha: np.ndarray) -> np.ndarray:
+    """Asymmetry exp(-variance) of a GGX lobe of roughness ``alpha`` (Belcour's variance
+    alpha^1.1 / (1 - alpha^1.1)); replaces TM6's fit G(alpha)."""
+    return np.exp(-belcour.roughness_to_variance(np.clip(np.asarray(alpha, dtype=float), 0.0, 1.0)))
+
+
+def alpha_of_g(g: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`g_of_alpha`, clamped to [1e-4, 1]; replaces TM6's alpha(g) (whose floor
+    at g = 0.2 sends every broader lobe to alpha = 1)."""
+    g = np.clip(np.asarray(g, dtype=float), 1e-300, 1.0)
+    return np.clip(belcour.variance_to_roughness(-np.log(g)), 1e-4, 1.0)
+
+
+def refract_g(g: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """Asymmetry after a smooth refraction with ``ratio`` = n_i / n_j: the variance scales by the
+    ratio (the Jacobian of Snell's map at the normal), g -> g^ratio; replaces TM6's fit h."""
+    return np.clip(np.asarray(g, dtype=float), 0.0, 1.0) ** np.asarray(ratio, dtype=float)
+
+
+def hg_g(g: float) -> float:
+    """exp(-variance) of an HG lobe of asymmetry |g| (Belcour's HG variance), with g's sign."""
+    a = abs(float(g))
+    return 0.0 if a <= 0.0 else float(np.sign(g) * np.exp(-belcour.hg_variance(a)))
+
+
+VARIANCE_MAPS = tm6.AsymmetryMaps(g_of_alpha=g_of_alpha, alpha_of_g=alpha_of_g, refract=refract_g)
+
+
+def _maps() -> tm6.AsymmetryMaps:
+    return VARIANCE_MAPS if FEATURES["variance"] else tm6.TM6_MAPS
 
 
 # --------------------------------------------------------------------------------------------
@@ -315,21 +352,22 @@ def _medium(comp: Component, mu: np.ndarray, keep: dict, n_ch: int) -> _Comp:
         fpk = max(g, 0.0) ** 2
         ss, g = ss * (1.0 - fpk), (g - fpk) / (1.0 - fpk)
     st = ss + sa
-    u_mu, u_d = normal_backscatter(mu, g)  # (n,), float
+    gw = hg_g(g) if FEATURES["variance"] else g  # the asymmetry of the g-weighted rows
+    u_mu, u_d = normal_backscatter(mu, g)  # (n,), float: the split keeps the physical g
     if not FEATURES["split"]:
         from tm_core.hg import backscatter_fraction_fit
 
         u_d = float(backscatter_fraction_fit(g))
         u_mu = np.full(n, u_d)
     # Diffuse Kubelka-Munk pair (path factor 2), energy and g-weighted, stacked on axis 0.
-    a = np.stack([2.0 * (sa + ss * u_d), 2.0 * (st - g * ss * (1.0 - u_d))])  # (2, C, 1)
-    b = np.stack([2.0 * ss * u_d, -2.0 * g * ss * u_d])
+    a = np.stack([2.0 * (sa + ss * u_d), 2.0 * (st - gw * ss * (1.0 - u_d))])  # (2, C, 1)
+    b = np.stack([2.0 * ss * u_d, -2.0 * gw * ss * u_d])
     gam, uu, q, dn, gt = transfer.medium_slab(a, b, np.full((1, 1, 1), d))
     R_d0 = b * q / dn  # (2, C, 1): direction-independent
     T_d0 = np.exp(-gt) / dn
     R_d, T_d = np.broadcast_to(R_d0, (2, n_ch, n)), np.broadcast_to(T_d0, (2, n_ch, n))
-    gs = np.array([1.0, g])[:, None, None]
-    gb = np.array([1.0, -g])[:, None, None]
+    gs = np.array([1.0, gw])[:, None, None]
+    gb = np.array([1.0, -gw])[:, None, None]
 
     def beam(inv_mu, u):
         """Collimated sub-beam with path factor inv_mu (m,) and back fraction u (m,)."""
@@ -368,7 +406,31 @@ def _medium(comp: Component, mu: np.ndarray, keep: dict, n_ch: int) -> _Comp:
     # scattered-only forward asymmetry of the retained down beam (E5): weight of the lobe-like
     # part of F light at the next components
     keep["g_fs"] = np.clip(np.mean(tm6._ratio(col[1][1], col[1][0]), axis=0), 0.0, 1.0)
+    if FEATURES["delta"] and FEATURES["variance"] and comp.g > 0.0:
+        _peak_to_forward(out, comp, mu, keep, n_ch)
     return out
+
+
+def _peak_to_forward(out: _Comp, comp: Component, mu: np.ndarray, keep: dict, n_ch: int) -> None:
+    """Move the delta-Eddington forward peak from P to F (for the lobe split only; the energies are
+    the ordinates'): the primary class then carries the truly unscattered light, exp(-sigma_t d / mu)
+    for the retained part of the beam, and the peak joins the forward class with the asymmetry of
+    the full HG lobe."""
+    d, f_pk = comp.thickness, comp.g * comp.g
+    ss = np.asarray(comp.sigma_s, dtype=float)[:, None]
+    st = ss + np.asarray(comp.sigma_a, dtype=float)[:, None]
+    g_pk = hg_g(comp.g)
+    for Tm, w, down in ((out.T, keep["w_p_dn"], True), (out.Tp, keep["w_p_up"], False)):
+        e0 = w * np.exp(-st * d / mu) + (1.0 - w) * np.exp(-2.0 * st * d)
+        st_pk = st - f_pk * ss
+        pk = w * np.exp(-st_pk * d / mu) + (1.0 - w) * np.exp(-2.0 * st_pk * d) - e0
+        Tm[(P, P)] = np.stack([e0, e0])
+        tf = np.array(np.broadcast_to(Tm[(F, P)], (2, n_ch, mu.size)))
+        tf[0] += pk
+        tf[1] += pk * g_pk
+        Tm[(F, P)] = tf
+        if down:  # the forward class's scattered-only asymmetry now includes the peak
+            keep["g_fs"] = np.clip(np.mean(tm6._ratio(tf[1], tf[0]), axis=0), 0.0, 1.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -506,7 +568,7 @@ def _conductor(f, comp: Component, n_ch: int, fgd, ctx: dict) -> _Comp:
 # The model
 # --------------------------------------------------------------------------------------------
 def _components(comps, mu0, n_ch, fgd, tir, microfacet):
-    facs = tm6._factors(comps, mu0, n_ch, fgd, tir, keep=False)
+    facs = tm6._factors(comps, mu0, n_ch, fgd, tir, keep=False, maps=_maps())
     n = mu0.size
     K = len(facs)
     ret = _returned_asymmetry(comps, facs, n)
@@ -541,7 +603,7 @@ def _components(comps, mu0, n_ch, fgd, tir, microfacet):
                 if np.array_equal(g_back, facs[nxt].g["r"]):  # TM6's own A_jR: reuse its x
                     x_p = np.where(f.e["r"] < 1.0, 1.0 - tm6._ratio(f.e["t_up"], 1.0 - f.e["r"]), 1.0)
                 else:
-                    x_p = tir(f.e["mu_t"], hg_to_ggx(A_j * g_back), np.asarray(1.0 / f.eta))
+                    x_p = tir(f.e["mu_t"], _maps().alpha_of_g(A_j * g_back), np.asarray(1.0 / f.eta))
                 x_p = np.clip(x_p, 0.0, 1.0)
             ctx = {"w_f_dn": np.clip(A * g_fs_above, 0, 1), "w_f_up": g_fs_below, "g_rt": g_rt,
                    "x_p": x_p, "s_prev": s_T, "g_base": g_back}
@@ -671,7 +733,7 @@ def _class_lobes(stack: Stack, mu0: np.ndarray, microfacet: str, fgd, tir):
                 alpha = np.zeros((n, len(slots)))
             dR, dRG = _deltas(cl, facs, slots, mu.size, n_ch)
             energy[lo : lo + CHUNK] = np.moveaxis(np.maximum(dR, 0.0), -1, 0)
-            alpha[lo : lo + CHUNK] = hg_to_ggx(tm6._lobe_g(dR, dRG)).T
+            alpha[lo : lo + CHUNK] = _maps().alpha_of_g(tm6._lobe_g(dR, dRG)).T
     return energy, alpha, slots, top
 
 
@@ -680,10 +742,14 @@ def _class_lobes(stack: Stack, mu0: np.ndarray, microfacet: str, fgd, tir):
 SHAPE_THETA_DEG = np.concatenate([np.linspace(0.0, 88.0, 45), [89.0, 89.9]])
 
 
-@lru_cache(maxsize=64)
 def _shape_nodes(stack: Stack, microfacet: str):
     """Per-component energy shares (M, L, C) and roughnesses (M, L) of the lobes at the angles
     ``SHAPE_THETA_DEG``, and the layout (slots, top, component of each lobe)."""
+    return _shape_nodes_cached(stack, microfacet, tuple(sorted(FEATURES.items())))
+
+
+@lru_cache(maxsize=64)
+def _shape_nodes_cached(stack: Stack, microfacet: str, features: tuple):
     fgd, tir = tm6._tables(None, None)
     energy, alpha, slots, top = _class_lobes(
         stack, np.cos(np.radians(SHAPE_THETA_DEG)), microfacet, fgd, tir)

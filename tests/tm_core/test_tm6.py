@@ -307,10 +307,10 @@ def test_diffuse_base_is_rejected():
 
 def test_api_dispatches_to_tm6():
     mu = np.array([0.9, 0.3])
-    a = tm_core.lobes(COATED, mu)
+    a = tm_core.lobes(COATED, mu, model="tm6")
     b = stack_to_lobes(COATED, mu)
     np.testing.assert_array_equal(a.energy, b.energy)
-    np.testing.assert_allclose(tm_core.albedo(COATED, mu).shape, (2, 3))
+    np.testing.assert_allclose(tm_core.albedo(COATED, mu, model="tm6").shape, (2, 3))
 
 
 # ----------------------------------------------------------------------------------------------
