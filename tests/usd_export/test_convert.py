@@ -290,17 +290,17 @@ def _stack(name: str) -> Stack:
 # under a coat loses its energy towards grazing (the coat's transmission) faster than any
 # generalized_schlick lobe can: its Schlick curve is evaluated at V.H and visible microfacet
 # normals keep V.H large at grazing view angles; the joint balance moves that energy into the
-# other lobes, which follows the total albedo to ~0.01-0.04 at the price of the BRDF shape.
-# tmx's lobes are harder to fit than tm6's: its base lobes fall faster towards grazing (tmx
-# follows the reference's single-scattering coats, which lose energy there), so its misses
-# are larger and the worst angle is 89 deg.
+# other lobes, which follows the total albedo to within ~0.01-0.03 at the price of the BRDF
+# shape. tmx misses on the three coated metals (its rough base lobe under a single-scattering
+# coat falls faster towards grazing than tm6's), tm6 on four. The tmx figures move whenever
+# tm_core.tmx does: re-measure with the command above and restate them.
 EXAMPLE_BOUNDS = {
     "tmx": {
-        "coated_gold": (0.013, 0.031, 0.22),          # measured 0.0104, 0.0248 (89 deg), 0.177
-        "dusty_gold": (0.0123, 0.045, 0.20),          # measured 0.0099, 0.0357 (89 deg), 0.162
-        "lacquered_copper": (0.0102, 0.032, 0.15),    # measured 0.0081, 0.0254 (89 deg), 0.119
-        "pigmented_aluminium": (0.0075, 0.0195, 0.125),  # measured 0.0060, 0.0156 (0 deg), 0.099
-        "two_coat_chromium": (0.0044, 0.016, 0.183),  # measured 0.0035, 0.0128 (89 deg), 0.146
+        "coated_gold": (0.012, 0.033, 0.18),          # measured 0.0091, 0.0259 (89 deg), 0.142
+        "dusty_gold": (0.0082, 0.023, 0.13),          # measured 0.0065, 0.0180 (76 deg), 0.101
+        "lacquered_copper": (0.0093, 0.029, 0.14),    # measured 0.0074, 0.0226 (78 deg), 0.106
+        "pigmented_aluminium": (0.0054, 0.013, 0.13),  # measured 0.0043, 0.0098 (89 deg), 0.099
+        "two_coat_chromium": (0.0034, 0.0057, 0.15),  # measured 0.0027, 0.0045 (24 deg), 0.120
     },
     "tm6": {
         "coated_gold": (0.011, 0.022, 0.20),          # measured 0.0086, 0.0171 (89 deg), 0.157
@@ -314,9 +314,8 @@ EXAMPLE_BOUNDS = {
 #: angle), with the measured worst error: a strict xfail each, so a fit that starts meeting the
 #: target is noticed (XPASS) and the mark removed.
 MISSES_TARGET = {
-    "tmx": {"coated_gold": "0.0248 at 89 deg", "dusty_gold": "0.0357 at 89 deg",
-            "lacquered_copper": "0.0254 at 89 deg", "pigmented_aluminium": "0.0156 at 0 deg",
-            "two_coat_chromium": "0.0128 at 89 deg"},
+    "tmx": {"coated_gold": "0.0259 at 89 deg", "dusty_gold": "0.0180 at 76 deg",
+            "lacquered_copper": "0.0226 at 78 deg"},
     "tm6": {"coated_gold": "0.0171 at 89 deg", "dusty_gold": "0.0205 at 80 deg",
             "lacquered_copper": "0.0142 at 89 deg", "two_coat_chromium": "0.0126 at 76 deg"},
 }
