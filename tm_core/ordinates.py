@@ -64,8 +64,13 @@ __all__ = ["Grid", "N_SEGMENT", "grid", "partial_reflectances", "vndf_scatter", 
 N_SEGMENT = 16
 #: Below this roughness an interface or base is smooth (a delta event, as ``tm_core.mc``).
 SMOOTH_ALPHA = 1e-3
+#: Below this roughness a rough interface or base keeps the direction of the light it reflects and
+#: transmits (a diagonal matrix, the beam carried on) with its single-scattering albedos: its lobes
+#: are narrower than an ordinate bin, and binning their grazing light to the neighbouring
+#: ordinates was 0.006-0.009 too dark at mu 0.005-0.02 (alpha 1e-3 to 3e-3).
+NEAR_SMOOTH_ALPHA = 0.01
 #: Quadrature sizes (per ordinate): VNDF uniforms per axis, HG quantiles, azimuths on [0, pi].
-N_VNDF = 32
+N_VNDF = 40
 N_HG = 96
 N_AZ = 24
 #: Largest optical depth per ordinate cosine of the thin slab that is exponentiated (0.5 keeps
@@ -165,7 +170,8 @@ def _unit_cos(mu: np.ndarray) -> np.ndarray:
 def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
     """Single-scattering rough dielectric interaction (Walter 2007, as ``tm_core.mc``) for light
     arriving with cosines ``mu`` (M,) from the side of index 1 into relative index ``eta``, by a
-    midpoint rule over ``n_u`` x ``n_u`` VNDF uniforms (:func:`vndf_uniforms`).
+    deterministic quadrature of the VNDF sampler's uniforms (:func:`vndf_uniforms`: n_u / 2
+    azimuths x n_u rim-crowded heights).
 
     Returns (|cos| reflected, weight F G1; |cos| refracted, weight (1 - F) G1), each (M, Q),
     the weights including the quadrature's; invalid directions have weight 0. The sums of the
@@ -189,21 +195,62 @@ def _s_of(mu: np.ndarray, n: float) -> np.ndarray:
     return n * np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
 
 
+#: Cosines of the single-scattering albedo curves of near-smooth components (dense at grazing).
+_CURVE_MU = np.linspace(0.0, 1.0, 129) ** 1.5
+
+
+@lru_cache(maxsize=256)
+def _ss_curve(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
+    """Single-scattering albedos (R_ss, T_ss) of a rough dielectric on ``_CURVE_MU``."""
+    _, w_r, _, w_t = vndf_scatter(_CURVE_MU, alpha, eta)
+    return w_r.sum(axis=1), w_t.sum(axis=1)
+
+
+@lru_cache(maxsize=256)
+def _ss_conductor_curve(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...]) -> np.ndarray:
+    """Single-scattering albedo (C, M) of a rough conductor on ``_CURVE_MU``."""
+    _, fr_g1 = _conductor_scatter(_CURVE_MU, alpha, eta, kappa)
+    return fr_g1.sum(axis=-1)
+
+
+def specular_albedos(kind: str, alpha: float, eta, kappa, mu: np.ndarray, microfacet: str):
+    """(r, t) at cosines ``mu`` of a component that keeps the light's direction: a smooth one
+    (exact Fresnel) or a near-smooth one (alpha < NEAR_SMOOTH_ALPHA: its single-scattering
+    albedos; ``conserving``: t = 1 - r). ``eta`` is the relative index of the far side (a float
+    for a dielectric; per-channel arrays (C,) with ``kappa`` for a conductor, then r is (C, ...)
+    and t = 0)."""
+    if kind == "conductor":
+        e, k = np.asarray(eta, dtype=float), np.asarray(kappa, dtype=float)
+        if alpha < SMOOTH_ALPHA:
+            r = fresnel_conductor(mu[None], e.reshape(-1, *([1] * mu.ndim)), k.reshape(-1, *([1] * mu.ndim)))
+        else:
+            curve = _ss_conductor_curve(float(alpha), tuple(map(float, e)), tuple(map(float, k)))
+            r = np.stack([np.interp(mu, _CURVE_MU, c) for c in curve])
+        return r, np.zeros_like(r)
+    if alpha < SMOOTH_ALPHA:
+        r = fresnel_dielectric(mu, eta)
+        return r, 1.0 - r
+    r_c, t_c = _ss_curve(float(alpha), float(eta))
+    r = np.interp(mu, _CURVE_MU, r_c)
+    t = 1.0 - r if microfacet == "conserving" else np.minimum(np.interp(mu, _CURVE_MU, t_c), 1.0 - r)
+    return r, t
+
+
 @lru_cache(maxsize=256)
 def _interface(alpha: float, n_a: float, n_b: float, g: Grid, microfacet: str):
     """Grid matrices (R, T, R', T') (out, in) of a dielectric interface (index n_a above, n_b
     below) and their scattered (non-specular) parts."""
     m_a, m_b = g.count(n_a), g.count(n_b)
     mu_a, mu_b = g.mu(n_a), g.mu(n_b)
-    if alpha < SMOOTH_ALPHA:
-        f_a = fresnel_dielectric(mu_a, n_b / n_a)
-        f_b = fresnel_dielectric(mu_b, n_a / n_b)
+    if alpha < NEAR_SMOOTH_ALPHA:  # diagonal: the direction is kept
+        r_a, t_a = specular_albedos("interface", alpha, n_b / n_a, 0.0, mu_a, microfacet)
+        r_b, t_b = specular_albedos("interface", alpha, n_a / n_b, 0.0, mu_b, microfacet)
         k = np.arange(min(m_a, m_b))
         T = np.zeros((m_b, m_a))
         Tb = np.zeros((m_a, m_b))
-        T[k, k] = 1.0 - f_a[k]
-        Tb[k, k] = 1.0 - f_b[k]
-        full = (np.diag(f_a), T, np.diag(f_b), Tb)
+        T[k, k] = t_a[k]
+        Tb[k, k] = t_b[k]
+        full = (np.diag(r_a), T, np.diag(r_b), Tb)
         return full, tuple(np.zeros_like(x) for x in full)
     out = []
     for n_x, n_y, m_x, m_y, mu_x in ((n_a, n_b, m_a, m_b, mu_a), (n_b, n_a, m_b, m_a, mu_b)):
@@ -213,28 +260,37 @@ def _interface(alpha: float, n_a: float, n_b: float, g: Grid, microfacet: str):
         if microfacet == "conserving":  # transmission rescaled per column: R + T = 1
             r_sum, t_sum = R.sum(0), T.sum(0)
             T = T * np.divide(1.0 - r_sum, t_sum, out=np.zeros_like(t_sum), where=t_sum > 0)
-            R = R * np.where(t_sum > 0, 1.0, 1.0 / np.maximum(r_sum, 1e-300))
+            R = R * np.divide(1.0, r_sum, out=np.ones_like(r_sum), where=(t_sum <= 0) & (r_sum > 0))
+            lost = (r_sum <= 0) & (t_sum <= 0)  # no valid leaving direction: reflect it back
+            R[np.flatnonzero(lost), np.flatnonzero(lost)] = 1.0
         out += [R, T]
     full = tuple(out)
     return full, full
 
 
-@lru_cache(maxsize=256)
-def _conductor(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...], n_a: float, g: Grid):
-    """Grid reflection matrix (C, out, in) of the conductor base and its scattered part."""
-    mu = g.mu(n_a)
-    e, k = np.asarray(eta)[:, None], np.asarray(kappa)[:, None]
-    if alpha < SMOOTH_ALPHA:
-        R = fresnel_conductor(mu[None, :], e, k)[:, None, :] * np.eye(mu.size)
-        return R, np.zeros_like(R)
+def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
+    """Single-scattering rough conductor: leaving |cos| (M, Q) and weights F G1 (C, M, Q)
+    (quadrature weights included) for cosines ``mu`` (M,)."""
+    e, k = np.asarray(eta)[:, None, None], np.asarray(kappa)[:, None, None]
     u1, u2, q = vndf_uniforms(N_VNDF)
     wi = _unit_cos(mu)
     h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
     c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
     yz = 2.0 * c * h[..., 2] - wi[..., 2]
     g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), alpha), 0.0)
-    fr = fresnel_conductor(c[None], e[..., None], k[..., None])  # (C, M, Q)
-    R = _deposit(g, mu.size, _s_of(np.clip(yz, 0.0, 1.0), n_a), fr * (g1 * q)[None])
+    return np.clip(yz, 0.0, 1.0), fresnel_conductor(c[None], e, k) * (g1 * q)[None]
+
+
+@lru_cache(maxsize=256)
+def _conductor(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...], n_a: float, g: Grid):
+    """Grid reflection matrix (C, out, in) of the conductor base and its scattered part."""
+    mu = g.mu(n_a)
+    if alpha < NEAR_SMOOTH_ALPHA:
+        r, _ = specular_albedos("conductor", alpha, eta, kappa, mu, "ss")
+        R = r[:, None, :] * np.eye(mu.size)
+        return R, np.zeros_like(R)
+    yz, w = _conductor_scatter(mu, alpha, eta, kappa)
+    R = _deposit(g, mu.size, _s_of(yz, n_a), w)
     return R, R
 
 
@@ -322,6 +378,7 @@ class _Op:
     T_s: np.ndarray | None
     Rb_s: np.ndarray | None
     Tb_s: np.ndarray | None
+    spec: np.ndarray | None = None  # medium: the unscattered transmission (C, m) on the ordinates
 
 
 def _ops(comp: Component, g: Grid, n_ch: int, microfacet: str) -> _Op:
@@ -334,7 +391,7 @@ def _ops(comp: Component, g: Grid, n_ch: int, microfacet: str) -> _Op:
         R, T, spec = _medium(tuple(map(float, comp.sigma_s)), tuple(map(float, comp.sigma_a)),
                              float(comp.g), float(comp.thickness), comp.n_above, g)
         T_s = T - spec[:, None, :] * np.eye(spec.shape[-1])
-        return _Op(comp, comp.n_above, comp.n_above, R, T, R, T, R, T_s, R, T_s)
+        return _Op(comp, comp.n_above, comp.n_above, R, T, R, T, R, T_s, R, T_s, spec)
     if comp.kind == "conductor":
         R, R_s = _conductor(float(comp.alpha), tuple(map(float, comp.eta)),
                             tuple(map(float, comp.kappa)), comp.n_above, g)
@@ -342,28 +399,28 @@ def _ops(comp: Component, g: Grid, n_ch: int, microfacet: str) -> _Op:
     raise ValueError(f"layers[{comp.layer}]: a {comp.kind} base is not supported by tmx")
 
 
-def _beam(op: _Op, s0: np.ndarray, n_ch: int):
+def _beam(op: _Op, s0: np.ndarray, n_ch: int, microfacet: str):
     """Beam scalars (N, C) r, t, r', t' of a component for the beam at invariant ``s0`` (N,)."""
     c = op.comp
     mu_a = np.sqrt(np.maximum(1.0 - np.square(s0 / op.n_a), 0.0))[:, None]
     zero = np.zeros((s0.size, n_ch))
     if c.kind == "interface":
-        if c.alpha >= SMOOTH_ALPHA:
+        if c.alpha >= NEAR_SMOOTH_ALPHA:
             return zero, zero, zero, zero
         mu_b = np.sqrt(np.maximum(1.0 - np.square(s0 / op.n_b), 0.0))[:, None]
-        f_a = fresnel_dielectric(mu_a, op.n_b / op.n_a)
-        f_b = fresnel_dielectric(mu_b, op.n_a / op.n_b)
+        r_a, t_a = specular_albedos("interface", c.alpha, op.n_b / op.n_a, 0.0, mu_a, microfacet)
+        r_b, t_b = specular_albedos("interface", c.alpha, op.n_a / op.n_b, 0.0, mu_b, microfacet)
         one = np.ones((1, n_ch))
-        return f_a * one, (1.0 - f_a) * one, f_b * one, (1.0 - f_b) * one
+        return r_a * one, t_a * one, r_b * one, t_b * one
     if c.kind == "medium":
         st = (np.asarray(c.sigma_s) + np.asarray(c.sigma_a))[None, :]
         with np.errstate(divide="ignore"):
             t = np.exp(-st * c.thickness / np.maximum(mu_a, 1e-300))
         return zero, t, zero, t
-    if c.alpha >= SMOOTH_ALPHA:
+    if c.alpha >= NEAR_SMOOTH_ALPHA:
         return zero, zero, zero, zero
-    r = fresnel_conductor(mu_a, np.asarray(c.eta)[None, :], np.asarray(c.kappa)[None, :])
-    return r, zero, zero, zero
+    r, _ = specular_albedos("conductor", c.alpha, c.eta, c.kappa, mu_a[:, 0], "ss")
+    return r.T, zero, zero, zero
 
 
 def _interp(g: Grid, n: float, s0: np.ndarray):
@@ -460,7 +517,7 @@ def _system(stack: Stack, microfacet: str, n_segment: int):
     # medium exactly conservative (the unscattered part alone varies fast near grazing).
     for j, op in enumerate(ops):
         if op.comp.kind == "medium":
-            coll = 1.0 - np.diagonal(op.T, axis1=-2, axis2=-1) + np.diagonal(op.T_s, axis1=-2, axis2=-1)
+            coll = 1.0 - op.spec  # the collided fraction on the ordinates
             inv = np.divide(1.0, coll, out=np.zeros_like(coll), where=coll > 1e-300)
             A[j] = A[j] * inv[None]
             if B[j] is not None:
@@ -483,10 +540,12 @@ def partial_reflectances(
     microfacet : "ss" (single-scattering GGX, as ``tm_core.mc``) or "conserving" (R + T = 1 for
         every rough interface, TM6's convention)
     n_segment : ordinates per segment of the Snell invariant
-    top : optional (r0, t0), each (N, C) for the flat directions: the exact directional
-        reflection and transmission albedos of a rough top component (interface or conductor),
-        used for its first interaction instead of the interpolation between ordinates (so that
-        a mixture whose top lobe is the exact microfacet BRDF integrates consistently)
+    top : optional (r0, t0), each (N, C) for the N = ``cos_theta_i.size`` flattened directions:
+        the directional reflection and transmission albedos of a rough (alpha >= SMOOTH_ALPHA)
+        top component, interface or conductor (t0 = 0), used for its first interaction instead of
+        the interpolation between ordinates or the near-smooth albedo curve (so that a mixture
+        whose top lobe is the exact microfacet BRDF integrates consistently: ``tm_core.tmx``
+        passes the FGD table's r0). Ignored for a smooth top or a medium.
 
     Returns
     -------
@@ -494,15 +553,26 @@ def partial_reflectances(
     light transmitted below c lost; a null component repeats the previous value). The last one is
     the directional albedo.
     """
+    if microfacet not in ("ss", "conserving"):
+        raise ValueError(f"microfacet: must be 'ss' or 'conserving', got {microfacet!r}")
+    if int(n_segment) != n_segment or n_segment < 2:
+        raise ValueError(f"n_segment: must be an integer >= 2, got {n_segment!r}")
     mu_in = np.asarray(cos_theta_i, dtype=float)
+    if not np.all(np.isfinite(mu_in)) or np.any((mu_in <= 0.0) | (mu_in > 1.0)):
+        raise ValueError("cos_theta_i: must be finite and in (0, 1]")
     mu0 = mu_in.reshape(-1)
     n_ch, n0 = stack.n_channels, stack.ambient_ior
-    g, ops, A, B, A_T, t_sum, active, n_comps = _system(stack, microfacet, n_segment)
+    if top is not None:
+        top = tuple(np.broadcast_to(np.asarray(x, dtype=float), (mu0.size, n_ch)) for x in top)
+    g, ops, A, B, A_T, t_sum, active, n_comps = _system(stack, microfacet, int(n_segment))
     K = len(ops)
     # Per direction: the beam by scalar adding, for every partial stack c at once (axis 0).
     N = mu0.size
     s0 = n0 * np.sqrt(np.maximum(1.0 - mu0 * mu0, 0.0))
-    beams = [_beam(op, s0, n_ch) for op in ops]
+    beams = [_beam(op, s0, n_ch, microfacet) for op in ops]
+    c0 = ops[0].comp
+    if top is not None and c0.kind != "medium" and SMOOTH_ALPHA <= c0.alpha < NEAR_SMOOTH_ALPHA:
+        beams[0] = (top[0], top[1]) + beams[0][2:]  # a near-smooth top: the beam takes (r0, t0)
     last = np.arange(K)[:, None, None]  # partial stack c ends at component c
     with np.errstate(divide="ignore", invalid="ignore"):
         rho = [np.zeros((K, N, n_ch))] * (K + 1)  # beam reflectance of the stack j..c from above

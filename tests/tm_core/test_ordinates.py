@@ -202,9 +202,10 @@ def _rough_albedo_errors(alpha, n_a, n_b):
 @pytest.mark.parametrize("alpha, n_a, n_b", ROUGH)
 def test_rough_interface_albedos_against_brute_force(alpha, n_a, n_b):
     """Column sums = R_ss, T_ss of an independent product quadrature (its own error: 1e-6 on R,
-    <= 3e-4 on T, from n = 200..1200). Measured errors of the VNDF rule (N_VNDF = 32): eta > 1
-    R <= 4.3e-4, T <= 2.2e-3 (grazing); eta < 1 (light from the denser side) R <= 5.8e-3,
-    T <= 5.4e-3, at ordinates just inside the critical angle (the Fresnel kink)."""
+    <= 3e-4 on T, from n = 200..1200). Measured errors of the VNDF rule (N_VNDF = 40): eta > 1
+    R <= 2.4e-4, T <= 2.3e-3 (grazing); eta < 1 (light from the denser side) R <= 5.1e-3,
+    T <= 2.8e-3, at ordinates just inside the critical angle (the Fresnel kink); with
+    N_VNDF = 32 (commit 09bb378) R <= 5.8e-3, T <= 5.4e-3."""
     for eta, err_r, err_t in _rough_albedo_errors(alpha, n_a, n_b):
         if eta > 1:
             assert err_r <= 6e-4 and err_t <= 3e-3, (eta, err_r, err_t)
@@ -212,11 +213,10 @@ def test_rough_interface_albedos_against_brute_force(alpha, n_a, n_b):
             assert err_r <= 7e-3 and err_t <= 7e-3, (eta, err_r, err_t)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "N_VNDF = 32 (commit 09bb378, was 40): the albedos of light arriving from the denser side "
-    "are off by up to 5.8e-3 near the critical angle: alpha 0.3, 1.5 -> 1.0, mu = 0.695: "
-    "R_ss 0.4919 vs 0.4860 (brute force; n_u 40: 0.4872, 256: 0.4858), T_ss 0.3303 vs 0.3340"))
 def test_rough_interface_internal_albedo_within_3e_3():
+    """alpha 0.3, 1.5 -> 1.0 (light from the denser side): within 3e-3 of the brute force
+    (measured 1.9e-3 with N_VNDF = 40; N_VNDF = 32 gave 5.8e-3: R_ss 0.4919 vs 0.4860 at
+    mu = 0.695)."""
     for eta, err_r, err_t in _rough_albedo_errors(0.3, 1.5, 1.0):
         assert max(err_r, err_t) <= 3e-3, (eta, err_r, err_t)
 
@@ -684,16 +684,12 @@ def test_forward_peaked_medium_default_resolution():
     np.testing.assert_allclose(a, b, atol=ALLOW)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "near-smooth rough interfaces at grazing incidence: Dielectric(1.5, 1e-3) over "
-    "Conductor(0.5, 2, 1e-3), with tmx's exact top albedos: mu = 0.02 gives 0.9044 "
-    "(n_segment 64: 0.9104), mc 0.9137 +- 0.0013; mu = 0.005: 0.9437 vs 0.9508 +- 0.0009; "
-    "alpha 3e-3, mu = 0.02: 0.8914 vs 0.9005 +- 0.0013 (alpha 0.01: within 1.2 sigma). The rough "
-    "top dominates (over a smooth base: 0.9042 vs 0.9101 +- 0.0014; smooth top over the rough "
-    "base: within 1.8 sigma): its nearly specular transmission is binned to ordinates whose "
-    "grazing exit cosines (0.0053, 0.028) bracket the beam's 0.02, where the exit "
-    "transmission varies fast"))
 def test_near_smooth_rough_coat_at_grazing_incidence():
+    """Near-smooth (alpha < NEAR_SMOOTH_ALPHA) interfaces and bases keep the light's direction with
+    their single-scattering albedos. Binned to the ordinates instead, Dielectric(1.5, 1e-3) over
+    Conductor(0.5, 2, 1e-3) gave 0.9044 at mu = 0.02 (mc 0.9137 +- 0.0013) and 0.9437 at
+    mu = 0.005 (0.9508 +- 0.0009): the nearly specular light went to ordinates whose grazing exit
+    cosines (0.0053, 0.028) bracket the beam's."""
     st = Stack((Dielectric(1.5, 1e-3), Conductor(0.5, 2.0, 1e-3)))
     mu = np.array([0.02, 0.005])
     est = mc.albedo(st, mu, n_samples=40_000, seed=0)
@@ -701,10 +697,6 @@ def test_near_smooth_rough_coat_at_grazing_incidence():
     assert np.all(np.abs(R - est.value) - ALLOW <= 4.0 * est.stderr), (R, est.value, est.stderr)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "partial_reflectances does not validate its arguments: microfacet='foo' is silently 'ss', "
-    "n_segment=1 returns nan (at mu = 0.5: _interp divides by x[1] - x[0] of one ordinate), "
-    "cos_theta_i = 1.5 or -0.2 return numbers (0.4365, 0.3198 for a rough coat over a base)"))
 @pytest.mark.parametrize("kwargs", [{"microfacet": "foo"}, {"n_segment": 1},
                                     {"cos_theta_i": np.array([1.5])},
                                     {"cos_theta_i": np.array([-0.2])}])
