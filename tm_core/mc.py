@@ -12,7 +12,10 @@ Lambertian base (the Lambertian base exists for validation only; tm6 rejects it)
   flights sampled on a per-walk hero channel and weighted by spectral MIS over whole paths
   (balance heuristic over the channels; see ``tm_core.mc_walk``).
 * Russian roulette after 3 events on the largest channel throughput, and a maximum of 10000
-  events per walk, so there is no truncation bias in practice.
+  events per walk: no truncation bias for absorbing stacks or moderate optical depths, but in
+  optically very thick, nearly lossless media (transport depth ~100) about 1% of the walks reach
+  the cap and are dropped, a downward bias (``WalkStats.capped`` counts them; see
+  ``tm_core.mc_walk.MAX_DEPTH``).
 * Deterministic for a seed, per direction: the random numbers are a counter-based hash of
   (seed, the direction's float bits, walk index, event number, dimension), as pbrt-v4 hashes its
   seeds. ``albedo(stack, mu)`` and ``brdf(stack, wi, wo)`` depend only on the stack, the

@@ -74,7 +74,10 @@ SMOOTH_ALPHA = 1e-3
 #: Russian roulette starts after this many events, on walks whose max throughput is below RR_BETA.
 RR_DEPTH = 3
 RR_BETA = 0.25
-#: Largest number of events of one walk (Russian roulette ends walks long before).
+#: Largest number of events of one walk. Russian roulette ends absorbing walks long before; in
+#: optically very thick, nearly lossless media (transport depth ~100) about 1% of the walks reach
+#: it and are dropped, a downward bias (0.98392 exact vs 0.97716 +- 0.0011 for a lossless g = 0.5
+#: slab of optical depth 200 over a mirror-like base); ``WalkStats.capped`` counts them.
 MAX_DEPTH = 10_000
 
 
@@ -253,9 +256,13 @@ def build_chain(lay: Layout, h0: np.ndarray, d_init: np.ndarray, pdf: np.ndarray
 # --------------------------------------------------------------------------------------------
 @dataclass
 class WalkStats:
+    """Counters of a run: walks, scattering events, seconds, and the walks dropped at
+    ``MAX_DEPTH`` events (``capped``: their remaining contribution is lost, a downward bias)."""
+
     walks: int = 0
     events: int = 0
     seconds: float = 0.0
+    capped: int = 0
 
 
 def _power(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
@@ -402,6 +409,7 @@ def run_walks(
     started = min(pool, n_tot)
     S = sort_state(activate(0, started), None)
     events = 0
+    capped = 0
     last_report = -1.0
     rough_top = lay.rough_top
     flip_z = np.array([1.0, 1.0, -1.0])
@@ -607,6 +615,7 @@ def run_walks(
             surv = uniforms(keys[wid[rr]], depth[rr], 1, DIM_RR)[:, 0] < q
             beta[rr[surv]] /= q[surv][:, None]
             alive[rr[~surv]] = False
+        capped += int(np.count_nonzero(alive & (depth >= MAX_DEPTH)))
         alive &= depth < MAX_DEPTH
         # drop finished walks, start new ones while the pool is less than half full, re-sort
         keep = np.flatnonzero(alive)
@@ -626,4 +635,5 @@ def run_walks(
     if stats is not None:
         stats.walks += n_tot
         stats.events += events
+        stats.capped += capped
     return acc

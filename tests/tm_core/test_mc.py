@@ -550,3 +550,20 @@ def test_results_do_not_depend_on_batching(monkeypatch):
     f1 = mc.brdf(st, wi[2], wo[2], 200, seed=23)
     np.testing.assert_array_equal(f1.value, fb.value[2])
 
+
+
+def test_walks_dropped_at_the_event_cap_are_counted(monkeypatch):
+    """A lossless slab keeps every walk's throughput at 1, so Russian roulette never ends it: with
+    the cap lowered to 20 events, some walks of an optical depth 10 slab reach it and are
+    counted; none do under the real cap."""
+    from tm_core import mc_walk
+
+    stack = Stack((Medium(10.0, 1.0, 0.0, 0.0), Conductor(0.5, 2.0, 0.0)))
+    mu = np.array([1.0])
+    s = mc.WalkStats()
+    mc.albedo(stack, mu, n_samples=500, seed=1, stats=s)
+    assert s.capped == 0
+    monkeypatch.setattr(mc_walk, "MAX_DEPTH", 20)
+    low = mc.WalkStats()
+    mc.albedo(stack, mu, n_samples=500, seed=1, stats=low)
+    assert 0 < low.capped < 500
