@@ -328,8 +328,8 @@ def main(argv: list[str] | None = None) -> int:
     load1 = os.getloadavg()
     code1 = git_state()
     if code1 != code0:  # modules are imported once, but say that the tree moved during the run
-        say(f"\nnote: the tree changed during the run (now {code1}); the run used the code as "
-            "imported at the start")
+        say(f"\nnote: the tree changed during the run (now {code1}); the in-process cases used "
+            "the code as imported at the start, 'fresh' children import the tree as it is")
     say()
     say(f"benchmark CPU time (this process) {CLOCK() - cpu0:.1f} s; load average at the end "
         f"{' '.join(f'{v:.2f}' for v in load1)}")
