@@ -69,6 +69,8 @@ SMOOTH_ALPHA = 1e-3
 #: are narrower than an ordinate bin, and binning their grazing light to the neighbouring
 #: ordinates was 0.006-0.009 too dark at mu 0.005-0.02 (alpha 1e-3 to 3e-3).
 NEAR_SMOOTH_ALPHA = 0.01
+#: Directions per block of the per-direction pass.
+CHUNK = 8192
 #: Quadrature sizes (per ordinate): VNDF uniforms per axis, HG quantiles, azimuths on [0, pi].
 N_VNDF = 40
 N_HG = 96
@@ -185,7 +187,7 @@ def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
     yr_z = 2.0 * c * h[..., 2] - wi[..., 2]
     cos_t = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
     yt = -wi / eta + (c / eta - cos_t)[..., None] * h
-    yt_z = yt[..., 2] / np.linalg.norm(yt, axis=-1)
+    yt_z = yt[..., 2] / np.sqrt(np.einsum("...i,...i->...", yt, yt))
     w_r = np.where(yr_z > 1e-7, fr * smith_g1(np.abs(yr_z), alpha), 0.0) * q
     w_t = np.where((yt_z < -1e-7) & (fr < 1.0), (1.0 - fr) * smith_g1(np.abs(yt_z), alpha), 0.0) * q
     return np.clip(np.abs(yr_z), 0.0, 1.0), w_r, np.clip(np.abs(yt_z), 0.0, 1.0), w_t
@@ -526,6 +528,48 @@ def _system(stack: Stack, microfacet: str, n_segment: int):
     return g, ops, A, B, A_T, t_sum, active, len(comps)
 
 
+def _directions(system, s0: np.ndarray, top, n_ch: int, microfacet: str) -> np.ndarray:
+    """The per-direction part for beams at invariants ``s0`` (N,): the beam by scalar adding,
+    for every partial stack c at once (axis 0), and its sheds through the importance tables.
+    Returns (N, K, C)."""
+    g, ops, A, B, A_T, t_sum = system[:6]
+    K, N = len(ops), s0.size
+    beams = [_beam(op, s0, n_ch, microfacet) for op in ops]
+    c0 = ops[0].comp
+    if top is not None and c0.kind != "medium" and SMOOTH_ALPHA <= c0.alpha < NEAR_SMOOTH_ALPHA:
+        beams[0] = (top[0], top[1]) + beams[0][2:]  # a near-smooth top: the beam takes (r0, t0)
+    last = np.arange(K)[:, None, None]  # partial stack c ends at component c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = [np.zeros((K, N, n_ch))] * (K + 1)  # beam reflectance of the stack j..c from above
+        for j in range(K - 1, -1, -1):
+            r, t, rb, tb = beams[j]
+            new = r + _ratio(tb * rho[j + 1] * t, 1.0 - rb * rho[j + 1])
+            rho[j] = np.where(last >= j, new, 0.0)
+        R = rho[0].copy()  # (K, N, C): the beam escaping specularly
+        D = np.ones((K, N, n_ch))  # beam flux arriving at component j from above
+        for j in range(K):
+            r, t, rb, tb = beams[j]
+            D_next = _ratio(t * D, 1.0 - rb * rho[j + 1])
+            w_a = _interp(g, ops[j].n_a, s0)
+            if j == 0 and top is not None and ops[0].R_s.any():
+                # the rough top's first interaction with its exact albedos: reflection escapes,
+                # the transmitted shed keeps its interpolated distribution, scaled to t0
+                r0, t0 = top
+                R += r0[None]
+                if t_sum is not None:
+                    ts = _at(t_sum[None], w_a)[0]
+                    scale = np.divide(t0, ts, out=np.zeros_like(ts), where=ts > 1e-12)
+                    R += scale[None] * _at(A_T, w_a)
+            else:
+                coll = 1.0 - t if ops[j].comp.kind == "medium" else 1.0
+                R += D * coll * _at(A[j], w_a)
+            if j < K - 1:  # the beam coming back up to j from below
+                coll = 1.0 - tb if ops[j].comp.kind == "medium" else 1.0
+                R += rho[j + 1] * D_next * coll * _at(B[j], _interp(g, ops[j].n_b, s0))
+            D = D_next
+    return np.moveaxis(R, 0, 1)
+
+
 def partial_reflectances(
     stack: Stack, cos_theta_i: np.ndarray, *, microfacet: str = "ss", n_segment: int = N_SEGMENT,
     top: tuple[np.ndarray, np.ndarray] | None = None,
@@ -564,45 +608,15 @@ def partial_reflectances(
     n_ch, n0 = stack.n_channels, stack.ambient_ior
     if top is not None:
         top = tuple(np.broadcast_to(np.asarray(x, dtype=float), (mu0.size, n_ch)) for x in top)
-    g, ops, A, B, A_T, t_sum, active, n_comps = _system(stack, microfacet, int(n_segment))
-    K = len(ops)
-    # Per direction: the beam by scalar adding, for every partial stack c at once (axis 0).
-    N = mu0.size
+    system = _system(stack, microfacet, int(n_segment))
+    active, n_comps = system[-2:]
+    K = len(system[1])
     s0 = n0 * np.sqrt(np.maximum(1.0 - mu0 * mu0, 0.0))
-    beams = [_beam(op, s0, n_ch, microfacet) for op in ops]
-    c0 = ops[0].comp
-    if top is not None and c0.kind != "medium" and SMOOTH_ALPHA <= c0.alpha < NEAR_SMOOTH_ALPHA:
-        beams[0] = (top[0], top[1]) + beams[0][2:]  # a near-smooth top: the beam takes (r0, t0)
-    last = np.arange(K)[:, None, None]  # partial stack c ends at component c
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rho = [np.zeros((K, N, n_ch))] * (K + 1)  # beam reflectance of the stack j..c from above
-        for j in range(K - 1, -1, -1):
-            r, t, rb, tb = beams[j]
-            new = r + _ratio(tb * rho[j + 1] * t, 1.0 - rb * rho[j + 1])
-            rho[j] = np.where(last >= j, new, 0.0)
-        R = rho[0].copy()  # (K, N, C): the beam escaping specularly
-        D = np.ones((K, N, n_ch))  # beam flux arriving at component j from above
-        for j in range(K):
-            r, t, rb, tb = beams[j]
-            D_next = _ratio(t * D, 1.0 - rb * rho[j + 1])
-            w_a = _interp(g, ops[j].n_a, s0)
-            if j == 0 and top is not None and ops[0].R_s.any():
-                # the rough top's first interaction with its exact albedos: reflection escapes,
-                # the transmitted shed keeps its interpolated distribution, scaled to t0
-                r0, t0 = top
-                R += r0[None]
-                if t_sum is not None:
-                    ts = _at(t_sum[None], w_a)[0]
-                    scale = np.divide(t0, ts, out=np.zeros_like(ts), where=ts > 1e-12)
-                    R += scale[None] * _at(A_T, w_a)
-            else:
-                coll = 1.0 - t if ops[j].comp.kind == "medium" else 1.0
-                R += D * coll * _at(A[j], w_a)
-            if j < K - 1:  # the beam coming back up to j from below
-                coll = 1.0 - tb if ops[j].comp.kind == "medium" else 1.0
-                R += rho[j + 1] * D_next * coll * _at(B[j], _interp(g, ops[j].n_b, s0))
-            D = D_next
-    R = np.moveaxis(R, 0, 1)  # (N, K, C)
+    R = np.empty((mu0.size, K, n_ch))
+    for lo in range(0, mu0.size, CHUNK):  # blocks: bounded temporaries, cache-sized
+        sl = slice(lo, lo + CHUNK)
+        R[sl] = _directions(system, s0[sl], None if top is None else (top[0][sl], top[1][sl]),
+                            n_ch, microfacet)
     pos = np.searchsorted(np.asarray(active), np.arange(n_comps), side="right") - 1
     out = np.where(pos[None, :, None] >= 0, R[:, np.maximum(pos, 0)], 0.0)
     return out.reshape(mu_in.shape + (n_comps, n_ch))

@@ -78,8 +78,15 @@ def _ss_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     """Single-scattering (R, T) albedos of a rough dielectric on ``mu_grid`` nodes, light arriving
     from the side of index 1 into relative index ``eta`` (Walter 2007, VNDF expectation of
     F G1(reflected) and (1 - F) G1(refracted), as ``tm_core.mc_kernels.dielectric_sample``)."""
-    _, w_r, _, w_t = ordinates.vndf_scatter(_mu_grid(), alpha, eta, n_u=32)
+    _, w_r, _, w_t = _vndf_nodes(alpha, eta)
     return np.sum(w_r, axis=1), np.sum(w_t, axis=1)
+
+
+@lru_cache(maxsize=256)
+def _vndf_nodes(alpha: float, eta: float):
+    """``ordinates.vndf_scatter`` on the ``mu_grid`` nodes (32 x 32 uniforms), shared by the
+    single-scattering albedos and the first-return statistics."""
+    return ordinates.vndf_scatter(_mu_grid(), alpha, eta, n_u=32)
 
 
 @lru_cache(maxsize=256)
@@ -88,7 +95,7 @@ def _return_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray, np.
     of each refracted direction (a smooth base): per incident cosine node, the expectations over
     the single-scattering transmitted distribution of T_ss and R_ss from below (and R_ss in the
     escape cone), each divided by T_ss(mu)."""
-    _, _, yt_z, w = ordinates.vndf_scatter(_mu_grid(), alpha, eta, n_u=32)
+    _, _, yt_z, w = _vndf_nodes(alpha, eta)
     r_b, t_b = ss_dielectric(yt_z, alpha, 1.0 / eta)
     cone = yt_z > np.sqrt(max(1.0 - 1.0 / (eta * eta), 0.0))
     den = np.maximum(w.sum(axis=1), 1e-300)
@@ -849,9 +856,14 @@ def stack_to_lobes(
                 / (SHAPE_THETA_DEG[k1] - SHAPE_THETA_DEG[k1 - 1]), 0.0, 1.0)
     share = share_n[k1 - 1] * (1.0 - t)[:, None, None] + share_n[k1] * t[:, None, None]
     alpha = alpha_n[k1 - 1] * (1.0 - t)[:, None] + alpha_n[k1] * t[:, None]
-    R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
-                                       n_segment=ordinates.N_SEGMENT,
-                                       top=_top_albedos(stack, mu0, microfacet))  # (N, K, C)
+    top_rt = _top_albedos(stack, mu0, microfacet)
+    comps = stack.components()
+    if top_rt is not None and sum(not c.is_null for c in comps) == 1:
+        # a bare rough conductor: its albedo is the top's, no ordinate pass needed
+        R = np.broadcast_to(top_rt[0][:, None, :], (mu0.size, len(comps), stack.n_channels))
+    else:
+        R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
+                                           n_segment=ordinates.N_SEGMENT, top=top_rt)  # (N, K, C)
     dR = np.maximum(np.diff(R, axis=-2, prepend=0.0), 0.0)
     comp = np.array([k for k, _ in slots])
     energy = share * dR[:, comp]
