@@ -20,9 +20,16 @@ __all__ = ["LIMITS", "Limits", "Settings"]
 class Limits:
     """Hard request limits: each bounds the time or the memory one request can take.
 
-    Measured on the 2-core dev VM: a 64-layer TM6 stack at 256 angles, or a conversion with
+    Measured on the 2-core dev VM: a 64-layer tm6 stack at 256 angles, or a conversion with
     32 lobes, stays well under a second; the Monte Carlo budget bounds ``samples x angles``
     (or ``samples x directions``) to keep an ``mc`` request to a few seconds.
+
+    Not bounded: the first tmx (default model) call for a stack pays its per-stack set-up,
+    which grows steeply with the number of *distinct* refractive indices in the stack (the
+    ordinate grid): measured 0.8 s for 8 distinct dielectric indices, 2.5 s for 16, 17 s for 32
+    and about 280 s for 63 (CPU, 256 angles, tmx before 47852a2; a 64-layer stack with two
+    alternating indices: 0.6 s). Until tm_core.tmx bounds it, such a request holds a CPU thread
+    that long.
     """
 
     #: Raw request body, bytes (checked before parsing, also for chunked bodies).

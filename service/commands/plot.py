@@ -34,8 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "plot",
         help="plot in-plane BRDF slices and albedo of a stack",
         description="In-plane BRDF slices (f cos theta_o) at theta_i = 0, 30 and 60 degrees for "
-        "the model and the exported lobe network, and albedo against the incidence angle; "
-        "--compare overlays belcour and/or the Monte Carlo reference (with error bars).",
+        f"the model (--model, default {DEFAULT_MODEL}) and its exported lobe network, and albedo "
+        "against the incidence angle; --compare overlays other analytic models and/or the "
+        "Monte Carlo reference (mc, with error bars).",
         epilog="example: layertm plot examples/dusty_gold.json -o lobes.png --compare tm6,mc",
     )
     add_stack_argument(p)
