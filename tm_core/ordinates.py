@@ -503,13 +503,27 @@ def _importance(ops: list[_Op], u0: np.ndarray, m_lev: list[int]):
     return A, B, A_T
 
 
+#: Up to this many distinct region indices every segment gets ``n_segment`` ordinates; beyond, the
+#: total is kept at about ``MAX_FULL_SEGMENTS * n_segment`` (at least 2 per segment), so that the
+#: cost of a stack with many distinct indices stays bounded (the matrices grow with the ordinate
+#: count cubed: 32 distinct indices took 17 s with 16 per segment).
+MAX_FULL_SEGMENTS = 4
+
+
+def _per_segment(n_segment: int, n_indices: int) -> int:
+    """Ordinates per segment for a stack with ``n_indices`` distinct region indices."""
+    if n_indices <= MAX_FULL_SEGMENTS:
+        return n_segment
+    return max(2, (MAX_FULL_SEGMENTS * n_segment) // n_indices)
+
+
 @lru_cache(maxsize=64)
 def _system(stack: Stack, microfacet: str, n_segment: int):
     """The direction-independent part for a stack: grid, component matrices, shed tables."""
     comps = stack.components()
     n_ch = stack.n_channels
     idx = {c.n_above for c in comps} | {c.n_below for c in comps if c.kind == "interface"}
-    g = grid(tuple(sorted(idx)), n_segment)
+    g = grid(tuple(sorted(idx)), _per_segment(n_segment, len(idx)))
     active = [i for i, c in enumerate(comps) if not c.is_null]
     ops = [_ops(comps[i], g, n_ch, microfacet) for i in active]
     m_lev = [g.count(op.n_a) for op in ops]
@@ -583,7 +597,8 @@ def partial_reflectances(
     cos_theta_i : (...) incident cosines in (0, 1]
     microfacet : "ss" (single-scattering GGX, as ``tm_core.mc``) or "conserving" (R + T = 1 for
         every rough interface, TM6's convention)
-    n_segment : ordinates per segment of the Snell invariant
+    n_segment : ordinates per segment of the Snell invariant (for stacks with more than
+        ``MAX_FULL_SEGMENTS`` distinct region indices, fewer: see :func:`_per_segment`)
     top : optional (r0, t0), each (N, C) for the N = ``cos_theta_i.size`` flattened directions:
         the directional reflection and transmission albedos of a rough (alpha >= SMOOTH_ALPHA)
         top component, interface or conductor (t0 = 0), used for its first interaction instead of

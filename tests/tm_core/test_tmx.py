@@ -243,3 +243,26 @@ def test_edge_stacks_physical(stack):
     a = bsdf.albedo(lobes)
     assert np.all(np.isfinite(lobes.energy)) and np.all(lobes.energy >= 0)
     assert np.all(np.isfinite(a)) and np.all(a <= 1.0 + 1e-9)
+
+
+def test_many_distinct_indices_bounded_and_exact_when_smooth():
+    """Twelve smooth coats of distinct indices over a smooth conductor: the ordinate grid is
+    bounded (more than MAX_FULL_SEGMENTS indices share about 4 x 16 ordinates) and the beam,
+    carried exactly through smooth interfaces, gives the incoherent multilayer (Airy) sum."""
+    from tm_core import ordinates
+
+    iors = [1.2 + 0.07 * i for i in range(12)]
+    stack = Stack(tuple(Dielectric(n, 0.0) for n in iors) + (Conductor(0.5, 2.0, 0.0),))
+    g = ordinates._system(stack, "ss", ordinates.N_SEGMENT)[0]
+    assert g.s.size <= 2 * ordinates.MAX_FULL_SEGMENTS * ordinates.N_SEGMENT
+    mu = np.array([1.0, 0.6, 0.2])
+    # exact: scalar adding bottom-up with Fresnel at each interface's cosines
+    n_all = [1.0] + iors
+    sin0 = np.sqrt(1.0 - mu**2)
+    cos = [np.sqrt(1.0 - (sin0 / n) ** 2) for n in n_all]
+    R = fresnel_conductor(cos[-1][:, None], np.array([0.5]) / n_all[-1], np.array([2.0]) / n_all[-1])
+    for k in range(len(iors) - 1, -1, -1):
+        f = fresnel_dielectric(cos[k], n_all[k + 1] / n_all[k])[:, None]
+        R = f + (1 - f) ** 2 * R / (1 - f * R)
+    lobes = tmx.stack_to_lobes(stack, mu)
+    np.testing.assert_allclose(lobes.energy.sum(axis=-2), R, rtol=1e-10)
