@@ -24,12 +24,12 @@ class Limits:
     32 lobes, stays well under a second; the Monte Carlo budget bounds ``samples x angles``
     (or ``samples x directions``) to keep an ``mc`` request to a few seconds.
 
-    Not bounded: the first tmx (default model) call for a stack pays its per-stack set-up,
-    which grows steeply with the number of *distinct* refractive indices in the stack (the
-    ordinate grid): measured 0.8 s for 8 distinct dielectric indices, 2.5 s for 16, 17 s for 32
-    and about 280 s for 63 (CPU, 256 angles, tmx before 47852a2; a 64-layer stack with two
-    alternating indices: 0.6 s). Until tm_core.tmx bounds it, such a request holds a CPU thread
-    that long.
+    Not bounded by a limit: the first tmx (default model) call for a stack pays its per-stack
+    set-up, which grows with the number of *distinct* refractive indices (the ordinate grid).
+    Measured after a0eb1b9 (CPU, 256 angles): 0.7 s for 8 distinct dielectric indices, 0.8 s
+    for 16, 1.5 s for 32, 4.7 s for 63; 2.9 s for 31 distinct coats alternating with 31
+    distinct media (before a0eb1b9: 17 s for 32 and 278 s for 63). Later calls for the same
+    stack are cached (0.05 s).
     """
 
     #: Raw request body, bytes (checked before parsing, also for chunked bodies).
