@@ -550,8 +550,8 @@ def _directions(system, s0: np.ndarray, top, n_ch: int, microfacet: str) -> np.n
     K, N = len(ops), s0.size
     beams = [_beam(op, s0, n_ch, microfacet) for op in ops]
     c0 = ops[0].comp
-    if top is not None and c0.kind != "medium" and SMOOTH_ALPHA <= c0.alpha < NEAR_SMOOTH_ALPHA:
-        beams[0] = (top[0], top[1]) + beams[0][2:]  # a near-smooth top: the beam takes (r0, t0)
+    if top is not None and c0.kind != "medium" and c0.alpha < NEAR_SMOOTH_ALPHA:
+        beams[0] = (top[0], top[1]) + beams[0][2:]  # a (near-)smooth top: the beam takes (r0, t0)
     last = np.arange(K)[:, None, None]  # partial stack c ends at component c
     with np.errstate(divide="ignore", invalid="ignore"):
         rho = [np.zeros((K, N, n_ch))] * (K + 1)  # beam reflectance of the stack j..c from above
@@ -600,11 +600,11 @@ def partial_reflectances(
     n_segment : ordinates per segment of the Snell invariant (for stacks with more than
         ``MAX_FULL_SEGMENTS`` distinct region indices, fewer: see :func:`_per_segment`)
     top : optional (r0, t0), each (N, C) for the N = ``cos_theta_i.size`` flattened directions:
-        the directional reflection and transmission albedos of a rough (alpha >= SMOOTH_ALPHA)
-        top component, interface or conductor (t0 = 0), used for its first interaction instead of
-        the interpolation between ordinates or the near-smooth albedo curve (so that a mixture
-        whose top lobe is the exact microfacet BRDF integrates consistently: ``tm_core.tmx``
-        passes the FGD table's r0). Ignored for a smooth top or a medium.
+        the directional reflection and transmission albedos of the top component, interface or
+        conductor (t0 = 0), used for the beam's first interaction from above instead of the
+        exact Fresnel factors, the near-smooth albedo curve or the interpolation between
+        ordinates (so that a mixture whose top lobe is integrated from a table sums to this
+        solution: ``tm_core.tmx`` passes the FGD table's r0). Ignored for a medium on top.
 
     Returns
     -------

@@ -778,19 +778,22 @@ def _shares(energy: np.ndarray, slots) -> np.ndarray:
 
 
 def _top_albedos(stack: Stack, mu0: np.ndarray, microfacet: str):
-    """Exact (r, t) (N, C) of a rough top component for the ordinate solution (None if smooth or
-    a medium): r = FGD (the integral of the exact top lobe, as :func:`tm_core.bsdf.albedo`),
-    t the single-scattering (``ss``) or 1 - FGD (``conserving``) transmission."""
+    """(r, t) (N, C) of the top interface or conductor for the ordinate solution (None for a
+    medium on top): r = FGD from the tables, the integral :func:`tm_core.bsdf.albedo` gives the
+    exact top lobe (so the mixture integrates to the ordinate solution's albedo, also where the
+    tables clamp the index to their range [0.03, 4]); t the single-scattering (``ss``) or 1 - FGD
+    (``conserving``, and every smooth interface) transmission, at most 1 - r."""
     top = next(c for c in stack.components() if not c.is_null)
-    if top.kind == "medium" or top.alpha < ordinates.SMOOTH_ALPHA:
+    if top.kind == "medium":
         return None
     fgd, _ = tm6._tables(None, None)
     n_ch = stack.n_channels
     mu = mu0[:, None]
     r = np.broadcast_to(fgd(mu, top.alpha, top.eta[None, :], top.kappa[None, :]), (mu0.size, n_ch))
+    r = np.clip(r, 0.0, 1.0)
     if top.kind == "conductor":
         return r, np.zeros_like(r)
-    if microfacet == "conserving":
+    if microfacet == "conserving" or top.alpha < ordinates.SMOOTH_ALPHA:
         return r, 1.0 - r
     eta = float(np.mean(top.eta))
     t = np.broadcast_to(ss_dielectric(mu, top.alpha, eta)[1], r.shape)

@@ -233,13 +233,20 @@ EDGE = [
     # alpha = 1e-3 (rough, just): the top's tabulated r and quadrature t must not sum above 1
     Stack((Dielectric(1.632, 0.001), Medium(1.0, (0.0114, 0.015, 0.0), (0.0, 0.008, 0.0), -0.648),
            Conductor(1.564, 1000.0, 0.0)), ambient_ior=0.5),
+    # (helper "default") a top index beyond the tables' range [0.03, 4]: the top lobe integrates
+    # from the clamped table (0.36 at eta 752), so the ordinates must take the same top r
+    # (the mixture's albedo was 1.46 at 89.9 deg)
+    Stack((Dielectric(1000.0, 1e-5), Dielectric(0.001, 0.0), Medium(1e-6, 100.0, 0.1, -0.999),
+           Medium(50.0, 0.0, 1000.0, 0.9), Conductor(0.001, 3.0, 1.0)), ambient_ior=1.33),
+    # a smooth top's table FGD 5e-5 above the exact Fresnel over a lossless stack (1.00005)
+    Stack((Dielectric(3.0, 1e-5), Medium(50.0, 1.0, 0.0, 0.999), Conductor(0.001, 0.0, 0.0))),
 ]
 
 
 @pytest.mark.parametrize("stack", EDGE, ids=range(len(EDGE)))
 def test_edge_stacks_physical(stack):
     """Stacks a fuzz over the schema's ranges found: finite, non-negative, albedo <= 1."""
-    lobes = tmx.stack_to_lobes(stack, np.array([1.0, 0.7, 0.3, 0.05, 1e-3]))
+    lobes = tmx.stack_to_lobes(stack, np.array([1.0, 0.7, 0.3, 0.05, 1e-3, np.cos(np.radians(89.9))]))
     a = bsdf.albedo(lobes)
     assert np.all(np.isfinite(lobes.energy)) and np.all(lobes.energy >= 0)
     assert np.all(np.isfinite(a)) and np.all(a <= 1.0 + 1e-9)
