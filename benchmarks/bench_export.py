@@ -6,7 +6,10 @@ Stacks: a 3-component stack (coat / scattering medium / conductor, like examples
 and a 9-component stack (four coat + medium pairs over a conductor). For each, the median over
 N repeats (after one warm-up run that pays the pxr / MaterialX imports) of
 
-* model    : tm_core lobes and albedo on the 46 fit angles
+* model    : tm_core lobes and albedo on the 46 fit angles (the default model, tmx; the
+             warm-up run also pays tmx's per-stack set-up, cached afterwards, so the medians are
+             for a stack already seen: a first conversion of a new 3-component stack took 135 ms
+             CPU against 67 ms with tm6, measured by helper "default")
 * fit      : targets, merging, generalized_schlick fits (usd_export.fit)
 * measure  : BRDF error grid (model BRDF and exported network on 7 x 768 direction pairs)
 * build    : the UsdShade stage (material, network, preview surface, sphere, binding)
@@ -27,7 +30,7 @@ import time
 
 import tm_core
 import usd_export
-from tm_core import Conductor, Dielectric, Medium, Stack
+from tm_core import DEFAULT_MODEL, Conductor, Dielectric, Medium, Stack
 from usd_export import materialx, pipeline, usd
 
 STACKS = {
@@ -47,7 +50,7 @@ CLOCK = time.perf_counter
 
 def _one(stack: Stack, fmt: str) -> dict[str, float]:
     t: dict[str, float] = {}
-    fit = pipeline.fit_stack(stack, 8, "tm6", timings=t, clock=CLOCK)
+    fit = pipeline.fit_stack(stack, 8, DEFAULT_MODEL, timings=t, clock=CLOCK)
     res_name = usd_export.unique_names([stack.name])[0]
     prov = usd_export._provenance(stack, fit, "1.39.5" if fit.retro else "1.39")
     normal = tuple(tuple(float(v) for v in e[0]) for e in fit.lobe_albedo)

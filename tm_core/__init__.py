@@ -1,24 +1,30 @@
-"""tm_core: layered BSDFs as GGX lobe mixtures (six-flux transfer matrices, TM6).
+"""tm_core: layered BSDFs as GGX lobe mixtures (transfer-matrix models).
+
+Models (``MODELS``): ``tmx`` (the default, ``DEFAULT_MODEL``: N-flux ordinate energies with a
+four-class lobe split, docs/tmx.md), ``tm6`` (the six-flux model of Randrianandrasana et al. 2021,
+faithful, docs/tm6.md), ``belcour`` (Belcour 2018, docs/belcour.md); the Monte Carlo reference is
+``tm_core.mc``.
 
 Entry points
 ------------
 Stack, Dielectric, Medium, Conductor, Diffuse
     The layered material as frozen dataclasses (``tm_core.stack``).
-lobes(stack, cos_theta_i, model="tm6")
+lobes(stack, cos_theta_i, model=DEFAULT_MODEL)
     The lobe mixture for a batch of incident cosines (``tm_core.lobes.Lobes``).
-albedo(stack, cos_theta_i, model="tm6")
+albedo(stack, cos_theta_i, model=DEFAULT_MODEL)
     Directional albedo, (..., C).
-brdf(stack, wi, wo, model="tm6"), pdf(...), sample(...)
+brdf(stack, wi, wo, model=DEFAULT_MODEL), pdf(...), sample(...)
     The BSDF of the mixture: f (no cosine), the sampling density, and importance sampling.
 
 Only NumPy and SciPy are imported here: no I/O beyond the packaged tables, no web, no USD.
 """
 
-from tm_core.api import MODELS, albedo, brdf, lobes, pdf, sample
+from tm_core.api import DEFAULT_MODEL, MODELS, albedo, brdf, lobes, pdf, sample
 from tm_core.lobes import FLUXES, Lobes, TopLobe
 from tm_core.stack import Component, Conductor, Dielectric, Diffuse, Medium, Stack
 
 __all__ = [
+    "DEFAULT_MODEL",
     "FLUXES",
     "MODELS",
     "Component",
