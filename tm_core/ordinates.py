@@ -209,7 +209,8 @@ def _ss_curve(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=256)
-def _ss_conductor_curve(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...]) -> np.ndarray:
+def _ss_conductor_curve(alpha: float, eta: tuple[float, ...],
+                        kappa: tuple[float, ...]) -> np.ndarray:
     """Single-scattering albedo (C, M) of a rough conductor on ``_CURVE_MU``."""
     _, fr_g1 = _conductor_scatter(_CURVE_MU, alpha, eta, kappa)
     return fr_g1.sum(axis=-1)
@@ -224,7 +225,8 @@ def specular_albedos(kind: str, alpha: float, eta, kappa, mu: np.ndarray, microf
     if kind == "conductor":
         e, k = np.asarray(eta, dtype=float), np.asarray(kappa, dtype=float)
         if alpha < SMOOTH_ALPHA:
-            r = fresnel_conductor(mu[None], e.reshape(-1, *([1] * mu.ndim)), k.reshape(-1, *([1] * mu.ndim)))
+            lead = (-1,) + (1,) * mu.ndim
+            r = fresnel_conductor(mu[None], e.reshape(lead), k.reshape(lead))
         else:
             curve = _ss_conductor_curve(float(alpha), tuple(map(float, e)), tuple(map(float, k)))
             r = np.stack([np.interp(mu, _CURVE_MU, c) for c in curve])
@@ -234,7 +236,9 @@ def specular_albedos(kind: str, alpha: float, eta, kappa, mu: np.ndarray, microf
         return r, 1.0 - r
     r_c, t_c = _ss_curve(float(alpha), float(eta))
     r = np.interp(mu, _CURVE_MU, r_c)
-    t = 1.0 - r if microfacet == "conserving" else np.minimum(np.interp(mu, _CURVE_MU, t_c), 1.0 - r)
+    if microfacet == "conserving":
+        return r, 1.0 - r
+    t = np.minimum(np.interp(mu, _CURVE_MU, t_c), 1.0 - r)
     return r, t
 
 

@@ -276,7 +276,8 @@ def _factors(
         e = {"r": r, "t": t, "r_up": r, "t_up": t, "rs": r, "ts": t, "rs_up": r, "ts_up": t}
         if eta < 1.0:
             # Going down into a rarer medium: TIR of the incoming lobes (alpha of A, A_s; E4).
-            x = tir(np.concatenate([mu_i, mu_i]), maps.alpha_of_g(np.concatenate([A, A_s])), np.asarray(eta))
+            a_in = maps.alpha_of_g(np.concatenate([A, A_s]))
+            x = tir(np.concatenate([mu_i, mu_i]), a_in, np.asarray(eta))
             x = np.minimum(np.maximum(np.asarray(x).reshape(2, -1), 0.0), 1.0)
             e["r"], e["t"] = r + x[0] * t, t - x[0] * t
             e["rs"], e["ts"] = r + x[1] * t, t - x[1] * t

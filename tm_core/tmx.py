@@ -420,9 +420,9 @@ def _medium(comp: Component, mu: np.ndarray, keep: dict, n_ch: int) -> _Comp:
 
 def _peak_to_forward(out: _Comp, comp: Component, mu: np.ndarray, keep: dict, n_ch: int) -> None:
     """Move the delta-Eddington forward peak from P to F (for the lobe split only; the energies are
-    the ordinates'): the primary class then carries the truly unscattered light, exp(-sigma_t d / mu)
-    for the retained part of the beam, and the peak joins the forward class with the asymmetry of
-    the full HG lobe."""
+    the ordinates'): the primary class then carries the truly unscattered light (exp(-sigma_t d/mu)
+    for the retained part of the beam, exp(-2 sigma_t d) for its diffuse part), and the peak joins
+    the forward class with the asymmetry of the full HG lobe."""
     d, f_pk = comp.thickness, comp.g * comp.g
     ss = np.asarray(comp.sigma_s, dtype=float)[:, None]
     st = ss + np.asarray(comp.sigma_a, dtype=float)[:, None]
@@ -610,7 +610,8 @@ def _components(comps, mu0, n_ch, fgd, tir, microfacet):
                 if np.array_equal(g_back, facs[nxt].g["r"]):  # TM6's own A_jR: reuse its x
                     x_p = np.where(f.e["r"] < 1.0, 1.0 - tm6._ratio(f.e["t_up"], 1.0 - f.e["r"]), 1.0)
                 else:
-                    x_p = tir(f.e["mu_t"], _maps().alpha_of_g(A_j * g_back), np.asarray(1.0 / f.eta))
+                    a_back = _maps().alpha_of_g(A_j * g_back)
+                    x_p = tir(f.e["mu_t"], a_back, np.asarray(1.0 / f.eta))
                 x_p = np.clip(x_p, 0.0, 1.0)
             ctx = {"w_f_dn": np.clip(A * g_fs_above, 0, 1), "w_f_up": g_fs_below, "g_rt": g_rt,
                    "x_p": x_p, "s_prev": s_T, "g_base": g_back}
@@ -771,8 +772,8 @@ def _shares(energy: np.ndarray, slots) -> np.ndarray:
     for k in np.unique(comp):
         sel = np.flatnonzero(comp == k)
         tot = energy[..., sel, :].sum(axis=-2, keepdims=True)
-        share[..., sel, :] = np.divide(energy[..., sel, :], tot, out=np.zeros_like(energy[..., sel, :]),
-                                       where=tot > 1e-300)
+        e_k = energy[..., sel, :]
+        share[..., sel, :] = np.divide(e_k, tot, out=np.zeros_like(e_k), where=tot > 1e-300)
         share[..., sel[0], :] = np.where(tot[..., 0, :] > 1e-300, share[..., sel[0], :], 1.0)
     return share
 
