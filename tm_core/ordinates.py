@@ -69,7 +69,7 @@ SMOOTH_ALPHA = 1e-3
 #: are narrower than an ordinate bin, and binning their grazing light to the neighbouring
 #: ordinates was 0.006-0.009 too dark at mu 0.005-0.02 (alpha 1e-3 to 3e-3).
 NEAR_SMOOTH_ALPHA = 0.01
-#: Directions per block of the per-direction pass.
+#: Directions per block of the per-direction pass (fewer for stacks of many components).
 CHUNK = 8192
 #: Quadrature sizes (per ordinate): VNDF uniforms per axis, HG quantiles, azimuths on [0, pi].
 N_VNDF = 40
@@ -632,8 +632,10 @@ def partial_reflectances(
     K = len(system[1])
     s0 = n0 * np.sqrt(np.maximum(1.0 - mu0 * mu0, 0.0))
     R = np.empty((mu0.size, K, n_ch))
-    for lo in range(0, mu0.size, CHUNK):  # blocks: bounded temporaries, cache-sized
-        sl = slice(lo, lo + CHUNK)
+    # blocks: bounded temporaries (the beam pass holds K + 1 arrays of K x block x C)
+    block = max(64, min(CHUNK, 2_000_000 // (K * (K + 1))))
+    for lo in range(0, mu0.size, block):
+        sl = slice(lo, lo + block)
         R[sl] = _directions(system, s0[sl], None if top is None else (top[0][sl], top[1][sl]),
                             n_ch, microfacet)
     pos = np.searchsorted(np.asarray(active), np.arange(n_comps), side="right") - 1
