@@ -863,7 +863,7 @@ def stack_to_lobes(
     top_rt = _top_albedos(stack, mu0, microfacet)
     comps = stack.components()
     if top_rt is not None and sum(not c.is_null for c in comps) == 1:
-        # a bare rough conductor: its albedo is the top's, no ordinate pass needed
+        # a bare conductor: its albedo is the top's, no ordinate pass needed
         R = np.broadcast_to(top_rt[0][:, None, :], (mu0.size, len(comps), stack.n_channels))
     else:
         R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
