@@ -22,6 +22,8 @@ Components (each from both sides where light can arrive, in the microfacet conve
 ``tm_core.mc``):
 
 * smooth dielectric interface (alpha < 1e-3): diagonal Fresnel reflection and transmission;
+  near-smooth (alpha < NEAR_SMOOTH_ALPHA = 0.01): diagonal too, with the single-scattering
+  albedos, the beam carried through (its lobes are narrower than a bin);
 * rough dielectric: the single-scattering GGX interaction of Walter et al. 2007 (VNDF from the
   arrival side, F(x.h) G1 of the leaving direction, uncorrelated Smith), integrated by a
   deterministic quadrature of the VNDF sampler's uniforms and binned by outgoing s;
@@ -30,7 +32,8 @@ Components (each from both sides where light can arrive, in the microfacet conve
   binned), the generator G = [[-S_t + P S_s, P' S_s], [-P' S_s, S_t - P S_s]] (S = sigma / mu per
   bin) exponentiated over a thin slab and doubled to the thickness (adding of identical slabs,
   no overflow at any optical depth);
-* conductor base: diagonal exact Fresnel (smooth) or single-scattering GGX (rough).
+* conductor base: diagonal exact Fresnel (smooth), diagonal single-scattering albedo
+  (near-smooth) or single-scattering GGX (rough).
 
 The incident light is a collimated beam at s0 = n0 sin(theta_i), which is generally not an
 ordinate. It is carried exactly, as a *beam* (a flux with its own direction), through smooth
@@ -169,6 +172,15 @@ def _unit_cos(mu: np.ndarray) -> np.ndarray:
     return np.stack(np.broadcast_arrays(np.sqrt(1 - m * m), 0.0 * m, m), axis=-1)
 
 
+def _visible_normals(mu: np.ndarray, alpha: float, n_u: int):
+    """Incident directions wi (M, 1, 3) for cosines ``mu``, the quadrature's visible normals
+    h (M, Q, 3), the cosines wi.h (M, Q) and the quadrature weights (Q,)."""
+    u1, u2, q = vndf_uniforms(n_u)
+    wi = _unit_cos(np.asarray(mu, dtype=float))
+    h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
+    return wi, h, np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0), q
+
+
 def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
     """Single-scattering rough dielectric interaction (Walter 2007, as ``tm_core.mc``) for light
     arriving with cosines ``mu`` (M,) from the side of index 1 into relative index ``eta``, by a
@@ -179,10 +191,7 @@ def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
     the weights including the quadrature's; invalid directions have weight 0. The sums of the
     weights are the R_ss, T_ss albedos.
     """
-    u1, u2, q = vndf_uniforms(n_u)
-    wi = _unit_cos(np.asarray(mu, dtype=float))
-    h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
-    c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
+    wi, h, c, q = _visible_normals(mu, alpha, n_u)
     fr = fresnel_dielectric(c, eta)
     yr_z = 2.0 * c * h[..., 2] - wi[..., 2]
     cos_t = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
@@ -278,10 +287,7 @@ def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
     """Single-scattering rough conductor: leaving |cos| (M, Q) and weights F G1 (C, M, Q)
     (quadrature weights included) for cosines ``mu`` (M,)."""
     e, k = np.asarray(eta)[:, None, None], np.asarray(kappa)[:, None, None]
-    u1, u2, q = vndf_uniforms(N_VNDF)
-    wi = _unit_cos(mu)
-    h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
-    c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
+    wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
     yz = 2.0 * c * h[..., 2] - wi[..., 2]
     g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), alpha), 0.0)
     return np.clip(yz, 0.0, 1.0), fresnel_conductor(c[None], e, k) * (g1 * q)[None]
@@ -627,6 +633,11 @@ def partial_reflectances(
     n_ch, n0 = stack.n_channels, stack.ambient_ior
     if top is not None:
         top = tuple(np.broadcast_to(np.asarray(x, dtype=float), (mu0.size, n_ch)) for x in top)
+    comps = stack.components()
+    if top is not None and [c.kind for c in comps if not c.is_null] == ["conductor"]:
+        # a bare base: its first interaction is all there is (no ordinate system to build)
+        return np.broadcast_to(top[0][:, None, :], (mu0.size, len(comps), n_ch)).reshape(
+            mu_in.shape + (len(comps), n_ch))
     system = _system(stack, microfacet, int(n_segment))
     active, n_comps = system[-2:]
     K = len(system[1])

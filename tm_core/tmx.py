@@ -778,13 +778,14 @@ def _shares(energy: np.ndarray, slots) -> np.ndarray:
     return share
 
 
-def _top_albedos(stack: Stack, mu0: np.ndarray, microfacet: str):
+def _top_albedos(stack: Stack, mu0: np.ndarray, microfacet: str, comps=None):
     """(r, t) (N, C) of the top interface or conductor for the ordinate solution (None for a
     medium on top): r = FGD from the tables, the integral :func:`tm_core.bsdf.albedo` gives the
     exact top lobe (so the mixture integrates to the ordinate solution's albedo, also where the
     tables clamp the index to their range [0.03, 4]); t the single-scattering (``ss``) or 1 - FGD
     (``conserving``, and every smooth interface) transmission, at most 1 - r."""
-    top = next(c for c in stack.components() if not c.is_null)
+    comps = stack.components() if comps is None else comps
+    top = next(c for c in comps if not c.is_null)
     if top.kind == "medium":
         return None
     fgd, _ = tm6._tables(None, None)
@@ -852,7 +853,7 @@ def stack_to_lobes(
         return tm6._make_lobes(mu_in, energy, alpha, slots, top)
     if fgd is not None or tir is not None:
         raise ValueError("fgd, tir: only with energies='classes'")
-    tm6._check(stack)
+    comps = tm6._check(stack)
     share_n, alpha_n, slots, top = _shape_nodes(stack, microfacet)
     theta = np.degrees(np.arccos(np.clip(mu0, 0.0, 1.0)))
     k1 = np.clip(np.searchsorted(SHAPE_THETA_DEG, theta), 1, SHAPE_THETA_DEG.size - 1)
@@ -860,14 +861,9 @@ def stack_to_lobes(
                 / (SHAPE_THETA_DEG[k1] - SHAPE_THETA_DEG[k1 - 1]), 0.0, 1.0)
     share = share_n[k1 - 1] * (1.0 - t)[:, None, None] + share_n[k1] * t[:, None, None]
     alpha = alpha_n[k1 - 1] * (1.0 - t)[:, None] + alpha_n[k1] * t[:, None]
-    top_rt = _top_albedos(stack, mu0, microfacet)
-    comps = stack.components()
-    if top_rt is not None and sum(not c.is_null for c in comps) == 1:
-        # a bare conductor: its albedo is the top's, no ordinate pass needed
-        R = np.broadcast_to(top_rt[0][:, None, :], (mu0.size, len(comps), stack.n_channels))
-    else:
-        R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
-                                           n_segment=ordinates.N_SEGMENT, top=top_rt)  # (N, K, C)
+    R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
+                                       n_segment=ordinates.N_SEGMENT,
+                                       top=_top_albedos(stack, mu0, microfacet, comps))  # (N, K, C)
     dR = np.maximum(np.diff(R, axis=-2, prepend=0.0), 0.0)
     comp = np.array([k for k, _ in slots])
     energy = share * dR[:, comp]
