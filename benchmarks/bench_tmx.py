@@ -13,14 +13,14 @@ ratio of the summed times and the worst per-stack ratio.
 
 tmx does two kinds of work: per stack (quadratures of interfaces, phase functions and media,
 the ordinate system and its importance tables, the four-class model at 47 fixed angles; all kept
-in ``functools`` caches of ``tm_core.tmx`` and ``tm_core.ordinates``) and per direction (a scalar
+in ``functools`` caches of ``tm_core.models.tmx`` and ``tm_core.models.ordinates``) and per direction (a scalar
 adding pass and interpolation). tm6 has no per-stack cache of its own; both models share the
-per-parameter-set caches of ``tm_core.tables`` (FGD rows ``_FIXED_ROWS``, TIR ``_tir_slice``).
+per-parameter-set caches of ``tm_core.kernels.tables`` (FGD rows ``_FIXED_ROWS``, TIR ``_tir_slice``).
 So three cases are timed:
 
 * ``warm``: the same stack called again, every cache filled by an untimed call first (what a
   renderer or an exporter that evaluates one material many times sees);
-* ``cold``: every ``functools`` cache of ``tm_core.tmx`` and ``tm_core.ordinates`` (found by
+* ``cold``: every ``functools`` cache of ``tm_core.models.tmx`` and ``tm_core.models.ordinates`` (found by
   introspection: each module-level function of those modules with ``cache_clear``) cleared before
   each timed tmx call; the tables' caches stay filled for both models (tm6 gets no treatment
   because it has nothing of its own to clear): the first call of a new material;
@@ -55,7 +55,8 @@ from pathlib import Path
 import numpy as np
 
 import tm_core
-from tm_core import ordinates, tables, tmx
+from tm_core.models import ordinates, tmx
+from tm_core.kernels import tables
 
 ROOT = Path(__file__).resolve().parents[1]
 BATCHES = (1, 1024, 100_000)
@@ -71,7 +72,7 @@ CLOCK = time.process_time
 
 
 def tmx_caches() -> list:
-    """Every ``functools`` cache of ``tm_core.tmx`` and ``tm_core.ordinates`` (module-level
+    """Every ``functools`` cache of ``tm_core.models.tmx`` and ``tm_core.models.ordinates`` (module-level
     functions defined there that have ``cache_clear``)."""
     out = []
     for mod in (tmx, ordinates):
@@ -92,7 +93,7 @@ def clear_tmx() -> None:
 
 
 def clear_tables() -> None:
-    """The per-parameter-set caches of ``tm_core.tables`` (shared by tm6 and tmx)."""
+    """The per-parameter-set caches of ``tm_core.kernels.tables`` (shared by tm6 and tmx)."""
     tables._FIXED_ROWS.clear()
     tables._tir_slice.cache_clear()
 
@@ -341,8 +342,8 @@ def main(argv: list[str] | None = None) -> int:
             "blas_threads": blas_threads(), "loadavg_start": load0, "loadavg_end": load1,
             "batches": args.batches, "target_ratio": TARGET,
             "tmx_caches_cleared_cold": [f"{f.__module__}.{f.__name__}" for f in TMX_CACHES],
-            "tables_caches_cleared_cold_all": ["tm_core.tables._FIXED_ROWS",
-                                               "tm_core.tables._tir_slice"],
+            "tables_caches_cleared_cold_all": ["tm_core.kernels.tables._FIXED_ROWS",
+                                               "tm_core.kernels.tables._tir_slice"],
             "times_s": {mode: {str(n): per for n, per in r.items()} for mode, r in res.items()},
             "summary": {mode: {str(n): v for n, v in r.items()} for mode, r in verdicts.items()},
             "peak_mib_1e5": mem, "tmx_setup_s": setup, "result_mismatches": MISMATCHES,

@@ -37,7 +37,7 @@ import tm_core  # noqa: E402
 import tm_core.api  # noqa: E402
 
 #: Not a public model: tmx's four flux classes alone (its energies before the ordinates).
-tm_core.api.MODELS.setdefault("tmx-classes", "tm_core.tmx:class_lobes")
+tm_core.api.MODELS.setdefault("tmx-classes", "tm_core.models.tmx:class_lobes")
 from tm_core.presets import PRESETS  # noqa: E402
 from tm_core.stack import Conductor, Dielectric, Medium, Stack  # noqa: E402
 
@@ -340,30 +340,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worst", type=int, default=8, help="print the N worst stack/angle rows")
     ap.add_argument("--out", default=str(OUT / "study.json"))
     ap.add_argument("--golden", action="store_true",
-                    help="write tests/tm_core/data/tmx_golden.json from the mc cache and exit")
-    ap.add_argument("--ablate", default="", help="comma-separated tm_core.tmx.FEATURES to switch off")
-    ap.add_argument("--enable", default="", help="comma-separated tm_core.tmx.FEATURES to switch on")
+                    help="write tests/tm_core/kernels/data/tmx_golden.json from the mc cache and exit")
+    ap.add_argument("--ablate", default="", help="comma-separated tm_core.models.tmx.FEATURES to switch off")
+    ap.add_argument("--enable", default="", help="comma-separated tm_core.models.tmx.FEATURES to switch on")
     ap.add_argument("--models", default=",".join(MODELS),
                     help="comma-separated analytic models (also tmx-classes: tmx's four flux classes "
                          "alone, without the ordinate energies)")
     ap.add_argument("--n-segment", type=int, default=0,
                     help="ordinates per segment of the Snell invariant for tmx (default: "
-                         "tm_core.ordinates.N_SEGMENT), for the convergence study")
+                         "tm_core.models.ordinates.N_SEGMENT), for the convergence study")
     args = ap.parse_args(argv)
     models = tuple(args.models.split(","))
     if args.n_segment:
-        from tm_core import ordinates
+        from tm_core.models import ordinates
 
         ordinates.N_SEGMENT = args.n_segment
     if args.ablate:
-        from tm_core import tmx
+        from tm_core.models import tmx
 
         for name in args.ablate.split(","):
             if name not in tmx.FEATURES:
                 ap.error(f"--ablate: unknown feature {name!r}; known: {sorted(tmx.FEATURES)}")
             tmx.FEATURES[name] = False
     if args.enable:
-        from tm_core import tmx
+        from tm_core.models import tmx
 
         for name in args.enable.split(","):
             tmx.FEATURES[name] = True

@@ -1,10 +1,10 @@
-"""Regenerate tm_core/data/microfacet_tables.npz (FGD, GD, TIR and the VNDF upper fraction).
+"""Regenerate tm_core/kernels/data/microfacet_tables.npz (FGD, GD, TIR and the VNDF upper fraction).
 
 Usage: ``python scripts/make_tables.py [--out PATH]`` (also ``make tables``). Deterministic: the
 same inputs give the same bytes (fixed quadrature, fixed zip timestamps). Takes a few minutes on
 one core.
 
-Method (see ``tm_core.quadrature`` and ``tm_core.tables``):
+Method (see ``tm_core.kernels.quadrature`` and ``tm_core.kernels.tables``):
 
 * every entry is a Gauss-Legendre quadrature over microfacet normals with the visibility limit,
   the Fresnel critical angle and the TIR bound as exact breakpoints (``hspace_nodes``);
@@ -15,8 +15,8 @@ Method (see ``tm_core.quadrature`` and ``tm_core.tables``):
   (histogram with linear splitting, ``N_C`` bins), then take one matrix product with F(c; eta, kappa)
   for all (eta, kappa) nodes at once;
 * the eta < 1 FGD (as the residual FGD - b(alpha) F(mu) E_ss) and TIR tables use a roughness-scaled
-  critical-angle warp of mu (``tm_core.tables.warp_mu``): one quadrature per (eta, alpha) node;
-* the alpha = 0 (and, for conductors, kappa = 0) slices hold the exact limits; ``tm_core.tables``
+  critical-angle warp of mu (``tm_core.kernels.tables.warp_mu``): one quadrature per (eta, alpha) node;
+* the alpha = 0 (and, for conductors, kappa = 0) slices hold the exact limits; ``tm_core.kernels.tables``
   replaces them at query time by the exact values anyway;
 * storage: uint16 quantisation, differences along the first axis, high/low byte planes, deflate.
 """
@@ -35,9 +35,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tm_core import tables as T  # noqa: E402
-from tm_core.fresnel import fresnel_conductor, fresnel_dielectric  # noqa: E402
-from tm_core.quadrature import hspace_nodes  # noqa: E402
+from tm_core.kernels import tables as T  # noqa: E402
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric  # noqa: E402
+from tm_core.kernels.quadrature import hspace_nodes  # noqa: E402
 
 #: Bins of the c = wi.h histogram (linear splitting; F is piecewise linear between bins).
 N_C = 2049
@@ -132,7 +132,7 @@ def make_fgd_cond():
 
 
 def encode(a, lo=0.0, hi=1.0):
-    """Check the range and encode (``tm_core.tables.encode``: uint16, delta, byte planes)."""
+    """Check the range and encode (``tm_core.kernels.tables.encode``: uint16, delta, byte planes)."""
     if not np.all(np.isfinite(a)):
         raise ValueError("non-finite table entry")
     amin, amax = float(a.min()), float(a.max())

@@ -149,7 +149,7 @@ def _absorbing(medium: Any) -> bool:
 
 
 def _mirror_base(stack: tm_core.Stack) -> bool:
-    from tm_core.fresnel import fresnel_conductor
+    from tm_core.kernels.fresnel import fresnel_conductor
 
     base = stack.layers[-1]
     if not isinstance(base, tm_core.Conductor):

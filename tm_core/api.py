@@ -24,9 +24,9 @@ __all__ = ["DEFAULT_MODEL", "MODELS", "albedo", "brdf", "lobes", "pdf", "sample"
 
 #: Analytic models: name -> "module:function" mapping (stack, cos_theta_i) to Lobes.
 MODELS: dict[str, str] = {
-    "tm6": "tm_core.tm6:stack_to_lobes",
-    "belcour": "tm_core.belcour:stack_to_lobes",
-    "tmx": "tm_core.tmx:stack_to_lobes",
+    "tm6": "tm_core.models.tm6:stack_to_lobes",
+    "belcour": "tm_core.models.belcour:stack_to_lobes",
+    "tmx": "tm_core.models.tmx:stack_to_lobes",
 }
 #: The model used when none is named: ``tmx``, the analytic model closest to the Monte Carlo
 #: reference (``scripts/accuracy_study.py``). The one place the default is set: usd_export, the

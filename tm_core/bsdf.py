@@ -12,7 +12,7 @@ Conventions
 * :func:`evaluate` returns f, **without** any cosine (spec 2.8 writes ``f mu_o``).
 * Lobe j has an incident proxy ``w_j = wi`` (mirror lobe) or ``flip(wi) = (-x, -y, z)`` (retro
   lobe, ``lobes.retro[j]``) and the half vector ``h_j = normalize(w_j + wo)``.
-* Uncorrelated Smith masking, ``G2 = G1(w_j) G1(wo)``, as in :mod:`tm_core.ggx`.
+* Uncorrelated Smith masking, ``G2 = G1(w_j) G1(wo)``, as in :mod:`tm_core.kernels.ggx`.
 
 Batch shapes: the lobes' batch ``lobes.cos_theta_i.shape`` broadcasts with the batch shapes of
 ``wi`` / ``wo`` / ``u`` (their shape minus the trailing 3); results carry that broadcast shape.
@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tm_core.ggx import ALPHA_MIN, GRAZING_COS, reflect, sample_vndf
+from tm_core.kernels.ggx import ALPHA_MIN, GRAZING_COS, reflect, sample_vndf
 from tm_core.lobes import Lobes, TopLobe
 
 __all__ = ["MAX_ATTEMPTS", "LobeSample", "albedo", "evaluate", "pdf", "sample"]
@@ -54,12 +54,12 @@ class LobeSample(NamedTuple):
 
 
 # ----------------------------------------------------------------------------------------------
-# Normalising tables (tm_core.tables: GD(mu, alpha), FGD(mu, alpha, eta, kappa), upper fraction)
+# Normalising tables (tm_core.kernels.tables: GD(mu, alpha), FGD(mu, alpha, eta, kappa), upper fraction)
 # ----------------------------------------------------------------------------------------------
 
 
 def _tables():  # type: ignore[no-untyped-def]
-    from tm_core import tables
+    from tm_core.kernels import tables
 
     return tables
 
@@ -119,7 +119,7 @@ def _fast_lookup(
     """The bilinear per-cell-coefficient lookup of :func:`_ss_lookup`.
 
     Values are clamped to [0, 1] on both axes and positive alphas floored at ``ALPHA_MIN`` (as in
-    :mod:`tm_core.tables`); NaN counts as 0.
+    :mod:`tm_core.kernels.tables`); NaN counts as 0.
     """
     n_mu, n_a = (int(v) for v in tabs["shape"])
     x = np.sqrt(np.fmin(np.fmax(mu, 0.0), 1.0)) * (n_mu - 1)
@@ -228,7 +228,7 @@ def _fresnel(cos_d: np.ndarray, eta: np.ndarray, kappa: np.ndarray) -> np.ndarra
     ``Rs = (a^2 + b^2 - 2 a c + c^2) / (a^2 + b^2 + 2 a c + c^2)``,
     ``Rp = Rs (c^2 (a^2 + b^2) - 2 a c s^2 + s^4) / (c^2 (a^2 + b^2) + 2 a c s^2 + s^4)``,
     F = (Rs + Rp) / 2. Exact for kappa = 0 too (total internal reflection gives a = 0, F = 1) and
-    equal to :func:`tm_core.fresnel.fresnel_conductor` (tested), at a fraction of the cost of
+    equal to :func:`tm_core.kernels.fresnel.fresnel_conductor` (tested), at a fraction of the cost of
     complex arithmetic. eta = 1, kappa = 0 gives 0, also at grazing incidence.
     """
     c = np.clip(cos_d, 0.0, 1.0)
@@ -462,7 +462,7 @@ def pdf(lobes: Lobes, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     ``p(wo) = sum_j w_j p_j(wo) / sum_j w_j`` with ``w_j`` the channel mean of ``e_j`` and
     ``p_j = G1(w_j) D_aj(h_j) / (4 mu_i) / upper_fraction(mu_i, a_j)``: the density of
     ``reflect(w_j, h)``, h drawn from the visible normals of D_aj seen from w_j
-    (:func:`tm_core.ggx.reflection_pdf`), conditioned on ``wo.z > 0``. Each p_j, and hence the
+    (:func:`tm_core.kernels.ggx.reflection_pdf`), conditioned on ``wo.z > 0``. Each p_j, and hence the
     mixture, integrates to 1 over the upper hemisphere. Lobe 0 of a mixture with a ``top`` is
     sampled with its fitted ``alpha[..., 0]``, not the interface's alpha (spec 2.8, pitfall 12).
 
@@ -595,7 +595,7 @@ def sample(lobes: Lobes, wi: np.ndarray, u: np.ndarray) -> LobeSample:
 
     ``u[..., 0]`` picks lobe j with probability ``w_j / sum w`` (w_j the channel mean of ``e_j``);
     ``u[..., 1:]`` draw a visible normal h of ``D_aj`` seen from the proxy ``w_j``
-    (:func:`tm_core.ggx.sample_vndf`) and ``wo = reflect(w_j, h)``. A draw below the horizon is
+    (:func:`tm_core.kernels.ggx.sample_vndf`) and ``wo = reflect(w_j, h)``. A draw below the horizon is
     rejected and redrawn from the same lobe with fresh uniforms hashed deterministically from the
     bits of ``u`` and the attempt number, up to :data:`MAX_ATTEMPTS` draws, so the density of
     ``wo`` is exactly :func:`pdf` (each lobe's VNDF density conditioned on the upper hemisphere).

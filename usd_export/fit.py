@@ -68,7 +68,7 @@ NEGLIGIBLE = 2e-3
 ALIKE_LOG_ALPHA = float(np.log(1.15))
 #: Lobes whose energy never exceeds this are dropped (below float32 noise of the colours).
 ZERO = 1e-7
-#: GGX alpha floor (tm_core.ggx.ALPHA_MIN): an ideally smooth lobe.
+#: GGX alpha floor (tm_core.kernels.ggx.ALPHA_MIN): an ideally smooth lobe.
 ALPHA_MIN = 1e-4
 #: Significant digits of exported parameters (deterministic, float32-safe).
 SIG_DIGITS = 6

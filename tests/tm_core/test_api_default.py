@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import tm_core
-from tm_core import Conductor, Dielectric, Medium, Stack, tm6, tmx
+from tm_core import Conductor, Dielectric, Medium, Stack
+from tm_core.models import tm6, tmx
 from tm_core.api import DEFAULT_MODEL, MODELS
 
 STACK = Stack(

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 import tm_core
-from tm_core import Conductor, Dielectric, Diffuse, Medium, Stack, belcour, mc, tables
-from tm_core.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core import Conductor, Dielectric, Diffuse, Medium, Stack, mc
+from tm_core.models import belcour
+from tm_core.kernels import tables
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 
 GOLD = Conductor(ior=(0.18, 0.54, 1.36), k=(3.42, 2.23, 1.86))
 GOLD_ETA = np.array([0.18, 0.54, 1.36])

@@ -8,8 +8,9 @@ import pytest
 from hypothesis import given, settings
 
 import tm_core
-from tm_core import Conductor, Dielectric, Medium, Stack, bsdf, ggx, tables
-from tm_core.fresnel import fresnel_conductor
+from tm_core import Conductor, Dielectric, Medium, Stack, bsdf
+from tm_core.kernels import ggx, tables
+from tm_core.kernels.fresnel import fresnel_conductor
 from tm_core.lobes import Lobes, TopLobe
 from tm_core.testing import (
     direction_from_angles,
@@ -369,7 +370,7 @@ def test_fast_table_lookup_equals_tables():
 
 
 def test_fast_fresnel_equals_fresnel_module():
-    from tm_core.fresnel import fresnel_dielectric
+    from tm_core.kernels.fresnel import fresnel_dielectric
 
     cos = np.concatenate([np.linspace(0.0, 1.0, 2001), [1e-12, 1 - 1e-12]])
     eta = np.array([1.5, 1.0, 0.6, 1 / 1.5, 0.18, 2.5, 0.03, 4.0])

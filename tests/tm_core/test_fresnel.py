@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tm_core.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 
 
 @pytest.mark.parametrize("n", [1.0, 1.33, 1.5, 2.4, 0.5, 1 / 1.5])

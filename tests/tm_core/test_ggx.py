@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from tm_core import tables
-from tm_core.ggx import (
+from tm_core.kernels import tables
+from tm_core.kernels.ggx import (
     flip,
     microfacet_reflection,
     ndf,
@@ -19,7 +19,7 @@ from tm_core.ggx import (
     smith_lambda,
     vndf_pdf,
 )
-from tm_core.quadrature import gauss_legendre
+from tm_core.kernels.quadrature import gauss_legendre
 
 
 def wi_of(mu):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from tm_core.hg import (
+from tm_core.kernels.hg import (
     backscatter_fraction_exact,
     backscatter_fraction_fit,
     ggx_to_hg,
@@ -122,7 +122,7 @@ def test_sample_hg_is_inverse_cdf():
 def test_hg_to_ggx_exp_log_form_equals_pow_form():
     """hg_to_ggx evaluates x ** (1/p) as exp(log(x) / p) (perf): equal to the pow form to 1e-14
     relative over g in [-1, 1] (including the floor at 0.2 and g = 1, where alpha = 1e-4)."""
-    from tm_core import hg
+    from tm_core.kernels import hg
 
     g = np.concatenate([np.linspace(-1.0, 1.0, 20001), [0.2, 1.0, 0.999999999]])
     gg = np.clip(g, -1.0, 1.0)

@@ -12,7 +12,7 @@ import pytest
 from scipy import integrate, stats
 
 from tm_core import mc
-from tm_core.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.stack import Conductor, Dielectric, Diffuse, Medium, Stack
 
 #: A perfect mirror: n = 1, k = 1e4 gives 1 - F <= 2e-6 per reflection for mu >= 0.01
@@ -335,7 +335,7 @@ def test_brdf_top_lobe_only_without_transmission():
     st = Stack([Dielectric(1.5, 0.3), Diffuse(0.0)])
     wi, wo = _dir(40), np.stack([_dir(40, 180), _dir(10, 90)])
     est = mc.brdf(st, wi, wo, 100, seed=0)
-    from tm_core.mc_kernels import dielectric_eval
+    from tm_core.mc.kernels import dielectric_eval
 
     f = dielectric_eval(np.broadcast_to(wi, wo.shape), wo, 1.0, 1.5, 0.3)[0]
     np.testing.assert_allclose(est.value[:, 0], f, rtol=1e-12)
@@ -412,7 +412,7 @@ def _hemisphere_quadrature(n_mu: int = 200, n_phi: int = 128):
 def test_rough_dielectric_sampling_matches_evaluation(from_above):
     """E[weight] of reflection and refraction samples = the quadrature of f |cos| (flux form),
     for arrival from the denser side too (TIR region)."""
-    from tm_core.mc_kernels import dielectric_eval, dielectric_sample
+    from tm_core.mc.kernels import dielectric_eval, dielectric_sample
 
     alpha, n_a, n_b = 0.4, 1.0, 1.5
     th = np.radians(50.0)
@@ -434,7 +434,7 @@ def test_rough_dielectric_sampling_matches_evaluation(from_above):
 
 
 def test_rough_dielectric_over_black_is_the_reflection_integral():
-    from tm_core.mc_kernels import dielectric_eval
+    from tm_core.mc.kernels import dielectric_eval
 
     st = Stack([Dielectric(1.5, 0.3), Diffuse(0.0)])
     est = mc.albedo(st, MUS, 20000, seed=15)
@@ -446,7 +446,7 @@ def test_rough_dielectric_over_black_is_the_reflection_integral():
 
 
 def test_fast_conductor_fresnel_equals_the_reference():
-    from tm_core.mc_kernels import conductor_fresnel
+    from tm_core.mc.kernels import conductor_fresnel
 
     mu = np.linspace(0.0, 1.0, 1001)[:, None]
     eta = np.array([0.2, 1.0, 1.5, 3.0, 1.0, 0.05])
@@ -480,7 +480,7 @@ def test_tm6_equals_mc_where_tm6_is_exact(name):
 
 
 def test_brdf_of_a_bare_rough_conductor_is_the_microfacet_brdf():
-    from tm_core.mc_kernels import conductor_eval
+    from tm_core.mc.kernels import conductor_eval
 
     eta, kappa = np.array([0.2, 1.1]), np.array([3.0, 2.0])
     st = Stack([Conductor(tuple(eta), tuple(kappa), 0.3)])
@@ -556,7 +556,7 @@ def test_walks_dropped_at_the_event_cap_are_counted(monkeypatch):
     """A lossless slab keeps every walk's throughput at 1, so Russian roulette never ends it: with
     the cap lowered to 20 events, some walks of an optical depth 10 slab reach it and are
     counted; none do under the real cap."""
-    from tm_core import mc_walk
+    from tm_core.mc import walk as mc_walk
 
     stack = Stack((Medium(10.0, 1.0, 0.0, 0.0), Conductor(0.5, 2.0, 0.0)))
     mu = np.array([1.0])

@@ -1,4 +1,4 @@
-"""The N-flux discrete-ordinate solver (tm_core.ordinates) against physics.
+"""The N-flux discrete-ordinate solver (tm_core.models.ordinates) against physics.
 
 What is checked, and against what:
 
@@ -15,7 +15,7 @@ What is checked, and against what:
   functions (the entries of a binned matrix carry the aliasing of a finite VNDF quadrature, the
   weak form does not; tolerance from the convergence study in n_segment below);
 * HG phase matrices: columns of P_same + P_reverse sum to 1, the reversed fraction against an
-  adaptive quadrature of the exact azimuthal fraction, tm_core.tmx.normal_backscatter;
+  adaptive quadrature of the exact azimuthal fraction, tm_core.models.tmx.normal_backscatter;
 * media: the expm + doubling slab equals expm of the generator over the whole thickness, an
   optically thin slab equals the single-scattering closed form, lossless slabs conserve, a pure
   absorber transmits exp(-tau/mu) on the diagonal and reflects nothing, thick slabs neither
@@ -41,9 +41,11 @@ import pytest
 import scipy.linalg
 from scipy import integrate
 
-from tm_core import mc, ordinates, tmx
-from tm_core.fresnel import fresnel_conductor, fresnel_dielectric
-from tm_core.hg import hg_phase
+from tm_core import mc
+
+from tm_core.models import ordinates, tmx
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.kernels.hg import hg_phase
 from tm_core.stack import Conductor, Dielectric, Medium, Stack
 
 #: Gold-like conductor (three channels).
@@ -303,7 +305,7 @@ def test_phase_matrix_split(gg, n):
     """Columns of P_same + P_reverse sum to 1; the reversed fraction of a collimated ordinate
     equals the exact value within the quadrature error of N_HG x N_AZ = 96 x 24 midpoints
     (measured <= 3.9e-3, from the azimuth midpoint rule on the step of the hemisphere
-    indicator) and tm_core.tmx.normal_backscatter (512 quantiles, exact azimuth fraction,
+    indicator) and tm_core.models.tmx.normal_backscatter (512 quantiles, exact azimuth fraction,
     itself within 8e-4 of exact)."""
     g = ordinates.grid((1.0, 1.5), 16)
     p_same, p_rev = ordinates._phase(gg, n, g)
@@ -639,7 +641,7 @@ MC_STACKS = {
 @pytest.mark.parametrize("name", [pytest.param(k, marks=pytest.mark.slow) if k == "spectral sigma"
                                   else k for k in MC_STACKS])
 def test_agrees_with_monte_carlo(name):
-    """|R - mc| <= 4 sigma + ALLOW, with and without the exact top albedos of tm_core.tmx
+    """|R - mc| <= 4 sigma + ALLOW, with and without the exact top albedos of tm_core.models.tmx
     (40000 walks per direction, seed 0)."""
     st = MC_STACKS[name]
     est = mc.albedo(st, MU, n_samples=40_000, seed=0)

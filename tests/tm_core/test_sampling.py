@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import tm_core
-from tm_core import bsdf, ggx, testing
+from tm_core import bsdf, testing
+from tm_core.kernels import ggx
 from tm_core.testing import chi2_test, chi2_test_lobes, direction_from_angles
 
 from test_bsdf import (

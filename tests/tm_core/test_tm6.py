@@ -1,4 +1,4 @@
-"""The faithful TM6 model (tm_core.tm6): the spec's worked numbers (section 4 Fig. 1 rows with
+"""The faithful TM6 model (tm_core.models.tm6): the spec's worked numbers (section 4 Fig. 1 rows with
 errata E1, the section 2.7 example with errata E2), white furnaces, the E10 splitting
 invariance, batching, many layers, lobe layout, and physical bounds on random stacks."""
 
@@ -10,9 +10,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import tm_core
-from tm_core import Conductor, Dielectric, Diffuse, Medium, Stack, ggx, tables
-from tm_core.fresnel import fresnel_conductor
-from tm_core.tm6 import MU_T_MIN, stack_to_lobes, tm6_result
+from tm_core import Conductor, Dielectric, Diffuse, Medium, Stack
+from tm_core.kernels import ggx, tables
+from tm_core.kernels.fresnel import fresnel_conductor
+from tm_core.models.tm6 import MU_T_MIN, stack_to_lobes, tm6_result
 
 # ----------------------------------------------------------------------------------------------
 # Injected factor tables
@@ -47,7 +48,7 @@ def soft_tir(mu, alpha, eta):
 
 
 def quadrature_tir(mu, alpha, eta, n=500):
-    """TIR(mu, alpha, eta) of spec 2.2 by a stratified VNDF rule (independent of tm_core.tables):
+    """TIR(mu, alpha, eta) of spec 2.2 by a stratified VNDF rule (independent of tm_core.kernels.tables):
     the fraction of a GGX reflection lobe (F = 1, uncorrelated Smith) with sin(theta_o) > eta."""
     mu, alpha = np.broadcast_arrays(np.asarray(mu, dtype=float), np.asarray(alpha, dtype=float))
     u = (np.arange(n) + 0.5) / n
@@ -408,7 +409,7 @@ def test_lobe_g_averages_only_channels_that_carry_the_lobe():
 def test_adding_equals_the_transfer_matrix_extraction(stack):
     """The reflectances come from star products (stable); the spec's transfer matrices
     (spec 2.5, kept as diagnostics) give the same cumulative values with the 2.6 extraction."""
-    from tm_core import transfer
+    from tm_core.models import transfer
 
     res = tm6_result(stack, MU)
     acc = None

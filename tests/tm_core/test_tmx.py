@@ -1,6 +1,6 @@
-"""tmx (tm_core.tmx): furnace exactness, limits where it equals tm6 or the exact value, batching,
+"""tmx (tm_core.models.tmx): furnace exactness, limits where it equals tm6 or the exact value, batching,
 invariants on random stacks, and a fixed set of stacks where tmx is measurably closer to stored
-Monte Carlo values than tm6 (tests/tm_core/data/tmx_golden.json; the command that produced the
+Monte Carlo values than tm6 (tests/tm_core/kernels/data/tmx_golden.json; the command that produced the
 values is stored in the file)."""
 
 from __future__ import annotations
@@ -14,8 +14,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import tm_core
-from tm_core import Conductor, Dielectric, Medium, Stack, bsdf, tables, tmx
-from tm_core.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core import Conductor, Dielectric, Medium, Stack, bsdf
+from tm_core.kernels import tables
+from tm_core.models import tmx
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 
 MU = np.array([1.0, 0.8, 0.5, 0.26, 0.087])
 ROOT = Path(__file__).resolve().parents[2]
@@ -152,7 +154,7 @@ def test_api_dispatch_and_bad_option():
 
 def test_normal_backscatter_limits():
     """Normal incidence: the exact HG back-hemisphere mass; grazing: one half."""
-    from tm_core.hg import backscatter_fraction_exact
+    from tm_core.kernels.hg import backscatter_fraction_exact
 
     for g in (-0.5, 0.0, 0.6, 0.9):
         u, u_d = tmx.normal_backscatter(np.array([1.0, 0.0]), g)
@@ -256,7 +258,7 @@ def test_many_distinct_indices_bounded_and_exact_when_smooth():
     """Twelve smooth coats of distinct indices over a smooth conductor: the ordinate grid is
     bounded (more than MAX_FULL_SEGMENTS indices share about 4 x 16 ordinates) and the beam,
     carried exactly through smooth interfaces, gives the incoherent multilayer (Airy) sum."""
-    from tm_core import ordinates
+    from tm_core.models import ordinates
 
     iors = [1.2 + 0.07 * i for i in range(12)]
     stack = Stack(tuple(Dielectric(n, 0.0) for n in iors) + (Conductor(0.5, 2.0, 0.0),))

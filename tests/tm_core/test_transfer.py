@@ -1,4 +1,4 @@
-"""The TM6 6x6 matrix algebra (tm_core.transfer): closed forms against the matrix exponential of
+"""The TM6 6x6 matrix algebra (tm_core.models.transfer): closed forms against the matrix exponential of
 the thin-slab generator, block products against dense products, the flux extraction against a
 direct 6x6 linear solve, and the overflow-free scaled form (spec 2.5-2.6, errata E3)."""
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from tm_core import transfer
-from tm_core.hg import backscatter_fraction_fit
+from tm_core.models import transfer
+from tm_core.kernels.hg import backscatter_fraction_fit
 
 RNG = np.random.default_rng(7)
 
@@ -263,7 +263,7 @@ def test_star_shared_scalar_parts_equal_the_plain_formula():
     """star computes (I - top.Ru bottom.R)^-1 from (I - bottom.R top.Ru)^-1 (perf, _swap_s):
     it must equal op_inv_one_minus(op_mul(top.Ru, bottom.R)) bit for bit, for interfaces
     (shared k+-) and media (distinct k+-)."""
-    from tm_core import transfer as tr
+    from tm_core.models import transfer as tr
 
     rng = np.random.default_rng(3)
     n = 64

@@ -293,7 +293,7 @@ def _stack(name: str) -> Stack:
 # other lobes, which follows the total albedo to within ~0.01-0.03 at the price of the BRDF
 # shape. tmx misses on the three coated metals (its rough base lobe under a single-scattering
 # coat falls faster towards grazing than tm6's), tm6 on four. The tmx figures move whenever
-# tm_core.tmx does: re-measure with the command above and restate them.
+# tm_core.models.tmx does: re-measure with the command above and restate them.
 EXAMPLE_BOUNDS = {
     "tmx": {
         "coated_gold": (0.012, 0.033, 0.18),          # measured 0.0091, 0.0259 (89 deg), 0.142

@@ -35,7 +35,7 @@ converges fast and deterministically.
 over *outgoing directions*: spherical coordinates (psi, chi) about the mirror direction
 flip(wi), with tan(psi / 2) = alpha tan(v) to resolve the peak, composite Gauss-Legendre in v and
 chi (the horizon, the TIR bound and the Fresnel critical cone are exact limits of psi for each
-chi), the integrand evaluated with ``tm_core.ggx.ndf``. It shares no parametrisation with
+chi), the integrand evaluated with ``tm_core.kernels.ggx.ndf``. It shares no parametrisation with
 the generator, so it can catch generator bugs; it is slower and, because the Fresnel critical
 angle and the TIR bound are not breakpoints, less accurate there (about 1e-4).
 """
@@ -44,8 +44,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tm_core.fresnel import fresnel_conductor, fresnel_dielectric
-from tm_core.ggx import ALPHA_MIN, ndf, smith_g1
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.kernels.ggx import ALPHA_MIN, ndf, smith_g1
 
 __all__ = [
     "MU_FLOOR",
@@ -215,7 +215,7 @@ def reference_integrals(mu, alpha, eta=1.0, kappa=0.0, mu_c=0.0, *, n_v=16, v_pa
     psi_max = pi/2 + atan2(sin(theta_i) cos(chi), mu), the exact upper limit of v; the TIR bound
     wo.z = mu_c and (dielectric, eta < 1) the Fresnel critical cone wi.h = sqrt(1 - eta^2) split
     the psi range into up to five pieces. Composite Gauss-Legendre in v (v_panels / 5 panels per
-    piece) and chi; D from ``tm_core.ggx.ndf``. The kinks of the integrand where a breakpoint
+    piece) and chi; D from ``tm_core.kernels.ggx.ndf``. The kinks of the integrand where a breakpoint
     appears (as a function of chi) are not resolved, so convergence is algebraic (~1e-4).
 
     Parameters

@@ -1,12 +1,12 @@
 """``model="tmx"``: a transfer-matrix layered model that fixes the measured deficiencies of TM6.
 
-Same formalism and interface as :mod:`tm_core.tm6` (constant cost per direction, noise-free,
+Same formalism and interface as :mod:`tm_core.models.tm6` (constant cost per direction, noise-free,
 linear flux transport through per-component matrices, lobes from the differences of cumulative
 reflectances of partial stacks, GGX lobe mixtures for :mod:`tm_core.bsdf`, TM6's ``Lobes``
 layout), in two parts (``docs/tmx.md``):
 
 * the components' lobe **energies** come from the N-flux discrete-ordinate solution of
-  :mod:`tm_core.ordinates` (one flux per bin of the Snell invariant instead of six), which agrees
+  :mod:`tm_core.models.ordinates` (one flux per bin of the Snell invariant instead of six), which agrees
   with the Monte Carlo reference to its noise;
 * the **split** of a component's energy among its primary / forward / backward lobes and the
   lobes' roughnesses come from a four-flux-class extension of TM6, evaluated at fixed angles
@@ -30,9 +30,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from tm_core import belcour, ordinates, tm6, transfer
-from tm_core.fresnel import fresnel_dielectric
-from tm_core.hg import sample_hg
+from tm_core.models import belcour, ordinates, tm6, transfer
+from tm_core.kernels.fresnel import fresnel_dielectric
+from tm_core.kernels.hg import sample_hg
 from tm_core.lobes import Lobes
 from tm_core.stack import Component, Stack
 
@@ -77,7 +77,7 @@ def _hemi(values: np.ndarray) -> np.ndarray:
 def _ss_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     """Single-scattering (R, T) albedos of a rough dielectric on ``mu_grid`` nodes, light arriving
     from the side of index 1 into relative index ``eta`` (Walter 2007, VNDF expectation of
-    F G1(reflected) and (1 - F) G1(refracted), as ``tm_core.mc_kernels.dielectric_sample``)."""
+    F G1(reflected) and (1 - F) G1(refracted), as ``tm_core.mc.kernels.dielectric_sample``)."""
     _, w_r, _, w_t = _vndf_nodes(alpha, eta)
     return np.sum(w_r, axis=1), np.sum(w_t, axis=1)
 
@@ -362,7 +362,7 @@ def _medium(comp: Component, mu: np.ndarray, keep: dict, n_ch: int) -> _Comp:
     gw = hg_g(g) if FEATURES["variance"] else g  # the asymmetry of the g-weighted rows
     u_mu, u_d = normal_backscatter(mu, g)  # (n,), float: the split keeps the physical g
     if not FEATURES["split"]:
-        from tm_core.hg import backscatter_fraction_fit
+        from tm_core.kernels.hg import backscatter_fraction_fit
 
         u_d = float(backscatter_fraction_fit(g))
         u_mu = np.full(n, u_d)
@@ -824,16 +824,16 @@ def stack_to_lobes(
         the default) or TM6's energy-conserving 1 - FGD.
     energies : {"ordinates", "classes"}
         Where the components' energies come from: the N-flux ordinate solution
-        (:mod:`tm_core.ordinates`, the model) or the four flux classes alone (the model as it was
+        (:mod:`tm_core.models.ordinates`, the model) or the four flux classes alone (the model as it was
         before the ordinates; kept for the comparison in docs/tmx.md). With "classes" the lobes
         are evaluated at ``cos_theta_i`` directly, not interpolated.
     fgd, tir : callable, optional
-        Replacement tables as in :func:`tm_core.tm6.tm6_result` (tests; only with "classes").
+        Replacement tables as in :func:`tm_core.models.tm6.tm6_result` (tests; only with "classes").
 
     Returns
     -------
     Lobes
-        The layout of :func:`tm_core.tm6.stack_to_lobes` (1 + 3 (K - 1) lobes; trapped light is
+        The layout of :func:`tm_core.models.tm6.stack_to_lobes` (1 + 3 (K - 1) lobes; trapped light is
         reported in the forward lobes). The energy of component c is the difference of the
         ordinate reflectances of the partial stacks 0..c and 0..c-1 (lobe 0 of a top interface
         is its exact microfacet BRDF), split among its lobes by the four classes' shares; the

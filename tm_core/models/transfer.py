@@ -308,7 +308,7 @@ def reflectances(
     Returns
     -------
     R_P, R_F, R_B : (..., C) ndarrays (broadcast shapes; 0 where a division is degenerate).
-    Ill-conditioned inputs (see :func:`tm_core.tm6._sane`) may give non-finite values; no
+    Ill-conditioned inputs (see :func:`tm_core.models.tm6._sane`) may give non-finite values; no
     floating-point warnings are raised for them.
     """
     if m is None:

@@ -65,8 +65,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tm_core import mc_kernels as K
-from tm_core.fresnel import fresnel_dielectric
+from tm_core.mc import kernels as K
+from tm_core.kernels.fresnel import fresnel_dielectric
 from tm_core.stack import Stack
 
 #: Dielectric and conductor roughness below which the surface is a delta (pbrt-v4's threshold).

@@ -56,9 +56,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from tm_core.fresnel import fresnel_conductor, fresnel_dielectric
-from tm_core.ggx import sample_vndf, smith_g1
-from tm_core.hg import sample_hg
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.kernels.ggx import sample_vndf, smith_g1
+from tm_core.kernels.hg import sample_hg
 from tm_core.stack import Component, Stack
 
 __all__ = ["Grid", "N_SEGMENT", "grid", "partial_reflectances", "vndf_scatter", "vndf_uniforms"]
@@ -614,7 +614,7 @@ def partial_reflectances(
         conductor (t0 = 0), used for the beam's first interaction from above instead of the
         exact Fresnel factors, the near-smooth albedo curve or the interpolation between
         ordinates (so that a mixture whose top lobe is integrated from a table sums to this
-        solution: ``tm_core.tmx`` passes the FGD table's r0). Ignored for a medium on top.
+        solution: ``tm_core.models.tmx`` passes the FGD table's r0). Ignored for a medium on top.
 
     Returns
     -------

@@ -10,12 +10,12 @@ Lambertian base (the Lambertian base exists for validation only; tm6 rejects it)
 * Conductor base: complex-IOR Fresnel, GGX single scattering (rough) or a mirror (smooth).
 * Media: spectral sigma_s and sigma_a, Henyey-Greenstein phase with any g in (-1, 1); free
   flights sampled on a per-walk hero channel and weighted by spectral MIS over whole paths
-  (balance heuristic over the channels; see ``tm_core.mc_walk``).
+  (balance heuristic over the channels; see ``tm_core.mc.walk``).
 * Russian roulette after 3 events on the largest channel throughput, and a maximum of 10000
   events per walk: no truncation bias for absorbing stacks or moderate optical depths, but in
   optically very thick, nearly lossless media (transport depth ~100) about 1% of the walks reach
   the cap and are dropped, a downward bias (``WalkStats.capped`` counts them; see
-  ``tm_core.mc_walk.MAX_DEPTH``).
+  ``tm_core.mc.walk.MAX_DEPTH``).
 * Deterministic for a seed, per direction: the random numbers are a counter-based hash of
   (seed, the direction's float bits, walk index, event number, dimension), as pbrt-v4 hashes its
   seeds. ``albedo(stack, mu)`` and ``brdf(stack, wi, wo)`` depend only on the stack, the
@@ -25,7 +25,7 @@ Lambertian base (the Lambertian base exists for validation only; tm6 rejects it)
 ``albedo`` runs an analog walk from the incident direction until the light leaves through the
 top. ``brdf`` estimates f(wi, wo) (no cosine, the non-delta part of the BSDF: for a fully smooth
 stack without media and with a smooth base it is 0) with next-event connections through the exit
-side combined with MIS (``tm_core.mc_walk``). Both return an ``Estimate`` of arrays (..., C) with
+side combined with MIS (``tm_core.mc.walk``). Both return an ``Estimate`` of arrays (..., C) with
 per-channel standard errors computed from the per-walk contributions.
 
 Implementation notes: all walks of a batch advance together (masks per component, compaction of
@@ -42,9 +42,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tm_core import mc_kernels as K
-from tm_core.fresnel import fresnel_dielectric
-from tm_core.mc_walk import (
+from tm_core.mc import kernels as K
+from tm_core.kernels.fresnel import fresnel_dielectric
+from tm_core.mc.walk import (
     EV_CHAIN,
     EV_ENTRY,
     WalkStats,

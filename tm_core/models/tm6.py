@@ -8,11 +8,11 @@ The algorithm, in the order of ``docs/tm6.md`` and the spec (``tm6_model.md``):
 
 1. mean-direction cosines down the stack (Snell, clamped past the critical angle, pitfall 4);
 2. transfer factors of each component (spec 2.3): interfaces from FGD, the conductor from FGD,
-   media from the two-flux closed forms (:func:`tm_core.transfer.medium_slab`);
+   media from the two-flux closed forms (:func:`tm_core.models.transfer.medium_slab`);
 3. first-order asymmetry corrections and TIR (spec 2.4 with errata E4, E10);
 4. energy and asymmetry matrices of every component (spec 2.5) and the cumulative reflectances
    of every partial stack (spec 2.6), computed by adding (star products of the equivalent
-   scattering operators, :func:`tm_core.transfer.star`), which gives the transfer-matrix values
+   scattering operators, :func:`tm_core.models.transfer.star`), which gives the transfer-matrix values
    without their loss of precision for thick layers (``docs/tm6.md``);
 5. lobes from the differences of successive cumulative reflectances (spec 2.7).
 
@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tm_core import transfer
-from tm_core.hg import backscatter_fraction_fit, ggx_to_hg, hg_to_ggx, refract_asymmetry
+from tm_core.models import transfer
+from tm_core.kernels.hg import backscatter_fraction_fit, ggx_to_hg, hg_to_ggx, refract_asymmetry
 from tm_core.lobes import FLUXES, Lobes, TopLobe
 from tm_core.stack import Component, Stack
 
@@ -180,7 +180,7 @@ def _check(stack: Stack) -> list[Component]:
 
 def _tables(fgd: FgdFn | None, tir: TirFn | None) -> tuple[FgdFn, TirFn]:
     if fgd is None or tir is None:
-        from tm_core import tables
+        from tm_core.kernels import tables
 
         fgd = tables.fgd if fgd is None else fgd
         tir = tables.tir if tir is None else tir
@@ -192,7 +192,7 @@ class AsymmetryMaps:
     """The maps between GGX roughness, lobe asymmetry and refraction used by :func:`_factors`:
     ``g_of_alpha`` (the asymmetry of a microfacet lobe), ``alpha_of_g`` (its inverse, for the TIR
     tables), ``refract(g, ratio)`` (the asymmetry after a smooth refraction, ratio = n_i / n_j).
-    The defaults are the paper's fits G(alpha), alpha(g), h (spec 2.4-2.5); ``tm_core.tmx``
+    The defaults are the paper's fits G(alpha), alpha(g), h (spec 2.4-2.5); ``tm_core.models.tmx``
     passes its own (docs/tmx.md)."""
 
     g_of_alpha: Callable[[np.ndarray], np.ndarray] = ggx_to_hg
@@ -428,10 +428,10 @@ def tm6_result(
         Incident cosines in (0, 1].
     fgd : callable, optional
         ``fgd(mu, alpha, eta, kappa)`` broadcasting, the directional albedo of single-scattering
-        GGX reflection with Fresnel. Default :func:`tm_core.tables.fgd`. Injectable for tests.
+        GGX reflection with Fresnel. Default :func:`tm_core.kernels.tables.fgd`. Injectable for tests.
     tir : callable, optional
         ``tir(mu, alpha, eta)`` with eta < 1, the totally internally reflected fraction (TM
-        semantics). Default :func:`tm_core.tables.tir`.
+        semantics). Default :func:`tm_core.kernels.tables.tir`.
 
     Returns
     -------
@@ -506,7 +506,7 @@ def stack_to_lobes(
     cos_theta_i : (...) ndarray
         Incident cosines in (0, 1].
     fgd, tir : callable, optional
-        Replacement tables (see :func:`tm6_result`); default :mod:`tm_core.tables`.
+        Replacement tables (see :func:`tm6_result`); default :mod:`tm_core.kernels.tables`.
 
     Returns
     -------

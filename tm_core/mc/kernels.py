@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from tm_core.fresnel import fresnel_dielectric
-from tm_core.ggx import GRAZING_COS, ndf, sample_vndf, smith_g1
-from tm_core.hg import hg_phase, sample_hg
+from tm_core.kernels.fresnel import fresnel_dielectric
+from tm_core.kernels.ggx import GRAZING_COS, ndf, sample_vndf, smith_g1
+from tm_core.kernels.hg import hg_phase, sample_hg
 
 __all__ = [
     "conductor_fresnel",
@@ -243,7 +243,7 @@ def dielectric_trans_pdf(
 # --------------------------------------------------------------------------------------------
 def conductor_fresnel(cos_i: np.ndarray, eta: np.ndarray, kappa: np.ndarray) -> np.ndarray:
     """Exact unpolarised conductor Fresnel in real arithmetic (same values as
-    ``tm_core.fresnel.fresnel_conductor``, about 3x faster): ``cos_i`` (n, 1), eta/kappa (C,)."""
+    ``tm_core.kernels.fresnel.fresnel_conductor``, about 3x faster): ``cos_i`` (n, 1), eta/kappa (C,)."""
     c = np.clip(cos_i, 0.0, 1.0)
     c2 = c * c
     s2 = 1.0 - c2

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tm_core import tables
+from tm_core.kernels import tables
 from tm_core.lobes import Lobes
 from tm_core.stack import Component, Stack
 
