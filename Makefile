@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install run test test-fast tables bench clean
+.PHONY: install run lint test test-fast tables bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,7 +18,13 @@ run: $(STAMP)
 	@echo "layertm service on http://127.0.0.1:8000 -- interactive API docs: http://127.0.0.1:8000/docs (Ctrl-C stops)"
 	$(BIN)/layertm serve
 
-test: $(STAMP)
+# The checkers (configured in pyproject.toml): ruff's lint rules over the tree, mypy over the
+# three packages. `make test` runs them first.
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
+
+test: lint
 	$(BIN)/python -m pytest -q
 
 test-fast: $(STAMP)
