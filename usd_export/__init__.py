@@ -2,15 +2,18 @@
 
 Entry points
 ------------
-convert(stacks, fmt, max_lobes=8, sphere=True, names=None, model="tmx") -> ConvertResult
-    Fit each stack's lobes to MaterialX ``generalized_schlick_bsdf`` nodes and serialise them as
+convert(stacks, fmt, *, max_lobes=DEFAULT_MAX_LOBES, sphere=True, names=None, model=...)
+    -> ConvertResult. Fit each stack's lobes to MaterialX ``generalized_schlick_bsdf`` nodes and serialise them as
     one ``.usda`` / ``.usdc`` material library or one ``.mtlx`` document (bytes, deterministic).
-fit_stack(stack, max_lobes=8, model="tmx") -> MaterialFit
+fit_stack(stack, max_lobes=DEFAULT_MAX_LOBES, model=DEFAULT_MODEL) -> MaterialFit
     Only the fit, with its errors (``usd_export.pipeline``).
 network.evaluate / network.albedo
     NumPy evaluator of the exported network as MaterialX GLSL renders it (the measuring stick).
 write_atomic(path, data)
     Atomic file output (temp file in the same directory + os.replace).
+
+``DEFAULT_MAX_LOBES`` (8) is the one default number of exported lobes, here and in the service;
+the default ``model`` is ``tm_core.api.DEFAULT_MODEL`` (tmx).
 
 Importing this package loads NumPy and tm_core only; pxr and MaterialX are imported on first
 use and cached (``warm_up()`` pays that cost up front).
@@ -27,6 +30,7 @@ from typing import Any
 
 import tm_core
 from tm_core.api import DEFAULT_MODEL
+from usd_export.fit import DEFAULT_MAX_LOBES
 from usd_export.io import write_atomic
 from usd_export.names import material_name, sanitize, unique_names
 from usd_export.network import GSLobe
@@ -34,6 +38,7 @@ from usd_export.pipeline import BALANCE, FitErrors, MaterialFit, fit_stack
 
 __all__ = [
     "BALANCE",
+    "DEFAULT_MAX_LOBES",
     "FORMATS",
     "MEDIA_TYPES",
     "ConvertResult",
@@ -167,7 +172,7 @@ def warm_up() -> None:
     materialx.data_library()
 
 
-def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = 8,
+def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAULT_MAX_LOBES,
             sphere: bool = True, names: Sequence[str] | None = None,
             model: str = DEFAULT_MODEL,
             balance: float | None = BALANCE) -> ConvertResult:

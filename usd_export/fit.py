@@ -38,6 +38,7 @@ from usd_export.network import GSLobe
 
 __all__ = [
     "ALIKE_LOG_ALPHA",
+    "DEFAULT_MAX_LOBES",
     "EXPONENTS",
     "FIT_THETA_DEG",
     "NEGLIGIBLE",
@@ -72,6 +73,8 @@ ZERO = 1e-7
 ALPHA_MIN = 1e-4
 #: Significant digits of exported parameters (deterministic, float32-safe).
 SIG_DIGITS = 6
+#: Default largest number of exported lobes per material (``convert``, ``fit_stack``, the service).
+DEFAULT_MAX_LOBES = 8
 
 
 def round_sig(x: np.ndarray | float, digits: int = SIG_DIGITS) -> np.ndarray:
@@ -140,7 +143,7 @@ def _merge_two(a: LobeTarget, b: LobeTarget, theta_deg: np.ndarray) -> LobeTarge
                       "+".join(x for x in (a.label, b.label) if x))
 
 
-def merge_targets(targets: Sequence[LobeTarget], max_lobes: int = 8,
+def merge_targets(targets: Sequence[LobeTarget], max_lobes: int = DEFAULT_MAX_LOBES,
                   theta_deg: np.ndarray = FIT_THETA_DEG) -> list[LobeTarget]:
     """Merge negligible, alike and surplus lobes (module docstring); at most ``max_lobes``.
 

@@ -27,7 +27,14 @@ import tm_core
 from tm_core.api import DEFAULT_MODEL
 from tm_core.lobes import Lobes
 from usd_export import network
-from usd_export.fit import FIT_THETA_DEG, LobeTarget, fit_targets, merge_targets, round_sig
+from usd_export.fit import (
+    DEFAULT_MAX_LOBES,
+    FIT_THETA_DEG,
+    LobeTarget,
+    fit_targets,
+    merge_targets,
+    round_sig,
+)
 from usd_export.network import GSLobe
 
 __all__ = ["BRDF_THETA_I_DEG", "FitErrors", "MaterialFit", "brdf_grid", "fit_lobes", "fit_stack",
@@ -210,7 +217,7 @@ def _rgb(c: tuple[float, ...]) -> tuple[float, ...]:
     return c * 3 if len(c) == 1 else c
 
 
-def fit_lobes(lobes: Lobes, max_lobes: int = 8, balance: float | None = BALANCE
+def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE
               ) -> tuple[list[GSLobe], np.ndarray, list[tuple[int, ...]], float]:
     """Fit model lobes computed on ``FIT_THETA_DEG``.
 
@@ -230,7 +237,7 @@ def fit_lobes(lobes: Lobes, max_lobes: int = 8, balance: float | None = BALANCE
     return exported, per, [g.members for g in groups], own
 
 
-def fit_stack(stack: tm_core.Stack, max_lobes: int = 8, model: str = DEFAULT_MODEL,
+def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: str = DEFAULT_MODEL,
               timings: dict[str, float] | None = None,
               clock: Callable[[], float] = time.perf_counter,
               balance: float | None = BALANCE) -> MaterialFit:
