@@ -26,6 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from tm_core.kernels.ggx import ALPHA_MIN, GRAZING_COS, reflect, sample_vndf
+from tm_core.kernels.rng import splitmix64, unit_interval
 from tm_core.lobes import Lobes, TopLobe
 
 __all__ = ["MAX_ATTEMPTS", "LobeSample", "albedo", "evaluate", "pdf", "sample"]
@@ -521,19 +522,6 @@ def albedo(lobes: Lobes) -> np.ndarray:
 # Sampling
 # ----------------------------------------------------------------------------------------------
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
-_MIX2 = np.uint64(0x94D049BB133111EB)
-
-
-def _mix64(z: np.ndarray) -> np.ndarray:
-    """A 64-bit finaliser (splitmix64 style): a bijective avalanche mix of ``z`` (uint64, >= 1-d)."""
-    z = z + _GOLDEN
-    z = (z ^ (z >> np.uint64(30))) * _MIX1
-    z = (z ^ (z >> np.uint64(27))) * _MIX2
-    return z ^ (z >> np.uint64(31))
-
-
 def _rehash_uniforms(u: np.ndarray, attempt: int) -> tuple[np.ndarray, np.ndarray]:
     """Two fresh uniforms in [0, 1) per row of ``u`` (N, 3) for redraw number ``attempt``.
 
@@ -541,15 +529,12 @@ def _rehash_uniforms(u: np.ndarray, attempt: int) -> tuple[np.ndarray, np.ndarra
     deterministic in ``u``, and pseudo-independent of ``u`` and of the other attempts.
     """
     bits = np.ascontiguousarray(u, dtype=np.float64).view(np.uint64)  # (N, 3)
-    key = _mix64(np.full(bits.shape[0], attempt, dtype=np.uint64))
+    key = splitmix64(np.full(bits.shape[0], attempt, dtype=np.uint64))
     for k in range(3):
-        key = _mix64(key ^ bits[:, k])
-    r1 = _mix64(key ^ np.uint64(1))
-    r2 = _mix64(key ^ np.uint64(2))
-    scale = 2.0**-53
-    return (r1 >> np.uint64(11)).astype(np.float64) * scale, (r2 >> np.uint64(11)).astype(
-        np.float64
-    ) * scale
+        key = splitmix64(key ^ bits[:, k])
+    r1 = splitmix64(key ^ np.uint64(1))
+    r2 = splitmix64(key ^ np.uint64(2))
+    return unit_interval(r1), unit_interval(r2)
 
 
 def _sample_rows(

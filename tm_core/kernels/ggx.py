@@ -11,6 +11,7 @@ import numpy as np
 __all__ = [
     "ALPHA_MIN",
     "GRAZING_COS",
+    "SMOOTH_ALPHA",
     "flip",
     "ndf",
     "normalize",
@@ -27,6 +28,11 @@ __all__ = [
 ALPHA_MIN = 1e-4
 #: Below this cosine a direction is grazing: Lambda -> inf, G1 -> 0.
 GRAZING_COS = 1e-7
+#: GGX roughness below which an interface is smooth: every model and the Monte Carlo engine treat
+#: it as a delta event (a mirror reflection or a refraction), not as a microfacet lobe. The value
+#: is pbrt-v4's. (A fitted lobe may still carry a smaller alpha: evaluation floors it at
+#: ALPHA_MIN.)
+SMOOTH_ALPHA = 1e-3
 
 
 def normalize(v: np.ndarray) -> np.ndarray:
