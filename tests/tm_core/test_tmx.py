@@ -5,6 +5,7 @@ values is stored in the file)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -150,6 +151,30 @@ def test_api_dispatch_and_bad_option():
         tmx.stack_to_lobes(stack, MU, energies="nope")
     with pytest.raises(ValueError, match="fgd"):
         tmx.stack_to_lobes(stack, MU, fgd=mirror_base)
+
+
+def test_features_are_arguments():
+    """The ablation switches are arguments: the default is the model, each switch off moves the
+    lobes (and is cached apart from the default), "ss" off is the conserving convention, and the
+    class model takes them too."""
+    stack = Stack((Dielectric(1.5, 0.3), Medium(1.0, 0.755, 0.0, 0.9), Conductor(0.2, 3.0, 0.05)))
+    base = tmx.stack_to_lobes(stack, MU)
+    same = tmx.stack_to_lobes(stack, MU, features=tmx.Features())
+    np.testing.assert_array_equal(base.energy, same.energy)
+    np.testing.assert_array_equal(base.alpha, same.alpha)
+    for name in ("trap", "split", "beams", "delta", "variance"):
+        off = tmx.stack_to_lobes(stack, MU, features=tmx.Features(**{name: False}))
+        assert not np.array_equal(off.alpha, base.alpha) or not np.array_equal(
+            off.energy, base.energy), name
+    again = tmx.stack_to_lobes(stack, MU)  # the ablated runs left the default untouched
+    np.testing.assert_array_equal(again.energy, base.energy)
+    no_ss = tmx.stack_to_lobes(stack, MU, features=tmx.Features(ss=False))
+    conserving = tmx.stack_to_lobes(stack, MU, microfacet="conserving")
+    np.testing.assert_array_equal(no_ss.energy, conserving.energy)
+    classes = tmx.class_lobes(stack, MU, features=tmx.Features(trap=False))
+    assert not np.array_equal(classes.energy, tmx.class_lobes(stack, MU).energy)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tmx.Features().trap = False  # type: ignore[misc]  # the point: it is frozen
 
 
 def test_normal_backscatter_limits():

@@ -26,6 +26,7 @@ exponentially growing ``1/T`` entries.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -41,20 +42,37 @@ __all__ = ["MICROFACET", "diffuse_interface", "normal_backscatter", "ss_dielectr
 #: Microfacet conventions for rough dielectric transmission.
 MICROFACET = ("ss", "conserving")
 NC = 4  # flux classes
-#: Switches of the individual changes, for the ablation study of ``scripts/accuracy_study.py``
-#: (``--ablate``) only; all on in the model. "trap": the trapped class (off: internal reflections
-#: stay in their class, as TM6); "split": normal-relative HG split (off: TM6's B(g)); "beams":
-#: delta-Eddington sub-beams (off: collimated beams keep the mean direction's path); "returned":
-#: the substack's returned asymmetry for the TIR of light coming back (off: TM6's A_jR).
-#: "ss": the default microfacet convention is "ss" (off: "conserving").
-#: "delta": delta-Eddington scaling of the HG forward peak (f = g^2 stays in the beam).
-#: "first_return": the specular share of trapped light from the exact single-scattering first
-#: return of the light a coat transmitted (ss only); "first_return_escape" (off: measured all-stack
-#: mean 0.0124 -> 0.0121 but max 0.087 -> 0.104) also takes the primary's escape from it.
-#: "variance": the class model's asymmetries in one unit system, g = exp(-variance) with Belcour
-#: 2018's lobe variances (off: TM6's fits G(alpha), alpha(g), h and the physical HG g).
-FEATURES = {"ss": True, "trap": True, "split": True, "beams": True, "returned": True,
-            "delta": True, "first_return": True, "first_return_escape": False, "variance": True}
+
+
+@dataclass(frozen=True)
+class Features:
+    """Switches of tmx's individual changes against TM6, for ablation studies
+    (``scripts/accuracy_study.py --ablate``); all on in the model (the defaults).
+
+    ss : the default microfacet convention is "ss" (off: "conserving").
+    trap : the trapped class T (off: internal reflections stay in their class, as TM6).
+    split : the normal-relative HG split :func:`normal_backscatter` (off: TM6's B(g)).
+    beams : delta-Eddington-weighted collimated sub-beams in media (off: the collimated beams keep
+        the mean direction's path).
+    returned : the substack's returned asymmetry for the TIR of light coming back (off: TM6's
+        A_jR).
+    delta : delta-Eddington scaling of the HG forward peak (f = g^2 stays in the beam).
+    first_return : the specular share of trapped light from the exact single-scattering first
+        return of the light a coat transmitted (microfacet "ss" only).
+    variance : the asymmetries in one unit system, g = exp(-variance) with Belcour 2018's lobe
+        variances (off: TM6's fits G(alpha), alpha(g), h and the physical HG g).
+    """
+
+    ss: bool = True
+    trap: bool = True
+    split: bool = True
+    beams: bool = True
+    returned: bool = True
+    delta: bool = True
+    first_return: bool = True
+    variance: bool = True
+
+
 P, F, B, T = range(NC)
 #: Directions per block (as tm6.CHUNK).
 CHUNK = 4096
@@ -90,16 +108,16 @@ def _vndf_nodes(alpha: float, eta: float):
 
 
 @lru_cache(maxsize=256)
-def _return_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _return_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     """First return of light transmitted down by a rough coat and sent back up along the mirror
     of each refracted direction (a smooth base): per incident cosine node, the expectations over
-    the single-scattering transmitted distribution of T_ss and R_ss from below (and R_ss in the
-    escape cone), each divided by T_ss(mu)."""
+    the single-scattering transmitted distribution of R_ss from below and of R_ss in the escape
+    cone."""
     _, _, yt_z, w = _vndf_nodes(alpha, eta)
-    r_b, t_b = ss_dielectric(yt_z, alpha, 1.0 / eta)
+    r_b, _ = ss_dielectric(yt_z, alpha, 1.0 / eta)
     cone = yt_z > np.sqrt(max(1.0 - 1.0 / (eta * eta), 0.0))
     den = np.maximum(w.sum(axis=1), 1e-300)
-    return (w * t_b).sum(1) / den, (w * r_b).sum(1) / den, (w * r_b * cone).sum(1) / den
+    return (w * r_b).sum(1) / den, (w * r_b * cone).sum(1) / den
 
 
 @lru_cache(maxsize=1)
@@ -222,8 +240,8 @@ def hg_g(g: float) -> float:
 VARIANCE_MAPS = tm6.AsymmetryMaps(g_of_alpha=g_of_alpha, alpha_of_g=alpha_of_g, refract=refract_g)
 
 
-def _maps() -> tm6.AsymmetryMaps:
-    return VARIANCE_MAPS if FEATURES["variance"] else tm6.TM6_MAPS
+def _maps(features: Features) -> tm6.AsymmetryMaps:
+    return VARIANCE_MAPS if features.variance else tm6.TM6_MAPS
 
 
 # --------------------------------------------------------------------------------------------
@@ -295,7 +313,6 @@ class _Comp:
         self.T: dict[tuple[int, int], np.ndarray] = {}
         self.Rp: dict[tuple[int, int], np.ndarray] = {}
         self.Tp: dict[tuple[int, int], np.ndarray] = {}
-        self.null = False
         self.conductor = False
 
 
@@ -348,20 +365,20 @@ def _source(a, b, k, s_f, s_b, d, R_d, T_d):
     return r, t, np.exp(-k * d)
 
 
-def _medium(comp: Component, mu: np.ndarray, keep: dict, n_ch: int) -> _Comp:
+def _medium(comp: Component, mu: np.ndarray, keep: dict, n_ch: int, features: Features) -> _Comp:
     """Class matrices of a homogeneous HG slab (docs/tmx.md, sections M1-M4)."""
     n = mu.size
     out = _Comp((2, n_ch, n))
     d = comp.thickness
     ss, sa, g = comp.sigma_s[:, None], comp.sigma_a[:, None], comp.g  # (C, 1)
-    if FEATURES["delta"]:
+    if features.delta:
         # delta-Eddington: the forward peak f = g^2 of HG stays in the beam (Joseph et al. 1976)
         fpk = max(g, 0.0) ** 2
         ss, g = ss * (1.0 - fpk), (g - fpk) / (1.0 - fpk)
     st = ss + sa
-    gw = hg_g(g) if FEATURES["variance"] else g  # the asymmetry of the g-weighted rows
+    gw = hg_g(g) if features.variance else g  # the asymmetry of the g-weighted rows
     u_mu, u_d = normal_backscatter(mu, g)  # (n,), float: the split keeps the physical g
-    if not FEATURES["split"]:
+    if not features.split:
         from tm_core.kernels.hg import backscatter_fraction_fit
 
         u_d = float(backscatter_fraction_fit(g))
@@ -413,7 +430,7 @@ def _medium(comp: Component, mu: np.ndarray, keep: dict, n_ch: int) -> _Comp:
     # scattered-only forward asymmetry of the retained down beam (E5): weight of the lobe-like
     # part of F light at the next components
     keep["g_fs"] = np.clip(np.mean(tm6._ratio(col[1][1], col[1][0]), axis=0), 0.0, 1.0)
-    if FEATURES["delta"] and FEATURES["variance"] and comp.g > 0.0:
+    if features.delta and features.variance and comp.g > 0.0:
         _peak_to_forward(out, comp, mu, keep, n_ch)
     return out
 
@@ -443,7 +460,8 @@ def _peak_to_forward(out: _Comp, comp: Component, mu: np.ndarray, keep: dict, n_
 # --------------------------------------------------------------------------------------------
 # Interfaces and the conductor
 # --------------------------------------------------------------------------------------------
-def _interface(f, comp: Component, n_ch: int, microfacet: str, ctx: dict) -> _Comp:
+def _interface(f, comp: Component, n_ch: int, microfacet: str, ctx: dict,
+               features: Features) -> _Comp:
     n = f.mu.size
     out = _Comp((2, 1, n))
     e, g = f.e, f.g
@@ -507,19 +525,17 @@ def _interface(f, comp: Component, n_ch: int, microfacet: str, ctx: dict) -> _Co
     rp_up = (1.0 - x_p) * r_in + x_p * dif["r_trap"]
     # in-cone (specular, memory-free) share of the reflected light
     rs_in = (1.0 - x_p) * r_in
-    if microfacet == "ss" and alpha >= 1e-3 and FEATURES["first_return"]:
+    if microfacet == "ss" and alpha >= 1e-3 and features.first_return:
         # the retained part of the returning primary is the mirror image of the light this coat
-        # transmitted: its escape and reflection are expectations over that distribution
-        te, re_, rc = (np.interp(mu, _mu_grid(), v) for v in _return_nodes(alpha, eta))
+        # transmitted: its reflection (and the share of it in the escape cone) are expectations
+        # over that distribution
+        re_, rc = (np.interp(mu, _mu_grid(), v) for v in _return_nodes(alpha, eta))
         gb = np.clip(ctx["g_base"], 0.0, 1.0)
-        if FEATURES["first_return_escape"]:
-            tp_up = gb * te + (1.0 - gb) * dif["t_di"]
-            rp_up = gb * re_ + (1.0 - gb) * dif["r_di"]
         rs_in = gb * rc * tm6._ratio(rp_up, gb * re_ + (1.0 - gb) * dif["r_di"])
     _set(out.R, P, P, r, g_r)
     _set(out.T, P, P, t_ss, g["t_eff"])
     _set(out.Tp, P, P, tp_up, g["t_up_eff"])
-    _set(out.Rp, T if FEATURES["trap"] else P, P, rp_up, g_r)  # reflected back down: trapped
+    _set(out.Rp, T if features.trap else P, P, rp_up, g_r)  # reflected back down: trapped
     s_T = np.clip(tm6._ratio(rs_in, rp_up), 0.0, 1.0)
     g_rt = np.clip(ctx["g_rt"], 0.0, 1.0)
     ctx["s_T"] = s_T
@@ -532,7 +548,7 @@ def _interface(f, comp: Component, n_ch: int, microfacet: str, ctx: dict) -> _Co
         lobe_t = (1.0 - x_s) * t_in + x_s * dif["t_trap"]
         lobe_r = (1.0 - x_s) * r_in + x_s * dif["r_trap"]
         _set(out.Tp, X, X, wu * lobe_t + (1.0 - wu) * dif["t_di"], g["ts_up_eff"])
-        _set(out.Rp, T if FEATURES["trap"] else X, X, wu * lobe_r + (1.0 - wu) * dif["r_di"], g_r)
+        _set(out.Rp, T if features.trap else X, X, wu * lobe_r + (1.0 - wu) * dif["r_di"], g_r)
     # trapped class from above (light trapped under a coat higher up, coming down onto this
     # interface): its specular share s_prev meets the interface like the primary, the rest as
     # diffuse light (and leaves the trapped class)
@@ -574,8 +590,8 @@ def _conductor(f, comp: Component, n_ch: int, fgd, ctx: dict) -> _Comp:
 # --------------------------------------------------------------------------------------------
 # The model
 # --------------------------------------------------------------------------------------------
-def _components(comps, mu0, n_ch, fgd, tir, microfacet):
-    facs = tm6._factors(comps, mu0, n_ch, fgd, tir, keep=False, maps=_maps())
+def _components(comps, mu0, n_ch, fgd, tir, microfacet, features: Features):
+    facs = tm6._factors(comps, mu0, n_ch, fgd, tir, keep=False, maps=_maps(features))
     n = mu0.size
     K = len(facs)
     ret = _returned_asymmetry(comps, facs, n)
@@ -597,7 +613,7 @@ def _components(comps, mu0, n_ch, fgd, tir, microfacet):
             # round-trip retention of trapped light: the media below twice and the substack's
             # returned asymmetry
             g_back = ret[k]  # asymmetry of the primary light the substack below returns
-            if not FEATURES["returned"]:
+            if not features.returned:
                 g_back = facs[nxt].g["r"]
             # (the coat's own reflection spread is already in the trapped statistics r_trap,
             # t_trap: a rough coat reflects trapped light about a direction beyond the critical
@@ -610,12 +626,12 @@ def _components(comps, mu0, n_ch, fgd, tir, microfacet):
                 if np.array_equal(g_back, facs[nxt].g["r"]):  # TM6's own A_jR: reuse its x
                     x_p = np.where(f.e["r"] < 1.0, 1.0 - tm6._ratio(f.e["t_up"], 1.0 - f.e["r"]), 1.0)
                 else:
-                    a_back = _maps().alpha_of_g(A_j * g_back)
+                    a_back = _maps(features).alpha_of_g(A_j * g_back)
                     x_p = tir(f.e["mu_t"], a_back, np.asarray(1.0 / f.eta))
                 x_p = np.clip(x_p, 0.0, 1.0)
             ctx = {"w_f_dn": np.clip(A * g_fs_above, 0, 1), "w_f_up": g_fs_below, "g_rt": g_rt,
                    "x_p": x_p, "s_prev": s_T, "g_base": g_back}
-            out[k] = _interface(f, comps[k], n_ch, microfacet, ctx)
+            out[k] = _interface(f, comps[k], n_ch, microfacet, ctx, features)
             s_T = ctx["s_T"]
             A = f.g["t_eff"] * f.g["A"]  # A_j of TM6 (spec 2.4)
             A_up = A * g_back
@@ -629,9 +645,9 @@ def _components(comps, mu0, n_ch, fgd, tir, microfacet):
                 "w_t_dn": s_T,
                 "w_t_up": s_T * g_next,
             }
-            if not FEATURES["beams"]:
+            if not features.beams:
                 keep = {key: np.ones(n) for key in keep}
-            out[k] = _medium(comps[k], f.mu, keep, n_ch)
+            out[k] = _medium(comps[k], f.mu, keep, n_ch, features)
             g_fs_above = keep["g_fs"]
         else:
             ctx = {"w_f_dn": np.clip(A * g_fs_above, 0, 1), "s_T_base": s_T}
@@ -723,7 +739,7 @@ def _deltas(cl: list[_Comp | None], facs, slots, n: int, n_ch: int):
     return D[:, 0], D[:, 1]
 
 
-def _class_lobes(stack: Stack, mu0: np.ndarray, microfacet: str, fgd, tir):
+def _class_lobes(stack: Stack, mu0: np.ndarray, microfacet: str, fgd, tir, features: Features):
     """The four-class model at the flat cosines ``mu0``: (energy (N, L, C), alpha (N, L), slots,
     top) with the lobe energies from its own adding pass (docs/tmx.md, "flux classes")."""
     comps = tm6._check(stack)
@@ -733,7 +749,7 @@ def _class_lobes(stack: Stack, mu0: np.ndarray, microfacet: str, fgd, tir):
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for lo in range(0, max(n, 1), CHUNK):
             mu = mu0[lo : lo + CHUNK]
-            facs, cl = _components(comps, mu, n_ch, fgd, tir, microfacet)
+            facs, cl = _components(comps, mu, n_ch, fgd, tir, microfacet, features)
             if slots is None:
                 slots = tm6._slots(facs)
                 top = tm6._top(comps, facs, slots[0][0], n_ch)
@@ -741,7 +757,7 @@ def _class_lobes(stack: Stack, mu0: np.ndarray, microfacet: str, fgd, tir):
                 alpha = np.zeros((n, len(slots)))
             dR, dRG = _deltas(cl, facs, slots, mu.size, n_ch)
             energy[lo : lo + CHUNK] = np.moveaxis(np.maximum(dR, 0.0), -1, 0)
-            alpha[lo : lo + CHUNK] = _maps().alpha_of_g(tm6._lobe_g(dR, dRG)).T
+            alpha[lo : lo + CHUNK] = _maps(features).alpha_of_g(tm6._lobe_g(dR, dRG)).T
     return energy, alpha, slots, top
 
 
@@ -750,17 +766,13 @@ def _class_lobes(stack: Stack, mu0: np.ndarray, microfacet: str, fgd, tir):
 SHAPE_THETA_DEG = np.concatenate([np.linspace(0.0, 88.0, 45), [89.0, 89.9]])
 
 
-def _shape_nodes(stack: Stack, microfacet: str):
-    """Per-component energy shares (M, L, C) and roughnesses (M, L) of the lobes at the angles
-    ``SHAPE_THETA_DEG``, and the layout (slots, top, component of each lobe)."""
-    return _shape_nodes_cached(stack, microfacet, tuple(sorted(FEATURES.items())))
-
-
 @lru_cache(maxsize=64)
-def _shape_nodes_cached(stack: Stack, microfacet: str, features: tuple):
+def _shape_nodes(stack: Stack, microfacet: str, features: Features):
+    """Per-component energy shares (M, L, C) and roughnesses (M, L) of the lobes at the angles
+    ``SHAPE_THETA_DEG``, and the layout (slots, top)."""
     fgd, tir = tm6._tables(None, None)
     energy, alpha, slots, top = _class_lobes(
-        stack, np.cos(np.radians(SHAPE_THETA_DEG)), microfacet, fgd, tir)
+        stack, np.cos(np.radians(SHAPE_THETA_DEG)), microfacet, fgd, tir, features)
     return _shares(energy, slots), alpha, slots, top
 
 
@@ -810,6 +822,7 @@ def stack_to_lobes(
     energies: str = "ordinates",
     fgd=None,
     tir=None,
+    features: Features = Features(),
 ) -> Lobes:
     """tmx GGX lobe mixture of ``stack`` for incident cosines ``cos_theta_i`` (docs/tmx.md).
 
@@ -829,6 +842,8 @@ def stack_to_lobes(
         are evaluated at ``cos_theta_i`` directly, not interpolated.
     fgd, tir : callable, optional
         Replacement tables as in :func:`tm_core.models.tm6.tm6_result` (tests; only with "classes").
+    features : Features
+        Switches of the individual changes (ablation studies); the default is the model.
 
     Returns
     -------
@@ -840,7 +855,7 @@ def stack_to_lobes(
         shares and roughnesses are interpolated in the incident angle from ``SHAPE_THETA_DEG``.
     """
     if microfacet is None:
-        microfacet = "ss" if FEATURES["ss"] else "conserving"
+        microfacet = "ss" if features.ss else "conserving"
     if microfacet not in MICROFACET:
         raise ValueError(f"microfacet: must be one of {MICROFACET}, got {microfacet!r}")
     if energies not in ("ordinates", "classes"):
@@ -849,12 +864,12 @@ def stack_to_lobes(
     mu0 = mu_in.reshape(-1)
     if energies == "classes":
         fgd, tir = tm6._tables(fgd, tir)
-        energy, alpha, slots, top = _class_lobes(stack, mu0, microfacet, fgd, tir)
+        energy, alpha, slots, top = _class_lobes(stack, mu0, microfacet, fgd, tir, features)
         return tm6._make_lobes(mu_in, energy, alpha, slots, top)
     if fgd is not None or tir is not None:
         raise ValueError("fgd, tir: only with energies='classes'")
     comps = tm6._check(stack)
-    share_n, alpha_n, slots, top = _shape_nodes(stack, microfacet)
+    share_n, alpha_n, slots, top = _shape_nodes(stack, microfacet, features)
     theta = np.degrees(np.arccos(np.clip(mu0, 0.0, 1.0)))
     k1 = np.clip(np.searchsorted(SHAPE_THETA_DEG, theta), 1, SHAPE_THETA_DEG.size - 1)
     t = np.clip((theta - SHAPE_THETA_DEG[k1 - 1])
@@ -870,7 +885,9 @@ def stack_to_lobes(
     return tm6._make_lobes(mu_in, energy, alpha, slots, top)
 
 
-def class_lobes(stack: Stack, cos_theta_i: np.ndarray) -> Lobes:
+def class_lobes(
+    stack: Stack, cos_theta_i: np.ndarray, *, features: Features = Features()
+) -> Lobes:
     """The four flux classes alone (``energies="classes"``): tmx as it was before the ordinate
     energies, kept for the comparisons of docs/tmx.md (``scripts/accuracy_study.py``)."""
-    return stack_to_lobes(stack, cos_theta_i, energies="classes")
+    return stack_to_lobes(stack, cos_theta_i, energies="classes", features=features)
