@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import importlib
 import resource
 import statistics
 import sys
@@ -35,8 +34,7 @@ import tracemalloc
 import numpy as np
 
 import tm_core
-from tm_core import bsdf
-from tm_core import Conductor, Dielectric, Medium, Stack
+from tm_core import Conductor, Dielectric, Medium, Stack, bsdf
 
 GOLD = Conductor(ior=(0.18, 0.54, 1.36), k=(3.42, 2.23, 1.86), alpha=0.05)
 STACKS = {
@@ -149,11 +147,10 @@ def main(argv: list[str] | None = None) -> int:
     global CLOCK
     CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
 
-    module = tm_core.MODELS[args.model].split(":")[0]
     try:
-        importlib.import_module(module)
+        tm_core.MODELS[args.model]  # imports the model's module
     except ImportError as exc:
-        print(f"model {args.model!r} is not available ({module}: {exc})", file=sys.stderr)
+        print(f"model {args.model!r} is not available ({exc})", file=sys.stderr)
         return 2
 
     rss0 = maxrss_mb()

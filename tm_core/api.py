@@ -1,70 +1,181 @@
 """The public model API: one function per question, dispatched on ``model``.
 
-Analytic models map ``(stack, cos_theta_i) -> Lobes``; everything else (albedo, f, pdf, sample)
-is computed from the lobe mixture by :mod:`tm_core.bsdf`, so all analytic models share one
-consistent evaluate / pdf / sample triple. The Monte Carlo reference (``tm_core.mc``) returns
-estimates with standard errors and has its own entry points.
+An analytic model is a :data:`LobeModel`, a callable ``(stack, cos_theta_i) -> Lobes``;
+everything else (albedo, f, pdf, sample) is computed from the lobe mixture by
+:mod:`tm_core.bsdf`, so all analytic models share one consistent evaluate / pdf / sample triple.
+The Monte Carlo reference (``tm_core.mc``) returns estimates with standard errors and has its
+own entry points.
 
-``DEFAULT_MODEL`` (``"tmx"``) is the model every entry point uses when ``model`` is not given,
-here and in the layers above (``usd_export``, the ``layertm`` CLI, the HTTP service); pass
-``model="tm6"`` for the faithful six-flux model of the paper, ``"belcour"`` for the baseline.
+``model`` is a name of the registry :data:`MODELS` (``"tmx"``, ``"tm6"``, ``"belcour"``) or a
+:data:`LobeModel` itself, e.g. ``functools.partial(tmx.stack_to_lobes, features=...)`` to study
+a variant without touching the registry. ``DEFAULT_MODEL`` (``"tmx"``) is the model every entry
+point uses when ``model`` is not given, here and in the layers above (``usd_export``, the
+``layertm`` CLI, the HTTP service); pass ``model="tm6"`` for the faithful six-flux model of the
+paper, ``"belcour"`` for the baseline.
+
+>>> list(MODELS)
+['tmx', 'tm6', 'belcour']
+>>> from tm_core.models import tm6
+>>> MODELS["tm6"] is tm6.stack_to_lobes
+True
 """
 
 from __future__ import annotations
 
-import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from typing import TYPE_CHECKING, TypeAlias
 
 import numpy as np
 
 from tm_core.lobes import Lobes
 from tm_core.stack import Stack
 
-__all__ = ["DEFAULT_MODEL", "MODELS", "albedo", "brdf", "lobes", "pdf", "sample"]
+if TYPE_CHECKING:  # bsdf (and the kernels) are imported on first use: import tm_core stays light
+    from tm_core.bsdf import LobeSample
 
-#: Analytic models: name -> "module:function" mapping (stack, cos_theta_i) to Lobes.
-MODELS: dict[str, str] = {
-    "tm6": "tm_core.models.tm6:stack_to_lobes",
-    "belcour": "tm_core.models.belcour:stack_to_lobes",
-    "tmx": "tm_core.models.tmx:stack_to_lobes",
-}
+__all__ = [
+    "DEFAULT_MODEL",
+    "MODELS",
+    "LobeModel",
+    "ModelRegistry",
+    "albedo",
+    "brdf",
+    "lobes",
+    "pdf",
+    "resolve_model",
+    "sample",
+]
+
+#: An analytic model: ``(stack, cos_theta_i (...)) -> Lobes`` with batch shape ``(...)``.
+LobeModel: TypeAlias = Callable[[Stack, np.ndarray], Lobes]
+
+
+class ModelRegistry(Mapping[str, LobeModel]):
+    """A read-only mapping of model names to :data:`LobeModel` callables, in registration order.
+
+    Each entry is a loader that imports its model's module on lookup, so that ``import tm_core``
+    does not import the models (and SciPy with them); membership tests and iteration import
+    nothing. The values are the models' own functions (``MODELS["tmx"] is
+    tmx.stack_to_lobes``).
+    """
+
+    __slots__ = ("_loaders", "_scoped")
+
+    def __init__(self, loaders: Mapping[str, Callable[[], LobeModel]]) -> None:
+        self._loaders = dict(loaders)
+        self._scoped: dict[str, LobeModel] = {}
+
+    def __getitem__(self, name: str) -> LobeModel:
+        if name in self._scoped:
+            return self._scoped[name]
+        return self._loaders[name]()
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._loaders or name in self._scoped
+
+    def __iter__(self) -> Iterator[str]:
+        yield from self._loaders
+        yield from self._scoped
+
+    def __len__(self) -> int:
+        return len(self._loaders) + len(self._scoped)
+
+    def __repr__(self) -> str:
+        return f"ModelRegistry({list(self)})"
+
+    def __setitem__(self, name: str, model: object) -> None:
+        """Refused: pass the callable as ``model=``, or name it with :meth:`registered`."""
+        raise TypeError(
+            "MODELS is read-only: pass the callable as model=..., or name it for the length of a"
+            " with block: `with tm_core.api.MODELS.registered(name, model): ...`"
+        )
+
+    @contextmanager
+    def registered(self, name: str, model: LobeModel) -> Iterator[str]:
+        """Make ``model`` known as ``name`` inside a ``with`` block (for tests); yields ``name``.
+
+        For the layers that take models by name only (an exporter that records the name, a
+        request schema). Code that holds the callable passes it as ``model=`` instead.
+        """
+        if name in self:
+            raise ValueError(f"model: {name!r} is already registered")
+        self._scoped[name] = model
+        try:
+            yield name
+        finally:
+            del self._scoped[name]
+
+
+def _tmx() -> LobeModel:
+    from tm_core.models import tmx
+
+    return tmx.stack_to_lobes
+
+
+def _tm6() -> LobeModel:
+    from tm_core.models import tm6
+
+    return tm6.stack_to_lobes
+
+
+def _belcour() -> LobeModel:
+    from tm_core.models import belcour
+
+    return belcour.stack_to_lobes
+
+
+#: The analytic models by name: ``tmx`` (the default), ``tm6``, ``belcour``.
+MODELS = ModelRegistry({"tmx": _tmx, "tm6": _tm6, "belcour": _belcour})
 #: The model used when none is named: ``tmx``, the analytic model closest to the Monte Carlo
 #: reference (``scripts/accuracy_study.py``). The one place the default is set: usd_export, the
 #: CLI and the HTTP service take theirs from here.
 DEFAULT_MODEL = "tmx"
 
 
-def _model(model: str) -> Callable[[Stack, np.ndarray], Lobes]:
-    try:
-        target = MODELS[model]
-    except KeyError:
-        raise ValueError(f"model: must be one of {sorted(MODELS)}, got {model!r}") from None
-    module, func = target.split(":")
-    return getattr(importlib.import_module(module), func)  # type: ignore[no-any-return]
+def resolve_model(model: str | LobeModel) -> LobeModel:
+    """The :data:`LobeModel` named by ``model`` (a key of :data:`MODELS`), or ``model`` itself.
+
+    Raises ValueError for an unknown name, TypeError for anything neither a name nor callable.
+    """
+    if isinstance(model, str):
+        if model not in MODELS:
+            raise ValueError(f"model: must be one of {sorted(MODELS)}, got {model!r}")
+        return MODELS[model]
+    if callable(model):
+        return model
+    raise TypeError(f"model: must be a name of MODELS or a LobeModel, got {type(model).__name__}")
 
 
-def lobes(stack: Stack, cos_theta_i: np.ndarray | float, model: str = DEFAULT_MODEL) -> Lobes:
+def lobes(
+    stack: Stack, cos_theta_i: np.ndarray | float, model: str | LobeModel = DEFAULT_MODEL
+) -> Lobes:
     """The GGX lobe mixture of ``stack`` for incident cosines ``cos_theta_i`` (...), in (0, 1]."""
     mu = np.asarray(cos_theta_i, dtype=float)
     if not np.all(np.isfinite(mu)) or np.any((mu <= 0) | (mu > 1)):
         raise ValueError("cos_theta_i: must be finite and in (0, 1]")
-    return _model(model)(stack, mu)
+    return resolve_model(model)(stack, mu)
 
 
 def albedo(
-    stack: Stack, cos_theta_i: np.ndarray | float, model: str = DEFAULT_MODEL
+    stack: Stack, cos_theta_i: np.ndarray | float, model: str | LobeModel = DEFAULT_MODEL
 ) -> np.ndarray:
-    """Directional albedo (...,C): the integral of f cos(theta_o) over the upper hemisphere."""
+    """Directional albedo (..., C): the integral of f cos(theta_o) over the upper hemisphere."""
     from tm_core import bsdf
 
     return bsdf.albedo(lobes(stack, cos_theta_i, model))
 
 
 def _cos(wi: np.ndarray) -> np.ndarray:
-    return np.clip(np.asarray(wi, dtype=float)[..., 2], 1e-7, 1.0)
+    """The incident cosines the lobes are computed for, clamped into (0, 1]."""
+    from tm_core.kernels.ggx import GRAZING_COS
+
+    return np.clip(np.asarray(wi, dtype=float)[..., 2], GRAZING_COS, 1.0)
 
 
-def brdf(stack: Stack, wi: np.ndarray, wo: np.ndarray, model: str = DEFAULT_MODEL) -> np.ndarray:
+def brdf(
+    stack: Stack, wi: np.ndarray, wo: np.ndarray, model: str | LobeModel = DEFAULT_MODEL
+) -> np.ndarray:
     """f(wi, wo) without cosines, (..., C); 0 where either direction is below the horizon."""
     from tm_core import bsdf
 
@@ -72,7 +183,9 @@ def brdf(stack: Stack, wi: np.ndarray, wo: np.ndarray, model: str = DEFAULT_MODE
     return bsdf.evaluate(lobes(stack, _cos(wi), model), wi, np.asarray(wo, dtype=float))
 
 
-def pdf(stack: Stack, wi: np.ndarray, wo: np.ndarray, model: str = DEFAULT_MODEL) -> np.ndarray:
+def pdf(
+    stack: Stack, wi: np.ndarray, wo: np.ndarray, model: str | LobeModel = DEFAULT_MODEL
+) -> np.ndarray:
     """Solid-angle density (...) of ``sample`` for outgoing ``wo``."""
     from tm_core import bsdf
 
@@ -81,8 +194,8 @@ def pdf(stack: Stack, wi: np.ndarray, wo: np.ndarray, model: str = DEFAULT_MODEL
 
 
 def sample(
-    stack: Stack, wi: np.ndarray, u: np.ndarray, model: str = DEFAULT_MODEL
-) -> "bsdf.LobeSample":  # noqa: F821
+    stack: Stack, wi: np.ndarray, u: np.ndarray, model: str | LobeModel = DEFAULT_MODEL
+) -> LobeSample:
     """Importance-sample outgoing directions; ``u`` (..., 3) uniforms, u[..., 0] picks the lobe."""
     from tm_core import bsdf
 

@@ -1,14 +1,19 @@
-"""tm_core.api: ``DEFAULT_MODEL`` is tmx for every entry point; ``model="tm6"`` is still tm6."""
+"""tm_core.api: ``DEFAULT_MODEL`` is tmx for every entry point; ``model="tm6"`` is still tm6;
+``MODELS`` is a read-only, lazily imported registry of callables, and a callable is a model."""
 
 from __future__ import annotations
+
+import functools
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 import tm_core
 from tm_core import Conductor, Dielectric, Medium, Stack
-from tm_core.models import tm6, tmx
 from tm_core.api import DEFAULT_MODEL, MODELS
+from tm_core.models import tm6, tmx
 
 STACK = Stack(
     (
@@ -60,3 +65,46 @@ def test_sample_defaults_to_tmx():
     np.testing.assert_array_equal(d.weight, x.weight)
     t = tm_core.sample(STACK, WI, U, model="tm6")
     assert np.abs(t.weight - d.weight).max() > 1e-3
+
+
+def test_models_is_a_read_only_registry_of_callables_in_order():
+    assert list(MODELS) == ["tmx", "tm6", "belcour"]
+    assert MODELS["tmx"] is tmx.stack_to_lobes and MODELS["tm6"] is tm6.stack_to_lobes
+    assert tm_core.MODELS is MODELS
+    with pytest.raises(TypeError):
+        MODELS["x"] = tmx.stack_to_lobes  # type: ignore[index]  # the point: no item assignment
+
+
+def test_import_tm_core_imports_no_model():
+    code = ("import sys, tm_core; assert 'tmx' in tm_core.MODELS; "
+            "print(sorted(m for m in sys.modules if m.startswith('tm_core.models')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_a_callable_is_a_model():
+    mu = np.array([1.0, 0.5, 0.1])
+    variant = functools.partial(tmx.stack_to_lobes, features=tmx.Features())
+    np.testing.assert_array_equal(tm_core.albedo(STACK, mu, model=variant),
+                                  tm_core.albedo(STACK, mu))
+    np.testing.assert_array_equal(tm_core.albedo(STACK, mu, model=tm6.stack_to_lobes),
+                                  tm_core.albedo(STACK, mu, model="tm6"))
+
+
+def test_unknown_model_names_the_known_ones():
+    known = r"model: must be one of \['belcour', 'tm6', 'tmx'\], got 'x'"
+    with pytest.raises(ValueError, match=known):
+        tm_core.lobes(STACK, 0.5, model="x")
+    with pytest.raises(TypeError, match="model: must be a name"):
+        tm_core.lobes(STACK, 0.5, model=3)  # type: ignore[arg-type]  # the point: a wrong type
+
+
+def test_registered_names_a_model_inside_a_with_block_only():
+    with MODELS.registered("tm6-again", tm6.stack_to_lobes) as name:
+        assert name in MODELS and list(MODELS)[-1] == name
+        np.testing.assert_array_equal(tm_core.albedo(STACK, 0.5, model=name),
+                                      tm_core.albedo(STACK, 0.5, model="tm6"))
+        with (pytest.raises(ValueError, match="already registered"),
+              MODELS.registered("tmx", tm6.stack_to_lobes)):
+            pass
+    assert "tm6-again" not in MODELS and len(MODELS) == 3
