@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from tm_core.kernels.fresnel import fresnel_conductor_real
 from tm_core.kernels.ggx import ALPHA_MIN, GRAZING_COS, reflect, sample_vndf
 from tm_core.kernels.rng import splitmix64, unit_interval
 from tm_core.lobes import Lobes, TopLobe
@@ -220,36 +221,6 @@ def _ggx_t2(cos2_h: np.ndarray, a2: np.ndarray) -> np.ndarray:
     return t
 
 
-def _fresnel(cos_d: np.ndarray, eta: np.ndarray, kappa: np.ndarray) -> np.ndarray:
-    """Unpolarised Fresnel reflectance of eta + i kappa in real arithmetic; cos_d (n,) -> (C, n).
-
-    The textbook closed form (Born and Wolf; pbrt-v3's ``FrConductor``): with s^2 = 1 - c^2,
-    ``a^2 + b^2 = sqrt((eta^2 - kappa^2 - s^2)^2 + 4 eta^2 kappa^2)``,
-    ``a = sqrt((a^2 + b^2 + eta^2 - kappa^2 - s^2) / 2)``,
-    ``Rs = (a^2 + b^2 - 2 a c + c^2) / (a^2 + b^2 + 2 a c + c^2)``,
-    ``Rp = Rs (c^2 (a^2 + b^2) - 2 a c s^2 + s^4) / (c^2 (a^2 + b^2) + 2 a c s^2 + s^4)``,
-    F = (Rs + Rp) / 2. Exact for kappa = 0 too (total internal reflection gives a = 0, F = 1) and
-    equal to :func:`tm_core.kernels.fresnel.fresnel_conductor` (tested), at a fraction of the cost of
-    complex arithmetic. eta = 1, kappa = 0 gives 0, also at grazing incidence.
-    """
-    c = np.clip(cos_d, 0.0, 1.0)
-    c2 = c * c
-    s2 = 1.0 - c2
-    e2 = (np.square(eta) - np.square(kappa))[:, None]  # (C, 1)
-    ek = (4.0 * np.square(eta * kappa))[:, None]
-    t0 = e2 - s2  # (C, n)
-    ab2 = np.sqrt(t0 * t0 + ek)
-    a = np.sqrt(np.maximum(0.5 * (ab2 + t0), 0.0))
-    two_ac = 2.0 * a * c
-    rs = (ab2 - two_ac + c2) / np.maximum(ab2 + two_ac + c2, _TINY)
-    u = c2 * ab2 + s2 * s2
-    v = two_ac * s2
-    rp = rs * (u - v) / np.maximum(u + v, _TINY)
-    f = np.clip(0.5 * (rs + rp), 0.0, 1.0)
-    # eta = 1 + 0i is no interface: 0, also at grazing incidence where the form above is 0/0.
-    return np.where(((eta == 1.0) & (kappa == 0.0))[:, None], 0.0, f)
-
-
 class _Raw(NamedTuple):
     """The arrays of a :class:`Lobes` that evaluation needs, flattened to one batch axis n."""
 
@@ -370,9 +341,9 @@ def _top_term(
     eta = np.asarray(top.eta, dtype=float).reshape(-1)
     kappa = np.broadcast_to(np.asarray(top.kappa, dtype=float), eta.shape)
     if np.all(eta == eta[0]) and np.all(kappa == kappa[0]):  # achromatic: one row
-        fr = _fresnel(cos_d, eta[:1], kappa[:1])  # (1, n)
+        fr = fresnel_conductor_real(cos_d, eta[:1, None], kappa[:1, None])  # (1, n)
     else:
-        fr = _fresnel(cos_d, eta, kappa)  # (C, n)
+        fr = fresnel_conductor_real(cos_d, eta[:, None], kappa[:, None])  # (C, n)
     fr *= dg
     return np.where(on, fr, 0.0)
 

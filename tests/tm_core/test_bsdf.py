@@ -369,25 +369,6 @@ def test_fast_table_lookup_equals_tables():
     assert bsdf._single_scattering_tables()["fast"]
 
 
-def test_fast_fresnel_equals_fresnel_module():
-    from tm_core.kernels.fresnel import fresnel_dielectric
-
-    cos = np.concatenate([np.linspace(0.0, 1.0, 2001), [1e-12, 1 - 1e-12]])
-    eta = np.array([1.5, 1.0, 0.6, 1 / 1.5, 0.18, 2.5, 0.03, 4.0])
-    kappa = np.array([0.0, 0.0, 0.0, 0.0, 3.42, 0.7, 0.0, 9.0])
-    fast = bsdf._fresnel(cos, eta, kappa)  # (C, n)
-    # Both forms lose ~1e-8 to cancellation within 1e-4 of a critical angle; elsewhere 1e-12.
-    ref = fresnel_conductor(cos[:, None], eta, kappa).T
-    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-8)
-    diel = kappa == 0
-    np.testing.assert_allclose(fast[diel], fresnel_dielectric(cos[:, None], eta[diel]).T,
-                               rtol=0, atol=1e-8)
-    mu_c = np.sqrt(np.clip(1 - eta[diel] ** 2, 0, 1))[:, None]
-    far = np.abs(cos - mu_c) > 1e-4
-    np.testing.assert_allclose(fast[diel][far], fresnel_dielectric(cos[:, None], eta[diel]).T[far],
-                               rtol=0, atol=1e-12)
-
-
 # ----------------------------------------------------------------------------------------------
 # real TM6 stacks through the public API (tm_core.brdf / pdf / sample / albedo)
 # ----------------------------------------------------------------------------------------------

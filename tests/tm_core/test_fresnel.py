@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_conductor_real, fresnel_dielectric
 
 
 @pytest.mark.parametrize("n", [1.0, 1.33, 1.5, 2.4, 0.5, 1 / 1.5])
@@ -84,3 +84,22 @@ def test_range_and_broadcasting():
     fd = fresnel_dielectric(cos_i, eta)
     assert fd.shape == (4, 5, 1)
     assert np.all((fd >= 0) & (fd <= 1))
+
+
+def test_real_form_equals_complex_form():
+    cos = np.concatenate([np.linspace(0.0, 1.0, 2001), [1e-12, 1 - 1e-12]])
+    eta = np.array([1.5, 1.0, 0.6, 1 / 1.5, 0.18, 2.5, 0.03, 4.0])
+    kappa = np.array([0.0, 0.0, 0.0, 0.0, 3.42, 0.7, 0.0, 9.0])
+    fast = fresnel_conductor_real(cos, eta[:, None], kappa[:, None])  # (C, n)
+    np.testing.assert_array_equal(fresnel_conductor_real(cos[:, None], eta, kappa), fast.T)
+    # Both forms lose ~1e-8 to cancellation within 1e-4 of a critical angle; elsewhere 1e-12.
+    ref = fresnel_conductor(cos[:, None], eta, kappa).T
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-8)
+    diel = kappa == 0
+    np.testing.assert_allclose(fast[diel], fresnel_dielectric(cos[:, None], eta[diel]).T,
+                               rtol=0, atol=1e-8)
+    mu_c = np.sqrt(np.clip(1 - eta[diel] ** 2, 0, 1))[:, None]
+    far = np.abs(cos - mu_c) > 1e-4
+    np.testing.assert_allclose(fast[diel][far], fresnel_dielectric(cos[:, None], eta[diel]).T[far],
+                               rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(fast[1], 0.0)  # eta = 1, kappa = 0: no interface

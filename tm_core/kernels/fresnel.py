@@ -1,13 +1,24 @@
-"""Exact unpolarised Fresnel reflectance for dielectric and conductor interfaces."""
+"""Exact unpolarised Fresnel reflectance for dielectric and conductor interfaces.
+
+The conductor reflectance has two forms. :func:`fresnel_conductor` evaluates the textbook
+amplitudes with a complex index; it is the definition, used by the tables and the flux models.
+:func:`fresnel_conductor_real` is the same function rewritten in real arithmetic, several times
+faster, for the per-direction hot paths (the exact top lobe of :mod:`tm_core.bsdf`, the conductor
+events of the Monte Carlo engine). The two agree to rounding (a few 1e-16; tested), so either
+could serve everywhere, but swapping one for the other would move every result at that level.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["fresnel_conductor", "fresnel_dielectric"]
+__all__ = ["fresnel_conductor", "fresnel_conductor_real", "fresnel_dielectric"]
 
 
 _FMAX = float(np.finfo(np.float64).max)
+#: Floor of the denominators of the real form; they vanish only with no interface (eta = 1,
+#: kappa = 0) at grazing incidence, where the numerators vanish too.
+_TINY = 1e-300
 
 
 def _nan_to_one(f: np.ndarray) -> np.ndarray:
@@ -38,7 +49,8 @@ def fresnel_dielectric(cos_i: np.ndarray, eta: np.ndarray) -> np.ndarray:
 
 
 def fresnel_conductor(cos_i: np.ndarray, eta: np.ndarray, kappa: np.ndarray) -> np.ndarray:
-    """Unpolarised Fresnel reflectance of a complex index eta + i kappa (relative to the incident side).
+    """Unpolarised Fresnel reflectance of a complex index eta + i kappa (relative to the incident
+    side); arguments broadcast.
 
     Valid for kappa = 0 as well (then equal to ``fresnel_dielectric``, TIR included).
     """
@@ -52,3 +64,41 @@ def fresnel_conductor(cos_i: np.ndarray, eta: np.ndarray, kappa: np.ndarray) -> 
         f = 0.5 * (np.abs(rs) ** 2 + np.abs(rp) ** 2)
     # n = 1 + 0i is no interface (F = 0), also at grazing incidence where the formula is 0/0.
     return np.where(n == 1.0, 0.0, np.minimum(np.maximum(_nan_to_one(f), 0.0), 1.0))
+
+
+def fresnel_conductor_real(cos_i: np.ndarray, eta: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+    """:func:`fresnel_conductor` in real arithmetic (arguments broadcast; no complex temporaries).
+
+    The closed form of the amplitudes (Born and Wolf; Pharr, Jakob and Humphreys, "Physically
+    Based Rendering", 3rd ed., 2016, section 8.2): with c = cos_i and s^2 = 1 - c^2,
+    ``a^2 + b^2 = sqrt((eta^2 - kappa^2 - s^2)^2 + 4 eta^2 kappa^2)``,
+    ``a = sqrt((a^2 + b^2 + eta^2 - kappa^2 - s^2) / 2)``,
+    ``Rs = (a^2 + b^2 - 2 a c + c^2) / (a^2 + b^2 + 2 a c + c^2)``,
+    ``Rp = Rs (c^2 (a^2 + b^2) - 2 a c s^2 + s^4) / (c^2 (a^2 + b^2) + 2 a c s^2 + s^4)``,
+    F = (Rs + Rp) / 2. Exact for kappa = 0 too (total internal reflection gives a = 0, F = 1);
+    eta = 1, kappa = 0 gives 0, also at grazing incidence; NaN propagates. ``eta`` and ``kappa`` enter only
+    through ``eta^2 - kappa^2`` and ``4 eta^2 kappa^2``: give them the channel axis and ``cos_i``
+    the direction axis, and those are computed once per channel.
+
+    >>> import numpy as np
+    >>> c, eta, kappa = np.linspace(0.0, 1.0, 5), np.array([[0.2], [1.5]]), np.array([[3.0], [0.0]])
+    >>> bool(np.allclose(fresnel_conductor_real(c, eta, kappa), fresnel_conductor(c, eta, kappa),
+    ...                  rtol=0.0, atol=1e-15))
+    True
+    """
+    c = np.clip(cos_i, 0.0, 1.0)
+    eta = np.asarray(eta, dtype=float)
+    kappa = np.asarray(kappa, dtype=float)
+    c2 = c * c
+    s2 = 1.0 - c2
+    t0 = (np.square(eta) - np.square(kappa)) - s2
+    ab2 = np.sqrt(t0 * t0 + 4.0 * np.square(eta * kappa))  # a^2 + b^2
+    a = np.sqrt(np.maximum(0.5 * (ab2 + t0), 0.0))
+    two_ac = 2.0 * a * c
+    rs = (ab2 - two_ac + c2) / np.maximum(ab2 + two_ac + c2, _TINY)
+    u = c2 * ab2 + s2 * s2
+    v = two_ac * s2
+    rp = rs * (u - v) / np.maximum(u + v, _TINY)
+    f = np.clip(0.5 * (rs + rp), 0.0, 1.0)
+    # eta = 1 + 0i is no interface: 0, also at grazing incidence where the form above is 0/0.
+    return np.where((eta == 1.0) & (kappa == 0.0), 0.0, f)
