@@ -2,7 +2,7 @@
 
 Usage: ``python benchmarks/bench_tables.py [--n 200] [--seed 0] [--corners] [--no-timing]``. For each region it draws n
 random points (uniform in the stated ranges), compares the table lookup with the independent
-reference quadrature (``tm_core.kernels.quadrature.reference_integrals``) and prints the max, the 99th
+reference quadrature (``scripts.quadrature.reference_integrals``) and prints the max, the 99th
 percentile and the mean absolute error, and where the max occurs. Then it times the lookups on
 1e5 points.
 """
@@ -16,10 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+# The repository root: run as a file (``python benchmarks/bench_tables.py``) this script would see
+# only benchmarks/ on sys.path, and the reference quadrature is a build tool of scripts/, not part
+# of the installed package.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from scripts.quadrature import reference_integrals  # noqa: E402
 from tm_core.kernels import tables  # noqa: E402
-from tm_core.kernels.quadrature import reference_integrals  # noqa: E402
 
 #: Reference rule (as FAST in tests/tm_core/test_tables.py; its own error is ~1e-4).
 FAST = {"n_v": 8, "v_panels": 15, "n_chi": 8, "chi_panels": 16}
@@ -86,8 +89,8 @@ def lookup(q, mu, alpha, p):
 def generator_truth(q, mu, alpha, p, i):
     """The generator's quadrature at twice its order (used where the reference is unreliable:
     at grazing incidence with mu < alpha its mirror-centred grid misses the lobe)."""
+    from scripts.quadrature import hspace_nodes
     from tm_core.kernels.fresnel import fresnel_conductor
-    from tm_core.kernels.quadrature import hspace_nodes
 
     eta = float(p["eta"][i]) if "eta" in p else 1.0
     kappa = float(p["kappa"][i]) if "kappa" in p else 0.0

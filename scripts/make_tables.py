@@ -4,7 +4,7 @@ Usage: ``python scripts/make_tables.py [--out PATH]`` (also ``make tables``). De
 same inputs give the same bytes (fixed quadrature, fixed zip timestamps). Takes a few minutes on
 one core.
 
-Method (see ``tm_core.kernels.quadrature`` and ``tm_core.kernels.tables``):
+Method (see ``scripts/quadrature.py`` and ``tm_core.kernels.tables``):
 
 * every entry is a Gauss-Legendre quadrature over microfacet normals with the visibility limit,
   the Fresnel critical angle and the TIR bound as exact breakpoints (``hspace_nodes``);
@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 from tm_core.kernels import tables as T  # noqa: E402
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric  # noqa: E402
-from tm_core.kernels.quadrature import hspace_nodes  # noqa: E402
+from scripts.quadrature import hspace_nodes  # noqa: E402
 
 #: Bins of the c = wi.h histogram (linear splitting; F is piecewise linear between bins).
 N_C = 2049

@@ -21,6 +21,7 @@ Batch shapes: the lobes' batch ``lobes.cos_theta_i.shape`` broadcasts with the b
 from __future__ import annotations
 
 from functools import cache
+from types import ModuleType
 from typing import NamedTuple
 
 import numpy as np
@@ -60,27 +61,37 @@ class LobeSample(NamedTuple):
 # ----------------------------------------------------------------------------------------------
 
 
-def _tables():  # type: ignore[no-untyped-def]
+def _tables() -> ModuleType:
+    """:mod:`tm_core.kernels.tables`, imported on first use (it reads the packaged data)."""
     from tm_core.kernels import tables
 
     return tables
 
 
-@cache
-def _single_scattering_tables() -> dict[str, np.ndarray]:
-    """GD and upper-fraction tables as per-cell bilinear coefficients, (n_mu * n_alpha, 4).
+class _CellTables(NamedTuple):
+    """GD and upper-fraction tables as per-cell bilinear coefficients, (n_mu * n_alpha, 4) each.
 
     ``tables.gd`` / ``tables.upper_fraction`` interpolate bilinearly in (sqrt(mu), sqrt(alpha)) on
     a uniform grid and replace the alpha = 0 node by the exact smooth limit, which is 1 for both.
-    Writing that 1 into the column gives the same interpolant, evaluated here by one gather per
-    point of the cell's coefficients ``(c0, c1, c2, c3)``: ``v = c0 + fy c1 + fx (c2 + fy c3)``
-    (several times faster than the general multilinear path; a test checks equality with
-    ``tables``).
+    Writing that 1 into the column gives the same interpolant, evaluated by :func:`_ss_lookup`
+    with one gather per point of the cell's coefficients ``(c0, c1, c2, c3)``:
+    ``v = c0 + fy c1 + fx (c2 + fy c3)``, several times faster than the general multilinear path
+    of ``tables`` and equal to it to rounding (tests/tm_core/test_bsdf.py checks both).
     """
+
+    n_mu: int
+    n_alpha: int
+    gd: np.ndarray
+    upper: np.ndarray
+
+
+@cache
+def _cell_tables() -> _CellTables:
+    """The :class:`_CellTables` of the packaged tables (built once, read-only)."""
     t = _tables().load_tables()
     if t["gd"].shape != t["upper"].shape:
         raise RuntimeError(f"gd and upper tables differ: {t['gd'].shape}, {t['upper'].shape}")
-    out = {"shape": np.array(t["gd"].shape)}
+    coefs = []
     for name in ("gd", "upper"):
         q00 = np.array(t[name], dtype=float)
         q00[:, 0] = 1.0
@@ -90,44 +101,24 @@ def _single_scattering_tables() -> dict[str, np.ndarray]:
         coef = np.stack([q00, q01 - q00, q10 - q00, q11 - q10 - q01 + q00], axis=-1)
         coef = coef.reshape(-1, 4)  # one 32-byte row per cell: one gather per point
         coef.setflags(write=False)
-        out[name] = coef
-    # Self-check against the reference functions on probe points (nodes, cell interiors, the
-    # alpha floor); if tables.py ever interpolates differently, fall back to it (slower, right).
-    probe = np.random.default_rng(12345)
-    mu = np.concatenate([probe.random(256), probe.random(64) ** 4, [0.0, 1.0, 1.0, 0.5]])
-    alpha = np.concatenate([probe.random(256), probe.random(64) ** 4, [0.0, 0.0, 1.0, 5e-5]])
-    fast = _fast_lookup(out, mu, alpha[None], ("gd", "upper"))
-    ref = (_tables().gd(mu, alpha), _tables().upper_fraction(mu, alpha))
-    out["fast"] = np.array(all(np.allclose(f[0], r, rtol=0, atol=1e-12) for f, r in zip(fast, ref)))
-    return out
+        coefs.append(coef)
+    n_mu, n_alpha = t["gd"].shape
+    return _CellTables(int(n_mu), int(n_alpha), *coefs)
 
 
 def _ss_lookup(mu: np.ndarray, alpha: np.ndarray, names: tuple[str, ...]) -> list[np.ndarray]:
     """GD ("gd") and/or upper fraction ("upper") at (mu, alpha), mu (n,) and alpha (L, n).
 
-    Equal to ``tables.gd`` / ``tables.upper_fraction`` (checked once at first use; if the check
-    fails, those functions are called instead).
+    The bilinear lookup of :class:`_CellTables`, equal to ``tables.gd`` /
+    ``tables.upper_fraction``: values are clamped to [0, 1] on both axes and positive alphas
+    floored at ``ALPHA_MIN`` (as in :mod:`tm_core.kernels.tables`); NaN counts as 0.
     """
-    tabs = _single_scattering_tables()
-    if not tabs["fast"]:
-        funcs = {"gd": _tables().gd, "upper": _tables().upper_fraction}
-        return [np.asarray(funcs[name](mu, alpha), dtype=float) for name in names]
-    return _fast_lookup(tabs, mu, alpha, names)
-
-
-def _fast_lookup(
-    tabs: dict[str, np.ndarray], mu: np.ndarray, alpha: np.ndarray, names: tuple[str, ...]
-) -> list[np.ndarray]:
-    """The bilinear per-cell-coefficient lookup of :func:`_ss_lookup`.
-
-    Values are clamped to [0, 1] on both axes and positive alphas floored at ``ALPHA_MIN`` (as in
-    :mod:`tm_core.kernels.tables`); NaN counts as 0.
-    """
-    n_mu, n_a = (int(v) for v in tabs["shape"])
+    tabs = _cell_tables()
+    n_mu, n_a = tabs.n_mu, tabs.n_alpha
     x = np.sqrt(np.fmin(np.fmax(mu, 0.0), 1.0)) * (n_mu - 1)
     i = np.minimum(x.astype(np.intp), n_mu - 2)
     fx = x - i
-    # As tables._alpha: clamp to [0, 1], floor positive values at ALPHA_MIN, keep 0 (exact limit).
+    # As tables: clamp to [0, 1], floor positive values at ALPHA_MIN, keep 0 (the exact limit).
     y = np.fmin(np.fmax(alpha, 0.0), 1.0)
     y = np.where(y > 0.0, np.maximum(y, ALPHA_MIN), 0.0)
     np.sqrt(y, out=y)
@@ -137,7 +128,7 @@ def _fast_lookup(
     k += i * n_a  # flat index of the cell, (L, n)
     out = []
     for name in names:
-        c = np.take(tabs[name], k, axis=0)  # (L, n, 4)
+        c = np.take(getattr(tabs, name), k, axis=0)  # (L, n, 4)
         v = c[..., 3] * fy
         v += c[..., 2]
         v *= fx

@@ -357,16 +357,14 @@ def test_one_lobe_set_broadcasts_over_many_directions():
 
 def test_fast_table_lookup_equals_tables():
     rng = np.random.default_rng(16)
-    edges_mu = [0.0, 1e-9, 0.5, 1.0, 1.0, 0.0]
-    edges_alpha = [0.0, 0.0, 1e-4, 1.0, 0.0, 1.0]
+    edges_mu = [0.0, 1e-9, 0.5, 1.0, 1.0, 0.0, 0.5]
+    edges_alpha = [0.0, 0.0, 1e-4, 1.0, 0.0, 1.0, 5e-5]  # nodes, corners, below ALPHA_MIN
     mu = np.concatenate([rng.random(4000), rng.random(1000) ** 4, edges_mu])
     alpha = np.concatenate([rng.random(4000), rng.random(1000) ** 4, edges_alpha])
-    # the fast path itself (mu (n,), alpha (L, n) with L = 1), not the guarded entry point
-    gd, up = bsdf._fast_lookup(bsdf._single_scattering_tables(), mu, alpha[None], ("gd", "upper"))
+    # the lookup evaluate / pdf use (mu (n,), alpha (L, n) with L = 1)
+    gd, up = bsdf._ss_lookup(mu, alpha[None], ("gd", "upper"))
     np.testing.assert_allclose(gd[0], tables.gd(mu, alpha), rtol=0, atol=1e-14)
     np.testing.assert_allclose(up[0], tables.upper_fraction(mu, alpha), rtol=0, atol=1e-14)
-    # ...and its load-time self-check agreed, so evaluate/pdf really use it
-    assert bsdf._single_scattering_tables()["fast"]
 
 
 # ----------------------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from tm_core.kernels.ggx import (
     smith_lambda,
     vndf_pdf,
 )
-from tm_core.kernels.quadrature import gauss_legendre
+from scripts.quadrature import gauss_legendre
 
 
 def wi_of(mu):

@@ -1,6 +1,6 @@
 """The packaged microfacet tables against an independent quadrature, the spec values and limits.
 
-The reference is ``tm_core.kernels.quadrature.reference_integrals``: a product rule over *outgoing*
+The reference is ``scripts.quadrature.reference_integrals``: a product rule over *outgoing*
 directions about the mirror direction, sharing no parametrisation with the table generator (which
 integrates over microfacet normals with exact breakpoints).
 """
@@ -13,7 +13,7 @@ import pytest
 from tm_core.kernels import tables
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.kernels.ggx import reflect, sample_vndf
-from tm_core.kernels.quadrature import hspace_nodes, reference_integrals
+from scripts.quadrature import hspace_nodes, reference_integrals
 
 #: Interpolation tolerance of the issue (absolute).
 TOL = 2e-3

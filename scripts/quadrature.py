@@ -1,5 +1,9 @@
 """Deterministic quadratures of single-scattering GGX reflection (table generator and reference).
 
+A build tool, not part of the shipped package: ``scripts/make_tables.py`` computes the packaged
+tables of :mod:`tm_core.kernels.tables` with it, and the tests check those tables against it
+(imported as ``scripts.quadrature``, with the repository root on ``sys.path``).
+
 Two independent code paths compute the same integrals over outgoing directions wo of a GGX
 reflection lobe about ``wi = (sqrt(1 - mu^2), 0, mu)`` (uncorrelated Smith, spec 2.2):
 
@@ -9,8 +13,7 @@ reflection lobe about ``wi = (sqrt(1 - mu^2), 0, mu)`` (uncorrelated Smith, spec
   reflections that stays in the upper hemisphere);
 * TIR numerator: the E_ss integral restricted to 0 < wo.z < mu_c (mu_c = sqrt(1 - eta^2)).
 
-**Generator** (:func:`hspace_nodes` and the ``*_hspace`` functions; used by
-``scripts/make_tables.py``). Integrates over microfacet normals h in spherical coordinates
+**Generator** (:func:`hspace_nodes`; used by ``scripts/make_tables.py``). Integrates over microfacet normals h in spherical coordinates
 (theta_h, phi_h). The GGX ``D cos(theta_h)`` measure becomes uniform in phi and equal to
 ``sin(2 t) dt`` in the *stretched* polar angle ``t = atan(tan(theta_h) / alpha)``, so the peak of
 D is resolved for every alpha. With ``wo = reflect(wi, h)`` and dwo = 4 (wi.h) dh the integrand is
@@ -49,11 +52,10 @@ from tm_core.kernels.ggx import ALPHA_MIN, ndf, smith_g1
 
 __all__ = [
     "MU_FLOOR",
-    "fgd_hspace",
+    "endpoint_rule",
     "gauss_legendre",
     "hspace_nodes",
     "reference_integrals",
-    "tir_hspace",
 ]
 
 #: Generator and reference evaluate mu = 0 at this cosine: the mu -> 0 limit of every quantity is
@@ -180,30 +182,6 @@ def hspace_nodes(mu, alpha, *, c_crit=None, mu_c=None, n_phi=8, phi_panels=8, n_
     m = mu.shape[0]
     return {"c": c.reshape(m, -1), "woz": woz.reshape(m, -1), "g1o": g1o.reshape(m, -1),
             "w": w.reshape(m, -1)}
-
-
-def fgd_hspace(mu, alpha, eta, kappa=0.0, **kw):
-    """FGD(mu, alpha, eta, kappa) for arrays of mu (M,) at one (alpha, eta, kappa): generator path.
-
-    For a dielectric (kappa = 0) with eta < 1 the pieces are split at the critical angle.
-    """
-    c_crit = np.sqrt(1.0 - eta * eta) if (kappa == 0 and eta < 1) else None
-    q = hspace_nodes(mu, alpha, c_crit=c_crit, **kw)
-    if kappa == 0:
-        f = fresnel_dielectric(q["c"], eta)
-    else:
-        f = fresnel_conductor(q["c"], eta, kappa)
-    return np.sum(q["w"] * q["g1o"] * f, axis=-1)
-
-
-def tir_hspace(mu, alpha, mu_c, **kw):
-    """TIR fraction for arrays of mu (M,) at one (alpha, mu_c): generator path.
-
-    Fraction of E_ss carried by directions with 0 < wo.z < mu_c.
-    """
-    q = hspace_nodes(mu, alpha, mu_c=mu_c, **kw)
-    e = q["w"] * q["g1o"]
-    return np.sum(e * (q["woz"] < mu_c), axis=-1) / np.sum(e, axis=-1)
 
 
 def reference_integrals(mu, alpha, eta=1.0, kappa=0.0, mu_c=0.0, *, n_v=16, v_panels=40,
