@@ -11,8 +11,11 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
+import tm_core
 from service.commands._common import (
     CLIError,
     cli_command,
@@ -20,7 +23,6 @@ from service.commands._common import (
     positive_int,
 )
 from service.progress import ProgressBar
-import tm_core
 
 __all__ = ["DEFAULT_SAMPLES", "default_suite", "register"]
 
@@ -32,11 +34,9 @@ DEFAULT_BRDF_SAMPLES = 4_000
 
 def default_suite() -> list[Path]:
     """The stacks of ``examples/validation`` (next to the package, or under the cwd)."""
-    for root in (Path(__file__).resolve().parents[2], Path.cwd()):
-        files = sorted((root / "examples" / "validation").glob("*.json"))
-        if files:
-            return files
-    return []
+    from service.validation.stacks import suite_files
+
+    return suite_files()
 
 
 def model_list(text: str) -> tuple[str, ...]:
@@ -55,7 +55,7 @@ def model_list(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "validate",
         help="validation report: tm6, belcour and tmx against the Monte Carlo reference",
@@ -115,7 +115,9 @@ def run(args: argparse.Namespace) -> int:
     paths = [Path(p) for p in args.stacks] or default_suite()
     if not paths:
         raise CLIError("no stack files given and no examples/validation/*.json found")
-    problems, stacks, taken = [], [], set()
+    problems: list[str] = []
+    stacks: list[tuple[str, tm_core.Stack]] = []
+    taken: set[str] = set()
     for path in paths:
         try:
             spec = load_spec(path)
@@ -145,8 +147,16 @@ def run(args: argparse.Namespace) -> int:
             stacks, out, samples=args.samples, brdf_samples=brdf_samples, seed=args.seed,
             progress=bar, command=command, models=models,
         )
-    noun = "stack" if len(stacks) == 1 else "stacks"
-    lines = [f"validation of {len(stacks)} {noun} against mc ({args.samples} walks per angle):"]
+    sys.stdout.write("\n".join(_summary_lines(summary, models, len(stacks), args.samples)) + "\n")
+    return 0
+
+
+def _summary_lines(
+    summary: dict[str, Any], models: Sequence[str], n_stacks: int, samples: int
+) -> list[str]:
+    """The printed summary: per model, per stack class, lobe shapes, where the report is."""
+    noun = "stack" if n_stacks == 1 else "stacks"
+    lines = [f"validation of {n_stacks} {noun} against mc ({samples} walks per angle):"]
     for model in models:
         s = summary[model]
         if s.get("n_values"):
@@ -180,5 +190,4 @@ def run(args: argparse.Namespace) -> int:
                          + f" (mc noise {lobes['mc_noise'][k]:.3f})")
     lines.append(f"report: {summary['report']} ({summary['seconds']:.1f} s, "
                  f"{summary['cpu_seconds']:.1f} s CPU)")
-    sys.stdout.write("\n".join(lines) + "\n")
-    return 0
+    return lines

@@ -6,14 +6,15 @@ import contextlib
 import io
 import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import tm_core
 from service.cli import main
 from service.commands.validate import default_suite
-import tm_core
 from service.report import (
     DEFAULT_MODELS,
     LOBE_THETAS_DEG,
@@ -114,7 +115,7 @@ def test_class_summary_matches_results_json(tiny_report):
         for model in DEFAULT_MODELS:
             mc = [np.array(s["albedo"]["mc"]) for s in stacks]
             e = np.concatenate([np.abs(np.array(s["albedo"][model]) - m).ravel()
-                                for s, m in zip(stacks, mc)])
+                                for s, m in zip(stacks, mc, strict=True)])
             se = np.concatenate([np.array(s["mc_stderr"]).ravel() for s in stacks])
             assert entry[model]["mean_abs_error"] == pytest.approx(e.mean(), abs=1e-15)
             assert entry[model]["max_abs_error"] == pytest.approx(e.max(), abs=1e-15)
@@ -122,7 +123,7 @@ def test_class_summary_matches_results_json(tiny_report):
             assert entry[model]["n_values"] == e.size
             cell = f"{e.mean():.4f} / {e.max():.4f}"
             assert cell in next(line for line in md.splitlines()
-                                if line.startswith(f"| {cls} |") or line.startswith(f"| **{cls}**"))
+                                if line.startswith((f"| {cls} |", f"| **{cls}**")))
             assert f"{model} {cell} ({int(np.sum(e <= 3 * se))}/{e.size})" in stdout
     assert classes["all"]["tm6"]["mean_abs_error"] == doc["summary"]["tm6"]["mean_abs_error"]
 
@@ -140,7 +141,7 @@ def test_lobe_metric_matches_results_json(tiny_report):
         for t in LOBE_THETAS_DEG:
             sl = s["slice"] if t == 30.0 else s["extra_slices"][f"theta_i={t:g}"]
             on_grid = np.isin(sl["theta_o_deg"], sl["mc_theta_o_deg"])
-            mc, se = np.array(sl["mc_fcos"]), np.array(sl["mc_fcos_stderr"])
+            mc = np.array(sl["mc_fcos"])
             for model in DEFAULT_MODELS:
                 f = np.array(sl["fcos"][model])[on_grid]
                 want = np.abs(f - mc).sum() / mc.sum()
@@ -182,7 +183,7 @@ def _layers(*layers):
     return tm_core.Stack(layers=tuple(layers))
 
 
-GOLD = dict(ior=(0.18, 0.43, 1.36), k=(3.42, 2.34, 1.77))
+GOLD = {"ior": (0.18, 0.43, 1.36), "k": (3.42, 2.34, 1.77)}
 
 
 def test_stack_class_follows_the_layers():
@@ -295,3 +296,99 @@ def test_printed_summary_matches_the_report(tiny_report):
         assert float(m.group(1)) == pytest.approx(doc["summary"][model]["max_abs_error"], abs=5e-5)
         assert float(m.group(2)) == pytest.approx(doc["summary"][model]["mean_abs_error"], abs=5e-5)
     assert stdout.rstrip().endswith(" s CPU)") and str(out / "report.md") in stdout
+
+
+# --------------------------------------------------------------------------- the accuracy study
+
+GOLDEN = Path(__file__).resolve().parents[1] / "tm_core" / "data" / "tmx_golden.json"
+TINY_STUDY = ["--random", "1", "--samples", "50", "--lobe-samples", "4", "--worst", "0"]
+
+
+def _study_script():
+    from scripts import accuracy_study
+
+    return accuracy_study
+
+
+def test_golden_writer_reproduces_the_golden_file(tmp_path):
+    """A cache holding the golden file's values gives back the golden file, byte for byte: the
+    stacks, their order, the seeds and the cache keys of the study are those it was made with."""
+    from service.validation.reference import McCache
+    from service.validation.study import StudyConfig, study_stacks
+
+    config = StudyConfig(cache_dir=tmp_path)
+    gold = json.loads(GOLDEN.read_text())
+    cache = McCache(config.albedo_cache)
+    suite = [s for s in study_stacks(config) if s.source == "suite"]
+    assert [s.name for s in suite] == list(gold["stacks"])
+    for s in suite:
+        ref = gold["stacks"][s.name]
+        cache.put(config.albedo_key(s), {"value": ref["value"], "stderr": ref["stderr"]})
+    out = tmp_path / "golden.json"
+    assert _study_script().main(["--cache", str(tmp_path), "--golden", str(out)]) == 0
+    assert out.read_text() == GOLDEN.read_text()
+
+
+@pytest.mark.slow
+def test_study_commands_of_the_readme_give_finite_lobe_errors(tmp_path, capsys):
+    """``--mc-only`` then ``--lobes --reciprocity`` (the README's two steps): the first fills
+    the lobe cache too, and a run whose lobe cache is missing computes it first; the lobe means
+    are finite either way (they were NaN with NumPy warnings when the first step skipped the
+    slices)."""
+    study_script = _study_script()
+    cache = ["--cache", str(tmp_path), *TINY_STUDY]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        assert study_script.main(["--mc-only", *cache]) == 0
+        assert "14 mc albedo jobs" in capsys.readouterr().out
+        assert len(json.loads((tmp_path / "mc_lobe_cache.json").read_text())) == 16
+        assert study_script.main(["--lobes", "--reciprocity", *cache]) == 0
+        out = capsys.readouterr().out
+        assert "0 mc albedo jobs" in out and "0 mc lobe jobs" in out
+        first = json.loads((tmp_path / "study.json").read_text())
+        (tmp_path / "mc_lobe_cache.json").unlink()
+        assert study_script.main(["--lobes", *cache]) == 0
+        assert "16 mc lobe jobs" in capsys.readouterr().out
+    doc = json.loads((tmp_path / "study.json").read_text())
+    assert len(doc["lobes"]) == 16  # 8 rough suite stacks x 2 angles
+    assert doc["lobes_mean"] == first["lobes_mean"]  # the same seeds: the same references
+    assert all(np.isfinite(v) for v in doc["lobes_mean"].values())
+    assert set(first["reciprocity"]) == {"tm6", "tmx"}
+    assert len(doc["rows"]) == 14 and doc["summary"]["ALL"]["n_stacks"] == 14
+
+
+def test_model_variants_are_callables_and_change_nothing_global():
+    from service.validation.study import model_variants
+    from tm_core.api import MODELS
+    from tm_core.models import tmx
+
+    registered = list(MODELS)
+    plain = model_variants(["tm6", "tmx"])
+    assert plain == {"tm6": "tm6", "tmx": "tmx"}
+    ablated = model_variants(["tmx", "tmx-classes"], ablate=["trap"])
+    assert ablated["tmx"].keywords == {"features": tmx.Features(trap=False)}
+    assert ablated["tmx-classes"].func is tmx.class_lobes
+    assert list(MODELS) == registered and tmx.Features().trap
+    st = tm_core.Stack(layers=(tm_core.Dielectric(1.5, 0.0), tm_core.Conductor(**GOLD, alpha=0.0)))
+    mu = np.array([0.3])
+    # the switch reaches the model: without the trapped class, light reflected back under the
+    # smooth coat goes to another lobe (the energies, from the ordinates, stay)
+    off, on = tm_core.lobes(st, mu, model=ablated["tmx"]), tm_core.lobes(st, mu)
+    assert not np.allclose(off.alpha, on.alpha)
+    np.testing.assert_allclose(off.energy.sum(axis=-2), on.energy.sum(axis=-2), rtol=1e-12)
+    with pytest.raises(ValueError, match="unknown feature 'nope'"):
+        model_variants(["tmx"], ablate=["nope"])
+    with pytest.raises(ValueError, match="unknown model 'mc'"):
+        model_variants(["mc"])
+
+
+def test_mc_cache_round_trip_and_keys(tmp_path):
+    from service.validation.reference import McCache, cache_key
+
+    st = tm_core.Stack(layers=(tm_core.Conductor(**GOLD, alpha=0.2),))
+    k1, k2 = cache_key(st, "a"), cache_key(st, "b")
+    assert k1 != k2 and len(k1) == 40
+    cache = McCache(tmp_path / "sub" / "c.json")
+    assert len(cache) == 0 and cache.get(k1) is None
+    cache.put(k1, {"value": [1.0], "stderr": [0.1]})
+    assert k1 in McCache(tmp_path / "sub" / "c.json") and not list(tmp_path.glob("sub/*.tmp"))
