@@ -78,6 +78,7 @@ __all__ = [
     "TABLE_FILE",
     "TABLE_SHAPES",
     "axis_nodes",
+    "clear_caches",
     "cv_weight",
     "decode",
     "encode",
@@ -485,12 +486,11 @@ def _fgd_fixed(mu, alpha, eta, kappa):
     shape = np.broadcast_shapes(mu.shape, pars[0].shape)
     a, e, k = (v.reshape(-1) for v in pars)
     key = (a.tobytes(), e.tobytes(), k.tobytes())
-    t1 = _FIXED_ROWS.get(key, False)
-    if t1 is False:  # first call with these parameter sets
-        t1 = _fixed_rows(a, e, k)
+    if key not in _FIXED_ROWS:  # first call with these parameter sets
         if len(_FIXED_ROWS) >= 512:
             _FIXED_ROWS.clear()
-        _FIXED_ROWS[key] = t1
+        _FIXED_ROWS[key] = _fixed_rows(a, e, k)
+    t1 = _FIXED_ROWS[key]
     if t1 is None:
         return None
     n_mu = t1.shape[1]
@@ -688,6 +688,15 @@ def _tir_slice(e: float) -> np.ndarray:
     out = (1.0 - wc) * table[:, :, ic] + wc * table[:, :, ic + 1]  # (as _tir_lookup)
     out.setflags(write=False)
     return out
+
+
+def clear_caches() -> None:
+    """Empty the lookups' caches of per-parameter-set rows and slices (the data stay loaded).
+
+    For benchmarks of first calls; results do not depend on the caches.
+    """
+    _FIXED_ROWS.clear()
+    _tir_slice.cache_clear()
 
 
 def _tir_fixed(mu, alpha, eta: float, eta_shape: tuple[int, ...]):
