@@ -204,7 +204,7 @@ def _start_worker(settings: Settings) -> dict[str, Any]:
     info["usd"] = ".".join(str(v) for v in Usd.GetVersion())
     info["materialx"] = mx.getVersionString()
     if settings.warm_up:
-        from service.routes.convert import warm_up
+        from service.operations.convert import warm_up
 
         warm_up()
     return info

@@ -20,9 +20,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from service.operations.defaults import (
+    DEFAULT_MAX_LOBES,
+    DEFAULT_MODEL,
+    DEFAULT_SEED,
+    MC_MODEL,
+    MODELS,
+    PLOT_SAMPLES,
+    PREVIEW_ENV,
+    PREVIEW_LIGHT,
+    PREVIEW_SIZE,
+    PREVIEW_SPP,
+)
 from tm_core import bsdf as core_bsdf
 from tm_core import lobes as core_lobes
-from tm_core.api import DEFAULT_MODEL, MODELS
 from tm_core.lobes import Lobes
 from tm_core.stack import Stack
 
@@ -139,7 +150,9 @@ class Network:
     albedo: Callable[[np.ndarray], np.ndarray]
 
 
-def exported_network(stack: Stack, max_lobes: int = 8, model: str = DEFAULT_MODEL) -> Network:
+def exported_network(
+    stack: Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: str = DEFAULT_MODEL
+) -> Network:
     """The network ``usd_export`` writes for ``stack``, evaluated as MaterialX renders it."""
     from usd_export import fit_stack
     from usd_export import network as mx_network
@@ -157,10 +170,10 @@ def render_sphere(
     stack: Stack,
     *,
     size: int = 256,
-    light: tuple[float, float] | None = (45.0, 135.0),
-    env: str = "sky",
-    spp: int = 64,
-    seed: int = 0,
+    light: tuple[float, float] | None = PREVIEW_LIGHT,
+    env: str = PREVIEW_ENV,
+    spp: int = PREVIEW_SPP,
+    seed: int = DEFAULT_SEED,
     model: str = DEFAULT_MODEL,
     network: Network | None = None,
 ) -> SphereImage:
@@ -249,11 +262,11 @@ def _caption_height(size: int) -> int:
 def preview_png(
     stack: Stack,
     *,
-    size: int = 512,
-    light: tuple[float, float] | None = (45.0, 135.0),
-    env: str = "sky",
-    spp: int = 64,
-    seed: int = 0,
+    size: int = PREVIEW_SIZE,
+    light: tuple[float, float] | None = PREVIEW_LIGHT,
+    env: str = PREVIEW_ENV,
+    spp: int = PREVIEW_SPP,
+    seed: int = DEFAULT_SEED,
     model: str = DEFAULT_MODEL,
     network: Network | None = None,
 ) -> tuple[bytes, SphereImage]:
@@ -299,8 +312,9 @@ def preview_png(
 
 #: Incident angles of the in-plane slices of ``plot_png``.
 PLOT_THETA_I = (0.0, 30.0, 60.0)
-#: Models that ``plot_png`` can overlay: every analytic model and "mc" (drawn with error bars).
-COMPARE_MODELS = (*MODELS, "mc")
+#: Models that ``plot_png`` can overlay: every analytic model (the default first) and "mc"
+#: (drawn with error bars).
+COMPARE_MODELS = MODELS
 #: Line styles of the overlaid analytic models, in the order given.
 _COMPARE_STYLES = ("-.", (0, (5, 2)), (0, (1, 1)), (0, (3, 1, 1, 1, 1, 1)))
 
@@ -320,7 +334,7 @@ def plot_png(
     model: str = DEFAULT_MODEL,
     network: Network | None = None,
     compare: tuple[str, ...] = (),
-    mc_samples: int = 20_000,
+    mc_samples: int = PLOT_SAMPLES,
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
 ) -> bytes:

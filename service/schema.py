@@ -12,9 +12,9 @@ StackSpec
 problems_from_validation_error(exc) -> list[Problem]
     Turn a pydantic ``ValidationError`` (for example one raised by FastAPI on a request body
     typed ``StackSpec``) into our ``layers[1].g: must be in (-1, 1)`` problems.
-check_model_support(stack, model)
-    Raise :class:`StackError` if ``model`` cannot handle ``stack`` (a diffuse base is accepted
-    by the schema for the Monte Carlo reference, but not by tm6 or belcour).
+
+The schema accepts a diffuse base for the Monte Carlo reference; whether a model can evaluate a
+stack is checked by :func:`service.operations.stacks.check_model_support`.
 
 Every problem names the field with a path (``layers[1].g``, ``layers[0].sigma_a[2]``) and the
 rule it breaks in our words, never pydantic's "Input should be ...".
@@ -37,7 +37,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import (
     BaseModel,
@@ -53,20 +53,21 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 import tm_core
-from tm_core.presets import PRESET_SOURCES, PRESET_WAVELENGTHS_NM, PRESETS
+from tm_core.presets import PRESET_WAVELENGTHS_NM, PRESETS
 
 __all__ = [
+    "INDEX_RANGE",
     "MAX_LAYERS",
-    "Number",
+    "MAX_NAME_CHARS",
     "ConductorSpec",
     "DielectricSpec",
     "DiffuseSpec",
     "LayerSpec",
     "MediumSpec",
+    "Number",
     "Problem",
     "StackError",
     "StackSpec",
-    "check_model_support",
     "parse_spec",
     "parse_stack",
     "problems_from_validation_error",
@@ -74,6 +75,8 @@ __all__ = [
 
 #: Upper bound on the number of layers in one stack (a guard against abuse, not a model limit).
 MAX_LAYERS = 64
+#: Upper bound on the characters of a stack name (the exporters sanitise the name further).
+MAX_NAME_CHARS = 256
 
 LAYER_TYPES = ("dielectric", "medium", "conductor", "diffuse")
 _KNOWN_PRESETS = ", ".join(sorted(PRESETS))
@@ -93,9 +96,6 @@ class Problem:
 
     def __str__(self) -> str:
         return f"{self.loc}: {self.msg}" if self.loc else self.msg
-
-    def to_dict(self) -> dict[str, str]:
-        return {"loc": self.loc, "msg": self.msg}
 
 
 class StackError(ValueError):
@@ -131,32 +131,24 @@ def _as_triple(value: Any) -> Any:
     raise PydanticCustomError("spectral_type", "must be a number or an RGB triple [r, g, b]")
 
 
+#: JSON Schema keyword of each pydantic bound.
+_JSON_BOUNDS = {"ge": "minimum", "gt": "exclusiveMinimum", "le": "maximum",
+                "lt": "exclusiveMaximum"}
+
+
 def _spectral(description: str, **bounds: float) -> Any:
-    """A spectral value: a number or an RGB triple, each channel a finite number within bounds."""
-    item = Annotated[
-        float, Strict(), Field(allow_inf_nan=False, **bounds)  # type: ignore[call-overload]
-    ]
+    """A spectral value: a number or an RGB triple, each channel a finite number within bounds.
+
+    The result is a type for pydantic, built by a call: mypy cannot read it as an annotation,
+    hence the ``# type: ignore[valid-type]`` where a field uses it.
+    """
+    item = Annotated[float, Strict(), Field(allow_inf_nan=False, **bounds)]
     num_schema: dict[str, Any] = {"type": "number"}
-    for key, json_key in (
-        ("ge", "minimum"),
-        ("gt", "exclusiveMinimum"),
-        ("le", "maximum"),
-        ("lt", "exclusiveMaximum"),
-    ):
-        if key in bounds:
-            num_schema[json_key] = bounds[key]
-    schema = {
-        "description": description,
-        "anyOf": [
-            num_schema,
-            {"type": "array", "items": num_schema, "minItems": 3, "maxItems": 3},
-        ],
-    }
-    return Annotated[
-        tuple[item, item, item],  # type: ignore[valid-type]
-        BeforeValidator(_as_triple),
-        WithJsonSchema(schema),
-    ]
+    num_schema.update((json_key, bounds[key]) for key, json_key in _JSON_BOUNDS.items()
+                      if key in bounds)
+    array = {"type": "array", "items": num_schema, "minItems": 3, "maxItems": 3}
+    schema = {"description": description, "anyOf": [num_schema, array]}
+    return Annotated[tuple[item, item, item], BeforeValidator(_as_triple), WithJsonSchema(schema)]
 
 
 Alpha = Annotated[
@@ -174,7 +166,10 @@ Alpha = Annotated[
 INDEX_RANGE = (1e-3, 1e3)
 
 
-def _check_index(value: float | tuple[float, ...]) -> float | tuple[float, ...]:
+_Index = TypeVar("_Index", float, tuple[float, ...])
+
+
+def _check_index(value: _Index) -> _Index:
     lo, hi = INDEX_RANGE
     values = value if isinstance(value, tuple) else (value,)
     if any(not lo <= v <= hi for v in values):
@@ -211,10 +206,10 @@ class MediumSpec(_Layer):
         description="Slab thickness, >= 0, in the length unit of 1/sigma (optical depth is "
         "(sigma_s + sigma_a) * thickness).",
     )
-    sigma_s: _spectral(  # type: ignore[valid-type]
+    sigma_s: _spectral(  # type: ignore[valid-type]  # a type built by a call
         "Scattering coefficient per unit length, >= 0: a number or an RGB triple.", ge=0.0
     )
-    sigma_a: _spectral(  # type: ignore[valid-type]
+    sigma_a: _spectral(  # type: ignore[valid-type]  # a type built by a call
         "Absorption coefficient per unit length, >= 0: a number or an RGB triple.", ge=0.0
     ) = (0.0, 0.0, 0.0)
     g: Number = Field(
@@ -239,7 +234,7 @@ class ConductorSpec(_Layer):
 
     type: Literal["conductor"] = Field(description="Layer type.")
     ior: (
-        _spectral(  # type: ignore[valid-type]
+        _spectral(  # type: ignore[valid-type]  # a type built by a call
             "Real part n of the absolute (vacuum-referenced) complex index, > 0: a number or an "
             "RGB triple. Give ior and k, or material.",
             gt=0.0,
@@ -251,7 +246,7 @@ class ConductorSpec(_Layer):
         "number or an RGB triple. Give ior and k, or material.",
     )
     k: (
-        _spectral(  # type: ignore[valid-type]
+        _spectral(  # type: ignore[valid-type]  # a type built by a call
             "Extinction coefficient k of the absolute complex index, >= 0: a number or an RGB "
             "triple. Give ior and k, or material.",
             ge=0.0,
@@ -272,7 +267,7 @@ class ConductorSpec(_Layer):
     @field_validator("ior")
     @classmethod
     def _physical_ior(cls, value: tuple[float, ...] | None) -> tuple[float, ...] | None:
-        return value if value is None else _check_index(value)  # type: ignore[return-value]
+        return value if value is None else _check_index(value)
 
     @field_validator("material")
     @classmethod
@@ -302,20 +297,20 @@ class ConductorSpec(_Layer):
         """The absolute (n, k) RGB triples, from the preset if one is named."""
         if self.material is not None:
             return PRESETS[self.material]
-        return tuple(self.ior), tuple(self.k)  # type: ignore[arg-type]
+        return tuple(self.ior), tuple(self.k)  # type: ignore[arg-type]  # both set (validator)
 
 
 class DiffuseSpec(_Layer):
     """A Lambertian base (accepted for the Monte Carlo reference only; tm6/belcour reject it)."""
 
     type: Literal["diffuse"] = Field(description="Layer type.")
-    albedo: _spectral(  # type: ignore[valid-type]
+    albedo: _spectral(  # type: ignore[valid-type]  # a type built by a call
         "Lambertian albedo, in [0, 1]: a number or an RGB triple.", ge=0.0, le=1.0
     )
 
 
 LayerSpec = Annotated[
-    Union[DielectricSpec, MediumSpec, ConductorSpec, DiffuseSpec],
+    DielectricSpec | MediumSpec | ConductorSpec | DiffuseSpec,
     Field(discriminator="type"),
 ]
 
@@ -362,7 +357,7 @@ class StackSpec(BaseModel):
     )
 
     name: Annotated[str, Strict()] = Field(
-        "", max_length=256, description="Material name (used by the exporters)."
+        "", max_length=MAX_NAME_CHARS, description="Material name (used by the exporters)."
     )
     ambient_ior: Number = Field(
         1.0, gt=0.0, description="Refractive index of the ambient medium above the stack, > 0."
@@ -382,17 +377,10 @@ class StackSpec(BaseModel):
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             if isinstance(layer, (ConductorSpec, DiffuseSpec)) and i != last:
-                problems.append(
-                    (f"layers[{i}]", f"a {layer.type} base must be the last layer")
-                )
+                problems.append((f"layers[{i}]", f"a {layer.type} base must be the last layer"))
         if not problems and not isinstance(self.layers[last], (ConductorSpec, DiffuseSpec)):
-            problems.append(
-                (
-                    "layers",
-                    f"the stack has no conductor base: the last layer must be a conductor, "
-                    f"got a {self.layers[last].type}",
-                )
-            )
+            why = "the stack has no conductor base: the last layer must be a conductor"
+            problems.append(("layers", f"{why}, got a {self.layers[last].type}"))
         if problems:
             raise _rule(problems)
         return self
@@ -610,21 +598,3 @@ def parse_stack(data: bytes | str | Mapping[str, Any]) -> tm_core.Stack:
         return spec.to_core()
     except ValueError as e:  # the core's own checks; the schema should have caught everything
         raise StackError([Problem("", str(e))]) from None
-
-
-def check_model_support(stack: tm_core.Stack, model: str) -> None:
-    """Raise :class:`StackError` if the analytic ``model`` cannot evaluate ``stack``.
-
-    tm6 and belcour need a conductor base; the Monte Carlo reference ("mc") also takes a
-    diffuse one.
-    """
-    base = stack.layers[-1]
-    if model != "mc" and isinstance(base, tm_core.Diffuse):
-        raise StackError(
-            [
-                Problem(
-                    f"layers[{len(stack.layers) - 1}]",
-                    f"a diffuse base is not supported by {model} (only the mc model accepts it)",
-                )
-            ]
-        )

@@ -1,10 +1,11 @@
 """Settings of the HTTP service: the optional API key, the request limits, the CPU pool.
 
-The limits are module constants because they are part of the API: they appear in the OpenAPI
-schema (``maxItems``, ``maximum``) and in the 422 messages that name them. ``Settings`` carries
-what a deployment may change; ``Settings.from_env()`` reads it from ``LAYERTM_*`` variables, so
-that every uvicorn worker process (started by ``layertm serve --workers N``) builds the same
-settings from the environment it inherits.
+The limits are part of the API: they appear in the OpenAPI schema (``maxItems``, ``maximum``) and
+in the 422 messages that name them, so the request types read them from the module constant
+:data:`LIMITS` when they are defined. ``Settings`` carries what a deployment may change;
+``Settings.from_env()`` reads it from ``LAYERTM_*`` variables, so that every uvicorn worker
+process (started by ``layertm serve --workers N``) builds the same settings from the environment
+it inherits.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from service.schema import MAX_LAYERS, MAX_NAME_CHARS
+
 __all__ = ["LIMITS", "Limits", "Settings"]
 
 
@@ -20,22 +23,28 @@ __all__ = ["LIMITS", "Limits", "Settings"]
 class Limits:
     """Hard request limits: each bounds the time or the memory one request can take.
 
-    Measured on the 2-core dev VM: a 64-layer tm6 stack at 256 angles, or a conversion with
-    32 lobes, stays well under a second; the Monte Carlo budget bounds ``samples x angles``
-    (or ``samples x directions``) to keep an ``mc`` request to a few seconds.
+    Two are read per application, from ``Settings.limits``: ``max_body_bytes`` (by the body
+    middleware) and ``mc_seconds`` (by the Monte Carlo routes); the others shape the request
+    schema and are read from :data:`LIMITS` when the request types are defined, so a
+    ``Settings(limits=...)`` does not change them. ``max_layers`` and ``max_name_chars`` are the
+    stack format's own limits (:data:`service.schema.MAX_LAYERS`, ``MAX_NAME_CHARS``), enforced by
+    the schema for the CLI as well, and listed here with the others.
+
+    Measured on a 2-core machine: a 64-layer tm6 stack at 256 angles, or a conversion with 32
+    lobes, stays well under a second; the Monte Carlo budget bounds ``samples x angles`` (or
+    ``samples x directions``) to keep an ``mc`` request to a few seconds.
 
     Not bounded by a limit: the first tmx (default model) call for a stack pays its per-stack
-    set-up, which grows with the number of *distinct* refractive indices (the ordinate grid).
-    Measured after a0eb1b9 (CPU, 256 angles): 0.7 s for 8 distinct dielectric indices, 0.8 s
-    for 16, 1.5 s for 32, 4.7 s for 63; 2.9 s for 31 distinct coats alternating with 31
-    distinct media (before a0eb1b9: 17 s for 32 and 278 s for 63). Later calls for the same
-    stack are cached (0.05 s).
+    set-up, which grows with the number of *distinct* refractive indices (the ordinate grid);
+    measured at 256 angles: 0.7 s for 8 distinct dielectric indices, 0.8 s for 16, 1.5 s for 32,
+    4.7 s for 63, and 2.9 s for 31 distinct coats alternating with 31 distinct media. Later
+    calls for the same stack are cached (0.05 s).
     """
 
     #: Raw request body, bytes (checked before parsing, also for chunked bodies).
     max_body_bytes: int = 256 * 1024
-    #: Layers in one stack.
-    max_layers: int = 64
+    #: Layers in one stack (the stack schema's limit).
+    max_layers: int = MAX_LAYERS
     #: Incident angles in one ``lobes`` / ``albedo`` request.
     max_angles: int = 256
     #: Outgoing directions in one ``brdf`` request.
@@ -48,8 +57,8 @@ class Limits:
     max_mc_work: int = 1_000_000
     #: Wall-clock seconds of one Monte Carlo run (checked at each progress report of the walks).
     mc_seconds: float = 10.0
-    #: Characters of a stack name (the export sanitises it further).
-    max_name_chars: int = 128
+    #: Characters of a stack name (the stack schema's limit; the export sanitises it further).
+    max_name_chars: int = MAX_NAME_CHARS
     #: Side of a ``/v1/preview`` sphere, pixels (512: about 3 s of CPU at 16 samples per pixel).
     max_preview_size: int = 512
     #: Environment samples per pixel of a ``/v1/preview`` picture.

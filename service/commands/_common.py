@@ -1,13 +1,15 @@
-"""Helpers shared by the ``layertm`` sub-commands (see /work/notes/cli-helpers.md).
+"""Helpers shared by the ``layertm`` sub-commands: the CLI side of the operations.
 
 * :func:`cli_command` wraps a handler: :class:`CLIError`, :class:`service.schema.StackError`
   and model ``ValueError`` become one message on stderr and exit code 2, never a traceback.
 * :func:`load_stack` / :func:`load_spec` read a stack file through the one schema.
 * :func:`add_stack_argument`, :func:`add_model_arguments`: the common arguments.
-* :func:`angle`, :func:`direction_pair` (argparse ``type=`` functions) and :func:`directions`
-  for angles in degrees.
+* :func:`angle`, :func:`direction_pair`, :func:`positive_int`: argparse ``type=`` functions.
 * :func:`write_json` (stdout, plain lists and numbers) and :func:`format_table`.
 * :func:`mc_progress`: the progress bar handed to Monte Carlo runs.
+
+The model names and defaults come from :mod:`service.operations.defaults`, the JSON values from
+:mod:`service.operations.encoding`, shared with the HTTP service.
 """
 
 from __future__ import annotations
@@ -24,40 +26,33 @@ from typing import Any, TextIO
 import numpy as np
 
 import tm_core
-from tm_core.api import DEFAULT_MODEL
+from service.operations.defaults import (
+    DEFAULT_MODEL,
+    DEFAULT_SAMPLES,
+    DEFAULT_SEED,
+    MAX_THETA_DEG,
+    MODELS,
+)
+from service.operations.encoding import jsonable
+from service.operations.stacks import stack_for_model
 from service.progress import ProgressBar
-from service.schema import StackError, StackSpec, check_model_support, parse_spec
+from service.schema import StackError, StackSpec, parse_spec
 
 __all__ = [
-    "ANALYTIC_MODELS",
-    "DEFAULT_MODEL",
-    "MODELS",
     "CLIError",
     "add_model_arguments",
     "add_stack_argument",
     "angle",
     "cli_command",
     "direction_pair",
-    "directions",
     "format_table",
-    "jsonable",
     "load_spec",
     "load_stack",
     "mc_progress",
-    "number",
+    "positive_int",
+    "stack_title",
     "write_json",
 ]
-
-#: The analytic models offered by the commands, the default first (``tm_core.api``).
-ANALYTIC_MODELS: tuple[str, ...] = (
-    DEFAULT_MODEL,
-    *(m for m in tm_core.MODELS if m != DEFAULT_MODEL),
-)
-MODELS = (*ANALYTIC_MODELS, "mc")
-DEFAULT_SAMPLES = 100_000
-DEFAULT_SEED = 0
-#: Largest polar angle accepted, in degrees: the models need cos(theta) > 0.
-MAX_THETA_DEG = 89.9
 
 
 class CLIError(Exception):
@@ -144,13 +139,13 @@ def load_stack(path: str | Path, model: str | None = None) -> tm_core.Stack:
     If ``model`` is given, also check that the model supports the stack (a diffuse base only
     works with ``mc``), with the same error format.
     """
-    stack = load_spec(path).to_core()
-    if model is not None:
-        try:
-            check_model_support(stack, model)
-        except StackError as e:
-            raise CLIError("\n".join(f"{path}: {p}" for p in e.problems)) from None
-    return stack
+    spec = load_spec(path)
+    if model is None:
+        return spec.to_core()
+    try:
+        return stack_for_model(spec, model)
+    except StackError as e:
+        raise CLIError("\n".join(f"{path}: {p}" for p in e.problems)) from None
 
 
 # --------------------------------------------------------------------------- arguments
@@ -221,16 +216,6 @@ def angle(text: str) -> float:
     return value
 
 
-def signed_angle(text: str) -> float:
-    """argparse type: a signed in-plane angle in degrees, in [-89.9, 89.9]."""
-    value = _float(text, "angle")
-    if not -MAX_THETA_DEG <= value <= MAX_THETA_DEG:
-        raise argparse.ArgumentTypeError(
-            f"angle must be in [-{MAX_THETA_DEG:g}, {MAX_THETA_DEG:g}] degrees, got {text}"
-        )
-    return value
-
-
 def direction_pair(text: str) -> tuple[float, float]:
     """argparse type: ``THETA,PHI`` in degrees (theta in [0, 89.9], phi any finite value)."""
     parts = text.split(",")
@@ -241,46 +226,7 @@ def direction_pair(text: str) -> tuple[float, float]:
     return theta, phi
 
 
-def directions(
-    theta_i_deg: float, wo_deg: Sequence[tuple[float, float]]
-) -> tuple[np.ndarray, np.ndarray]:
-    """wi (3,) = (sin ti, 0, cos ti) and wo (N, 3) = (sin to cos po, sin to sin po, cos to).
-
-    phi = 180 is the mirror side of wi, phi = 0 the retro-reflection side.
-    """
-    ti = math.radians(theta_i_deg)
-    wi = np.array([math.sin(ti), 0.0, math.cos(ti)])
-    to = np.radians([t for t, _ in wo_deg])
-    po = np.radians([p for _, p in wo_deg])
-    wo = np.stack([np.sin(to) * np.cos(po), np.sin(to) * np.sin(po), np.cos(to)], axis=-1)
-    return wi, wo
-
-
 # --------------------------------------------------------------------------- output
-
-
-def number(x: float) -> float | int:
-    """A JSON-friendly number: integral angles print as 30, not 30.0."""
-    x = float(x)
-    return int(x) if x.is_integer() and abs(x) < 2**53 else x
-
-
-def jsonable(obj: Any) -> Any:
-    """Convert NumPy arrays/scalars (recursively) to lists and Python numbers; NaN -> None."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    return obj
 
 
 def write_json(obj: Any, stream: TextIO | None = None) -> None:

@@ -1,21 +1,16 @@
 """``layertm albedo STACK.json --theta 0 30 60 75 [--model tmx|tm6|belcour|mc] [--json]``.
 
-JSON: ``{"model": "tmx", "theta_deg": [...], "albedo": [[r, g, b], ...]}``; for ``--model mc``
-also ``"stderr"`` (same shape: one standard error per value), ``"samples"`` and ``"seed"``.
+JSON: the document of :func:`service.operations.albedo.albedo_json`: ``{"model": "tmx",
+"theta_deg": [...], "albedo": [[r, g, b], ...]}``; for ``--model mc`` also ``"stderr"`` (same
+shape: one standard error per value), ``"samples"`` and ``"seed"``.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
 import sys
-from typing import Any
 
-import numpy as np
-
-import tm_core
 from service.commands._common import (
-    DEFAULT_MODEL,
     add_model_arguments,
     add_stack_argument,
     angle,
@@ -23,15 +18,16 @@ from service.commands._common import (
     format_table,
     load_stack,
     mc_progress,
-    number,
     stack_title,
     write_json,
 )
+from service.operations.albedo import albedo_json
+from service.operations.defaults import DEFAULT_MODEL
 
-__all__ = ["albedo_json", "register"]
+__all__ = ["register", "run"]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "albedo",
         help="directional albedo of a stack per channel",
@@ -53,43 +49,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.set_defaults(handler=run)
 
 
-def albedo_json(
-    stack: tm_core.Stack,
-    theta_deg: list[float],
-    model: str = DEFAULT_MODEL,
-    samples: int = 100_000,
-    seed: int = 0,
-    quiet: bool = False,
-    progress: Callable[[float], None] | None = None,
-) -> dict[str, Any]:
-    """The albedo document for ``theta_deg``; ``stderr``/``samples``/``seed`` only for mc.
-
-    ``progress`` replaces the stderr progress bar of an mc run (the HTTP service passes a
-    deadline through it).
-    """
-    mu = np.cos(np.radians(theta_deg))
-    out: dict[str, Any] = {"model": model, "theta_deg": [number(t) for t in theta_deg]}
-    if model == "mc":
-        from tm_core import mc
-
-        if progress is not None:
-            est = mc.albedo(stack, mu, n_samples=samples, seed=seed, progress=progress)
-        else:
-            with mc_progress("mc albedo", quiet) as bar:
-                est = mc.albedo(stack, mu, n_samples=samples, seed=seed, progress=bar)
-        out["albedo"] = np.asarray(est.value).tolist()
-        out["stderr"] = np.asarray(est.stderr).tolist()
-        out["samples"] = samples
-        out["seed"] = seed
-    else:
-        out["albedo"] = np.asarray(tm_core.albedo(stack, mu, model=model)).tolist()
-    return out
-
-
 @cli_command
 def run(args: argparse.Namespace) -> int:
     stack = load_stack(args.stack, model=args.model)
-    data = albedo_json(stack, list(args.theta), args.model, args.samples, args.seed, args.quiet)
+    with mc_progress("mc albedo", args.quiet) as bar:
+        data = albedo_json(stack, args.theta, args.model, args.samples, args.seed, progress=bar)
     if args.json:
         write_json(data)
         return 0

@@ -4,40 +4,34 @@
 wi = (sin ti, 0, cos ti) and wo = (sin to cos po, sin to sin po, cos to): phi 180 is the mirror
 side, phi 0 the retro-reflection side. f is the BRDF without cosines.
 
-JSON: ``{"model": "tmx", "theta_i_deg": 30, "wo_deg": [[40, 180], [60, 0]],
-"f": [[r, g, b], ...]}``; for ``--model mc`` also ``"stderr"``, ``"samples"`` and ``"seed"``.
+JSON: the document of :func:`service.operations.brdf.brdf_json`: ``{"model": "tmx",
+"theta_i_deg": 30, "wo_deg": [[40, 180], [60, 0]], "f": [[r, g, b], ...]}``; for ``--model mc``
+also ``"stderr"``, ``"samples"`` and ``"seed"``.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
 import sys
-from typing import Any
 
-import numpy as np
-
-import tm_core
 from service.commands._common import (
-    DEFAULT_MODEL,
     add_model_arguments,
     add_stack_argument,
     angle,
     cli_command,
     direction_pair,
-    directions,
     format_table,
     load_stack,
     mc_progress,
-    number,
     stack_title,
     write_json,
 )
+from service.operations.brdf import brdf_json
 
-__all__ = ["brdf_json", "register"]
+__all__ = ["register", "run"]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "brdf",
         help="BRDF values f(wi, wo) of a stack per channel",
@@ -61,51 +55,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.set_defaults(handler=run)
 
 
-def brdf_json(
-    stack: tm_core.Stack,
-    theta_i_deg: float,
-    wo_deg: list[tuple[float, float]],
-    model: str = DEFAULT_MODEL,
-    samples: int = 100_000,
-    seed: int = 0,
-    quiet: bool = False,
-    progress: Callable[[float], None] | None = None,
-) -> dict[str, Any]:
-    """The BRDF document; ``stderr``/``samples``/``seed`` only for mc.
-
-    ``progress`` replaces the stderr progress bar of an mc run (the HTTP service passes a
-    deadline through it).
-    """
-    wi, wo = directions(theta_i_deg, wo_deg)
-    wi_b = np.broadcast_to(wi, wo.shape).copy()
-    out: dict[str, Any] = {
-        "model": model,
-        "theta_i_deg": number(theta_i_deg),
-        "wo_deg": [[number(t), number(p)] for t, p in wo_deg],
-    }
-    if model == "mc":
-        from tm_core import mc
-
-        if progress is not None:
-            est = mc.brdf(stack, wi_b, wo, n_samples=samples, seed=seed, progress=progress)
-        else:
-            with mc_progress("mc brdf", quiet) as bar:
-                est = mc.brdf(stack, wi_b, wo, n_samples=samples, seed=seed, progress=bar)
-        out["f"] = np.asarray(est.value).tolist()
-        out["stderr"] = np.asarray(est.stderr).tolist()
-        out["samples"] = samples
-        out["seed"] = seed
-    else:
-        out["f"] = np.asarray(tm_core.brdf(stack, wi_b, wo, model=model)).tolist()
-    return out
-
-
 @cli_command
 def run(args: argparse.Namespace) -> int:
     stack = load_stack(args.stack, model=args.model)
-    data = brdf_json(
-        stack, args.theta_i, list(args.wo), args.model, args.samples, args.seed, args.quiet
-    )
+    with mc_progress("mc brdf", args.quiet) as bar:
+        data = brdf_json(
+            stack, args.theta_i, args.wo, args.model, args.samples, args.seed, progress=bar
+        )
     if args.json:
         write_json(data)
         return 0

@@ -14,9 +14,8 @@ import argparse
 import sys
 from typing import Any
 
+import usd_export
 from service.commands._common import (
-    ANALYTIC_MODELS,
-    DEFAULT_MODEL,
     CLIError,
     cli_command,
     format_table,
@@ -24,11 +23,13 @@ from service.commands._common import (
     positive_int,
     write_json,
 )
+from service.operations.convert import convert_stacks
+from service.operations.defaults import ANALYTIC_MODELS, DEFAULT_MAX_LOBES, DEFAULT_MODEL
 
 __all__ = ["register", "run"]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "convert",
         help="export stacks as a USD / MaterialX material library",
@@ -40,8 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("stacks", metavar="STACK.json", nargs="+", help="stack file(s) (JSON)")
     p.add_argument("-o", "--output", required=True, metavar="OUT",
                    help="output file: .usda, .usdc or .mtlx")
-    p.add_argument("--max-lobes", type=positive_int, default=8, metavar="N",
-                   help="at most N exported lobes per material (default 8)")
+    p.add_argument("--max-lobes", type=positive_int, default=DEFAULT_MAX_LOBES, metavar="N",
+                   help=f"at most N exported lobes per material (default {DEFAULT_MAX_LOBES})")
     p.add_argument("--no-sphere", action="store_true",
                    help="do not add a preview sphere bound to each material (USD formats)")
     p.add_argument("--model", choices=list(ANALYTIC_MODELS), default=DEFAULT_MODEL,
@@ -49,8 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    "provenance of each material records it)")
     p.add_argument("--balance", type=_balance, default=None, metavar="LAM",
                    help="joint colour balance: weight of each lobe's own energy curve against "
-                   "the material's total albedo (default 0.05; smaller follows the total "
-                   "albedo closer and moves energy between lobes; 0 fits each lobe alone)")
+                   f"the material's total albedo (default {usd_export.BALANCE:g}; smaller "
+                   "follows the total albedo closer and moves energy between lobes; 0 fits each "
+                   "lobe alone)")
     p.add_argument("--json", action="store_true", help="print the fit report as JSON")
     p.set_defaults(handler=run)
 
@@ -78,8 +80,6 @@ def _table(reports: Any) -> str:
 
 @cli_command
 def run(args: argparse.Namespace) -> int:
-    import usd_export
-
     try:
         fmt = usd_export.format_from_path(args.output)
     except ValueError as e:
@@ -87,10 +87,8 @@ def run(args: argparse.Namespace) -> int:
     stacks = [load_stack(path, model=args.model) for path in args.stacks]
     names = [usd_export.material_name(s.name, path) for s, path in zip(stacks, args.stacks,
                                                                       strict=True)]
-    balance = usd_export.BALANCE if args.balance is None else args.balance
-    result = usd_export.convert(stacks, fmt, max_lobes=args.max_lobes,
-                                sphere=not args.no_sphere, names=names, model=args.model,
-                                balance=balance)
+    result = convert_stacks(stacks, fmt, max_lobes=args.max_lobes, sphere=not args.no_sphere,
+                            names=names, model=args.model, balance=args.balance)
     try:
         usd_export.write_atomic(args.output, result.data)
     except OSError as e:

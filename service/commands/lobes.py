@@ -1,8 +1,7 @@
 """``layertm lobes STACK.json --theta 30 [--model tmx|tm6|belcour] [--json]``: the GGX lobe
 mixture of a stack (default model tmx).
 
-JSON (one angle): ``{"theta_deg": 30, "lobes": [{"weight": [r, g, b], "alpha": a,
-"retro": false, "flux": "primary", "component": k}, ...], "albedo": [r, g, b]}``; with several
+JSON: the object of :func:`service.operations.lobes.lobes_json` for one angle; with several
 angles, a list of such objects, one per angle.
 """
 
@@ -10,29 +9,24 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
 
-import numpy as np
-
-import tm_core
 from service.commands._common import (
-    ANALYTIC_MODELS,
-    DEFAULT_MODEL,
     add_model_arguments,
     add_stack_argument,
     angle,
     cli_command,
     format_table,
     load_stack,
-    number,
     stack_title,
     write_json,
 )
+from service.operations.defaults import ANALYTIC_MODELS
+from service.operations.lobes import lobes_json
 
-__all__ = ["lobes_json", "register"]
+__all__ = ["register", "run"]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "lobes",
         help="the GGX lobe mixture of a stack at given incidence angles",
@@ -51,34 +45,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     add_model_arguments(p, ANALYTIC_MODELS, mc=False)
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(handler=run)
-
-
-def lobes_json(
-    stack: tm_core.Stack, theta_deg: list[float], model: str = DEFAULT_MODEL
-) -> list[dict[str, Any]]:
-    """One ``{"theta_deg", "lobes", "albedo"}`` object per incidence angle."""
-    mu = np.cos(np.radians(theta_deg))
-    result = tm_core.lobes(stack, mu, model=model)
-    albedo = tm_core.albedo(stack, mu, model=model)
-    out = []
-    for i, theta in enumerate(theta_deg):
-        out.append(
-            {
-                "theta_deg": number(theta),
-                "lobes": [
-                    {
-                        "weight": result.energy[i, j].tolist(),
-                        "alpha": float(result.alpha[i, j]),
-                        "retro": bool(result.retro[j]),
-                        "flux": str(result.flux[j]),
-                        "component": int(result.component[j]),
-                    }
-                    for j in range(result.n_lobes)
-                ],
-                "albedo": albedo[i].tolist(),
-            }
-        )
-    return out
 
 
 @cli_command

@@ -7,8 +7,6 @@ import argparse
 
 from service import pictures
 from service.commands._common import (
-    ANALYTIC_MODELS,
-    DEFAULT_MODEL,
     CLIError,
     add_stack_argument,
     cli_command,
@@ -16,8 +14,16 @@ from service.commands._common import (
     mc_progress,
     positive_int,
 )
+from service.operations.defaults import (
+    ANALYTIC_MODELS,
+    DEFAULT_MAX_LOBES,
+    DEFAULT_MODEL,
+    DEFAULT_SEED,
+    PLOT_SAMPLES,
+)
+from service.operations.plot import plot
 
-__all__ = ["register"]
+__all__ = ["register", "run"]
 
 
 def _models(text: str) -> tuple[str, ...]:
@@ -29,7 +35,7 @@ def _models(text: str) -> tuple[str, ...]:
     return names
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "plot",
         help="plot in-plane BRDF slices and albedo of a stack",
@@ -47,11 +53,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--compare", type=_models, default=(), metavar="MODELS",
                    help="comma-separated models to overlay: "
                    f"{', '.join(pictures.COMPARE_MODELS)}")
-    p.add_argument("--samples", type=positive_int, default=20_000,
-                   help="Monte Carlo walks per point for --compare mc (default 20000)")
-    p.add_argument("--seed", type=int, default=0, help="Monte Carlo seed (default 0)")
-    p.add_argument("--max-lobes", type=positive_int, default=8,
-                   help="lobes of the exported network (default 8)")
+    p.add_argument("--samples", type=positive_int, default=PLOT_SAMPLES,
+                   help=f"Monte Carlo walks per point for --compare mc (default {PLOT_SAMPLES})")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED,
+                   help=f"Monte Carlo seed (default {DEFAULT_SEED})")
+    p.add_argument("--max-lobes", type=positive_int, default=DEFAULT_MAX_LOBES,
+                   help=f"lobes of the exported network (default {DEFAULT_MAX_LOBES})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=run)
 
@@ -63,10 +70,8 @@ def run(args: argparse.Namespace) -> int:
     if not str(args.output).lower().endswith(".png"):
         raise CLIError(f"-o/--output: must name a .png file, got {args.output}")
     stack = load_stack(args.stack, model=args.model)
-    network = pictures.exported_network(stack, max_lobes=args.max_lobes, model=args.model)
-    compare = tuple(m for m in args.compare if m != args.model)  # the model is drawn already
     with mc_progress("plot", quiet=args.quiet) as bar:
-        png = pictures.plot_png(stack, model=args.model, network=network, compare=compare,
-                                mc_samples=args.samples, seed=args.seed, progress=bar)
+        png = plot(stack, model=args.model, compare=args.compare, max_lobes=args.max_lobes,
+                   samples=args.samples, seed=args.seed, progress=bar)
     write_atomic(args.output, png)
     return 0

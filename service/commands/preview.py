@@ -12,8 +12,6 @@ import sys
 
 from service import pictures
 from service.commands._common import (
-    ANALYTIC_MODELS,
-    DEFAULT_MODEL,
     CLIError,
     add_stack_argument,
     cli_command,
@@ -21,13 +19,25 @@ from service.commands._common import (
     load_stack,
     positive_int,
 )
+from service.operations.defaults import (
+    ANALYTIC_MODELS,
+    DEFAULT_MAX_LOBES,
+    DEFAULT_MODEL,
+    DEFAULT_SEED,
+    PREVIEW_ENV,
+    PREVIEW_LIGHT,
+    PREVIEW_SIZE,
+    PREVIEW_SPP,
+)
+from service.operations.preview import preview
 
-__all__ = ["register"]
+__all__ = ["register", "run"]
 
+#: Largest ``--size`` (pixels): a bound on the memory of one picture, not a quality limit.
 MAX_SIZE = 4096
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "preview",
         help="render a preview sphere of a stack (model and exported network side by side)",
@@ -39,26 +49,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     )
     add_stack_argument(p)
     p.add_argument("-o", "--output", required=True, metavar="PREVIEW.png", help="PNG to write")
-    p.add_argument("--size", type=positive_int, default=512, help="sphere size in pixels (512)")
+    p.add_argument("--size", type=positive_int, default=PREVIEW_SIZE,
+                   help=f"sphere size in pixels ({PREVIEW_SIZE})")
     p.add_argument(
         "--light",
         type=direction_pair,
-        default=(45.0, 135.0),
+        default=PREVIEW_LIGHT,
         metavar="THETA,PHI",
         help="directional light: THETA from the view axis, PHI counter-clockwise from the "
-        "right in the image plane, degrees (default 45,135: upper left)",
+        "right in the image plane, degrees (default {:g},{:g}: upper left)".format(*PREVIEW_LIGHT),
     )
     p.add_argument("--no-light", action="store_true", help="environment light only")
-    p.add_argument("--env", choices=pictures.ENVIRONMENTS, default="sky",
+    p.add_argument("--env", choices=pictures.ENVIRONMENTS, default=PREVIEW_ENV,
                    help="environment: uniform (white furnace) or sky (default)")
-    p.add_argument("--spp", type=positive_int, default=64,
-                   help="environment samples per pixel (default 64)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
+    p.add_argument("--spp", type=positive_int, default=PREVIEW_SPP,
+                   help=f"environment samples per pixel (default {PREVIEW_SPP})")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED,
+                   help=f"seed of the samples (default {DEFAULT_SEED})")
     p.add_argument("--model", choices=list(ANALYTIC_MODELS), default=DEFAULT_MODEL,
                    help=f"model rendered on the left, and fitted for the network on the right "
                    f"(default {DEFAULT_MODEL})")
-    p.add_argument("--max-lobes", type=positive_int, default=8,
-                   help="lobes of the exported network (default 8)")
+    p.add_argument("--max-lobes", type=positive_int, default=DEFAULT_MAX_LOBES,
+                   help=f"lobes of the exported network (default {DEFAULT_MAX_LOBES})")
     p.add_argument("--model-only", action="store_true",
                    help="render only the model's sphere, not the exported network")
     p.set_defaults(handler=run)
@@ -73,9 +85,7 @@ def run(args: argparse.Namespace) -> int:
     if not str(args.output).lower().endswith(".png"):
         raise CLIError(f"-o/--output: must name a .png file, got {args.output}")
     stack = load_stack(args.stack, model=args.model)
-    network = None if args.model_only else pictures.exported_network(
-        stack, max_lobes=args.max_lobes, model=args.model)
-    png, img = pictures.preview_png(
+    png, img = preview(
         stack,
         size=args.size,
         light=None if args.no_light else args.light,
@@ -83,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
         spp=args.spp,
         seed=args.seed,
         model=args.model,
-        network=network,
+        network=not args.model_only,
+        max_lobes=args.max_lobes,
     )
     write_atomic(args.output, png)
     st = img.stats

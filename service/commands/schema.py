@@ -7,12 +7,12 @@ import json
 import sys
 
 from service.commands._common import cli_command
-from service.schema import StackSpec
+from service.operations.stack_schema import stack_schema
 
 __all__ = ["register"]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "schema",
         help="print the JSON Schema of a stack file",
@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 @cli_command
 def run(args: argparse.Namespace) -> int:
-    schema = StackSpec.model_json_schema()
+    schema = stack_schema()
     indent = args.indent if args.indent > 0 else None
     sys.stdout.write(json.dumps(schema, indent=indent) + "\n")
     return 0

@@ -46,7 +46,7 @@ def _workers(text: str) -> int:
     return n
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "serve",
         help="run the HTTP conversion service (uvicorn)",

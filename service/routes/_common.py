@@ -1,11 +1,15 @@
-"""Pieces shared by the routes: request field types, the CPU pool, error mapping, JSON answers."""
+"""Pieces shared by the routes: request field types, the CPU pool, error mapping, JSON answers.
+
+The model names, defaults and JSON conversion come from :mod:`service.operations`, the layer the
+CLI stands on too, so both front ends offer the same models and print the same JSON.
+"""
 
 from __future__ import annotations
 
 import functools
 import logging
 from collections.abc import Callable
-from typing import Annotated, Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import anyio
 import anyio.to_thread
@@ -15,15 +19,25 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 import tm_core
-from service.commands._common import ANALYTIC_MODELS, DEFAULT_MODEL, MAX_THETA_DEG, jsonable
+from service.operations.defaults import ANALYTIC_MODELS, DEFAULT_MODEL, MAX_THETA_DEG, MODELS
+from service.operations.encoding import jsonable
+from service.operations.stacks import stack_for_model
 from service.routes._errors import ProblemError
-from service.schema import Number, StackError, StackSpec, check_model_support
+from service.schema import Number, StackError, StackSpec
 from service.settings import LIMITS
 
 __all__ = [
+    "DEFAULT_MODEL",
+    "ERROR_RESPONSES",
+    "LIMITS",
+    "MODEL_DESCRIPTION",
     "Angle",
     "ErrorBody",
+    "MCTimeLimit",
+    "Model",
+    "ModelOrMC",
     "RequestModel",
+    "Seed",
     "core_stack",
     "finite_json",
     "run_cpu",
@@ -43,10 +57,18 @@ Angle = Annotated[
     ),
 ]
 
-#: The analytic models a request may name (the CLI's ``ANALYTIC_MODELS``; a test checks that
-#: they are the same), and the same with the Monte Carlo reference.
-Model = Literal["tmx", "tm6", "belcour"]
-ModelOrMC = Literal["tmx", "tm6", "belcour", "mc"]
+#: The analytic models a request may name, and the same with the Monte Carlo reference: built
+#: from the model registry (``service.operations.defaults``), so the OpenAPI schema lists the
+#: names (an ``enum``, the default first) and no list is kept in sync by hand. The type checker
+#: sees a ``str``: it cannot read a ``Literal`` built at run time.
+if TYPE_CHECKING:
+    Model = str
+    ModelOrMC = str
+else:
+    Model = Literal[ANALYTIC_MODELS]
+    ModelOrMC = Literal[MODELS]
+#: A random seed in a request: an unsigned 32-bit integer.
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1, strict=True)]
 #: OpenAPI text of a ``model`` field: the choices and the default.
 MODEL_DESCRIPTION = (
     f"Analytic model: {DEFAULT_MODEL} (default), "
@@ -94,8 +116,7 @@ def stack_problems(exc: StackError) -> ProblemError:
 def core_stack(spec: StackSpec, model: str) -> tm_core.Stack:
     """``spec.to_core()``, checked for ``model``; problems become a 422."""
     try:
-        stack = spec.to_core()
-        check_model_support(stack, model)
+        stack = stack_for_model(spec, model)
     except StackError as e:
         raise stack_problems(e) from None
     except ValueError as e:  # the core's own checks (the schema should have caught them)
@@ -128,7 +149,7 @@ async def run_cpu(request: Request, fn: Callable[..., T], *args: Any, **kwargs: 
 
     At most ``Settings.cpu_threads`` jobs run at once per worker process; the others wait
     (without blocking the loop). ``ValueError`` from the model or the exporter (input that the
-    schema lets through but the mathematics rejects) becomes a 422 on ``stack``, and so does an
+    schema lets through but the mathematics rejects) becomes a 422 on ``stack``, and so does a
     floating-point error (division by zero, overflow, invalid operation: absurd but schema-valid
     values such as an index of 5e-324), which raises instead of producing NaN.
     """
@@ -153,7 +174,3 @@ def finite_json(body: Any) -> JSONResponse:
     NumPy to plain numbers, a non-finite value to null), so HTTP and CLI print the same JSON."""
     return JSONResponse(jsonable(body))
 
-
-__all__ += [
-    "DEFAULT_MODEL", "ERROR_RESPONSES", "LIMITS", "MODEL_DESCRIPTION", "Model", "ModelOrMC"
-]

@@ -5,8 +5,10 @@ Two guards keep an ``mc`` request short: a work budget checked before the run
 during it (``mc_seconds``), because the cost of a walk grows with the stack (64 layers: ~1 ms
 per path) and with the optical depth of its media (a thick lossless medium: ~3 ms per path).
 
-The JSON is the CLI's (``service.commands.albedo`` / ``brdf``, ``--model mc``), built by the CLI's
-own builders with a progress callback through which the deadline works.
+The JSON is the CLI's (``layertm albedo`` / ``brdf --model mc --json``): both come from the
+operations :func:`service.operations.albedo.albedo_json` and
+:func:`service.operations.brdf.brdf_json`, here with a progress callback through which the
+deadline works.
 """
 
 from __future__ import annotations
@@ -18,9 +20,9 @@ from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
 import tm_core
-from service.commands._common import DEFAULT_SAMPLES, DEFAULT_SEED
-from service.commands.albedo import albedo_json
-from service.commands.brdf import brdf_json
+from service.operations.albedo import albedo_json
+from service.operations.brdf import brdf_json
+from service.operations.defaults import DEFAULT_SAMPLES, DEFAULT_SEED, MC_MODEL
 from service.routes._common import (
     DEFAULT_MODEL,
     LIMITS,
@@ -28,10 +30,10 @@ from service.routes._common import (
     MCTimeLimit,
     ModelOrMC,
     RequestModel,
+    Seed,
 )
 
-#: Paths per angle or direction when ``model="mc"`` and ``samples`` is not given (the CLI's).
-DEFAULT_MC_SAMPLES = DEFAULT_SAMPLES
+__all__ = ["Deadline", "MCFields", "mc_albedo_json", "mc_brdf_json"]
 
 
 class MCFields(RequestModel):
@@ -42,21 +44,26 @@ class MCFields(RequestModel):
         description=MODEL_DESCRIPTION + " Or mc: the Monte Carlo reference, with stderr.",
     )
     samples: int = Field(
-        DEFAULT_MC_SAMPLES,
+        DEFAULT_SAMPLES,
         ge=1,
         le=LIMITS.max_mc_samples,
         strict=True,
         description=f"mc only: random-walk paths per angle or direction (1 to "
         f"{LIMITS.max_mc_samples}; samples x count <= {LIMITS.max_mc_work}).",
     )
-    seed: int = Field(DEFAULT_SEED, ge=0, le=2**32 - 1, strict=True, description="mc only: random seed.")
+    seed: Seed = Field(DEFAULT_SEED, description="mc only: random seed.")
 
-    def _mc_count(self) -> int:  # angles or directions
+    def _mc_count(self) -> int:
+        """The number of angles or directions the request asks for (set by each request)."""
         raise NotImplementedError
+
+    def _mc_noun(self) -> str:
+        """What :meth:`_mc_count` counts, as the budget message names it."""
+        return "count"
 
     @model_validator(mode="after")
     def _mc_budget(self) -> MCFields:
-        if self.model == "mc":
+        if self.model == MC_MODEL:
             work = self.samples * self._mc_count()
             if work > LIMITS.max_mc_work:
                 msg = (
@@ -67,9 +74,6 @@ class MCFields(RequestModel):
                     "layertm_rule", "{summary}", {"summary": msg, "problems": [("samples", msg)]}
                 )
         return self
-
-    def _mc_noun(self) -> str:
-        return "count"
 
 
 class Deadline:
@@ -96,7 +100,7 @@ def mc_albedo_json(
     stack: tm_core.Stack, theta_deg: list[float], samples: int, seed: int, seconds: float
 ) -> dict[str, Any]:
     """The CLI's ``albedo --model mc --json`` document, computed under a deadline."""
-    return albedo_json(stack, theta_deg, "mc", samples, seed, progress=Deadline(seconds))
+    return albedo_json(stack, theta_deg, MC_MODEL, samples, seed, progress=Deadline(seconds))
 
 
 def mc_brdf_json(
@@ -108,4 +112,6 @@ def mc_brdf_json(
     seconds: float,
 ) -> dict[str, Any]:
     """The CLI's ``brdf --model mc --json`` document, computed under a deadline."""
-    return brdf_json(stack, theta_i_deg, wo_deg, "mc", samples, seed, progress=Deadline(seconds))
+    return brdf_json(
+        stack, theta_i_deg, wo_deg, MC_MODEL, samples, seed, progress=Deadline(seconds)
+    )

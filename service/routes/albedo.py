@@ -6,7 +6,8 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 from pydantic import Field
 
-from service.commands.albedo import albedo_json
+from service.operations.albedo import albedo_json
+from service.operations.defaults import MC_MODEL
 from service.routes._common import ERROR_RESPONSES, LIMITS, Angle, core_stack, finite_json, run_cpu
 from service.routes._mc import MCFields, mc_albedo_json
 from service.schema import StackSpec
@@ -38,9 +39,11 @@ async def albedo(body: AlbedoRequest, request: Request) -> JSONResponse:
     Monte Carlo estimate and its standard error."""
     stack = core_stack(body.stack, body.model)
     theta = list(body.theta_deg)
-    if body.model == "mc":
+    if body.model == MC_MODEL:
         seconds = request.app.state.settings.limits.mc_seconds
-        data = await run_cpu(request, mc_albedo_json, stack, theta, body.samples, body.seed, seconds)
+        data = await run_cpu(
+            request, mc_albedo_json, stack, theta, body.samples, body.seed, seconds
+        )
     else:
         data = await run_cpu(request, albedo_json, stack, theta, body.model)
     return finite_json(data)

@@ -8,10 +8,10 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 from pydantic import Field
 
-from service.commands.brdf import brdf_json
+from service.operations.brdf import brdf_json
+from service.operations.defaults import MAX_THETA_DEG, MC_MODEL
 from service.routes._common import ERROR_RESPONSES, LIMITS, Angle, core_stack, finite_json, run_cpu
 from service.routes._mc import MCFields, mc_brdf_json
-from service.commands._common import MAX_THETA_DEG
 from service.schema import Number, StackSpec
 
 router = APIRouter(tags=["model"])
@@ -49,10 +49,11 @@ async def brdf(body: BrdfRequest, request: Request) -> JSONResponse:
     ``wo = (sin to cos po, sin to sin po, cos to)``; 0 at the horizon."""
     stack = core_stack(body.stack, body.model)
     wo_deg = [(float(t), float(p)) for t, p in body.wo_deg]
-    if body.model == "mc":
+    if body.model == MC_MODEL:
         seconds = request.app.state.settings.limits.mc_seconds
         data = await run_cpu(
-            request, mc_brdf_json, stack, body.theta_i_deg, wo_deg, body.samples, body.seed, seconds
+            request, mc_brdf_json, stack, body.theta_i_deg, wo_deg, body.samples, body.seed,
+            seconds,
         )
     else:
         data = await run_cpu(request, brdf_json, stack, body.theta_i_deg, wo_deg, body.model)

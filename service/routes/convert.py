@@ -1,14 +1,9 @@
 """``POST /v1/convert``: a stack in, a USD (usda, usdc) or MaterialX (mtlx) file out.
 
-Media types (checked against the IANA registry):
-
-* ``usda`` -> ``model/vnd.usda``: registered with IANA by Pixar (2022-09-19) for the UTF-8
-  text encoding of USD; the registration defines no parameters, so no ``charset``.
-* ``usdc`` -> ``application/octet-stream``: IANA has no registration for the binary crate
-  encoding (``model/vnd.usdz+zip`` is the zip package, a different format), so the generic
-  binary type of RFC 2046; the ``.usdc`` filename tells a client what it is.
-* ``mtlx`` -> ``application/xml``: MaterialX documents are XML and no MaterialX type is
-  registered; RFC 7303 ``application/xml`` (not an unregistered ``x-`` type, RFC 6648).
+The answer's media type is the exporter's for the format (``usd_export.MEDIA_TYPES``, where each
+choice is explained): ``model/vnd.usda`` (registered, without parameters, so no ``charset``),
+``application/octet-stream`` for the unregistered binary crate encoding (the ``.usdc`` filename
+tells a client what it is) and ``application/xml`` for MaterialX.
 
 The ``Content-Disposition`` filename is the material name as sanitised by the exporter (USD
 prim-name characters only), so no request can put a path or a quote into the header.
@@ -17,13 +12,14 @@ prim-name characters only), so no request can put a path or a quote into the hea
 from __future__ import annotations
 
 import re
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 from pydantic import Field
 
-import usd_export
+from service.operations.convert import FORMATS, MEDIA_TYPES, convert_stack
+from service.operations.defaults import DEFAULT_MAX_LOBES
 from service.routes._common import (
     DEFAULT_MODEL,
     ERROR_RESPONSES,
@@ -38,10 +34,12 @@ from service.schema import StackSpec
 
 router = APIRouter(tags=["conversion"])
 
-Format = Literal["usda", "usdc", "mtlx"]
-
-#: One table for the exporter and the service (reasons in ``usd_export.MEDIA_TYPES``).
-MEDIA_TYPES: dict[str, str] = usd_export.MEDIA_TYPES
+#: The export formats, from the exporter's table (a ``str`` for the type checker, which cannot
+#: read a ``Literal`` built at run time).
+if TYPE_CHECKING:
+    Format = str
+else:
+    Format = Literal[FORMATS]
 
 
 class ConvertRequest(RequestModel):
@@ -50,7 +48,7 @@ class ConvertRequest(RequestModel):
     stack: StackSpec
     format: Format = Field("usda", description="usda (USD text), usdc (USD binary) or mtlx.")
     max_lobes: int = Field(
-        8,
+        DEFAULT_MAX_LOBES,
         ge=1,
         le=LIMITS.max_lobes,
         strict=True,
@@ -70,26 +68,6 @@ def safe_filename(name: str, ext: str) -> str:
     return f"{stem}.{ext}"
 
 
-def _convert(
-    stack: object, fmt: str, max_lobes: int, model: str = DEFAULT_MODEL
-) -> tuple[bytes, str]:
-    import usd_export
-
-    result = usd_export.convert([stack], fmt, max_lobes=max_lobes, model=model)
-    return result.data, result.materials[0].name
-
-
-def warm_up() -> None:
-    """Convert one small stack to every format (first stage, schema registry, libraries)."""
-    import tm_core
-
-    stack = tm_core.Stack(
-        layers=(tm_core.Dielectric(1.5, 0.1), tm_core.Conductor(0.2, 3.0, 0.1)), name="warm_up"
-    )
-    for fmt in MEDIA_TYPES:
-        _convert(stack, fmt, 4)
-
-
 @router.post(
     "/v1/convert",
     summary="Export a stack to USD or MaterialX",
@@ -97,7 +75,9 @@ def warm_up() -> None:
     responses={
         200: {
             "description": "The file; `Content-Disposition` names it.",
-            "content": {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values()},
+            "content": {
+                t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values()
+            },
         },
         **ERROR_RESPONSES,
     },
@@ -106,7 +86,9 @@ async def convert(body: ConvertRequest, request: Request) -> Response:
     """The stack's GGX lobe mixture (of `model`, default tmx) as a file: a UsdShade material
     (usda/usdc, with a preview sphere) or a MaterialX document (mtlx)."""
     stack = core_stack(body.stack, body.model)
-    data, name = await run_cpu(request, _convert, stack, body.format, body.max_lobes, body.model)
+    data, name = await run_cpu(
+        request, convert_stack, stack, body.format, body.max_lobes, body.model
+    )
     filename = safe_filename(name, body.format)
     return Response(
         data,

@@ -6,11 +6,11 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 from pydantic import Field
 
-from service.commands.lobes import lobes_json
+from service.operations.lobes import lobes_json
 from service.routes._common import (
+    DEFAULT_MODEL,
     ERROR_RESPONSES,
     LIMITS,
-    DEFAULT_MODEL,
     MODEL_DESCRIPTION,
     Angle,
     Model,
@@ -36,7 +36,9 @@ class LobesRequest(RequestModel):
     model: Model = Field(DEFAULT_MODEL, description=MODEL_DESCRIPTION)
 
 
-@router.post("/v1/lobes", summary="Lobes of a stack per incident angle", responses=ERROR_RESPONSES)
+@router.post(
+    "/v1/lobes", summary="Lobes of a stack per incident angle", responses=ERROR_RESPONSES
+)
 async def lobes(body: LobesRequest, request: Request) -> JSONResponse:
     """For each angle: the lobes (RGB weight, GGX alpha, retro flag, flux, component) and the
     mixture's directional albedo."""

@@ -2,25 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
-from tm_core.presets import PRESET_SOURCES, PRESET_WAVELENGTHS_NM, PRESETS
+from service.operations.presets import presets_json
 
 router = APIRouter(tags=["data"])
-
-
-def presets_json() -> dict[str, Any]:
-    """``{"wavelengths_nm": [r, g, b], "presets": {name: {"ior", "k", "source"}}}``."""
-    return {
-        "wavelengths_nm": list(PRESET_WAVELENGTHS_NM),
-        "presets": {
-            name: {"ior": list(n), "k": list(k), "source": PRESET_SOURCES.get(name, "")}
-            for name, (n, k) in sorted(PRESETS.items())
-        },
-    }
 
 
 @router.get("/v1/presets", summary="Conductor presets")

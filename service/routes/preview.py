@@ -1,8 +1,9 @@
 """``POST /v1/preview``: a PNG of the stack on a sphere, model and exported network side by side.
 
-The picture is the CLI's ``layertm preview`` (``service.pictures.preview_png``); size, samples
-per pixel and their product are capped (``Limits.max_preview_*``) so that one request stays
-within a few seconds.
+The picture is the CLI's ``layertm preview`` (the operation :func:`service.operations.preview.
+preview`); size, samples per pixel and their product are capped (``Limits.max_preview_*``) so that
+one request stays within a few seconds, and the defaults are smaller than the CLI's for the same
+reason (:data:`SIZE`, :data:`SPP`).
 """
 
 from __future__ import annotations
@@ -14,14 +15,18 @@ from fastapi.responses import Response
 from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
+import tm_core
+from service.operations.defaults import DEFAULT_MAX_LOBES, DEFAULT_SEED, PREVIEW_ENV, PREVIEW_LIGHT
+from service.operations.preview import preview as render_preview
 from service.routes._common import (
     DEFAULT_MODEL,
-    MODEL_DESCRIPTION,
     ERROR_RESPONSES,
     LIMITS,
+    MODEL_DESCRIPTION,
     Angle,
     Model,
     RequestModel,
+    Seed,
     core_stack,
     run_cpu,
 )
@@ -29,27 +34,34 @@ from service.schema import Number, StackSpec
 
 router = APIRouter(tags=["pictures"])
 
+#: Default side of the sphere, pixels: half the CLI's, so that the default request is well
+#: inside the budget (``size^2 x spp`` = a quarter of ``Limits.max_preview_work``).
+SIZE = 256
+#: Default environment samples per pixel (the CLI's default, 64, would need the whole budget
+#: at 256 pixels).
+SPP = 16
+
 
 class PreviewRequest(RequestModel):
     """A stack and how to light and sample its preview sphere."""
 
     stack: StackSpec
     size: int = Field(
-        256, ge=8, le=LIMITS.max_preview_size, strict=True,
+        SIZE, ge=8, le=LIMITS.max_preview_size, strict=True,
         description=f"Sphere side in pixels (8 to {LIMITS.max_preview_size}).",
     )  # fmt: skip
     spp: int = Field(
-        16, ge=1, le=LIMITS.max_preview_spp, strict=True,
+        SPP, ge=1, le=LIMITS.max_preview_spp, strict=True,
         description=f"Environment samples per pixel (1 to {LIMITS.max_preview_spp}; size^2 x spp "
         f"<= {LIMITS.max_preview_work}).",
     )  # fmt: skip
     light: tuple[Angle, Number] | None = Field(
-        (45.0, 135.0),
+        PREVIEW_LIGHT,
         description="Directional light [theta, phi] in degrees (theta from the view axis, phi "
         "counter-clockwise from the right of the image), or null for environment light only.",
     )
-    env: Literal["uniform", "sky"] = Field("sky", description="Environment: uniform or sky.")
-    seed: int = Field(0, ge=0, le=2**32 - 1, strict=True, description="Seed of the samples.")
+    env: Literal["uniform", "sky"] = Field(PREVIEW_ENV, description="Environment: uniform or sky.")
+    seed: Seed = Field(DEFAULT_SEED, description="Seed of the samples.")
     model: Model = Field(
         DEFAULT_MODEL,
         description="Model rendered on the left and fitted for the network on the right. "
@@ -59,8 +71,9 @@ class PreviewRequest(RequestModel):
         True, description="Also render the exported MaterialX lobe network, on the right."
     )
     max_lobes: int = Field(
-        8, ge=1, le=LIMITS.max_lobes, strict=True, description="Lobes of the exported network."
-    )
+        DEFAULT_MAX_LOBES, ge=1, le=LIMITS.max_lobes, strict=True,
+        description="Lobes of the exported network.",
+    )  # fmt: skip
 
     @model_validator(mode="after")
     def _work_budget(self) -> PreviewRequest:
@@ -76,15 +89,8 @@ class PreviewRequest(RequestModel):
         return self
 
 
-def _render(stack, body: PreviewRequest) -> bytes:  # type: ignore[no-untyped-def]
-    from service import pictures
-
-    network = (
-        pictures.exported_network(stack, max_lobes=body.max_lobes, model=body.model)
-        if body.network
-        else None
-    )
-    png, _ = pictures.preview_png(
+def _render(stack: tm_core.Stack, body: PreviewRequest) -> bytes:
+    png, _ = render_preview(
         stack,
         size=body.size,
         light=None if body.light is None else (float(body.light[0]), float(body.light[1])),
@@ -92,7 +98,8 @@ def _render(stack, body: PreviewRequest) -> bytes:  # type: ignore[no-untyped-de
         spp=body.spp,
         seed=body.seed,
         model=body.model,
-        network=network,
+        network=body.network,
+        max_lobes=body.max_lobes,
     )
     return png
 

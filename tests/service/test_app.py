@@ -168,7 +168,7 @@ def test_convert_accepts_no_paths_or_urls(client: TestClient) -> None:
 
 
 def test_lobes_are_the_models_lobes(client: TestClient) -> None:
-    from service.commands.lobes import lobes_json
+    from service.operations.lobes import lobes_json
 
     r = client.post("/v1/lobes", json={"stack": DUSTY_GOLD, "theta_deg": [0, 30, 60]})
     assert r.status_code == 200, r.text

@@ -12,7 +12,9 @@ import pytest
 
 import tm_core
 from service.cli import main
-from service.commands._common import directions, format_table, jsonable
+from service.commands._common import format_table
+from service.operations.brdf import directions
+from service.operations.encoding import jsonable
 from service.progress import ProgressBar
 from service.schema import StackSpec, parse_stack
 

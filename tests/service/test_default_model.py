@@ -24,10 +24,10 @@ import usd_export
 from service import pictures
 from service.app import create_app
 from service.cli import build_parser, main
-from service.commands import _common
-from service.commands.albedo import albedo_json
-from service.commands.brdf import brdf_json
-from service.commands.lobes import lobes_json
+from service.operations import defaults as _common
+from service.operations.albedo import albedo_json
+from service.operations.brdf import brdf_json, directions
+from service.operations.lobes import lobes_json
 from service.routes import _common as routes_common
 from service.schema import parse_stack
 from service.settings import Settings
@@ -56,7 +56,7 @@ def _mu(theta):
 
 
 def _dirs(theta_i, wo_deg):
-    return _common.directions(theta_i, [tuple(w) for w in wo_deg])
+    return directions(theta_i, [tuple(w) for w in wo_deg])
 
 
 # --------------------------------------------------------------------------- one constant
@@ -157,7 +157,7 @@ def test_cli_plot_with_model_tm6_and_compare(tmp_path, capsys):
                  "tmx,belcour", "--quiet"]) == 0
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["plot", str(DUSTY), "-o", str(path), "--compare", "pbrt"]) == 2
-    assert "choose from tm6, belcour, tmx, mc" in capsys.readouterr().err
+    assert "choose from tmx, tm6, belcour, mc" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------- HTTP

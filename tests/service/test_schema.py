@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 import tm_core
+from service.operations.stacks import check_model_support
 from service.schema import (
     MAX_LAYERS,
     Problem,
     StackError,
     StackSpec,
-    check_model_support,
     parse_spec,
     parse_stack,
     problems_from_validation_error,
