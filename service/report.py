@@ -20,8 +20,9 @@ so its presence means the report is complete. matplotlib runs with the Agg backe
 
 In-plane slices use a signed outgoing angle t: wo = (-sin t, 0, cos t) with
 wi = (sin 30deg, 0, cos 30deg), so t > 0 is the mirror side (phi = 180) and t < 0 the
-retro-reflection side (phi = 0). Smooth (delta) reflections appear in tm6/belcour as very narrow
-lobes; the Monte Carlo BRDF estimate (next-event estimation) contains only the non-delta part.
+retro-reflection side (phi = 0). Smooth (delta) reflections appear in the analytic models as
+very narrow lobes; the Monte Carlo BRDF estimate (next-event estimation) contains only the
+non-delta part.
 
 The machinery lives in :mod:`service.validation`; this module is the report's operation and
 re-exports the names the report and its tests refer to.

@@ -85,10 +85,10 @@ class StackResult:
 
 
 class Work:
-    """Maps the progress of one Monte Carlo run onto one overall progress bar.
+    """Maps the progress of many Monte Carlo runs onto one overall progress bar.
 
-    ``total`` is the run's whole work in walks (:func:`work_units`); each run takes a
-    :meth:`part` of it, whose callback reports a fraction of that part.
+    ``total`` is the whole validation's work in walks (:func:`work_units` per stack); each run
+    takes a :meth:`part` of it, whose callback reports the run's own progress within that part.
     """
 
     def __init__(self, total: float, progress: Progress | None) -> None:

@@ -10,7 +10,8 @@ high-sample reference values, so that re-running the model side takes seconds:
 * references (:func:`albedo_jobs`, :func:`slice_jobs`, :func:`complete_references`): mc albedo at
   ``thetas_deg`` for every stack, and mc in-plane slices f cos(theta_o) at ``lobe_thetas_deg``
   for the rough suite stacks, in two :class:`~service.validation.reference.McCache` files under
-  ``cache_dir``. Whatever a comparison needs and the cache lacks is computed first;
+  ``cache_dir``. :func:`complete_references` computes what the caches lack (the script calls it
+  before any comparison); the comparisons read the caches and skip what is missing;
 * comparisons: :func:`albedo_rows` / :func:`summarize_rows` (absolute albedo error per
   structure class, :func:`~service.validation.stacks.structure_class`), :func:`lobe_study`
   (relative L1 distance of in-plane f cos(theta_o) slices, as in the report) and
