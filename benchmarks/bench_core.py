@@ -14,10 +14,11 @@ directions, it times
 
 with the calls interleaved in each repeat and the median time of each kept, and prints each time
 as a ratio to the single lobe. Times are process CPU time by default (``--clock cpu``: steadier on
-a shared machine, since waiting for a core is not counted); ``--clock wall`` uses perf_counter. Peak memory is the ``tracemalloc`` peak of one call on 1e5
-directions, and the growth of the process's maximum resident set (``ru_maxrss``) over the run.
+a shared machine, since waiting for a core is not counted); ``--clock wall`` uses perf_counter.
+Peak memory is the ``tracemalloc`` peak of one call on 1e5 directions, and the growth of the
+process's maximum resident set (``ru_maxrss``) over the run.
 
-Targets (issue 2), on 1e5 directions of the 3-component stack: lobes within 30x and brdf within
+Targets, on 1e5 directions of the 3-component stack: lobes within 30x and brdf within
 15x of the single-lobe time; peak memory below 500 MB. ``--strict`` exits 1 if one is missed.
 """
 

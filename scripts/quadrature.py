@@ -5,7 +5,7 @@ tables of :mod:`tm_core.kernels.tables` with it, and the tests check those table
 (imported as ``scripts.quadrature``, with the repository root on ``sys.path``).
 
 Two independent code paths compute the same integrals over outgoing directions wo of a GGX
-reflection lobe about ``wi = (sqrt(1 - mu^2), 0, mu)`` (uncorrelated Smith, spec 2.2):
+reflection lobe about ``wi = (sqrt(1 - mu^2), 0, mu)`` (uncorrelated Smith; docs/kernels.md#tables):
 
 * ``E_ss`` (GD): integral of D G1(wi) G1(wo) / (4 mu) over wo.z > 0 (F = 1);
 * FGD: the same with the exact Fresnel factor F(wo.h; eta, kappa);

@@ -1,4 +1,6 @@
-"""The BSDF of a GGX lobe mixture: ``evaluate`` / ``pdf`` / ``sample`` / ``albedo`` (spec 2.8).
+"""The BSDF of a GGX lobe mixture: ``evaluate`` / ``pdf`` / ``sample`` / ``albedo``.
+
+The formulas and conventions: docs/kernels.md#the-lobe-mixture-bsdf.
 
 Every analytic model (``tm6``, ``belcour``, ...) produces a :class:`tm_core.lobes.Lobes`; this
 module turns it into a reflectance function, shared by all of them.
@@ -9,7 +11,7 @@ Conventions
   the surface; ``mu_i = wi.z``, ``mu_o = wo.z``.
 * With ``wi = (sin ti, 0, cos ti)``, ``wo = (sin to cos po, sin to sin po, cos to)``: phi = 180 deg
   is the mirror side, phi = 0 the retro-reflection side.
-* :func:`evaluate` returns f, **without** any cosine (spec 2.8 writes ``f mu_o``).
+* :func:`evaluate` returns f, **without** any cosine.
 * Lobe j has an incident proxy ``w_j = wi`` (mirror lobe) or ``flip(wi) = (-x, -y, z)`` (retro
   lobe, ``lobes.retro[j]``) and the half vector ``h_j = normalize(w_j + wo)``.
 * Uncorrelated Smith masking, ``G2 = G1(w_j) G1(wo)``, as in :mod:`tm_core.kernels.ggx`.
@@ -139,7 +141,7 @@ def _ss_lookup(mu: np.ndarray, alpha: np.ndarray, names: tuple[str, ...]) -> lis
 
 
 def _gd(mu: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """E_ss(mu, alpha): albedo of a GGX lobe with F = 1 (spec 2.2, GD), via ``tables.gd``."""
+    """E_ss(mu, alpha): albedo of a GGX lobe with F = 1 (docs/kernels.md#tables), via ``tables.gd``."""
     return np.asarray(_tables().gd(mu, alpha), dtype=float)
 
 
@@ -372,7 +374,7 @@ def _chunked(
 
 
 def evaluate(lobes: Lobes, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-    """The BRDF f(wi, wo) of the lobe mixture, without cosines (spec 2.8).
+    """The BRDF f(wi, wo) of the lobe mixture, without cosines.
 
     Lobe j contributes ``e_j D_aj(h_j) G1(w_j) G1(wo) / (4 mu_i mu_o)``, divided by
     ``E_ss(mu_i, a_j) = tables.gd(mu_i, a_j)`` when ``lobes.normalized`` (TM6: lobe j then
@@ -427,7 +429,8 @@ def pdf(lobes: Lobes, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     ``reflect(w_j, h)``, h drawn from the visible normals of D_aj seen from w_j
     (:func:`tm_core.kernels.ggx.reflection_pdf`), conditioned on ``wo.z > 0``. Each p_j, and hence the
     mixture, integrates to 1 over the upper hemisphere. Lobe 0 of a mixture with a ``top`` is
-    sampled with its fitted ``alpha[..., 0]``, not the interface's alpha (spec 2.8, pitfall 12).
+    sampled with its fitted ``alpha[..., 0]``, not the interface's alpha (unbiased all the same:
+    docs/kernels.md#the-lobe-mixture-bsdf).
 
     Parameters
     ----------
@@ -538,7 +541,7 @@ def _sample_rows(
 
 
 def sample(lobes: Lobes, wi: np.ndarray, u: np.ndarray) -> LobeSample:
-    """Importance-sample outgoing directions from the lobe mixture (spec 2.8).
+    """Importance-sample outgoing directions from the lobe mixture.
 
     ``u[..., 0]`` picks lobe j with probability ``w_j / sum w`` (w_j the channel mean of ``e_j``);
     ``u[..., 1:]`` draw a visible normal h of ``D_aj`` seen from the proxy ``w_j``

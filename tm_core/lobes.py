@@ -19,7 +19,7 @@ FLUXES: tuple[Flux, ...] = ("primary", "forward", "backward")
 
 @dataclass(frozen=True, slots=True)
 class TopLobe:
-    """The exact single-scattering microfacet BRDF of the top interface (spec 2.8, lobe 0).
+    """The exact single-scattering microfacet BRDF of the top interface (lobe 0; docs/kernels.md#the-lobe-mixture-bsdf).
 
     When a mixture carries one, lobe 0 is evaluated as F(wi.h; eta, kappa) D G2 / (4 mu_i mu_o)
     with the interface's own ``alpha`` instead of as a fitted GGX lobe.

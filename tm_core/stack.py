@@ -32,7 +32,8 @@ __all__ = [
     "spectral",
 ]
 
-#: An interface with ``|eta - 1|`` below this is index-matched: "no component" (spec 2.1).
+#: An interface with ``|eta - 1|`` below this is index-matched: "no component"
+#: (docs/kernels.md#components-that-are-not-there).
 INDEX_MATCH_EPS = 1e-5
 
 

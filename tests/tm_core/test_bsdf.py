@@ -1,4 +1,5 @@
-"""The lobe-mixture BSDF: evaluate / pdf / sample / albedo (spec 2.8) on synthetic mixtures."""
+"""The lobe-mixture BSDF: evaluate / pdf / sample / albedo on synthetic mixtures
+(docs/kernels.md#the-lobe-mixture-bsdf)."""
 
 from __future__ import annotations
 

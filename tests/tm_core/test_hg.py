@@ -1,4 +1,5 @@
-"""Henyey-Greenstein phase function and the TM6 release fits (spec sections 2.0 and 3)."""
+"""Henyey-Greenstein phase function and the TM6 release fits
+(docs/kernels.md#henyey-greenstein-functions)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from tm_core.kernels.hg import (
     sample_hg,
 )
 
-# Spec 3.1 values (quoted to the printed digits)
+# The values of docs/kernels.md#henyey-greenstein-functions (to the printed digits)
 G_VALUES = [(0.0, 1.0, 1e-12), (0.05, 0.948, 5e-4), (0.1, 0.881, 5e-4), (0.2, 0.747, 5e-4),
             (0.3, 0.631, 5e-4), (0.5, 0.4575, 5e-5), (0.75, 0.318, 5e-4), (1.0, 0.228, 5e-4)]
 ALPHA_VALUES = [(0.99, 0.0137, 5e-5), (0.95, 0.0486, 5e-5), (0.9, 0.0861, 5e-5), (0.8, 0.159, 5e-4),
@@ -29,12 +30,12 @@ def hg_cdf(x, g):
 
 
 @pytest.mark.parametrize(("alpha", "g", "tol"), G_VALUES)
-def test_ggx_to_hg_spec_values(alpha, g, tol):
+def test_ggx_to_hg_values(alpha, g, tol):
     assert ggx_to_hg(alpha) == pytest.approx(g, abs=tol)
 
 
 @pytest.mark.parametrize(("g", "alpha", "tol"), ALPHA_VALUES)
-def test_hg_to_ggx_spec_values(g, alpha, tol):
+def test_hg_to_ggx_values(g, alpha, tol):
     assert hg_to_ggx(g) == pytest.approx(alpha, abs=tol)
 
 
@@ -55,7 +56,7 @@ def test_ggx_to_hg_is_decreasing():
     assert np.all(np.diff(g) < 0)
 
 
-def test_backscatter_fit_against_exact_spec_values():
+def test_backscatter_fit_and_exact_values():
     g = np.array([0.2, 0.5, 0.9, 0.99])
     np.testing.assert_allclose(backscatter_fraction_exact(g), [0.353, 0.171, 0.0229, 0.0021],
                                atol=6e-4)
@@ -96,7 +97,7 @@ def test_hg_phase_normalised_and_mean_cosine(g):
     assert mean == pytest.approx(g, abs=1e-8)
 
 
-def test_refract_asymmetry_spec_values():
+def test_refract_asymmetry_values():
     assert refract_asymmetry(0.9, 1 / 1.5) == pytest.approx(0.927, abs=5e-4)
     assert refract_asymmetry(0.9, 1.5) == pytest.approx(0.862, abs=5e-4)
     assert refract_asymmetry(1.0, 1.5) == 1.0  # a collimated beam stays collimated

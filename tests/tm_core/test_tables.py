@@ -1,4 +1,5 @@
-"""The packaged microfacet tables against an independent quadrature, the spec values and limits.
+"""The packaged microfacet tables against an independent quadrature, the reference values of
+docs/kernels.md#tables and the exact limits.
 
 The reference is ``scripts.quadrature.reference_integrals``: a product rule over *outgoing*
 directions about the mirror direction, sharing no parametrisation with the table generator (which
@@ -32,24 +33,24 @@ def ref(mu, alpha, eta=1.0, kappa=0.0, mu_c=0.0, **kw):
 
 
 # ------------------------------------------------------------------------------------------------
-# Spec values (section 2.2 with errata E8)
+# Reference values (docs/kernels.md#tables)
 
 
 @pytest.mark.parametrize(("mu", "alpha", "expected"),
                          [(1.0, 1.0, 0.307), (0.508, 0.508, 0.680), (1.0, 0.254, 0.913)])
-def test_gd_spec_values(mu, alpha, expected):
+def test_gd_reference_values(mu, alpha, expected):
     assert tables.gd(mu, alpha) == pytest.approx(expected, abs=3e-3)
 
 
 @pytest.mark.parametrize(("mu", "alpha", "eta", "expected"),
                          [(0.508, 0.254, 0.508, 0.865), (0.762, 0.254, 0.762, 0.346),
                           (0.508, 1.0, 0.508, 0.782)])
-def test_tir_spec_values(mu, alpha, eta, expected):
+def test_tir_reference_values(mu, alpha, eta, expected):
     assert tables.tir(mu, alpha, eta) == pytest.approx(expected, abs=5e-3)
 
 
-def test_reference_reproduces_spec_values():
-    """The independent quadrature itself reproduces the spec (guards the reference)."""
+def test_reference_reproduces_reference_values():
+    """The independent quadrature itself reproduces the reference values (guards it)."""
     assert ref(1.0, 1.0)["gd"] == pytest.approx(0.307, abs=1e-3)
     assert ref(0.508, 0.508)["gd"] == pytest.approx(0.680, abs=1e-3)
     assert ref(1.0, 0.254)["gd"] == pytest.approx(0.913, abs=1e-3)
@@ -216,8 +217,9 @@ GRAZING_BOUND = 0.08  # measured 0.067 (300 points, at mu = 8e-5, alpha = 1.2e-4
 
 #: The corners where 2e-3 is not met: (kind, lo, hi, quantity, bound); comment: measured max.
 #: Measured with ``python benchmarks/bench_tables.py --corners --n 300`` (300 points each, other
-#: draws than the 40 used here); the bound is that max rounded up. In TM6 the primary lobe of a smooth interface uses alpha(A = 1) =
-#: 1e-4 for TIR (errata E4), i.e. corner "tir_smooth"; FGD of a dielectric is called at the
+#: draws than the 40 used here); the bound is that max rounded up. TM6 calls TIR with the incoming
+#: lobe's equivalent roughness, never the interface's: for the collimated primary under a smooth
+#: interface that is alpha(A = 1) = 1e-4, corner "tir_smooth"; FGD of a dielectric is called at the
 #: interface's own alpha (corner "fgd_near_critical" only for alpha < 0.03 at eta < 1).
 CORNERS = {
     "fgd_near_critical_alpha<4e-4": ("near_critical", 0.0, 4.3e-4, "fgd", 0.012),  # 0.0094
@@ -299,7 +301,7 @@ def test_kappa_to_zero_matches_dielectric():
 
 
 def test_eta_one_dielectric_reflects_nothing():
-    """Errata E7: an index-matched base (eta = 1, kappa = 0) has FGD = 0."""
+    """An index-matched base (eta = 1, kappa = 0) is a valid input and has FGD = 0."""
     mu, alpha = np.meshgrid(np.linspace(0, 1, 11), np.linspace(0, 1, 11))
     np.testing.assert_allclose(tables.fgd(mu, alpha, 1.0, 0.0), 0.0, atol=1e-4)
 

@@ -1,7 +1,8 @@
 """Isotropic GGX (Trowbridge-Reitz) microfacet kernels, vectorised over leading axes.
 
 Conventions: local frame with z along the normal; directions are unit vectors pointing away from
-the surface; Smith masking is the *uncorrelated* product G2 = G1(wi) G1(wo) (spec 2.8).
+the surface; Smith masking is the *uncorrelated* product G2 = G1(wi) G1(wo)
+(docs/kernels.md#conventions).
 """
 
 from __future__ import annotations

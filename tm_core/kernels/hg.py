@@ -1,6 +1,7 @@
 """Henyey-Greenstein phase function and the fitted HG <-> GGX functions of the TM6 release.
 
-Values and formulas: ``docs/tm6_model.md`` sections 2.0 and 3 (paper Eqs. 13, 15, 17).
+The fits are those of Randrianandrasana, Callet and Lucas (2021), "Transfer matrix based layered
+materials rendering"; formulas, constants and values: docs/kernels.md#henyey-greenstein-functions.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ __all__ = [
 G_FIT_C = 0.085
 G_FIT_A0 = 0.5
 G_FIT_P = 1.3
-#: alpha(g) floors g here: every g <= 0.2 maps to alpha = 1 (spec 3.1).
+#: alpha(g) floors g here: every g <= 0.2 maps to alpha = 1.
 G_FLOOR = 0.2
 
 
@@ -66,7 +67,7 @@ def hg_to_ggx(g: np.ndarray) -> np.ndarray:
 def backscatter_fraction_fit(g: np.ndarray) -> np.ndarray:
     """B(g): the release's quadratic fit of the HG mass beyond 90 degrees of the beam.
 
-    Clamped to [0, 0.5] for g >= 0 (so B(0) = 0.5, errata E1) and 1 - B(|g|) for g < 0.
+    Clamped to [0, 0.5] for g >= 0 (so B(0) = 0.5, the exact isotropic value) and 1 - B(|g|) for g < 0.
     """
     g = np.asarray(g, dtype=float)
     a = np.abs(g)

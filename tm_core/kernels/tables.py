@@ -1,4 +1,6 @@
-"""Precomputed microfacet tables FGD, GD, TIR and the VNDF upper-hemisphere fraction (spec 2.2).
+"""Precomputed microfacet tables FGD, GD, TIR and the VNDF upper-hemisphere fraction.
+
+Definitions and reference values: docs/kernels.md#tables.
 
 All four are integrals over outgoing directions wo of single-scattering GGX reflection about an
 incident direction with cosine ``mu``, with the *uncorrelated* Smith term G2 = G1(wi) G1(wo):
