@@ -203,8 +203,6 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
     """
     if fmt not in FORMATS:
         raise ValueError(f"fmt: must be one of {list(FORMATS)}, got {fmt!r}")
-    if isinstance(max_lobes, bool) or int(max_lobes) != max_lobes or max_lobes < 1:
-        raise ValueError(f"max_lobes: must be an integer >= 1, got {max_lobes!r}")
     stacks = list(stacks)
     if not stacks:
         raise ValueError("stacks: need at least one stack")
@@ -212,7 +210,7 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
     if len(raw) != len(stacks):
         raise ValueError(f"names: expected {len(stacks)} names, got {len(raw)}")
     final = unique_names(raw)
-    fits = [fit_stack(s, int(max_lobes), model, balance=balance) for s in stacks]
+    fits = [fit_stack(s, max_lobes, model, balance=balance) for s in stacks]  # checks max_lobes
     reports = []
     entries = []
     for stack, name, fit in zip(stacks, final, fits, strict=True):

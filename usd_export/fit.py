@@ -1,16 +1,18 @@
-"""Model lobes -> ``generalized_schlick_bsdf`` parameters (pure NumPy).
+"""Fit targets -> ``generalized_schlick_bsdf`` parameters (pure NumPy).
 
 The model's lobes have energies (and, for tm6 and tmx, roughnesses) that depend on the incident
-angle; a MaterialX network has constants. Each exported lobe (one model lobe or a merged group) gets
+angle; a MaterialX network has constants. Each exported lobe (one model lobe or a merged group,
+:mod:`usd_export.merge`) gets
 
 * one constant GGX roughness ``alpha``: the energy-weighted mean of the group's roughness over
   the incident angles (weighted by the cosine-weighted hemisphere measure mu dmu, i.e. by how much
   each angle contributes under uniform light), or the top interface's exact alpha for the exact
-  top lobe;
+  top lobe (:func:`representative_alpha`);
 * a Schlick curve ``F(V.H) = color0 + (color90 - color0) (1 - V.H)^exponent`` (color82 = 1)
-  and the node ``weight`` w, such that the lobe's *rendered* directional albedo -- the integral of
-  w D F G2 comp / (4 N.V) with MaterialX's energy compensation comp = 1 + F (1 - Ess) / Ess, see
-  :mod:`usd_export.network` -- matches the group's energy at every fitted angle. The energy
+  and the node ``weight`` w, chosen so that the lobe's *rendered* directional albedo -- the
+  integral of w D F G2 comp / (4 N.V) with MaterialX's energy compensation
+  comp = 1 + F (1 - Ess) / Ess, see :mod:`usd_export.network` -- follows the group's energy over
+  the fit angles (least squares, or minimax where that meets ``ENERGY_TARGET``). The energy
   model is quadratic in the colours (comp contains F); w < 1 with brighter colours lets the
   compensation keep a dim rough lobe's albedo flat in mu. (w, exponent) are scanned on grids
   (one per lobe, shared by the channels), the colours solved per channel by Gauss-Newton
@@ -20,34 +22,34 @@ angle; a MaterialX network has constants. Each exported lobe (one model lobe or 
   a lobe that cannot follow its target alone (a rough base lobe under a coat keeps too much
   energy at grazing, because the Schlick curve sees V.H, not N.V) is compensated by the others.
 
-Merging (:func:`merge_targets`): lobes with no energy are dropped; negligible lobes (peak
-energy < ``NEGLIGIBLE``) and alike lobes (same retro flag, roughness within ``ALIKE_LOG_ALPHA``
-in log) are merged; then, while more than ``max_lobes`` remain, the pair with the smallest
-``min(energy) * |log alpha_i - log alpha_j|`` (same retro flag first) is merged.
+The parameters are rounded to ``SIG_DIGITS`` significant digits before the albedo that is
+reported is computed, so the reported albedo is the one of the parameters written. docs/export.md
+("The fit") describes what the exported network can and cannot follow.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from tm_core.kernels.ggx import ALPHA_MIN
 from usd_export import network
 from usd_export.network import GSLobe
 
 __all__ = [
-    "ALIKE_LOG_ALPHA",
     "DEFAULT_MAX_LOBES",
+    "ENERGY_TARGET",
     "EXPONENTS",
     "FIT_THETA_DEG",
-    "NEGLIGIBLE",
+    "SIG_DIGITS",
     "LobeTarget",
     "fit_target",
     "fit_targets",
-    "merge_targets",
     "representative_alpha",
     "round_sig",
+    "theta_weights",
 ]
 
 #: Incident polar angles (degrees) the energies are fitted and measured on: every 2 deg to 88,
@@ -55,25 +57,20 @@ __all__ = [
 FIT_THETA_DEG = np.r_[np.arange(0.0, 89.0, 2.0), 89.0]
 #: Candidate Schlick exponents: a log grid from 0.012 to 40 (ratio 2^(1/4)); 5 is on it.
 EXPONENTS = np.round(5.0 * 2.0 ** (np.arange(-35, 13) / 4.0), 4)
-#: Energy target (absolute albedo error at every angle): minimax colours are kept if they meet it.
+#: Energy target (absolute albedo error at every angle). A lobe fitted on its own whose
+#: least-squares colours miss 0.2 x this somewhere is re-fitted by minimax; the minimax colours
+#: are kept if they meet the target or halve the least-squares worst case.
 ENERGY_TARGET = 0.01
 #: Least-squares weight of angles where a lobe that cannot follow its target is too bright.
 OVERSHOOT_WEIGHT = 10.0
-#: Least-squares + Lawson rounds of the joint colour balance.
+#: Rounds of the joint colour balance: plain least squares, then Lawson reweighting.
 BALANCE_ROUNDS = 4
 #: Candidate node weights, as multiples of the target's peak energy (capped at 1).
 WEIGHT_FACTORS = np.array([1.0, 1.25, 1.6, 2.2, 3.2, 5.0, 10.0, 1e9])
-#: A lobe whose energy never exceeds this (any channel, any angle) is merged into a neighbour.
-NEGLIGIBLE = 2e-3
-#: Lobes whose roughnesses differ by less than this in log (about 15 %) are merged.
-ALIKE_LOG_ALPHA = float(np.log(1.15))
-#: Lobes whose energy never exceeds this are dropped (below float32 noise of the colours).
-ZERO = 1e-7
-#: GGX alpha floor (tm_core.kernels.ggx.ALPHA_MIN): an ideally smooth lobe.
-ALPHA_MIN = 1e-4
 #: Significant digits of exported parameters (deterministic, float32-safe).
 SIG_DIGITS = 6
-#: Default largest number of exported lobes per material (``convert``, ``fit_stack``, the service).
+#: The default largest number of exported lobes per material, the one definition (``convert``,
+#: ``fit_stack``, ``merge_targets`` and the HTTP service take theirs from here).
 DEFAULT_MAX_LOBES = 8
 
 
@@ -86,8 +83,13 @@ def round_sig(x: np.ndarray | float, digits: int = SIG_DIGITS) -> np.ndarray:
     return np.round(a * scale) / scale
 
 
-def _theta_weights(theta_deg: np.ndarray) -> np.ndarray:
-    """Cosine-weighted hemisphere measure mu sin(theta) dtheta of each angle (trapezoid cells)."""
+def theta_weights(theta_deg: np.ndarray) -> np.ndarray:
+    """Cosine-weighted hemisphere measure mu sin(theta) dtheta of each angle (M,), M = angles.
+
+    Each angle stands for the cell between the midpoints to its neighbours (the first cell starts
+    at the first angle, the last ends at 90 deg); sin(theta) is floored at 1e-3 so that normal
+    incidence keeps a small weight.
+    """
     th = np.radians(theta_deg)
     edges = np.concatenate([[th[0]], 0.5 * (th[1:] + th[:-1]), [np.pi / 2]])
     return np.cos(th) * np.sin(th).clip(1e-3) * np.diff(edges)
@@ -109,7 +111,6 @@ class LobeTarget:
     retro: bool
     members: tuple[int, ...]
     fixed_alpha: float | None = None
-    label: str = field(default="")
 
     @property
     def peak(self) -> float:
@@ -117,93 +118,18 @@ class LobeTarget:
 
 
 def representative_alpha(target: LobeTarget, theta_deg: np.ndarray = FIT_THETA_DEG) -> float:
-    """The one roughness exported for ``target`` (module docstring), in [1e-4, 1]."""
+    """The one roughness exported for ``target`` (module docstring), in [ALPHA_MIN, 1].
+
+    ``fixed_alpha`` if set; else the mean of ``alpha`` weighted by :func:`theta_weights` times the
+    channel-mean energy (the plain mean if the target has no energy). ``ALPHA_MIN`` is
+    ``tm_core.kernels.ggx.ALPHA_MIN`` (1e-4), the models' smooth-lobe roughness.
+    """
     if target.fixed_alpha is not None:
         return float(np.clip(target.fixed_alpha, ALPHA_MIN, 1.0))
-    w = _theta_weights(theta_deg) * target.energy.mean(axis=-1)
+    w = theta_weights(theta_deg) * target.energy.mean(axis=-1)
     if w.sum() <= 0:
         return float(np.clip(target.alpha.mean(), ALPHA_MIN, 1.0))
     return float(np.clip((w * target.alpha).sum() / w.sum(), ALPHA_MIN, 1.0))
-
-
-def _merge_two(a: LobeTarget, b: LobeTarget, theta_deg: np.ndarray) -> LobeTarget:
-    ea, eb = a.energy.mean(-1), b.energy.mean(-1)
-    tot = ea + eb
-    with np.errstate(invalid="ignore", divide="ignore"):
-        alpha = np.where(tot > 0, (ea * a.alpha + eb * b.alpha) / np.where(tot > 0, tot, 1.0),
-                         0.5 * (a.alpha + b.alpha))
-    wa = float((_theta_weights(theta_deg) * ea).sum())
-    wb = float((_theta_weights(theta_deg) * eb).sum())
-    retro = a.retro if wa >= wb else b.retro
-    fixed = None
-    if a.fixed_alpha is not None and b.fixed_alpha is not None:
-        fixed = a.fixed_alpha if wa >= wb else b.fixed_alpha
-    members = tuple(sorted(a.members + b.members))
-    return LobeTarget(a.energy + b.energy, alpha, retro, members, fixed,
-                      "+".join(x for x in (a.label, b.label) if x))
-
-
-def merge_targets(targets: Sequence[LobeTarget], max_lobes: int = DEFAULT_MAX_LOBES,
-                  theta_deg: np.ndarray = FIT_THETA_DEG) -> list[LobeTarget]:
-    """Merge negligible, alike and surplus lobes (module docstring); at most ``max_lobes``.
-
-    Deterministic: ties are broken by lobe order. A lobe that is merged keeps the retro flag
-    (and exact alpha) of the more energetic partner.
-    """
-    if max_lobes < 1:
-        raise ValueError(f"max_lobes: must be >= 1, got {max_lobes}")
-    groups = [t for t in targets if t.peak > ZERO]
-    if not groups:
-        return []
-
-    tw = _theta_weights(theta_deg)
-
-    def stats(t: LobeTarget) -> tuple[float, float, float]:
-        """(log alpha, hemispherical weight, peak) of a group, computed once per group."""
-        return (float(np.log(representative_alpha(t, theta_deg))),
-                float((tw * t.energy.mean(-1)).sum()), t.peak)
-
-    info = [stats(g) for g in groups]
-
-    def best_pair(require_same_retro: bool, max_dist: float | None, small_only: bool
-                  ) -> tuple[int, int] | None:
-        best, best_cost = None, np.inf
-        for i in range(len(groups)):
-            for j in range(i + 1, len(groups)):
-                gi, gj = groups[i], groups[j]
-                if require_same_retro and gi.retro != gj.retro:
-                    continue
-                if small_only and min(info[i][2], info[j][2]) >= NEGLIGIBLE:
-                    continue
-                d = abs(info[i][0] - info[j][0])
-                if max_dist is not None and d > max_dist:
-                    continue
-                # Exact top lobes are worth keeping: merging one costs more.
-                top_penalty = 1.0 + 4.0 * (gi.fixed_alpha is not None or gj.fixed_alpha is not None)
-                cost = (min(info[i][1], info[j][1]) + 1e-12) * (d + 1e-3) * top_penalty
-                if cost < best_cost:
-                    best, best_cost = (i, j), cost
-        return best
-
-    def merge(pair: tuple[int, int]) -> None:
-        i, j = pair
-        groups[i] = _merge_two(groups[i], groups[j], theta_deg)
-        info[i] = stats(groups[i])
-        del groups[j]
-        del info[j]
-
-    # 1. Negligible lobes go into their nearest same-retro neighbour.
-    while (pair := best_pair(True, None, True)) is not None:
-        merge(pair)
-    # 2. Alike lobes (same retro flag, roughness within 15 %).
-    while (pair := best_pair(True, ALIKE_LOG_ALPHA, False)) is not None:
-        merge(pair)
-    # 3. Too many lobes: cheapest merges, same retro flag first.
-    while len(groups) > max_lobes:
-        pair = best_pair(True, None, False) or best_pair(False, None, False)
-        assert pair is not None  # noqa: S101 (len(groups) >= 2 here)
-        merge(pair)
-    return groups
 
 
 # ---------------------------------------------------------------------------------------------
@@ -404,36 +330,72 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     albedo flat in mu (with w = 1 it would follow c Ess(mu), rising towards grazing).
 
     All targets are fitted in one vectorised pass: one quadrature (``network.vndf_quadrature``)
-    of K lobes x M angles; a binned scan of the exponent grid x the weight candidates
-    (least-squares colours for each, judged by their mean squared error); a
-    parabolic refinement of the exponent; then, with exact moments, the colours that minimise the
-    worst-case error (:func:`_minimax_colors`) if that meets ``ENERGY_TARGET`` at every angle
-    (or halves the least-squares worst case), else least-squares colours that weight excess
-    energy ``OVERSHOOT_WEIGHT`` times more than missing energy (:func:`_asymmetric_colors`). Parameters are rounded to 6 significant digits
-    before the final albedo is computed, so that albedo is the one of the parameters actually
-    written. Colours have the targets' channel count C. With ``balance`` (the weight lam of the
-    per-lobe terms), the colours are finally re-solved jointly so that the lobes' sum follows
-    the summed targets (:func:`_balance`).
+    of K lobes x M angles; the node weight and the exponent (:func:`_weight_and_exponent`);
+    then, with exact moments, the colours (:func:`_lone_colors`, or plain least squares as the
+    start of the joint balance). Parameters are rounded to ``SIG_DIGITS`` significant digits
+    (the exponent to 4) before the final albedo is computed, so that albedo is the one of the
+    parameters actually written; a lobe whose two colours round to within 1e-5 of each other
+    is written with color90 = color0 and exponent 5. Colours have the targets' channel count C.
+    With ``balance`` (the weight lam of the per-lobe terms) and more than one target, the
+    colours are finally re-solved jointly so that the lobes' sum follows the summed targets
+    (:func:`_balance`).
     """
     if not targets:
         return []
     mu = np.cos(np.radians(theta_deg))
     m, kn = mu.size, len(targets)
-    rows = np.arange(kn)
+    joint = balance is not None and kn > 1
     alphas = np.array([round_sig(representative_alpha(t, theta_deg)) for t in targets])
     x, w, _ = network.vndf_quadrature(np.tile(mu, kn), np.repeat(alphas, m))   # (K*M, Q)
     ess = network.ess_analytic(mu[None, :], alphas[:, None])                   # (K, M)
     k = (1.0 - ess) / ess
     omega = np.full(m, 1.0 / m)
     e = np.stack([t.energy for t in targets])                                  # (K, M, C)
-    wts = round_sig(_weights(targets))                                         # (K, W)
-    hist = _histograms(x, w)                                                   # (K*M, B)
-    # One (weight, exponent) per lobe, on the binned moments: each candidate is judged by the
-    # mean squared error of its least-squares colours over angles and channels (first on
-    # ties: deterministic).
-    mom_all = _binned_moments(hist, EXPONENTS).reshape(kn, m, -1, 5).transpose(0, 2, 1, 3)
+    wsel, p = _weight_and_exponent(_histograms(x, w), k, e, round_sig(_weights(targets)), omega)
+    mom_p = _exact_moments(x, w, np.repeat(p, m)).reshape(kn, m, 5)
+    ksel = k / wsel[:, None]
+    up = wsel[:, None]
+    if joint:
+        # the joint balance below re-solves every colour: plain least squares is a start
+        a_eff, b_eff, _, _ = _solve_colors(mom_p, ksel, e, omega, iters=6, upper=up)
+    else:
+        a_eff, b_eff = _lone_colors(mom_p, ksel, e, up)
+    c0 = round_sig(np.clip(a_eff / up, 0.0, 1.0))
+    c90 = round_sig(np.clip(b_eff / up, 0.0, 1.0))
+    flat = np.all(np.abs(c90 - c0) <= 1e-5, axis=-1)
+    c90 = np.where(flat[:, None], c0, c90)
+    p = np.where(flat, 5.0, p)
+    mom_f = np.where(flat[:, None, None],
+                     _exact_moments(x, w, np.array(5.0)).reshape(kn, m, 5) if flat.any()
+                     else mom_p, mom_p)
+    if balance is not None and joint:
+        c0, c90 = _balance(mom_f, k, wsel, c0, c90, e, np.full(kn, float(balance)))
+    energy = wsel[:, None, None] * network.energy_from_moments(mom_f, k, c0[:, None, :],
+                                                               c90[:, None, :])
+    out = []
+    for i, t in enumerate(targets):
+        lobe = GSLobe(tuple(float(v) for v in c0[i]), tuple(float(v) for v in c90[i]),
+                      float(p[i]), float(alphas[i]), bool(t.retro), float(wsel[i]))
+        out.append((lobe, energy[i]))
+    return out
 
-    # 2-D scan of (weight, every other exponent), then the full exponent grid at that weight.
+
+def _weight_and_exponent(hist: np.ndarray, k: np.ndarray, e: np.ndarray, wts: np.ndarray,
+                         omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One node weight and one Schlick exponent per lobe, (K,) each, on binned moments.
+
+    hist : (K*M, B) binned quadrature (:func:`_histograms`); k : (K, M); e : (K, M, C) targets;
+    wts : (K, W) candidate weights; omega : (M,) angle weights.
+
+    Each candidate is judged by the mean squared error of its least-squares colours over angles
+    and channels (first on ties: deterministic): a 2-D scan of (weight, every other exponent),
+    then the full exponent grid for the two best weights (the better pair is kept), then the
+    exponent refined at the vertex of the parabola through the three grid costs around the best
+    node (kept only if it is better).
+    """
+    kn, m = k.shape
+    rows = np.arange(kn)
+    mom_all = _binned_moments(hist, EXPONENTS).reshape(kn, m, -1, 5).transpose(0, 2, 1, 3)
     coarse = np.arange(int(np.argmin(np.abs(EXPONENTS - 5.0))) % 2, EXPONENTS.size, 2)
     scale = np.ones((kn, wts.shape[1], 1, 6))
     scale[..., 2:5] = 1.0 / wts[:, :, None, None]
@@ -441,7 +403,6 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
                                     omega, iters=2, upper=wts[:, :, None, None], scale=scale,
                                     want_max=False)                            # (K, W, P/2, C)
     order = np.argsort(np.round(sse_wp.sum(-1), 14).min(-1), axis=-1, kind="stable")
-    # The full exponent grid for the two best weights; keep the better pair.
     w2 = np.stack([wts[rows, order[:, 0]], wts[rows, order[:, 1]]], axis=-1)  # (K, 2)
     _, _, _, sse2 = _solve_colors(mom_all[:, None], k[:, None, None, :] / w2[:, :, None, None],
                                   e[:, None, None], omega, iters=2,
@@ -452,10 +413,6 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     costs = cost2[rows, pick]                                                  # (K, P)
     ip = np.argmin(costs, axis=-1)
     best_cost = costs[rows, ip]
-    ksel = k / wsel[:, None]
-    up = wsel[:, None]
-    # ... with the exponent refined at the vertex of the parabola through the three grid
-    # costs around the best node (kept only if it is better).
     logp = np.log(EXPONENTS)
     j = np.clip(ip, 1, logp.size - 2)
     y0, y1, y2 = costs[rows, j - 1], costs[rows, j], costs[rows, j + 1]
@@ -464,43 +421,30 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
         off = np.where(den > 0, 0.5 * (y0 - y2) / np.where(den > 0, den, 1.0), 0.0)
     p_ref = round_sig(np.exp(logp[j] + np.clip(off, -1.0, 1.0) * (logp[1] - logp[0])), 4)
     mom_ref = np.einsum("kmb,kbf->kmf", hist.reshape(kn, m, -1), _basis(p_ref, hist.shape[1]))
-    f_ref = np.round(_solve_colors(mom_ref, ksel, e, omega, iters=2, upper=up,
-                                   want_max=False)[3].sum(-1), 14)
-    p = np.where(f_ref < best_cost, p_ref, EXPONENTS[ip])
-    mom_p = _exact_moments(x, w, np.repeat(p, m)).reshape(kn, m, 5)
-    # Colours: the minimax ones when they meet the energy target at every angle, else the
-    # least-squares ones (an unreachable target spread evenly over all angles would spoil the
-    # angles that could be right).
-    if balance is not None and kn > 1:
-        # the joint balance below re-solves every colour: plain least squares is a start
-        a_eff, b_eff, _, _ = _solve_colors(mom_p, ksel, e, omega, iters=6, upper=up)
-    else:
-        a_eff, b_eff, err_ls = _asymmetric_colors(mom_p, ksel, e, upper=up)
-    if (balance is None or kn == 1) and np.any(err_ls > 0.2 * ENERGY_TARGET):
-        a_mm, b_mm = _minimax_colors(mom_p, ksel, e, upper=up)
-        err_mm = np.abs(network.energy_from_moments(mom_p, ksel, a_mm[:, None], b_mm[:, None])
+    f_ref = np.round(_solve_colors(mom_ref, k / wsel[:, None], e, omega, iters=2,
+                                   upper=wsel[:, None], want_max=False)[3].sum(-1), 14)
+    return wsel, np.where(f_ref < best_cost, p_ref, EXPONENTS[ip])
+
+
+def _lone_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, upper: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Effective colours (K, C) of lobes fitted each on its own (no joint balance).
+
+    Least squares that weight excess energy ``OVERSHOOT_WEIGHT`` times more than missing energy
+    (:func:`_asymmetric_colors`); where their worst error exceeds 0.2 ``ENERGY_TARGET``, the
+    colours that minimise the worst-case error (:func:`_minimax_colors`) replace them if those
+    meet ``ENERGY_TARGET`` at every angle or halve the worst case. (An unreachable target spread
+    evenly over all angles would spoil the angles that could be right.)
+    mom : (K, M, 5); k : (K, M) compensation factor over the node weight; e : (K, M, C).
+    """
+    a_eff, b_eff, err_ls = _asymmetric_colors(mom, k, e, upper=upper)
+    if np.any(err_ls > 0.2 * ENERGY_TARGET):
+        a_mm, b_mm = _minimax_colors(mom, k, e, upper=upper)
+        err_mm = np.abs(network.energy_from_moments(mom, k, a_mm[:, None], b_mm[:, None])
                         - e).max(-2)
         use_mm = (err_mm <= ENERGY_TARGET) | (err_mm <= err_ls * 0.5)
         a_eff, b_eff = np.where(use_mm, a_mm, a_eff), np.where(use_mm, b_mm, b_eff)
-    c0 = round_sig(np.clip(a_eff / up, 0.0, 1.0))
-    c90 = round_sig(np.clip(b_eff / up, 0.0, 1.0))
-    flat = np.all(np.abs(c90 - c0) <= 1e-5, axis=-1)
-    c90 = np.where(flat[:, None], c0, c90)
-    p = np.where(flat, 5.0, p)
-    mom_f = np.where(flat[:, None, None],
-                     _exact_moments(x, w, 5.0).reshape(kn, m, 5) if flat.any() else mom_p, mom_p)
-    energy = wsel[:, None, None] * network.energy_from_moments(mom_f, k, c0[:, None, :],
-                                                               c90[:, None, :])
-    if balance is not None and kn > 1:
-        c0, c90 = _balance(mom_f, k, wsel, c0, c90, e, np.full(kn, float(balance)))
-        energy = wsel[:, None, None] * network.energy_from_moments(mom_f, k, c0[:, None, :],
-                                                                   c90[:, None, :])
-    out = []
-    for i, t in enumerate(targets):
-        lobe = GSLobe(tuple(float(v) for v in c0[i]), tuple(float(v) for v in c90[i]),
-                      float(p[i]), float(alphas[i]), bool(t.retro), float(wsel[i]))
-        out.append((lobe, energy[i]))
-    return out
+    return a_eff, b_eff
 
 
 def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90: np.ndarray,

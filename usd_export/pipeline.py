@@ -27,14 +27,8 @@ import tm_core
 from tm_core.api import DEFAULT_MODEL
 from tm_core.lobes import Lobes
 from usd_export import network
-from usd_export.fit import (
-    DEFAULT_MAX_LOBES,
-    FIT_THETA_DEG,
-    LobeTarget,
-    fit_targets,
-    merge_targets,
-    round_sig,
-)
+from usd_export.fit import DEFAULT_MAX_LOBES, FIT_THETA_DEG, LobeTarget, fit_targets, round_sig
+from usd_export.merge import merge_targets
 from usd_export.network import GSLobe
 
 __all__ = ["BRDF_THETA_I_DEG", "FitErrors", "MaterialFit", "brdf_grid", "fit_lobes", "fit_stack",
@@ -142,7 +136,6 @@ def lobe_targets(lobes: Lobes) -> list[LobeTarget]:
             retro=bool(lobes.retro[j]),
             members=(j,),
             fixed_alpha=fixed,
-            label=f"{lobes.flux[j]}@{int(lobes.component[j])}",
         ))
     return out
 
@@ -262,8 +255,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
         raise ValueError(f"balance: must be a number >= 0 or None, got {balance!r}")
     if balance == 0:
         balance = None
-    if int(max_lobes) != max_lobes or max_lobes < 1:
-        raise ValueError(f"max_lobes: must be an integer >= 1, got {max_lobes}")
+    if isinstance(max_lobes, bool) or int(max_lobes) != max_lobes or max_lobes < 1:
+        raise ValueError(f"max_lobes: must be an integer >= 1, got {max_lobes!r}")
     from tm_core import bsdf
 
     lap = _Clock(timings, clock)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import pytest
 
 import tm_core
 from usd_export.network import GSLobe
+from usd_export.testing import synthetic_lobes
 
-#: Three lobes as in usd_materialx.md 7 (a coloured mirror lobe, a sharp clear one, a retro one).
+#: Three lobes: a coloured rough mirror lobe, a sharp clear-coat-like one, a retroreflective one.
 LOBES = (
     GSLobe((0.8, 0.6, 0.4), (0.9, 0.8, 0.7), 3.5, 0.35, False),
     GSLobe((0.04, 0.04, 0.04), (1.0, 1.0, 1.0), 5.0, 0.05, False),
@@ -21,7 +24,7 @@ def lobes() -> tuple[GSLobe, ...]:
 
 
 @pytest.fixture
-def synthetic_model(monkeypatch: pytest.MonkeyPatch) -> str:
-    """Register the synthetic 4-lobe model (usd_export.testing) as model "synthetic"."""
-    monkeypatch.setitem(tm_core.api.MODELS, "synthetic", "usd_export.testing:synthetic_lobes")
-    return "synthetic"
+def synthetic_model() -> Iterator[str]:
+    """The synthetic 4-lobe model (usd_export.testing), known as model "synthetic" in a test."""
+    with tm_core.api.MODELS.registered("synthetic", synthetic_lobes) as name:
+        yield name

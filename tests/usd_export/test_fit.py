@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usd_export import fit, network as nw
+from usd_export import fit, merge
+from usd_export import network as nw
 from usd_export.network import GSLobe
 
 MU = np.cos(np.radians(fit.FIT_THETA_DEG))
@@ -61,7 +62,7 @@ def test_merge_drops_empty_merges_negligible_and_alike_keeps_retro_apart():
     ts = [_flat(0.04, 0.05, i=0, fixed=0.05), _flat(0.5, 0.3, i=1), _flat(0.3, 0.32, i=2),
           _flat(1e-4, 0.9, i=3), _flat(0.0, 1.0, i=4), _flat(0.05, 1.0, True, i=5),
           _flat(0.02, 1.0, True, i=6)]
-    groups = fit.merge_targets(ts, max_lobes=8)
+    groups = merge.merge_targets(ts, max_lobes=8)
     members = sorted(g.members for g in groups)
     # 4 (no energy) dropped; 1 and 2 alike; 3 negligible -> its nearest same-retro lobe; 5+6 alike
     assert members == [(0,), (1, 2, 3), (5, 6)]
@@ -73,13 +74,11 @@ def test_merge_drops_empty_merges_negligible_and_alike_keeps_retro_apart():
 def test_merge_respects_max_lobes_and_is_deterministic():
     ts = [_flat(0.05 + 0.01 * i, 0.05 * 1.5**i, i % 3 == 2, i=i) for i in range(9)]
     for n in (1, 2, 3, 5, 8):
-        g1 = fit.merge_targets(ts, n)
-        g2 = fit.merge_targets(list(ts), n)
+        g1 = merge.merge_targets(ts, n)
+        g2 = merge.merge_targets(list(ts), n)
         assert len(g1) <= n
         assert [g.members for g in g1] == [g.members for g in g2]
         assert sorted(sum((g.members for g in g1), ())) == list(range(9))
-    with pytest.raises(ValueError, match="max_lobes"):
-        fit.merge_targets(ts, 0)
 
 
 def test_round_sig():
