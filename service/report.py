@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 import tm_core
+from service.operations.defaults import DEFAULT_SEED
 from service.validation.evaluate import (
     DEFAULT_MODELS,
     FIG1_SIGMA_S,
@@ -125,7 +126,7 @@ def run_validation(
     *,
     samples: int,
     brdf_samples: int,
-    seed: int = 0,
+    seed: int = DEFAULT_SEED,
     progress: Progress | None = None,
     command: str = "layertm validate",
     models: Sequence[str] = DEFAULT_MODELS,

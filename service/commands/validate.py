@@ -22,6 +22,7 @@ from service.commands._common import (
     load_spec,
     positive_int,
 )
+from service.operations.defaults import DEFAULT_SEED
 from service.progress import ProgressBar
 
 __all__ = ["DEFAULT_SAMPLES", "default_suite", "register"]
@@ -86,7 +87,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help=f"Monte Carlo walks per BRDF slice direction (default {DEFAULT_BRDF_SAMPLES}, or "
         "--samples / 5 if that is smaller)",
     )
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="Monte Carlo seed (default 0)")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED, metavar="S",
+                   help=f"Monte Carlo seed (default {DEFAULT_SEED})")
     p.add_argument(
         "--models",
         type=model_list,
