@@ -1,4 +1,6 @@
-"""``layertm validate``: the report is written completely and its numbers are self-consistent."""
+"""The validation harness: ``layertm validate`` writes its report completely and its numbers are
+self-consistent; the accuracy study (``scripts/accuracy_study.py``) fills and reads its Monte Carlo
+cache, builds its model variants without global state and rewrites the golden file exactly."""
 
 from __future__ import annotations
 
