@@ -37,7 +37,8 @@ STACK = {
     "name": "dusty_gold",
     "layers": [
         {"type": "dielectric", "ior": 1.5, "alpha": 0.1},
-        {"type": "medium", "thickness": 1.0, "sigma_s": 0.755, "sigma_a": [0.0, 0.1, 0.3], "g": 0.9},
+        {"type": "medium", "thickness": 1.0, "sigma_s": 0.755, "sigma_a": [0.0, 0.1, 0.3],
+         "g": 0.9},
         {"type": "conductor", "ior": [0.18, 0.54, 1.36], "k": [3.42, 2.23, 1.86], "alpha": 0.05},
     ],
 }
@@ -63,8 +64,9 @@ class Server:
         cmd = [*layertm(), "serve", "--port", str(self.port), "--workers", str(workers),
                "--log-level", "warning", "--no-access-log"]  # fmt: skip
         self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, **(env or {})}
-        )
+            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            env={**os.environ, **(env or {})},
+        )  # fmt: skip
 
     def __enter__(self) -> Server:
         deadline = time.monotonic() + 60
@@ -108,7 +110,7 @@ class Result:
 
     def pct(self, q: float) -> float:
         xs = sorted(self.latencies)
-        return xs[min(len(xs) - 1, int(round(q * (len(xs) - 1))))]
+        return xs[min(len(xs) - 1, round(q * (len(xs) - 1)))]
 
     def row(self) -> str:
         return (f"{self.label:<34} {self.clients:>3} {self.requests:>6} {self.throughput:>9.1f} "
@@ -273,7 +275,8 @@ def main(argv: list[str] | None = None) -> int:
             per: dict[str, Result] = {}
             for (name, _, _), srv in zip(configs, servers, strict=True):
                 label = f"{name}: convert r{r + 1}"
-                res = drive(srv.url, "POST", "/v1/convert", body, args.clients, n_conv // rounds, label)
+                res = drive(srv.url, "POST", "/v1/convert", body, args.clients,
+                            n_conv // rounds, label)
                 per[name] = res
                 results[f"{label}@{args.clients}"] = res
                 print(res.row(), flush=True)

@@ -83,16 +83,16 @@ class ApiKeyMiddleware:
         return scheme.lower() == b"bearer" and ok_token
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http" and scope["path"] not in PUBLIC_PATHS:
-            if not self._authorized(scope):
-                await _send_error(
-                    send,
-                    401,
-                    "header.authorization",
-                    "missing or wrong API key: send 'Authorization: Bearer <key>'",
-                    {"WWW-Authenticate": 'Bearer realm="layertm"'},
-                )
-                return
+        protected = scope["type"] == "http" and scope["path"] not in PUBLIC_PATHS
+        if protected and not self._authorized(scope):
+            await _send_error(
+                send,
+                401,
+                "header.authorization",
+                "missing or wrong API key: send 'Authorization: Bearer <key>'",
+                {"WWW-Authenticate": 'Bearer realm="layertm"'},
+            )
+            return
         await self.app(scope, receive, send)
 
 
@@ -172,7 +172,8 @@ def _is_json(request: Request) -> bool:
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if request.method in ("GET", "HEAD", "DELETE", "OPTIONS"):
         return True
-    return ctype == "application/json" or (ctype.startswith("application/") and ctype.endswith("+json"))
+    structured = ctype.startswith("application/") and ctype.endswith("+json")
+    return ctype == "application/json" or structured
 
 
 async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -190,16 +191,14 @@ async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
 
 
 def _start_worker(settings: Settings) -> dict[str, Any]:
-    """Import USD and MaterialX, load the MaterialX libraries and warm up one conversion."""
+    """Import USD and MaterialX, load the MaterialX libraries and, if ``settings.warm_up``,
+    convert one small stack to every format; returns the worker's ``/healthz`` fields."""
     import usd_export
 
     info: dict[str, Any] = {"pid": os.getpid()}
-    warm = getattr(usd_export, "warm_up", None)
-    if warm is not None:
-        warm()
-    from pxr import Usd
-
+    usd_export.warm_up()
     import MaterialX as mx
+    from pxr import Usd
 
     info["usd"] = ".".join(str(v) for v in Usd.GetVersion())
     info["materialx"] = mx.getVersionString()

@@ -93,7 +93,8 @@ class Metrics:
         out: list[str] = []
 
         out += [
-            "# HELP layertm_http_requests_total HTTP requests answered, by method, route and status.",
+            "# HELP layertm_http_requests_total HTTP requests answered, by method, route and "
+            "status.",
             "# TYPE layertm_http_requests_total counter",
         ]
         for (method, route, status), n in sorted(requests.items()):
@@ -106,7 +107,8 @@ class Metrics:
             "# TYPE layertm_http_errors_total counter",
         ]
         for (route, kind), n in sorted(errors.items()):
-            out.append(f"layertm_http_errors_total{_labels([('route', route), ('kind', kind)])} {n}")
+            lab = _labels([("route", route), ("kind", kind)])
+            out.append(f"layertm_http_errors_total{lab} {n}")
 
         out += [
             "# HELP layertm_http_request_duration_seconds Time from the request to the end of "

@@ -17,6 +17,7 @@ import io
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -285,8 +286,8 @@ def preview_png(
         stack, size=size, light=light, env=env, spp=spp, seed=seed, model=model, network=network
     )
     panels = [(img.model, model)]
-    if img.network is not None:
-        panels.append((img.network, network.label))  # type: ignore[union-attr]
+    if img.network is not None and network is not None:
+        panels.append((img.network, network.label))
     cap = _caption_height(size)
     width, height = size * len(panels), size + cap
     dpi = 100
@@ -315,17 +316,104 @@ PLOT_THETA_I = (0.0, 30.0, 60.0)
 #: Models that ``plot_png`` can overlay: every analytic model (the default first) and "mc"
 #: (drawn with error bars).
 COMPARE_MODELS = MODELS
+#: A matplotlib line style: a name ("-", "--") or an (offset, dash pattern) pair.
+LineStyle = str | tuple[int, tuple[int, ...]]
 #: Line styles of the overlaid analytic models, in the order given.
-_COMPARE_STYLES = ("-.", (0, (5, 2)), (0, (1, 1)), (0, (3, 1, 1, 1, 1, 1)))
+_COMPARE_STYLES: tuple[LineStyle, ...] = (
+    "-.", (0, (5, 2)), (0, (1, 1)), (0, (3, 1, 1, 1, 1, 1)),
+)  # fmt: skip
 
 
-def in_plane_directions(theta_i_deg: float, theta_o_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def in_plane_directions(
+    theta_i_deg: float, theta_o_deg: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """wi = (sin ti, 0, cos ti) and in-plane wo: theta_o < 0 is the mirror side (phi = 180)."""
     ti = np.radians(theta_i_deg)
     to = np.radians(np.asarray(theta_o_deg, dtype=float))
     wo = np.stack([np.sin(to), np.zeros_like(to), np.cos(to)], axis=-1)
     wi = np.broadcast_to(np.array([np.sin(ti), 0.0, np.cos(ti)]), wo.shape).copy()
     return wi, wo
+
+
+#: Colours of the R, G and B channels in the plots.
+_CHANNEL_COLORS = ("tab:red", "tab:green", "tab:blue")
+
+
+class _Curve(NamedTuple):
+    """One series of a plot: ``values`` (N, C), and standard errors (N, C) for Monte Carlo."""
+
+    label: str
+    values: np.ndarray
+    style: LineStyle
+    err: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class _Overlay:
+    """What ``plot_png`` draws in every panel: the model, the network, the compared models."""
+
+    stack: Stack
+    model: str
+    network: Network | None
+    compare: tuple[str, ...]
+    styles: dict[str, LineStyle]
+    mc_samples: int
+    seed: int
+
+    def slice(self, theta_i: float, theta_o: np.ndarray, tick: Callable[[], None]) -> list[_Curve]:
+        """In-plane f cos(theta_o) at incidence ``theta_i`` (degrees); ticks after each mc run."""
+        from tm_core import brdf as core_brdf
+
+        wi, wo = in_plane_directions(theta_i, theta_o)
+        cos_o = wo[:, 2:3]
+        curves = [_Curve(self.model, core_brdf(self.stack, wi, wo, model=self.model) * cos_o, "-")]
+        if self.network is not None:
+            curves.append(_Curve(self.network.label, self.network.fcos(wi, wo), "--"))
+        for name in self.compare:
+            if name == MC_MODEL:
+                from tm_core import mc
+
+                est = mc.brdf(self.stack, wi, wo, n_samples=self.mc_samples, seed=self.seed)
+                curves.append(_Curve(MC_MODEL, est.value * cos_o, ":", est.stderr * cos_o))
+                tick()
+            else:
+                f = core_brdf(self.stack, wi, wo, model=name)
+                curves.append(_Curve(name, f * cos_o, self.styles[name]))
+        return curves
+
+    def albedo(self, mu: np.ndarray) -> list[_Curve]:
+        """Directional albedo at incident cosines ``mu``."""
+        from tm_core import albedo as core_albedo
+
+        curves = [_Curve(self.model, core_albedo(self.stack, mu, model=self.model), "-")]
+        if self.network is not None:
+            curves.append(_Curve(self.network.label, self.network.albedo(mu), "--"))
+        for name in self.compare:
+            if name == MC_MODEL:
+                from tm_core import mc
+
+                est = mc.albedo(self.stack, mu, n_samples=self.mc_samples, seed=self.seed)
+                curves.append(_Curve(MC_MODEL, est.value, ":", est.stderr))
+            else:
+                curves.append(_Curve(name, core_albedo(self.stack, mu, model=name),
+                                     self.styles[name]))
+        return curves
+
+
+def _draw(
+    ax: Any, x: np.ndarray, curves: list[_Curve], line: dict[str, Any], bars: dict[str, Any]
+) -> None:
+    """Draw each channel of each curve: a line (``line`` options) or error bars (``bars``)."""
+    for curve in curves:
+        for c in range(curve.values.shape[-1]):
+            color = _CHANNEL_COLORS[c % 3]
+            label = curve.label if c == 0 else None
+            if curve.err is None:
+                ax.plot(x, curve.values[:, c], linestyle=curve.style, color=color, label=label,
+                        **line)
+            else:
+                ax.errorbar(x, curve.values[:, c], yerr=curve.err[:, c], color=color, label=label,
+                            **bars)
 
 
 def plot_png(
@@ -335,7 +423,7 @@ def plot_png(
     network: Network | None = None,
     compare: tuple[str, ...] = (),
     mc_samples: int = PLOT_SAMPLES,
-    seed: int = 0,
+    seed: int = DEFAULT_SEED,
     progress: Callable[[float], None] | None = None,
 ) -> bytes:
     """Lobe plots as PNG bytes: in-plane f cos(theta_o) at theta_i = 0, 30, 60 degrees, and
@@ -343,6 +431,7 @@ def plot_png(
 
     Slices are drawn on a symmetric-log axis so that sharp peaks and the broad lobes both show.
     Monte Carlo curves carry +-1 standard error bars (``mc_samples`` walks per point).
+    ``progress`` receives the fraction of the panels done.
     """
     import matplotlib
 
@@ -352,11 +441,12 @@ def plot_png(
     for name in compare:
         if name not in COMPARE_MODELS:
             raise ValueError(f"compare: must be among {COMPARE_MODELS}, got {name!r}")
-    analytic = [name for name in compare if name != "mc"]
-    compare_style = {n: _COMPARE_STYLES[i % len(_COMPARE_STYLES)] for i, n in enumerate(analytic)}
+    analytic = [name for name in compare if name != MC_MODEL]
+    styles = {n: _COMPARE_STYLES[i % len(_COMPARE_STYLES)] for i, n in enumerate(analytic)}
+    overlay = _Overlay(stack, model, network, compare, styles, mc_samples, seed)
     theta_o = np.linspace(-85.0, 85.0, 69)
     theta_a = np.linspace(0.0, 85.0, 18)
-    steps = len(PLOT_THETA_I) * (1 + ("mc" in compare)) + 1
+    steps = len(PLOT_THETA_I) * (1 + (MC_MODEL in compare)) + 1
     done = 0
 
     def tick() -> None:
@@ -367,35 +457,9 @@ def plot_png(
 
     fig = Figure(figsize=(14, 4), dpi=100)
     axes = fig.subplots(1, len(PLOT_THETA_I) + 1)
-    channel_colors = ("tab:red", "tab:green", "tab:blue")
-    from tm_core import albedo as core_albedo
-    from tm_core import brdf as core_brdf
-
+    slice_bars = {"fmt": ".", "ms": 2, "elinewidth": 0.6, "alpha": 0.8}
     for ax, ti in zip(axes[:-1], PLOT_THETA_I, strict=False):
-        wi, wo = in_plane_directions(ti, theta_o)
-        cos_o = wo[:, 2:3]
-        curves = [(model, core_brdf(stack, wi, wo, model=model) * cos_o, "-", None)]
-        if network is not None:
-            curves.append((network.label, network.fcos(wi, wo), "--", None))
-        for name in compare:
-            if name == "mc":
-                from tm_core import mc
-
-                est = mc.brdf(stack, wi, wo, n_samples=mc_samples, seed=seed)
-                curves.append(("mc", est.value * cos_o, ":", est.stderr * cos_o))
-                tick()
-            else:
-                curves.append((name, core_brdf(stack, wi, wo, model=name) * cos_o,
-                               compare_style[name], None))
-        for label, values, style, err in curves:
-            for c in range(values.shape[-1]):
-                color = channel_colors[c % 3]
-                lab = label if c == 0 else None
-                if err is None:
-                    ax.plot(theta_o, values[:, c], linestyle=style, color=color, label=lab, lw=1.2)
-                else:
-                    ax.errorbar(theta_o, values[:, c], yerr=err[:, c], fmt=".", ms=2,
-                                color=color, label=lab, elinewidth=0.6, alpha=0.8)
+        _draw(ax, theta_o, overlay.slice(ti, theta_o, tick), {"lw": 1.2}, slice_bars)
         ax.set_yscale("symlog", linthresh=1e-2)
         ax.set_title(f"f cos\u03b8o, \u03b8i = {ti:g}\u00b0 (mirror side < 0)")
         ax.set_xlabel("\u03b8o (deg)")
@@ -405,27 +469,7 @@ def plot_png(
     axes[0].legend(fontsize=7, loc="upper left")
 
     ax = axes[-1]
-    mu = np.cos(np.radians(theta_a))
-    series = [(model, core_albedo(stack, mu, model=model), "-", None)]
-    if network is not None:
-        series.append((network.label, network.albedo(mu), "--", None))
-    for name in compare:
-        if name == "mc":
-            from tm_core import mc
-
-            est = mc.albedo(stack, mu, n_samples=mc_samples, seed=seed)
-            series.append(("mc", est.value, ":", est.stderr))
-        else:
-            series.append((name, core_albedo(stack, mu, model=name), compare_style[name], None))
-    for label, values, style, err in series:
-        for c in range(values.shape[-1]):
-            lab = label if c == 0 else None
-            if err is None:
-                ax.plot(theta_a, values[:, c], linestyle=style, color=channel_colors[c % 3],
-                        label=lab)
-            else:
-                ax.errorbar(theta_a, values[:, c], yerr=err[:, c], fmt="o", ms=2,
-                            color=channel_colors[c % 3], label=lab)
+    _draw(ax, theta_a, overlay.albedo(np.cos(np.radians(theta_a))), {}, {"fmt": "o", "ms": 2})
     ax.set_title("albedo")
     ax.set_xlabel("\u03b8i (deg)")
     ax.set_ylim(0, 1.05)

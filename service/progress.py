@@ -85,7 +85,7 @@ class ProgressBar:
         if elapsed < self.delay and not self._shown:
             return
         if self._tty():
-            filled = int(round(self._fraction * self.width))
+            filled = round(self._fraction * self.width)
             bar = "#" * filled + "." * (self.width - filled)
             self.stream.write(
                 f"\r{self.label} [{bar}] {self._fraction * 100:3.0f}% {elapsed:6.1f} s"

@@ -238,7 +238,8 @@ def write_json(obj: Any, stream: TextIO | None = None) -> None:
 def format_table(
     headers: Sequence[str], rows: Sequence[Sequence[Any]], floatfmt: str = ".4f"
 ) -> str:
-    """A plain aligned text table; floats formatted with ``floatfmt``, text left-aligned."""
+    """A plain aligned text table: floats formatted with ``floatfmt``; columns of numbers
+    right-aligned, the others left-aligned."""
 
     def cell(v: Any) -> str:
         if isinstance(v, (float, np.floating)):
@@ -250,6 +251,7 @@ def format_table(
     for row in cells:
         for j, c in enumerate(row):
             widths[j] = max(widths[j], len(c))
+
     def is_number(v: Any) -> bool:
         return isinstance(v, (int, float, np.number)) and not isinstance(v, bool)
 
@@ -257,7 +259,8 @@ def format_table(
 
     def line(items: Sequence[str]) -> str:
         padded = [
-            s.rjust(w) if numeric[j] else s.ljust(w) for j, (s, w) in enumerate(zip(items, widths))
+            s.rjust(w) if numeric[j] else s.ljust(w)
+            for j, (s, w) in enumerate(zip(items, widths, strict=True))
         ]
         return "  ".join(padded).rstrip()
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 
-from service import pictures
 from service.commands._common import (
     CLIError,
     add_stack_argument,
@@ -21,17 +20,17 @@ from service.operations.defaults import (
     DEFAULT_SEED,
     PLOT_SAMPLES,
 )
-from service.operations.plot import plot
+from service.operations.plot import COMPARE_MODELS, plot
 
 __all__ = ["register", "run"]
 
 
 def _models(text: str) -> tuple[str, ...]:
     names = tuple(n.strip() for n in text.split(",") if n.strip())
-    bad = [n for n in names if n not in pictures.COMPARE_MODELS]
+    bad = [n for n in names if n not in COMPARE_MODELS]
     if bad:
         raise argparse.ArgumentTypeError(
-            f"unknown model {bad[0]!r}; choose from {', '.join(pictures.COMPARE_MODELS)}")
+            f"unknown model {bad[0]!r}; choose from {', '.join(COMPARE_MODELS)}")
     return names
 
 
@@ -52,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    f"{DEFAULT_MODEL})")
     p.add_argument("--compare", type=_models, default=(), metavar="MODELS",
                    help="comma-separated models to overlay: "
-                   f"{', '.join(pictures.COMPARE_MODELS)}")
+                   f"{', '.join(COMPARE_MODELS)}")
     p.add_argument("--samples", type=positive_int, default=PLOT_SAMPLES,
                    help=f"Monte Carlo walks per point for --compare mc (default {PLOT_SAMPLES})")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED,

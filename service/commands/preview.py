@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from service import pictures
 from service.commands._common import (
     CLIError,
     add_stack_argument,
@@ -29,7 +28,7 @@ from service.operations.defaults import (
     PREVIEW_SIZE,
     PREVIEW_SPP,
 )
-from service.operations.preview import preview
+from service.operations.preview import ENVIRONMENTS, preview
 
 __all__ = ["register", "run"]
 
@@ -60,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "right in the image plane, degrees (default {:g},{:g}: upper left)".format(*PREVIEW_LIGHT),
     )
     p.add_argument("--no-light", action="store_true", help="environment light only")
-    p.add_argument("--env", choices=pictures.ENVIRONMENTS, default=PREVIEW_ENV,
+    p.add_argument("--env", choices=ENVIRONMENTS, default=PREVIEW_ENV,
                    help="environment: uniform (white furnace) or sky (default)")
     p.add_argument("--spp", type=positive_int, default=PREVIEW_SPP,
                    help=f"environment samples per pixel (default {PREVIEW_SPP})")

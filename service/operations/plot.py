@@ -12,7 +12,10 @@ import tm_core
 from service import pictures
 from service.operations.defaults import DEFAULT_MAX_LOBES, DEFAULT_MODEL, DEFAULT_SEED, PLOT_SAMPLES
 
-__all__ = ["plot"]
+__all__ = ["COMPARE_MODELS", "plot"]
+
+#: The models a plot can overlay: every analytic model and the Monte Carlo reference.
+COMPARE_MODELS: tuple[str, ...] = pictures.COMPARE_MODELS
 
 
 def plot(

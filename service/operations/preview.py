@@ -18,7 +18,10 @@ from service.operations.defaults import (
     PREVIEW_SPP,
 )
 
-__all__ = ["preview"]
+__all__ = ["ENVIRONMENTS", "preview"]
+
+#: The environments a preview can be lit by (``uniform``: a white furnace; ``sky``).
+ENVIRONMENTS: tuple[str, ...] = pictures.ENVIRONMENTS
 
 
 def preview(

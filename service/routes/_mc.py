@@ -91,8 +91,9 @@ class Deadline:
     def __call__(self, fraction: float) -> None:
         if time.monotonic() > self.end:
             raise MCTimeLimit(
-                f"the Monte Carlo run was stopped after {self.seconds:g} s at {100 * fraction:.0f} %"
-                f" (limit mc_seconds): ask for fewer samples, angles or directions"
+                f"the Monte Carlo run was stopped after {self.seconds:g} s at "
+                f"{100 * fraction:.0f} % (limit mc_seconds): ask for fewer samples, angles or "
+                "directions"
             )
 
 

@@ -8,7 +8,7 @@ reason (:data:`SIZE`, :data:`SPP`).
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
@@ -17,6 +17,7 @@ from pydantic_core import PydanticCustomError
 
 import tm_core
 from service.operations.defaults import DEFAULT_MAX_LOBES, DEFAULT_SEED, PREVIEW_ENV, PREVIEW_LIGHT
+from service.operations.preview import ENVIRONMENTS
 from service.operations.preview import preview as render_preview
 from service.routes._common import (
     DEFAULT_MODEL,
@@ -34,6 +35,12 @@ from service.schema import Number, StackSpec
 
 router = APIRouter(tags=["pictures"])
 
+#: The environments of the preview (a ``str`` for the type checker, which cannot read a
+#: ``Literal`` built at run time).
+if TYPE_CHECKING:
+    Environment = str
+else:
+    Environment = Literal[ENVIRONMENTS]
 #: Default side of the sphere, pixels: half the CLI's, so that the default request is well
 #: inside the budget (``size^2 x spp`` = a quarter of ``Limits.max_preview_work``).
 SIZE = 256
@@ -60,7 +67,7 @@ class PreviewRequest(RequestModel):
         description="Directional light [theta, phi] in degrees (theta from the view axis, phi "
         "counter-clockwise from the right of the image), or null for environment light only.",
     )
-    env: Literal["uniform", "sky"] = Field(PREVIEW_ENV, description="Environment: uniform or sky.")
+    env: Environment = Field(PREVIEW_ENV, description="Environment: uniform or sky.")
     seed: Seed = Field(DEFAULT_SEED, description="Seed of the samples.")
     model: Model = Field(
         DEFAULT_MODEL,

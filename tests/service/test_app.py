@@ -1,4 +1,5 @@
-"""The HTTP service through TestClient: every endpoint, every error answer, auth, limits, metrics."""
+"""The HTTP service through TestClient: every endpoint, every error answer, auth, limits and
+metrics."""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ DUSTY_GOLD = {
     "name": "dusty_gold",
     "layers": [
         {"type": "dielectric", "ior": 1.5, "alpha": 0.1},
-        {"type": "medium", "thickness": 1.0, "sigma_s": 0.755, "sigma_a": [0.0, 0.1, 0.3], "g": 0.9},
+        {"type": "medium", "thickness": 1.0, "sigma_s": 0.755, "sigma_a": [0.0, 0.1, 0.3],
+         "g": 0.9},
         {"type": "conductor", "material": "gold", "alpha": 0.05},
     ],
 }
@@ -96,7 +98,8 @@ def test_openapi_reuses_the_one_stack_schema(client: TestClient) -> None:
         name: schemas[name]["properties"]["stack"]
         for name in ("ConvertRequest", "LobesRequest", "AlbedoRequest", "BrdfRequest")
     }
-    assert {json.dumps(v) for v in stack_refs.values()} == {'{"$ref": "#/components/schemas/StackSpec"}'}
+    ref = '{"$ref": "#/components/schemas/StackSpec"}'
+    assert {json.dumps(v) for v in stack_refs.values()} == {ref}
     # the limits are part of the published schema
     assert schemas["LobesRequest"]["properties"]["theta_deg"]["maxItems"] == LIMITS.max_angles
     assert schemas["BrdfRequest"]["properties"]["wo_deg"]["maxItems"] == LIMITS.max_directions
@@ -111,7 +114,9 @@ def test_openapi_reuses_the_one_stack_schema(client: TestClient) -> None:
     ("fmt", "media_type"),
     [("usda", "model/vnd.usda"), ("usdc", "application/octet-stream"), ("mtlx", "application/xml")],
 )
-def test_convert_returns_the_exporters_file(client: TestClient, fmt: str, media_type: str, tmp_path) -> None:
+def test_convert_returns_the_exporters_file(
+    client: TestClient, fmt: str, media_type: str, tmp_path
+) -> None:
     import usd_export
 
     r = client.post("/v1/convert", json={"stack": COATED_GOLD, "format": fmt, "max_lobes": 4})
@@ -182,12 +187,14 @@ def test_lobes_are_the_models_lobes(client: TestClient) -> None:
 
 @pytest.mark.parametrize("model", ["tmx", "tm6", "belcour"])
 def test_albedo_analytic(client: TestClient, model: str) -> None:
-    r = client.post("/v1/albedo", json={"stack": DUSTY_GOLD, "theta_deg": [0, 45, 80], "model": model})
+    body = {"stack": DUSTY_GOLD, "theta_deg": [0, 45, 80], "model": model}
+    r = client.post("/v1/albedo", json=body)
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["model"] == model and body["theta_deg"] == [0, 45, 80]
     mu = np.cos(np.radians([0, 45, 80]))
-    np.testing.assert_allclose(body["albedo"], tm_core.albedo(parse_stack(DUSTY_GOLD), mu, model=model))
+    expected = tm_core.albedo(parse_stack(DUSTY_GOLD), mu, model=model)
+    np.testing.assert_allclose(body["albedo"], expected)
     assert "stderr" not in body
 
 
@@ -296,18 +303,22 @@ def test_problems_in_the_request_and_the_stack_are_listed_together(client: TestC
 def test_missing_fields(client: TestClient) -> None:
     r = client.post("/v1/lobes", json={})
     assert r.status_code == 422
-    assert dict(problems(r)) == {"stack": "missing required field", "theta_deg": "missing required field"}
+    missing = "missing required field"
+    assert dict(problems(r)) == {"stack": missing, "theta_deg": missing}
+
+
+JSON = {"content-type": "application/json"}
 
 
 def test_malformed_json_is_400(client: TestClient) -> None:
-    r = client.post("/v1/lobes", content=b'{"stack": ', headers={"content-type": "application/json"})
+    r = client.post("/v1/lobes", content=b'{"stack": ', headers=JSON)
     assert r.status_code == 400
     [(loc, msg)] = problems(r)
     assert loc == "body" and msg.startswith("malformed JSON")
 
 
 def test_deeply_nested_json_is_400_not_500(client: TestClient) -> None:
-    r = client.post("/v1/lobes", content=b"[" * 100_000, headers={"content-type": "application/json"})
+    r = client.post("/v1/lobes", content=b"[" * 100_000, headers=JSON)
     assert r.status_code == 400
 
 
@@ -318,7 +329,8 @@ def test_non_json_body_is_415(client: TestClient) -> None:
 
 
 def test_nan_and_infinity_are_rejected(client: TestClient) -> None:
-    raw = b'{"stack": {"layers": [{"type": "conductor", "ior": NaN, "k": Infinity}]}, "theta_deg": [NaN]}'
+    raw = (b'{"stack": {"layers": [{"type": "conductor", "ior": NaN, "k": Infinity}]}, '
+           b'"theta_deg": [NaN]}')
     r = client.post("/v1/lobes", content=raw, headers={"content-type": "application/json"})
     assert r.status_code == 422
     locs = [loc for loc, _ in problems(r)]
@@ -355,8 +367,8 @@ def test_chunked_body_without_length_is_counted(client: TestClient) -> None:
 
 
 def test_lying_content_length_is_refused_before_reading(client: TestClient) -> None:
-    r = client.post("/v1/lobes", content=b"{}", headers={"content-type": "application/json",
-                                                          "content-length": str(10**9)})  # fmt: skip
+    headers = {"content-type": "application/json", "content-length": str(10**9)}
+    r = client.post("/v1/lobes", content=b"{}", headers=headers)
     assert r.status_code == 413
 
 
@@ -382,7 +394,8 @@ def test_limits_are_named_in_the_error(client: TestClient, path, body, loc, limi
 
 def test_layer_limit(client: TestClient) -> None:
     stack = copy.deepcopy(COATED_GOLD)
-    stack["layers"] = [{"type": "dielectric", "ior": 1.5}] * LIMITS.max_layers + stack["layers"][-1:]
+    coats = [{"type": "dielectric", "ior": 1.5}] * LIMITS.max_layers
+    stack["layers"] = coats + stack["layers"][-1:]
     r = client.post("/v1/lobes", json={"stack": stack, "theta_deg": [0]})
     assert r.status_code == 422
     [(loc, msg)] = problems(r)
@@ -390,7 +403,8 @@ def test_layer_limit(client: TestClient) -> None:
 
 
 def test_samples_cap(client: TestClient) -> None:
-    body = {"stack": COATED_GOLD, "theta_deg": [0], "model": "mc", "samples": LIMITS.max_mc_samples + 1}
+    body = {"stack": COATED_GOLD, "theta_deg": [0], "model": "mc",
+            "samples": LIMITS.max_mc_samples + 1}
     r = client.post("/v1/albedo", json=body)
     assert problems(r) == [("samples", f"must be <= {LIMITS.max_mc_samples}")]
 
@@ -409,8 +423,9 @@ def test_api_key() -> None:
     key = "s3cret-key"
     c = TestClient(create_app(Settings(api_key=key, warm_up=False)))
     assert c.get("/healthz").status_code == 200  # health is public
-    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": key},
-                    {"Authorization": f"Basic {key}"}, {"Authorization": f"Bearer {key}x"}):  # fmt: skip
+    wrong = ({}, {"Authorization": "Bearer wrong"}, {"Authorization": key},
+             {"Authorization": f"Basic {key}"}, {"Authorization": f"Bearer {key}x"})
+    for headers in wrong:
         r = c.get("/v1/presets", headers=headers)
         assert r.status_code == 401, headers
         assert r.headers["www-authenticate"].startswith("Bearer")
@@ -465,8 +480,8 @@ def test_metrics_count_requests_latencies_and_errors() -> None:
     assert m['layertm_http_requests_total{method="GET",route="unmatched",status="404"}'] == 1
     assert m['layertm_http_errors_total{route="/v1/lobes",kind="client"}'] == 1
     # histogram: cumulative buckets ending in +Inf == count
-    buckets = [v for k, v in m.items()
-               if k.startswith('layertm_http_request_duration_seconds_bucket{method="GET",route="/healthz"')]  # fmt: skip
+    prefix = 'layertm_http_request_duration_seconds_bucket{method="GET",route="/healthz"'
+    buckets = [v for k, v in m.items() if k.startswith(prefix)]
     assert buckets == sorted(buckets) and buckets[-1] == 3
     assert m['layertm_http_request_duration_seconds_count{method="GET",route="/healthz"}'] == 3
     assert m['layertm_http_request_duration_seconds_sum{method="GET",route="/healthz"}'] > 0
@@ -537,7 +552,8 @@ def test_cpu_work_does_not_block_the_event_loop(monkeypatch: pytest.MonkeyPatch)
         (["brdf", "--theta-i", "30", "--wo", "40,180", "0,0", "60,90"], "/v1/brdf",
          {"theta_i_deg": 30, "wo_deg": [[40, 180], [0, 0], [60, 90]]}),
         (["albedo", "--theta", "0", "60", "--model", "mc", "--samples", "500", "--seed", "3",
-          "--quiet"], "/v1/albedo", {"theta_deg": [0, 60], "model": "mc", "samples": 500, "seed": 3}),
+          "--quiet"], "/v1/albedo",
+         {"theta_deg": [0, 60], "model": "mc", "samples": 500, "seed": 3}),
         (["brdf", "--theta-i", "20", "--wo", "20,180", "--model", "mc", "--samples", "300",
           "--quiet"], "/v1/brdf",
          {"theta_i_deg": 20, "wo_deg": [[20, 180]], "model": "mc", "samples": 300}),

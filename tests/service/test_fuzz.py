@@ -50,7 +50,9 @@ garbage = st.recursive(
     | st.integers(min_value=-(10**20), max_value=10**20)
     | st.floats(allow_nan=True, allow_infinity=True)
     | st.text(max_size=8),
-    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3)
+    ),
     max_leaves=8,
 )
 
@@ -61,7 +63,9 @@ def resolve(schema: dict[str, Any]) -> dict[str, Any]:
     return schema
 
 
-def numbers(schema: dict[str, Any], integer: bool, name: str, valid: bool) -> st.SearchStrategy[Any]:
+def numbers(
+    schema: dict[str, Any], integer: bool, name: str, valid: bool
+) -> st.SearchStrategy[Any]:
     lo = schema.get("minimum", schema.get("exclusiveMinimum"))
     hi = schema.get("maximum", schema.get("exclusiveMaximum"))
     if integer and name in SMALL_INT_FIELDS:
@@ -85,7 +89,9 @@ def numbers(schema: dict[str, Any], integer: bool, name: str, valid: bool) -> st
     if valid:
         return inside
     near = [e + d for e in (lo, hi) if e is not None for d in (-1, -1e-9, 0, 1e-9, 1)]
-    specials = st.sampled_from([*near, 0.0, -0.0, 1e308, -1e308, 5e-324, float("nan"), float("inf")])
+    specials = st.sampled_from(
+        [*near, 0.0, -0.0, 1e308, -1e308, 5e-324, float("nan"), float("inf")]
+    )
     return st.one_of(inside, inside, specials)
 
 
@@ -135,7 +141,9 @@ def _shaped(schema: dict[str, Any], name: str, depth: int, valid: bool) -> st.Se
         hi = min(schema.get("maxItems", MAX_LIST), max(lo, MAX_LIST))
         if valid and name == "layers":
             # the one cross-field rule the generator knows: interfaces and media, then one base
-            variants = _variants(item_schema.get("items", item_schema)) or _variants(resolve(item_schema))
+            variants = (
+                _variants(item_schema.get("items", item_schema)) or _variants(resolve(item_schema))
+            )
             above = [from_schema(v, "", depth + 1, True) for v in variants if not _is_base(v)]
             bases = [from_schema(v, "", depth + 1, True) for v in variants if _is_base(v)]
             return st.tuples(

@@ -345,7 +345,7 @@ def test_preset_normal_incidence_reflectance_matches_the_documented_table():
     assert f0["gold"][0] > 0.9 > f0["gold"][1] > f0["gold"][2]  # yellow
     assert f0["copper"][0] > f0["copper"][1] > f0["copper"][2]  # red-orange
     assert min(f0["silver"]) > 0.95 and min(f0["aluminium"]) > 0.9
-    assert 0.5 < min(f0["chromium"]) and max(f0["chromium"]) < 0.6
+    assert min(f0["chromium"]) > 0.5 and max(f0["chromium"]) < 0.6
 
 
 def test_unknown_preset_in_the_core_helper_lists_known_names():
@@ -381,12 +381,15 @@ def test_json_schema_is_generated_with_descriptions():
     json.dumps(schema)  # serialisable
 
 
+PHYSICAL = "must be in [0.001, 1000] (a physical refractive index)"
+
+
 @pytest.mark.parametrize(
     ("data", "problem"),
     [
-        (with_layer(0, ior=5e-324), "layers[0].ior: must be in [0.001, 1000] (a physical refractive index)"),
-        (with_layer(2, ior=[0.18, 2e3, 1.36]), "layers[2].ior: must be in [0.001, 1000] (a physical refractive index)"),
-        ({**DUSTY_GOLD, "ambient_ior": 1e-9}, "ambient_ior: must be in [0.001, 1000] (a physical refractive index)"),
+        (with_layer(0, ior=5e-324), f"layers[0].ior: {PHYSICAL}"),
+        (with_layer(2, ior=[0.18, 2e3, 1.36]), f"layers[2].ior: {PHYSICAL}"),
+        ({**DUSTY_GOLD, "ambient_ior": 1e-9}, f"ambient_ior: {PHYSICAL}"),
     ],
 )
 def test_indices_must_be_physical(data, problem):

@@ -46,7 +46,8 @@ class Server:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc = subprocess.Popen(
-            [*layertm_command(), "serve", "--port", str(self.port), "--log-level", "warning", *args],
+            [*layertm_command(), "serve", "--port", str(self.port), "--log-level", "warning",
+             *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             env={**os.environ, **(env or {})},
