@@ -66,7 +66,7 @@ def test_the_default_is_tmx_and_every_layer_takes_it_from_tm_core_api():
     assert DEFAULT_MODEL == "tmx"
     assert _common.ANALYTIC_MODELS[0] == DEFAULT_MODEL
     assert set(_common.ANALYTIC_MODELS) == set(tm_core.MODELS)
-    assert _common.MODELS == (*_common.ANALYTIC_MODELS, "mc")
+    assert (*_common.ANALYTIC_MODELS, "mc") == _common.MODELS
     # the HTTP request types offer the same models as the CLI
     assert set(typing.get_args(routes_common.Model)) == set(_common.ANALYTIC_MODELS)
     assert set(typing.get_args(routes_common.ModelOrMC)) == set(_common.MODELS)
