@@ -126,7 +126,9 @@ def test_absorbing_medium_under_smooth_coat_closed_form():
 
 
 def _internal_diffuse_reflectance(eta: float) -> float:
-    """K = 1 - (1 - Fbar_ext) / eta^2 (anchors 6.3); Fbar = 2 int F(mu) mu dmu from outside."""
+    """K = 1 - (1 - Fbar_ext) / eta^2, the internal diffuse reflectance of a smooth coat: by
+    reciprocity its diffuse transmittance from inside is the one from outside, 1 - Fbar_ext, over
+    eta^2; Fbar_ext = 2 int F(mu) mu dmu from outside."""
     fbar = 2 * integrate.quad(lambda m: fresnel_dielectric(m, eta) * m, 0, 1, epsabs=1e-12)[0]
     return 1 - (1 - fbar) / eta**2
 
@@ -134,7 +136,7 @@ def _internal_diffuse_reflectance(eta: float) -> float:
 def test_internal_diffuse_reflectance_is_the_cosine_weighted_internal_fresnel():
     # the identity behind K (TIR included), checked by quadrature from the inside
     for eta in (1.3, 1.5, 1.7):
-        k_in = 2 * integrate.quad(lambda m: fresnel_dielectric(m, 1 / eta) * m, 0, 1,
+        k_in = 2 * integrate.quad(lambda m, eta=eta: fresnel_dielectric(m, 1 / eta) * m, 0, 1,
                                   points=[np.sqrt(1 - 1 / eta**2)], epsabs=1e-12)[0]
         assert k_in == pytest.approx(_internal_diffuse_reflectance(eta), abs=1e-9)
 
@@ -151,7 +153,8 @@ def test_interfaced_lambertian_closed_form(eta, rho):
 
 
 def test_interfaced_lambertian_anchor_table():
-    # anchors.md 6.3: E(0) = 0.316 for eta = 1.5, rho = 0.5; 0.579 for eta = 1.7, rho = 0.8
+    # values of the closed form tabulated once by hand (normal incidence): E(0) = 0.316 for
+    # eta = 1.5, rho = 0.5 and 0.579 for eta = 1.7, rho = 0.8; they pin the helper above
     for eta, rho, e0 in ((1.5, 0.5, 0.316), (1.7, 0.8, 0.579)):
         k = _internal_diffuse_reflectance(eta)
         f0 = fresnel_dielectric(1.0, eta)
@@ -306,8 +309,9 @@ RECIPROCITY_STACKS = {
 
 @pytest.mark.slow
 def test_splitting_a_medium_changes_nothing():
-    """One medium or the same medium in two consecutive halves: the same albedo and BRDF (the
-    physical invariance behind errata E10); an index-matched interface is dropped outright."""
+    """One medium or the same medium in two consecutive parts: the same albedo and BRDF (the
+    same physical stack, so any dependence on the split is a bug); an index-matched interface is
+    dropped outright."""
     whole = Stack([Dielectric(1.4, 0.2), Medium(0.6, 2.0, 0.1, 0.5), Conductor(0.2, 3.0, 0.3)])
     split = Stack([Dielectric(1.4, 0.2), Medium(0.2, 2.0, 0.1, 0.5), Medium(0.4, 2.0, 0.1, 0.5),
                    Dielectric(1.4, 0.6), Conductor(0.2, 3.0, 0.3)])
@@ -421,7 +425,7 @@ def test_rough_dielectric_sampling_matches_evaluation(from_above):
     rng = np.random.default_rng(14)
     u = rng.random((n, 3))
     w_in = np.broadcast_to(-x, (n, 3)).copy()
-    w_new, wgt, _, refr = dielectric_sample(w_in, n_a, n_b, alpha, u[:, 0], u[:, 1], u[:, 2])
+    _, wgt, _, refr = dielectric_sample(w_in, n_a, n_b, alpha, u[:, 0], u[:, 1], u[:, 2])
     dirs, qw = _hemisphere_quadrature()
     for transmitted in (False, True):
         sel = refr == transmitted

@@ -29,9 +29,9 @@ from tm_core.kernels.ggx import GRAZING_COS, ndf, sample_vndf, smith_g1
 from tm_core.kernels.hg import hg_phase, sample_hg
 
 __all__ = [
+    "conductor_eval",
     "conductor_fresnel",
     "conductor_sample",
-    "conductor_eval",
     "dielectric_eval",
     "dielectric_sample",
     "dielectric_trans_pdf",
@@ -49,7 +49,7 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("...i,...i->...", a, b)
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
+def unit(v: np.ndarray) -> np.ndarray:
     n = np.sqrt(_dot(v, v))[..., None]
     return v / np.maximum(n, _TINY)
 
@@ -76,12 +76,12 @@ def hg_scatter(w: np.ndarray, g: float, u1: np.ndarray, u2: np.ndarray) -> np.nd
     t1, t2 = _onb(w)
     out = (cos_t[:, None] * w + (sin_t * np.cos(phi))[:, None] * t1
            + (sin_t * np.sin(phi))[:, None] * t2)
-    return _unit(out)
+    return unit(out)
 
 
 def phase_eval(w_in: np.ndarray, w_out: np.ndarray, g: float) -> np.ndarray:
     """HG phase value (= sampling pdf) between travel directions, per steradian."""
-    return hg_phase(np.clip(_dot(w_in, w_out), -1.0, 1.0), g)
+    return hg_phase(np.clip(_dot(w_in, w_out), -1.0, 1.0), np.asarray(g))
 
 
 # --------------------------------------------------------------------------------------------
@@ -101,7 +101,7 @@ def smooth_refract(w: np.ndarray, eta_ratio: np.ndarray) -> tuple[np.ndarray, np
     out[:, 1] = w[:, 1] * eta_ratio
     out[:, 2] = np.copysign(cos_to, w[:, 2])
     out[tir] = w[tir] * np.array([1.0, 1.0, -1.0])
-    return _unit(out), tir
+    return unit(out), tir
 
 
 # --------------------------------------------------------------------------------------------
@@ -148,10 +148,7 @@ def dielectric_sample(
     c_i = np.clip(_dot(x, h), 0.0, 1.0)
     eta_t = n_y / n_x
     fr = fresnel_dielectric(c_i, eta_t)
-    if transmit_only:
-        refr = fr < 1.0
-    else:
-        refr = u3 >= fr
+    refr = fr < 1.0 if transmit_only else u3 >= fr
     # reflection
     y_r = 2.0 * c_i[:, None] * h - x
     # refraction
@@ -159,7 +156,7 @@ def dielectric_sample(
     cos_t = np.sqrt(np.maximum(1.0 - sin2_t, 0.0))
     y_t = -x / eta_t[:, None] + (c_i / eta_t - cos_t)[:, None] * h
     y = np.where(refr[:, None], y_t, y_r)
-    y = _unit(y)
+    y = unit(y)
     ok = np.where(refr, y[:, 2] < -GRAZING_COS, y[:, 2] > GRAZING_COS)
     weight = np.where(ok, smith_g1(np.abs(y[:, 2]), a), 0.0)
     if transmit_only:
@@ -200,7 +197,7 @@ def dielectric_eval(
     cy = np.abs(yl[:, 2])
     refl = yl[:, 2] > 0.0
     h = np.where(refl[:, None], xl + yl, -(n_x[:, None] * xl + n_y[:, None] * yl))
-    h = _unit(h)
+    h = unit(h)
     h = h * np.where(h[:, 2] < 0.0, -1.0, 1.0)[:, None]
     xh = _dot(xl, h)
     yh = _dot(yl, h)
@@ -242,8 +239,7 @@ def dielectric_trans_pdf(
 # conductor base
 # --------------------------------------------------------------------------------------------
 def conductor_fresnel(cos_i: np.ndarray, eta: np.ndarray, kappa: np.ndarray) -> np.ndarray:
-    """Exact unpolarised conductor Fresnel in real arithmetic (same values as
-    ``tm_core.kernels.fresnel.fresnel_conductor``, about 3x faster): ``cos_i`` (n, 1), eta/kappa (C,)."""
+    """Exact unpolarised conductor Fresnel in real arithmetic: ``cos_i`` (n, 1), eta/kappa (C,)."""
     c = np.clip(cos_i, 0.0, 1.0)
     c2 = c * c
     s2 = 1.0 - c2
@@ -272,7 +268,7 @@ def conductor_sample(
     a = np.full(len(w), alpha)
     h = sample_vndf(x, a, u1, u2)
     c_i = np.clip(_dot(x, h), 0.0, 1.0)
-    y = _unit(2.0 * c_i[:, None] * h - x)
+    y = unit(2.0 * c_i[:, None] * h - x)
     ok = y[:, 2] > GRAZING_COS
     fr = conductor_fresnel(c_i[:, None], eta, kappa)
     weight = fr * np.where(ok, smith_g1(y[:, 2], a), 0.0)[:, None]
@@ -288,7 +284,7 @@ def conductor_eval(
     """Rough conductor f(x -> y) (n, C) and the sampling pdf of ``y`` (n,); x, y away, z > 0."""
     a = np.full(len(x), alpha)
     cx, cy = x[:, 2], y[:, 2]
-    h = _unit(x + y)
+    h = unit(x + y)
     xh = _dot(x, h)
     ok = (cx > GRAZING_COS) & (cy > GRAZING_COS) & (xh > 0)
     d = ndf(h[:, 2], a)
