@@ -13,19 +13,21 @@ ratio of the summed times and the worst per-stack ratio.
 
 tmx does two kinds of work: per stack (quadratures of interfaces, phase functions and media,
 the ordinate system and its importance tables, the four-class model at 47 fixed angles; all kept
-in ``functools`` caches of ``tm_core.models.tmx`` and ``tm_core.models.ordinates``) and per direction (a scalar
+in ``functools`` caches of the ``tm_core.models.tmx`` package and of
+``tm_core.models.ordinates``) and per direction (a scalar
 adding pass and interpolation). tm6 has no per-stack cache of its own; both models share the
-per-parameter-set caches of ``tm_core.kernels.tables`` (FGD rows ``_FIXED_ROWS``, TIR ``_tir_slice``).
+per-parameter-set caches of ``tm_core.kernels.tables`` (FGD rows, TIR slices).
 So three cases are timed:
 
 * ``warm``: the same stack called again, every cache filled by an untimed call first (what a
   renderer or an exporter that evaluates one material many times sees);
-* ``cold``: every ``functools`` cache of ``tm_core.models.tmx`` and ``tm_core.models.ordinates`` (found by
-  introspection: each module-level function of those modules with ``cache_clear``) cleared before
+* ``cold``: every ``functools`` cache of the ``tm_core.models.tmx`` package and of
+  ``tm_core.models.ordinates`` (found by introspection: each module-level function of their
+  modules with ``cache_clear``) cleared before
   each timed tmx call; the tables' caches stay filled for both models (tm6 gets no treatment
   because it has nothing of its own to clear): the first call of a new material;
-* ``cold-all``: as ``cold`` and in addition the tables' per-parameter caches (``_FIXED_ROWS``,
-  ``_tir_slice``) cleared before each timed call of *both* models. ``tables.load_tables`` (reading
+* ``cold-all``: as ``cold`` and in addition the tables' per-parameter caches (``tables.clear_caches()``)
+  cleared before each timed call of *both* models. ``tables.load_tables`` (reading
   the packaged npz once per process) is never cleared.
 
 ``--modes ... fresh`` adds the first call in a new Python process (imports and the stack file
@@ -55,8 +57,8 @@ from pathlib import Path
 import numpy as np
 
 import tm_core
-from tm_core.models import ordinates, tmx
 from tm_core.kernels import tables
+from tm_core.models import ordinates, tmx
 
 ROOT = Path(__file__).resolve().parents[1]
 BATCHES = (1, 1024, 100_000)
@@ -72,10 +74,13 @@ CLOCK = time.process_time
 
 
 def tmx_caches() -> list:
-    """Every ``functools`` cache of ``tm_core.models.tmx`` and ``tm_core.models.ordinates`` (module-level
-    functions defined there that have ``cache_clear``)."""
+    """Every ``functools`` cache of the ``tm_core.models.tmx`` package and of
+    ``tm_core.models.ordinates`` (module-level functions defined there that have
+    ``cache_clear``)."""
+    mods = [ordinates] + [m for name, m in sorted(sys.modules.items())
+                          if name == tmx.__name__ or name.startswith(tmx.__name__ + ".")]
     out = []
-    for mod in (tmx, ordinates):
+    for mod in mods:
         for obj in vars(mod).values():
             mine = getattr(obj, "__module__", "") == mod.__name__
             if mine and callable(getattr(obj, "cache_clear", None)):
@@ -94,8 +99,7 @@ def clear_tmx() -> None:
 
 def clear_tables() -> None:
     """The per-parameter-set caches of ``tm_core.kernels.tables`` (shared by tm6 and tmx)."""
-    tables._FIXED_ROWS.clear()
-    tables._tir_slice.cache_clear()
+    tables.clear_caches()
 
 
 def prepare(mode: str, model: str) -> None:
@@ -119,7 +123,7 @@ MISMATCHES: list[str] = []
 def time_pair(stack, mu: np.ndarray, mode: str, repeat: int) -> dict[str, float]:
     """Best CPU time of ``tm_core.lobes`` per model, the models called alternately."""
     ref = {m: tm_core.lobes(stack, mu, model=m) for m in MODELS}  # fill every cache
-    best = {m: np.inf for m in MODELS}
+    best = dict.fromkeys(MODELS, np.inf)
     for r in range(repeat):
         for m in (MODELS if r % 2 == 0 else MODELS[::-1]):
             prepare(mode, m)
@@ -135,8 +139,6 @@ def time_pair(stack, mu: np.ndarray, mode: str, repeat: int) -> dict[str, float]
 def fresh_child(path: str, model: str, n: int) -> None:
     """In a new process: CPU time of the first ``lobes`` call after the imports and the stack
     file are loaded (the packaged tables are read by that call, for both models)."""
-    from service.commands._common import load_stack
-
     stack = load_stack(path)
     mu = cosines(n)
     t0 = CLOCK()
@@ -147,7 +149,7 @@ def fresh_child(path: str, model: str, n: int) -> None:
 def time_fresh(path: Path, n: int, repeat: int) -> dict[str, float]:
     """Best CPU time of the first call in a fresh process per model (what a one-shot CLI run
     pays beyond start-up and imports), the models alternating."""
-    best = {m: np.inf for m in MODELS}
+    best = dict.fromkeys(MODELS, np.inf)
     for r in range(repeat):
         for m in (MODELS if r % 2 == 0 else MODELS[::-1]):
             out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--fresh-child",
@@ -190,9 +192,14 @@ def git_state() -> str:
     return head + (" + uncommitted changes in tm_core" if dirty else " (tm_core clean)")
 
 
-def main(argv: list[str] | None = None) -> int:
-    from service.commands._common import load_stack
+def load_stack(path: str) -> tm_core.Stack:
+    """The ``tm_core.Stack`` of a stack file (validated as the CLI does)."""
+    from service.schema import parse_stack
 
+    return parse_stack(Path(path).read_bytes())
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=0, help="repeats (best of) per case (default: "
                     "auto, warm 21/11/3, cold 5/5/3 for 1/1024/1e5 directions)")
@@ -236,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     say(f"code: {code0}; BLAS threads: {blas_threads()}")
     names = ", ".join(f"{f.__module__.split('.')[-1]}.{f.__name__}" for f in TMX_CACHES)
     say(f"tmx caches cleared in 'cold': {names}")
-    say("'cold-all' also clears tables._FIXED_ROWS and tables._tir_slice before every call of "
+    say("'cold-all' also clears the tables' caches (tables.clear_caches()) before every call of "
         "both models")
 
     res: dict = {}

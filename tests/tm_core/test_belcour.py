@@ -11,9 +11,9 @@ import pytest
 
 import tm_core
 from tm_core import Conductor, Dielectric, Diffuse, Medium, Stack, mc
-from tm_core.models import belcour
 from tm_core.kernels import tables
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.models import belcour
 
 GOLD = Conductor(ior=(0.18, 0.54, 1.36), k=(3.42, 2.23, 1.86))
 GOLD_ETA = np.array([0.18, 0.54, 1.36])
@@ -288,7 +288,7 @@ def test_index_matched_interface_and_empty_medium_are_no_components():
 
 def test_diffuse_base_is_rejected():
     stack = Stack((Dielectric(1.5), Diffuse(0.5)))
-    msg = r"layers\[1\]: a diffuse base is not supported by belcour \(use model='mc'\)"
+    msg = r"layers\[1\]: a diffuse base is not supported by model=.belcour. \(no analytic model"
     with pytest.raises(ValueError, match=msg):
         belcour.stack_to_lobes(stack, MU)
 

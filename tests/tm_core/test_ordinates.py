@@ -42,10 +42,9 @@ import scipy.linalg
 from scipy import integrate
 
 from tm_core import mc
-
-from tm_core.models import ordinates, tmx
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.kernels.hg import hg_phase
+from tm_core.models import ordinates, tmx
 from tm_core.stack import Conductor, Dielectric, Medium, Stack
 
 #: Gold-like conductor (three channels).
@@ -128,7 +127,7 @@ def test_grid_bins_carry_the_quadrature_weights(breaks, n_segment):
         # int_lo^b mu^p s ds = b^2 mu_hi^(p + 2) / (p + 2), mu_hi the cosine of s = lo
         mu = g.mu(b)[seg]
         mu_hi = np.sqrt(1.0 - (lo / b) ** 2)
-        for p in range(0, 2 * n_segment - 1):
+        for p in range(2 * n_segment - 1):
             exact = b * b * mu_hi ** (p + 2) / (p + 2)
             assert np.sum(w[seg] * mu ** p) == pytest.approx(exact, rel=1e-11, abs=1e-15), p
         lo = b
@@ -645,7 +644,7 @@ def test_agrees_with_monte_carlo(name):
     (40000 walks per direction, seed 0)."""
     st = MC_STACKS[name]
     est = mc.albedo(st, MU, n_samples=40_000, seed=0)
-    for top in (None, tmx._top_albedos(st, MU, "ss")):
+    for top in (None, tmx.top_albedos(st, MU, "ss")):
         R = ordinates.partial_reflectances(st, MU, top=top)[:, -1]
         excess = np.abs(R - est.value) - ALLOW
         assert np.all(excess <= 4.0 * est.stderr), (R, est.value, est.stderr)
@@ -695,7 +694,7 @@ def test_near_smooth_rough_coat_at_grazing_incidence():
     st = Stack((Dielectric(1.5, 1e-3), Conductor(0.5, 2.0, 1e-3)))
     mu = np.array([0.02, 0.005])
     est = mc.albedo(st, mu, n_samples=40_000, seed=0)
-    R = ordinates.partial_reflectances(st, mu, top=tmx._top_albedos(st, mu, "ss"))[:, -1]
+    R = ordinates.partial_reflectances(st, mu, top=tmx.top_albedos(st, mu, "ss"))[:, -1]
     assert np.all(np.abs(R - est.value) - ALLOW <= 4.0 * est.stderr), (R, est.value, est.stderr)
 
 

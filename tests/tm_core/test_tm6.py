@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import tm_core
+from tests.tm_core import transfer_oracle as oracle
 from tm_core import Conductor, Dielectric, Diffuse, Medium, Stack
 from tm_core.kernels import ggx, tables
 from tm_core.kernels.fresnel import fresnel_conductor
@@ -90,8 +91,9 @@ def test_fig1_rows(g, mu, t_p, r_b, t_f, energies, asym):
     """Unit-depth white medium (sigma_s 0.755) over a grey rho = 0.9 smooth base, no top interface."""
     stack = Stack((Medium(1.0, 0.755, 0.0, g), Conductor(1.0, 1.0, 0.0)))
     res = tm6_result(stack, np.array([mu]), fgd=grey_base(0.9), tir=no_tir)
-    med = res.factors[0].e
-    np.testing.assert_allclose([med["T_p"][0, 0], med["R_b"][0, 0], med["T_f"][0, 0]], [t_p, r_b, t_f], atol=6e-4)
+    med = res.factors[0].diag
+    assert med is not None
+    np.testing.assert_allclose([med.T_p[0, 0], med.R_b[0, 0], med.T_f[0, 0]], [t_p, r_b, t_f], atol=6e-4)
     e = totals(res)[0, :, 0]
     np.testing.assert_allclose(e, energies, atol=6e-4)
     # E1: the asymmetries are energy-weighted means over the lobes of each flux.
@@ -281,7 +283,7 @@ def test_medium_under_the_ambient_has_no_top_lobe():
     assert lob.flux[0] == "backward" and lob.retro[0] and lob.component[0] == 0
     # the dropped P and F slots of a lone medium are exactly zero
     np.testing.assert_allclose(res.cumulative[0][..., :2, :], 0.0, atol=1e-15)
-    np.testing.assert_allclose(lob.energy[:, 0], res.factors[0].e["R_b"], rtol=1e-12)
+    np.testing.assert_allclose(lob.energy[:, 0], res.factors[0].diag.R_b, rtol=1e-12)
 
 
 @pytest.mark.parametrize("alpha", [0.0, 0.3, 0.9])
@@ -302,7 +304,9 @@ def test_ambient_index_divides_the_conductor():
 
 
 def test_diffuse_base_is_rejected():
-    with pytest.raises(ValueError, match=r"layers\[1\]: a diffuse base is not supported by tm6 \(use model='mc'\)"):
+    msg = (r"layers\[1\]: a diffuse base is not supported by model='tm6' \(no analytic model has "
+           r"one; the Monte Carlo reference tm_core.mc.albedo does\)")
+    with pytest.raises(ValueError, match=msg):
         stack_to_lobes(Stack((Dielectric(1.5), Diffuse(0.5))), np.array([1.0]))
 
 
@@ -409,18 +413,16 @@ def test_lobe_g_averages_only_channels_that_carry_the_lobe():
 def test_adding_equals_the_transfer_matrix_extraction(stack):
     """The reflectances come from star products (stable); the spec's transfer matrices
     (spec 2.5, kept as diagnostics) give the same cumulative values with the 2.6 extraction."""
-    from tm_core.models import transfer
-
     res = tm6_result(stack, MU)
     acc = None
     for k, f in enumerate(res.factors):
         if f.null:
             continue
         if f.kind == "conductor":
-            R = transfer.reflectances(acc, f.e["rho2"])
+            R = oracle.reflectances(acc, f.rho2)
         else:
-            acc = f.M if acc is None else transfer.matmul(acc, f.M)
-            R = transfer.reflectances(acc)
+            acc = f.M if acc is None else oracle.matmul(acc, f.M)
+            R = oracle.reflectances(acc)
         full = [np.broadcast_to(v, (2, stack.n_channels, MU.size)) for v in R]
         np.testing.assert_allclose(res.cumulative[k], np.stack([v[0].T for v in full], axis=-2), rtol=1e-8, atol=1e-12)
         np.testing.assert_allclose(res.cumulative_g[k], np.stack([v[1].T for v in full], axis=-2), rtol=1e-8, atol=1e-12)

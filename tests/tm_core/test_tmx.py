@@ -15,10 +15,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import tm_core
-from tm_core import Conductor, Dielectric, Medium, Stack, bsdf
+import tm_core.mc
+from tm_core import Conductor, Dielectric, Diffuse, Medium, Stack, bsdf
 from tm_core.kernels import tables
-from tm_core.models import tmx
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.models import tmx
 
 MU = np.array([1.0, 0.8, 0.5, 0.26, 0.087])
 ROOT = Path(__file__).resolve().parents[2]
@@ -175,6 +176,22 @@ def test_features_are_arguments():
     assert not np.array_equal(classes.energy, tmx.class_lobes(stack, MU).energy)
     with pytest.raises(dataclasses.FrozenInstanceError):
         tmx.Features().trap = False  # type: ignore[misc]  # the point: it is frozen
+
+
+@pytest.mark.parametrize("model", [None, "tmx", "tm6", "belcour"])
+def test_diffuse_base_message_names_the_model_and_what_works(model):
+    """A diffuse base: every analytic model says that it is the one asked for (the default is
+    tmx) and points to the Monte Carlo reference, which does take it."""
+    stack = Stack((Dielectric(1.5, 0.1), Diffuse(0.5)))
+    kw = {} if model is None else {"model": model}
+    name = model or tm_core.DEFAULT_MODEL
+    with pytest.raises(ValueError, match=rf"layers\[1\]: a diffuse base is not supported by "
+                       rf"model='{name}' .*tm_core\.mc\.albedo"):
+        tm_core.albedo(stack, MU, **kw)
+    with pytest.raises(ValueError, match="model='tmx'"):
+        tmx.stack_to_lobes(stack, MU, energies="classes")
+    est = tm_core.mc.albedo(stack, np.array([1.0]), n_samples=2000, seed=1)
+    assert np.all(np.isfinite(est.value)) and np.all((est.value > 0) & (est.value < 1))
 
 
 def test_normal_backscatter_limits():

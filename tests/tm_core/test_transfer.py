@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from tm_core.models import transfer
+from tests.tm_core import transfer_oracle as oracle
 from tm_core.kernels.hg import backscatter_fraction_fit
+from tm_core.models import transfer
 
 RNG = np.random.default_rng(7)
 
@@ -53,7 +54,7 @@ def test_closed_form_medium_equals_matrix_exponential(ss, sa, g, tau, weighted):
     expected = scipy.linalg.expm(-generator(st, sf, sb) * tau)
     a, b = np.array([st - sf]), np.array([sb])
     M = transfer.medium_matrix(np.array([st]), a, b, np.array([tau]))
-    np.testing.assert_allclose(transfer.to_dense(M)[0], expected, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(oracle.to_dense(M)[0], expected, rtol=1e-11, atol=1e-12)
 
 
 @pytest.mark.parametrize(("ss", "sa", "g", "tau"), MEDIA)
@@ -106,11 +107,11 @@ def random_medium(shape=(), c=3, scale=1.0):
 def test_block_product_equals_dense_product():
     mats = [random_interface((4,)), random_medium((4,)), random_interface((4,)), random_medium((4,))]
     acc = mats[0]
-    dense = transfer.to_dense(mats[0])
+    dense = oracle.to_dense(mats[0])
     for m in mats[1:]:
-        acc = transfer.matmul(acc, m)
-        dense = dense @ transfer.to_dense(m)
-        np.testing.assert_allclose(transfer.to_dense(acc), dense, rtol=1e-10, atol=1e-10 * np.abs(dense).max())
+        acc = oracle.matmul(acc, m)
+        dense = dense @ oracle.to_dense(m)
+        np.testing.assert_allclose(oracle.to_dense(acc), dense, rtol=1e-10, atol=1e-10 * np.abs(dense).max())
 
 
 def direct_solve(M: np.ndarray, rho: float | np.ndarray) -> np.ndarray:
@@ -136,10 +137,10 @@ def direct_solve(M: np.ndarray, rho: float | np.ndarray) -> np.ndarray:
 def test_extraction_equals_direct_6x6_solve(rho):
     acc = random_interface((5,))
     for m in (random_medium((5,)), random_interface((5,)), random_medium((5,)), random_medium((5,))):
-        acc = transfer.matmul(acc, m)
+        acc = oracle.matmul(acc, m)
     rho_arr = None if rho is None else np.full((5, 3), rho)
-    R = np.stack(transfer.reflectances(acc, rho_arr), axis=-1)  # (5, 3 channels, 3 fluxes)
-    expected = direct_solve(transfer.to_dense(acc), 0.0 if rho is None else rho)
+    R = np.stack(oracle.reflectances(acc, rho_arr), axis=-1)  # (5, 3 channels, 3 fluxes)
+    expected = direct_solve(oracle.to_dense(acc), 0.0 if rho is None else rho)
     np.testing.assert_allclose(R, expected, rtol=1e-9, atol=1e-12)
 
 
@@ -147,7 +148,7 @@ def test_extraction_of_a_single_medium_is_the_two_flux_slab():
     ss, sa, g, tau = 0.755, 0.05, 0.3, 1.3
     st, sf, sb = medium_coefficients(ss, sa, g, False)
     M = transfer.medium_matrix(np.array([st]), np.array([st - sf]), np.array([sb]), np.array([tau]))
-    R_P, R_F, R_B = transfer.reflectances(M)
+    R_P, R_F, R_B = oracle.reflectances(M)
     _, _, q, dn, _ = transfer.medium_slab(np.array(st - sf), np.array(sb), np.array(tau))
     np.testing.assert_allclose([R_P[0], R_F[0], R_B[0]], [0.0, 0.0, sb * q / dn], atol=1e-15, rtol=1e-13)
 
@@ -162,11 +163,11 @@ def test_thick_stacks_stay_finite_and_reach_the_semi_infinite_limit():
     acc = None
     for tau in np.geomspace(0.1, 2000.0, 40):
         m = transfer.medium_matrix(np.array([st]), np.array([a]), np.array([b]), np.array([tau]))
-        acc = m if acc is None else transfer.matmul(acc, m)
-    for e in transfer._entries(acc.P, acc.C, acc.E, acc.X, acc.Y):
+        acc = m if acc is None else oracle.matmul(acc, m)
+    for e in oracle.entries(acc.P, acc.C, acc.E, acc.X, acc.Y):
         assert np.all(np.isfinite(e))
     assert np.all(np.isfinite(acc.kP)) and np.all(np.isfinite(acc.kF))
-    R_P, R_F, R_B = transfer.reflectances(acc, np.array([0.8]))
+    R_P, R_F, R_B = oracle.reflectances(acc, np.array([0.8]))
     np.testing.assert_allclose(R_B, r_inf, rtol=1e-12)
     np.testing.assert_allclose([R_P, R_F], 0.0, atol=1e-15)
 
@@ -177,22 +178,22 @@ def test_conservative_slab_is_algebraic_in_tau_not_clamped():
     b = 0.05
     tau = 1000.0
     M = transfer.medium_matrix(np.array([b]), np.array([b]), np.array([b]), np.array([tau]))
-    R_P, R_F, R_B = transfer.reflectances(M)
+    R_P, R_F, R_B = oracle.reflectances(M)
     np.testing.assert_allclose(R_B, b * tau / (1 + b * tau), rtol=1e-12)
 
 
 def test_normalisation_does_not_change_the_matrix():
-    acc = transfer.matmul(random_interface((3,)), random_medium((3,)), normalize=False)
+    acc = oracle.matmul(random_interface((3,)), random_medium((3,)), normalize=False)
     np.testing.assert_allclose(
-        transfer.to_dense(acc.normalized()), transfer.to_dense(acc), rtol=1e-13, atol=1e-14
+        oracle.to_dense(oracle.normalized(acc)), oracle.to_dense(acc), rtol=1e-13, atol=1e-14
     )
 
 
 def test_opaque_interface_is_guarded():
     one, zero = np.ones((2, 1)), np.zeros((2, 1))
     m = transfer.interface_matrix(one, zero, one, zero, one, zero, one, zero)
-    acc = transfer.matmul(m, random_medium((2,)))
-    R = transfer.reflectances(acc, np.full((2, 3), 0.5))
+    acc = oracle.matmul(m, random_medium((2,)))
+    R = oracle.reflectances(acc, np.full((2, 3), 0.5))
     np.testing.assert_allclose(R[0], 1.0)
     np.testing.assert_allclose(R[1:], 0.0, atol=1e-12)
 
@@ -234,14 +235,14 @@ def test_star_product_equals_transfer_matrix(rho):
             sc = transfer.medium_scattering(np.exp(-st * tau), b * q / dn, np.exp(-gt) / dn)
             M = transfer.medium_matrix(st, a, b, tau)
         S = sc if S is None else transfer.star(S, sc)
-        acc = M if acc is None else transfer.matmul(acc, M)
+        acc = M if acc is None else oracle.matmul(acc, M)
         if rho is None:
             R_star = transfer.flux_reflectances(S.R)
-            R_tm = transfer.reflectances(acc)
+            R_tm = oracle.reflectances(acc)
         else:
             rr = np.full((c, n), rho)
             R_star = transfer.flux_reflectances(transfer.over_substrate(S, rr))
-            R_tm = transfer.reflectances(acc, rr)
+            R_tm = oracle.reflectances(acc, rr)
         for x, y in zip(R_star, R_tm, strict=True):
             np.testing.assert_allclose(np.broadcast_to(x, (c, n)), np.broadcast_to(y, (c, n)), rtol=1e-10, atol=1e-13)
 

@@ -21,7 +21,7 @@ conservation is exact when the component conserves it.
 Components (each from both sides where light can arrive, in the microfacet convention of
 ``tm_core.mc``):
 
-* smooth dielectric interface (alpha < 1e-3): diagonal Fresnel reflection and transmission;
+* smooth dielectric interface (alpha < SMOOTH_ALPHA = 1e-3): diagonal Fresnel reflection and transmission;
   near-smooth (alpha < NEAR_SMOOTH_ALPHA = 0.01): diagonal too, with the single-scattering
   albedos, the beam carried through (its lobes are narrower than a bin);
 * rough dielectric: the single-scattering GGX interaction of Walter et al. 2007 (VNDF from the
@@ -53,27 +53,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
-from tm_core.kernels.ggx import sample_vndf, smith_g1
+from tm_core.kernels.ggx import SMOOTH_ALPHA, sample_vndf, smith_g1
 from tm_core.kernels.hg import sample_hg
+from tm_core.models.common import DIRECTION_BLOCK, positive_ratio
 from tm_core.stack import Component, Stack
 
-__all__ = ["Grid", "N_SEGMENT", "grid", "partial_reflectances", "vndf_scatter", "vndf_uniforms"]
+__all__ = ["N_SEGMENT", "Grid", "grid", "partial_reflectances", "vndf_scatter", "vndf_uniforms"]
 
 #: Ordinates per segment of the Snell invariant (between consecutive indices of the stack).
 N_SEGMENT = 16
-#: Below this roughness an interface or base is smooth (a delta event, as ``tm_core.mc``).
-SMOOTH_ALPHA = 1e-3
 #: Below this roughness a rough interface or base keeps the direction of the light it reflects and
 #: transmits (a diagonal matrix, the beam carried on) with its single-scattering albedos: its lobes
 #: are narrower than an ordinate bin, and binning their grazing light to the neighbouring
 #: ordinates was 0.006-0.009 too dark at mu 0.005-0.02 (alpha 1e-3 to 3e-3).
 NEAR_SMOOTH_ALPHA = 0.01
-#: Directions per block of the per-direction pass (fewer for stacks of many components).
-CHUNK = 8192
 #: Quadrature sizes (per ordinate): VNDF uniforms per axis, HG quantiles, azimuths on [0, pi].
 N_VNDF = 40
 N_HG = 96
@@ -177,7 +175,7 @@ def _visible_normals(mu: np.ndarray, alpha: float, n_u: int):
     h (M, Q, 3), the cosines wi.h (M, Q) and the quadrature weights (Q,)."""
     u1, u2, q = vndf_uniforms(n_u)
     wi = _unit_cos(np.asarray(mu, dtype=float))
-    h = sample_vndf(wi, alpha, u1[None, :], u2[None, :])
+    h = sample_vndf(wi, np.asarray(alpha), u1[None, :], u2[None, :])
     return wi, h, np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0), q
 
 
@@ -192,13 +190,14 @@ def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
     weights are the R_ss, T_ss albedos.
     """
     wi, h, c, q = _visible_normals(mu, alpha, n_u)
-    fr = fresnel_dielectric(c, eta)
+    fr = fresnel_dielectric(c, np.asarray(eta))
     yr_z = 2.0 * c * h[..., 2] - wi[..., 2]
     cos_t = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
     yt = -wi / eta + (c / eta - cos_t)[..., None] * h
     yt_z = yt[..., 2] / np.sqrt(np.einsum("...i,...i->...", yt, yt))
-    w_r = np.where(yr_z > 1e-7, fr * smith_g1(np.abs(yr_z), alpha), 0.0) * q
-    w_t = np.where((yt_z < -1e-7) & (fr < 1.0), (1.0 - fr) * smith_g1(np.abs(yt_z), alpha), 0.0) * q
+    a = np.asarray(alpha)
+    w_r = np.where(yr_z > 1e-7, fr * smith_g1(np.abs(yr_z), a), 0.0) * q
+    w_t = np.where((yt_z < -1e-7) & (fr < 1.0), (1.0 - fr) * smith_g1(np.abs(yt_z), a), 0.0) * q
     return np.clip(np.abs(yr_z), 0.0, 1.0), w_r, np.clip(np.abs(yt_z), 0.0, 1.0), w_t
 
 
@@ -206,14 +205,25 @@ def _s_of(mu: np.ndarray, n: float) -> np.ndarray:
     return n * np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
 
 
-#: Cosines of the single-scattering albedo curves of near-smooth components (dense at grazing).
-_CURVE_MU = np.linspace(0.0, 1.0, 129) ** 1.5
+@lru_cache(maxsize=8)
+def curve_nodes(n: int) -> np.ndarray:
+    """``n`` cosines on [0, 1] for albedo curves, dense at grazing: linspace(0, 1, n)^1.5."""
+    return np.linspace(0.0, 1.0, n) ** 1.5
+
+
+#: Nodes of the single-scattering albedo curves of near-smooth components.
+N_CURVE = 129
+_CURVE_MU = curve_nodes(N_CURVE)
 
 
 @lru_cache(maxsize=256)
-def _ss_curve(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
-    """Single-scattering albedos (R_ss, T_ss) of a rough dielectric on ``_CURVE_MU``."""
-    _, w_r, _, w_t = vndf_scatter(_CURVE_MU, alpha, eta)
+def ss_curve(alpha: float, eta: float, n_nodes: int = N_CURVE,
+             n_u: int = N_VNDF) -> tuple[np.ndarray, np.ndarray]:
+    """Single-scattering albedos (R_ss, T_ss) of a rough dielectric on ``curve_nodes(n_nodes)``
+    by :func:`vndf_scatter` with ``n_u`` uniforms per axis: the sums of its weights (light from
+    the side of index 1 into relative index ``eta``). The ordinates use (N_CURVE, N_VNDF),
+    tmx's direction-independent averages (65, 32)."""
+    _, w_r, _, w_t = vndf_scatter(curve_nodes(n_nodes), alpha, eta, n_u)
     return w_r.sum(axis=1), w_t.sum(axis=1)
 
 
@@ -243,7 +253,7 @@ def specular_albedos(kind: str, alpha: float, eta, kappa, mu: np.ndarray, microf
     if alpha < SMOOTH_ALPHA:
         r = fresnel_dielectric(mu, eta)
         return r, 1.0 - r
-    r_c, t_c = _ss_curve(float(alpha), float(eta))
+    r_c, t_c = ss_curve(float(alpha), float(eta))
     r = np.interp(mu, _CURVE_MU, r_c)
     if microfacet == "conserving":
         return r, 1.0 - r
@@ -274,13 +284,13 @@ def _interface(alpha: float, n_a: float, n_b: float, g: Grid, microfacet: str):
         T = _deposit(g, m_y, _s_of(zt, n_y), wt)
         if microfacet == "conserving":  # transmission rescaled per column: R + T = 1
             r_sum, t_sum = R.sum(0), T.sum(0)
-            T = T * np.divide(1.0 - r_sum, t_sum, out=np.zeros_like(t_sum), where=t_sum > 0)
+            T = T * positive_ratio(1.0 - r_sum, t_sum)
             R = R * np.divide(1.0, r_sum, out=np.ones_like(r_sum), where=(t_sum <= 0) & (r_sum > 0))
             lost = (r_sum <= 0) & (t_sum <= 0)  # no valid leaving direction: reflect it back
             R[np.flatnonzero(lost), np.flatnonzero(lost)] = 1.0
         out += [R, T]
-    full = tuple(out)
-    return full, full
+    scattered = tuple(out)
+    return scattered, scattered
 
 
 def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
@@ -289,7 +299,7 @@ def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
     e, k = np.asarray(eta)[:, None, None], np.asarray(kappa)[:, None, None]
     wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
     yz = 2.0 * c * h[..., 2] - wi[..., 2]
-    g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), alpha), 0.0)
+    g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), np.asarray(alpha)), 0.0)
     return np.clip(yz, 0.0, 1.0), fresnel_conductor(c[None], e, k) * (g1 * q)[None]
 
 
@@ -331,7 +341,7 @@ def _expm_unit(x: np.ndarray) -> np.ndarray:
     coef = [1.0]
     for i in range(1, 16):
         coef.append(coef[-1] / i)
-    out = sum(coef[12 + i] * pw[i] for i in range(4))
+    out = np.asarray(sum(coef[12 + i] * pw[i] for i in range(4)))
     for j in (2, 1, 0):
         out = sum(coef[4 * j + i] * pw[i] for i in range(4)) + out @ x4
     return out
@@ -391,6 +401,14 @@ class _Op:
     Rb_s: np.ndarray | None
     Tb_s: np.ndarray | None
     spec: np.ndarray | None = None  # medium: the unscattered transmission (C, m) on the ordinates
+
+
+def _through(op: _Op) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                np.ndarray]:
+    """(T, Rb, Tb, T_s, Rb_s, Tb_s) of a component light passes through (all but the base)."""
+    assert op.T is not None and op.Rb is not None and op.Tb is not None
+    assert op.T_s is not None and op.Rb_s is not None and op.Tb_s is not None
+    return op.T, op.Rb, op.Tb, op.T_s, op.Rb_s, op.Tb_s
 
 
 def _ops(comp: Component, g: Grid, n_ch: int, microfacet: str) -> _Op:
@@ -453,13 +471,6 @@ def _at(table: np.ndarray, w) -> np.ndarray:
     return np.swapaxes(table[..., k0] * (1.0 - t) + table[..., k1] * t, -1, -2)
 
 
-def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
-    """num / den, 0 where den = 0: the beam between two total reflectors, which it cannot have
-    entered (num = 0 there)."""
-    return np.divide(num, den, out=np.zeros(np.broadcast_shapes(num.shape, den.shape)),
-                     where=den > 0.0)
-
-
 #: Relative leak added to the diagonal of every (I - loop) matrix: ordinates that are totally
 #: reflected on both sides of a lossless region are a closed loop (a singular matrix) that no
 #: light reaches; with the leak their importance is the series limit 0, and any other loop
@@ -482,33 +493,40 @@ def _importance(ops: list[_Op], u0: np.ndarray, m_lev: list[int]):
     u, Ru = [u0], [np.zeros((n_ch, m_lev[0], m_lev[0]))]
     for j in range(K - 1):
         op = ops[j]
-        XTb = np.linalg.solve(eyes[m_lev[j]] - op.R @ Ru[j], op.Tb)
+        T, Rb, Tb = _through(op)[:3]
+        XTb = np.linalg.solve(eyes[m_lev[j]] - op.R @ Ru[j], Tb)
         u.append(np.einsum("cm,cmk->ck", u[j], XTb))
-        Ru.append(op.Rb + op.T @ Ru[j] @ XTb)
+        Ru.append(Rb + T @ Ru[j] @ XTb)
     A = [np.zeros((K, n_ch, m_lev[j])) for j in range(K)]
     A_T = np.zeros((K, n_ch, m_lev[0]))  # the transmitted part of A_0 alone
-    B = [np.zeros((K, n_ch, m_lev[j + 1])) if j < K - 1 else None for j in range(K)]
+    B: list[np.ndarray | None] = [np.zeros((K, n_ch, m_lev[j + 1])) if j < K - 1 else None
+                                  for j in range(K)]
     for c in range(K):
-        S_next = imp_next = None  # substack j+1..c: reflectance from above, importance of up flux
+        # substack j+1..c: reflectance from above, importance of an up flux
+        S_next: np.ndarray | None = None
+        imp_next = np.zeros(0)
         for j in range(c, -1, -1):
             op = ops[j]
             if S_next is None:
                 S = op.R
             else:
-                Y = np.linalg.solve(eyes[m_lev[j + 1]] - op.Rb @ S_next, op.T)
-                S = op.R + op.Tb @ S_next @ Y
+                T, Rb, Tb = _through(op)[:3]
+                Y = np.linalg.solve(eyes[m_lev[j + 1]] - Rb @ S_next, T)
+                S = op.R + Tb @ S_next @ Y
             # importance of an up flux at level j: u_j (I - S Ru_j)^-1, S = R_(j..c) from above
             lhs = np.swapaxes(eyes[m_lev[j]] - S @ Ru[j], -1, -2)
             imp = np.linalg.solve(lhs, u[j][..., None])[..., 0]
             A[j][c] = np.einsum("cm,cmk->ck", imp, op.R_s)
-            if S_next is not None:
+            Bj = B[j]
+            if S_next is not None and Bj is not None:
+                T_s, Rb_s, Tb_s = _through(op)[3:]
                 dn = np.einsum("cm,cmk->ck", imp_next, S_next)  # importance of a down flux
-                shed = np.einsum("cm,cmk->ck", dn, op.T_s)
+                shed = np.einsum("cm,cmk->ck", dn, T_s)
                 A[j][c] += shed
                 if j == 0:
                     A_T[c] = shed
-                B[j][c] = (np.einsum("cm,cmk->ck", dn, op.Rb_s)
-                           + np.einsum("cm,cmk->ck", imp, op.Tb_s))
+                Bj[c] = (np.einsum("cm,cmk->ck", dn, Rb_s)
+                         + np.einsum("cm,cmk->ck", imp, Tb_s))
             S_next, imp_next = S, imp
     return A, B, A_T
 
@@ -527,8 +545,24 @@ def _per_segment(n_segment: int, n_indices: int) -> int:
     return max(2, (MAX_FULL_SEGMENTS * n_segment) // n_indices)
 
 
+class _System(NamedTuple):
+    """The direction-independent part for a stack: the grid, the non-null components on it
+    (``ops``), their shed tables (A, B, A_T of :func:`_importance`, a medium's per unit of
+    collided beam), the column sums of the top's scattered transmission (``t_sum``), which
+    components are active and how many there are."""
+
+    grid: Grid
+    ops: list[_Op]
+    A: list[np.ndarray]
+    B: list[np.ndarray | None]
+    A_T: np.ndarray
+    t_sum: np.ndarray | None
+    active: list[int]
+    n_comps: int
+
+
 @lru_cache(maxsize=64)
-def _system(stack: Stack, microfacet: str, n_segment: int):
+def _system(stack: Stack, microfacet: str, n_segment: int) -> _System:
     """The direction-independent part for a stack: grid, component matrices, shed tables."""
     comps = stack.components()
     n_ch = stack.n_channels
@@ -542,21 +576,24 @@ def _system(stack: Stack, microfacet: str, n_segment: int):
     # cosine, so the interpolation times the exact collided fraction at s0 keeps a lossless
     # medium exactly conservative (the unscattered part alone varies fast near grazing).
     for j, op in enumerate(ops):
-        if op.comp.kind == "medium":
+        if op.spec is not None:  # a medium
             coll = 1.0 - op.spec  # the collided fraction on the ordinates
-            inv = np.divide(1.0, coll, out=np.zeros_like(coll), where=coll > 1e-300)
+            inv = positive_ratio(1.0, coll, 1e-300)
             A[j] = A[j] * inv[None]
-            if B[j] is not None:
-                B[j] = B[j] * inv[None]
+            Bj = B[j]
+            if Bj is not None:
+                B[j] = Bj * inv[None]
     t_sum = ops[0].T_s.sum(axis=-2) if ops[0].T_s is not None else None
-    return g, ops, A, B, A_T, t_sum, active, len(comps)
+    return _System(g, ops, A, B, A_T, t_sum, active, len(comps))
 
 
-def _directions(system, s0: np.ndarray, top, n_ch: int, microfacet: str) -> np.ndarray:
+def _directions(system: _System, s0: np.ndarray, top: tuple[np.ndarray, np.ndarray] | None,
+                n_ch: int, microfacet: str) -> np.ndarray:
     """The per-direction part for beams at invariants ``s0`` (N,): the beam by scalar adding,
     for every partial stack c at once (axis 0), and its sheds through the importance tables.
     Returns (N, K, C)."""
-    g, ops, A, B, A_T, t_sum = system[:6]
+    g, ops, A, B, A_T, t_sum = (system.grid, system.ops, system.A, system.B, system.A_T,
+                                system.t_sum)
     K, N = len(ops), s0.size
     beams = [_beam(op, s0, n_ch, microfacet) for op in ops]
     c0 = ops[0].comp
@@ -567,13 +604,15 @@ def _directions(system, s0: np.ndarray, top, n_ch: int, microfacet: str) -> np.n
         rho = [np.zeros((K, N, n_ch))] * (K + 1)  # beam reflectance of the stack j..c from above
         for j in range(K - 1, -1, -1):
             r, t, rb, tb = beams[j]
-            new = r + _ratio(tb * rho[j + 1] * t, 1.0 - rb * rho[j + 1])
+            # 1 - rb rho = 0: the beam between two total reflectors, which it cannot have
+            # entered (the numerator is 0 there)
+            new = r + positive_ratio(tb * rho[j + 1] * t, 1.0 - rb * rho[j + 1])
             rho[j] = np.where(last >= j, new, 0.0)
         R = rho[0].copy()  # (K, N, C): the beam escaping specularly
         D = np.ones((K, N, n_ch))  # beam flux arriving at component j from above
         for j in range(K):
             r, t, rb, tb = beams[j]
-            D_next = _ratio(t * D, 1.0 - rb * rho[j + 1])
+            D_next = positive_ratio(t * D, 1.0 - rb * rho[j + 1])
             w_a = _interp(g, ops[j].n_a, s0)
             if j == 0 and top is not None and ops[0].R_s.any():
                 # the rough top's first interaction with its exact albedos: reflection escapes,
@@ -582,14 +621,15 @@ def _directions(system, s0: np.ndarray, top, n_ch: int, microfacet: str) -> np.n
                 R += r0[None]
                 if t_sum is not None:
                     ts = _at(t_sum[None], w_a)[0]
-                    scale = np.divide(t0, ts, out=np.zeros_like(ts), where=ts > 1e-12)
+                    scale = positive_ratio(t0, ts, 1e-12)
                     R += scale[None] * _at(A_T, w_a)
             else:
                 coll = 1.0 - t if ops[j].comp.kind == "medium" else 1.0
                 R += D * coll * _at(A[j], w_a)
-            if j < K - 1:  # the beam coming back up to j from below
+            Bj = B[j]
+            if Bj is not None:  # j < K - 1: the beam coming back up to j from below
                 coll = 1.0 - tb if ops[j].comp.kind == "medium" else 1.0
-                R += rho[j + 1] * D_next * coll * _at(B[j], _interp(g, ops[j].n_b, s0))
+                R += rho[j + 1] * D_next * coll * _at(Bj, _interp(g, ops[j].n_b, s0))
             D = D_next
     return np.moveaxis(R, 0, 1)
 
@@ -632,19 +672,20 @@ def partial_reflectances(
     mu0 = mu_in.reshape(-1)
     n_ch, n0 = stack.n_channels, stack.ambient_ior
     if top is not None:
-        top = tuple(np.broadcast_to(np.asarray(x, dtype=float), (mu0.size, n_ch)) for x in top)
+        top = (np.broadcast_to(np.asarray(top[0], dtype=float), (mu0.size, n_ch)),
+               np.broadcast_to(np.asarray(top[1], dtype=float), (mu0.size, n_ch)))
     comps = stack.components()
     if top is not None and [c.kind for c in comps if not c.is_null] == ["conductor"]:
         # a bare base: its first interaction is all there is (no ordinate system to build)
         return np.broadcast_to(top[0][:, None, :], (mu0.size, len(comps), n_ch)).reshape(
             mu_in.shape + (len(comps), n_ch))
     system = _system(stack, microfacet, int(n_segment))
-    active, n_comps = system[-2:]
-    K = len(system[1])
+    active, n_comps = system.active, system.n_comps
+    K = len(system.ops)
     s0 = n0 * np.sqrt(np.maximum(1.0 - mu0 * mu0, 0.0))
     R = np.empty((mu0.size, K, n_ch))
     # blocks: bounded temporaries (the beam pass holds K + 1 arrays of K x block x C)
-    block = max(64, min(CHUNK, 2_000_000 // (K * (K + 1))))
+    block = max(64, min(DIRECTION_BLOCK, 2_000_000 // (K * (K + 1))))
     for lo in range(0, mu0.size, block):
         sl = slice(lo, lo + block)
         R[sl] = _directions(system, s0[sl], None if top is None else (top[0][sl], top[1][sl]),

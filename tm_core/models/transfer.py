@@ -1,4 +1,6 @@
-"""The 6x6 transfer-matrix algebra of TM6 in its five-block form (spec 2.5, 2.6).
+"""TM6's flux algebra (``docs/tm6.md`` § Transfer form and scattering form): the 6x6 transfer
+matrices of the components in scaled five-block form, and the scattering (adding) form the
+reflectances are computed with.
 
 The TM6 state vector is ``x = (P_dn, P_up, F_dn, F_up, B_dn, B_up)``: primary, forward-family and
 backward-family fluxes. A transfer matrix maps the fluxes at the bottom of a component to those
@@ -21,10 +23,10 @@ column groups separately normalised: the true matrix is
 
     P-columns (blocks P, C, E) = stored * exp(kP),   F/B-columns (blocks X, Y) = stored * exp(kF)
 
-with log-scales ``kP``, ``kF`` per direction and channel. Every reflectance of spec 2.6 is
-homogeneous of degree 0 in each column group separately, so :func:`reflectances` works on the
-stored blocks directly; the scales only enter the products (:func:`matmul`), where the mixing
-terms carry ``exp(kF - max(kP, kF))`` factors (<= 1: terms that underflow are negligible).
+with log-scales ``kP``, ``kF`` per direction and channel. The package builds these matrices only
+as diagnostics (``tm6_result(...).factors[k].M``); their products and the reflectance extraction
+are the test oracle of tests/tm_core/transfer_oracle.py, and the reflectances are computed in the
+scattering form below.
 """
 
 from __future__ import annotations
@@ -33,89 +35,48 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tm_core.models.common import TINY, reciprocal
+
 __all__ = [
     "IDENTITY",
     "TINY",
     "BlockMatrix",
+    "Entry",
     "Mat2",
     "Op",
     "Scattering",
+    "entry_add",
+    "entry_mul",
     "flux_reflectances",
+    "interface_matrix",
     "interface_scattering",
+    "medium_matrix",
     "medium_scattering",
+    "medium_slab",
     "op_add",
     "op_inv_one_minus",
     "op_mul",
     "over_substrate",
     "star",
-    "interface_matrix",
-    "matmul",
-    "medium_matrix",
-    "medium_slab",
-    "reflectances",
-    "to_dense",
 ]
-
-#: Transmittances below this are treated as this value in ``1/t`` (opaque interface); its log
-#: (-690.8) keeps every scale finite.
-TINY = 1e-300
 
 Entry = np.ndarray | None
 #: A 2x2 block ``[[a, b], [c, d]]``; ``None`` entries are exact zeros.
 Mat2 = tuple[Entry, Entry, Entry, Entry]
 
 
-def _mul(x: Entry, y: Entry) -> Entry:
+def entry_mul(x: Entry, y: Entry) -> Entry:
+    """x y; ``None`` (an exact zero) if either is."""
     return None if x is None or y is None else x * y
 
 
-def _add(x: Entry, y: Entry) -> Entry:
+def entry_add(x: Entry, y: Entry) -> Entry:
+    """x + y; ``None`` (an exact zero) if both are."""
     if x is None:
         return y
     if y is None:
         return x
     return x + y
-
-
-def _mm(m: Mat2 | None, n: Mat2 | None) -> Mat2 | None:
-    """2x2 product with structural zeros (a ``None`` block is the zero block)."""
-    if m is None or n is None:
-        return None
-    a, b, c, d = m
-    e, f, g, h = n
-    return (
-        _add(_mul(a, e), _mul(b, g)),
-        _add(_mul(a, f), _mul(b, h)),
-        _add(_mul(c, e), _mul(d, g)),
-        _add(_mul(c, f), _mul(d, h)),
-    )
-
-
-def _madd(m: Mat2 | None, n: Mat2 | None) -> Mat2 | None:
-    if m is None:
-        return n
-    if n is None:
-        return m
-    return (_add(m[0], n[0]), _add(m[1], n[1]), _add(m[2], n[2]), _add(m[3], n[3]))
-
-
-def _mscale(m: Mat2 | None, s: np.ndarray) -> Mat2 | None:
-    if m is None:
-        return None
-    return (_mul(m[0], s), _mul(m[1], s), _mul(m[2], s), _mul(m[3], s))
-
-
-def _entries(*blocks: Mat2 | None) -> list[np.ndarray]:
-    return [e for b in blocks if b is not None for e in b if e is not None]
-
-
-def _maxabs(*blocks: Mat2 | None) -> np.ndarray:
-    out: np.ndarray | None = None
-    for e in _entries(*blocks):
-        a = np.abs(e)
-        out = a if out is None else np.maximum(out, a)
-    assert out is not None  # noqa: S101 (a P block or an X block always exists)
-    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,52 +95,6 @@ class BlockMatrix:
     Y: Mat2 | None
     kP: np.ndarray
     kF: np.ndarray
-
-    def normalized(self) -> BlockMatrix:
-        """The same matrix with each column group rescaled to max |entry| = 1 (0 blocks stay)."""
-        n1 = _maxabs(self.P, self.C, self.E)
-        n2 = _maxabs(self.X, self.Y)
-        # A group can only vanish through (near-)total underflow; keep its scale then.
-        n1 = np.where(n1 > TINY, n1, 1.0)
-        n2 = np.where(n2 > TINY, n2, 1.0)
-        s1, s2 = 1.0 / n1, 1.0 / n2
-        return BlockMatrix(
-            _mscale(self.P, s1),  # type: ignore[arg-type]
-            _mscale(self.C, s1),
-            _mscale(self.E, s1),
-            _mscale(self.X, s2),  # type: ignore[arg-type]
-            _mscale(self.Y, s2),
-            self.kP + np.log(n1),
-            self.kF + np.log(n2),
-        )
-
-
-def matmul(m: BlockMatrix, n: BlockMatrix, normalize: bool = True) -> BlockMatrix:
-    """The product ``m @ n`` (``m`` above ``n``: right-multiplication composes top to bottom).
-
-    Block rule: ``P = Pm Pn``, ``C = Cm Pn + Xm Cn + Ym En``, ``E = Em Pn + Ym Cn + Xm En``,
-    ``X = Xm Xn + Ym Yn``, ``Y = Xm Yn + Ym Xn``. With ``normalize`` the result is renormalised
-    (:meth:`BlockMatrix.normalized`). Skipping it is safe for a few products of interface
-    matrices, whose stored entries are bounded by 1 (each product grows them by at most 2).
-    """
-    mixing = n.C is not None or n.E is not None
-    if mixing:
-        # The weights are per-element scalars, so they scale the (sparser) right-hand blocks.
-        k = np.maximum(m.kP, m.kF)
-        w1 = np.exp(m.kP - k)  # <= 1
-        w2 = np.exp(m.kF - k)  # <= 1
-        nP, nC, nE = _mscale(n.P, w1), _mscale(n.C, w2), _mscale(n.E, w2)
-        P = _mm(m.P, nP)
-        C = _madd(_mm(m.C, nP), _madd(_mm(m.X, nC), _mm(m.Y, nE)))
-        E = _madd(_mm(m.E, nP), _madd(_mm(m.Y, nC), _mm(m.X, nE)))
-        kP = k + n.kP
-    else:
-        P, C, E = _mm(m.P, n.P), _mm(m.C, n.P), _mm(m.E, n.P)
-        kP = m.kP + n.kP
-    X = _madd(_mm(m.X, n.X), _mm(m.Y, n.Y))
-    Y = _madd(_mm(m.X, n.Y), _mm(m.Y, n.X))
-    out = BlockMatrix(P, C, E, X, Y, kP, m.kF + n.kF)  # type: ignore[arg-type]
-    return out.normalized() if normalize else out
 
 
 def interface_matrix(
@@ -279,91 +194,6 @@ def _val(e: Entry) -> np.ndarray | float:
     return 0.0 if e is None else e
 
 
-def _collapse(z: Mat2 | None, rho: np.ndarray | None) -> tuple[np.ndarray | float, np.ndarray | float]:
-    """``Z (1, rho)^T``: the (down, up) rows of a block under a substrate of reflectance rho."""
-    if z is None:
-        return 0.0, 0.0
-    a, b, c, d = (_val(e) for e in z)
-    if rho is None:
-        return a, c
-    return a + b * rho, c + d * rho
-
-
-def _safe_div(num: np.ndarray, den: np.ndarray, eps: float = 0.0) -> np.ndarray:
-    num, den = np.broadcast_arrays(np.asarray(num, dtype=float), np.asarray(den, dtype=float))
-    ok = np.abs(den) > eps
-    return np.divide(num, den, out=np.zeros(num.shape), where=ok)
-
-
-def reflectances(
-    m: BlockMatrix | None, rho: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reflectances (R_P, R_F, R_B) of a (partial) stack for incident (P, F, B)_dn = (1, 0, 0) (spec 2.6).
-
-    Parameters
-    ----------
-    m : BlockMatrix or None   cumulative matrix of the stack (None: no component, identity)
-    rho : (..., C) or None    substrate reflectance (None: no substrate, no upward flux below)
-
-    Returns
-    -------
-    R_P, R_F, R_B : (..., C) ndarrays (broadcast shapes; 0 where a division is degenerate).
-    Ill-conditioned inputs (see :func:`tm_core.models.tm6._sane`) may give non-finite values; no
-    floating-point warnings are raised for them.
-    """
-    if m is None:
-        rp = np.asarray(0.0 if rho is None else rho, dtype=float)
-        return rp, np.zeros_like(rp), np.zeros_like(rp)
-    with np.errstate(over="ignore", invalid="ignore"):
-        return _reflectances(m, rho)
-
-
-def _reflectances(
-    m: BlockMatrix, rho: np.ndarray | None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    p1, p2 = _collapse(m.P, rho)
-    if m.C is None and m.E is None and m.Y is None:  # no medium above: only the primary
-        r_p = p2 * _safe_div(np.ones_like(np.asarray(p1, dtype=float)), p1)
-        return r_p, np.zeros_like(r_p), np.zeros_like(r_p)
-    c1, c2 = _collapse(m.C, rho)
-    e1, e2 = _collapse(m.E, rho)
-    x1, x2 = _collapse(m.X, rho)
-    y1, y2 = _collapse(m.Y, rho)
-    p = _safe_div(np.ones_like(np.asarray(p1, dtype=float)), p1)
-    delta = (np.asarray(x1) - y1) * (np.asarray(x1) + y1)
-    f = _safe_div(p * (y1 * e1 - x1 * c1), delta)
-    b = _safe_div(p * (y1 * c1 - x1 * e1), delta)
-    r_p = p2 * p
-    r_f = c2 * p + x2 * f + y2 * b
-    r_b = e2 * p + y2 * f + x2 * b
-    shape = np.broadcast_shapes(np.shape(r_p), np.shape(r_f), np.shape(r_b))
-    return (np.broadcast_to(r_p, shape), np.broadcast_to(r_f, shape), np.broadcast_to(r_b, shape))
-
-
-def to_dense(m: BlockMatrix) -> np.ndarray:
-    """The true (unscaled) 6x6 matrix, (..., 6, 6). For tests and cross-checks only: it overflows
-    for thick stacks, which is why the algebra above never forms it."""
-    s1, s2 = np.exp(m.kP), np.exp(m.kF)
-    shape = np.broadcast_shapes(*(np.shape(e) for e in _entries(m.P, m.C, m.E, m.X, m.Y)), s1.shape)
-    out = np.zeros((*shape, 6, 6))
-
-    def put(block: Mat2 | None, row: int, col: int, s: np.ndarray) -> None:
-        if block is None:
-            return
-        for k, e in enumerate(block):
-            if e is not None:
-                out[..., row + k // 2, col + k % 2] = e * s
-
-    put(m.P, 0, 0, s1)
-    put(m.C, 2, 0, s1)
-    put(m.E, 4, 0, s1)
-    put(m.X, 2, 2, s2)
-    put(m.X, 4, 4, s2)
-    put(m.Y, 2, 4, s2)
-    put(m.Y, 4, 2, s2)
-    return out
-
-
 # ----------------------------------------------------------------------------------------------
 # The same algebra in scattering (adding) form: numerically stable cumulative reflectances
 # ----------------------------------------------------------------------------------------------
@@ -390,32 +220,25 @@ def op_mul(o1: Op, o2: Op) -> Op:
     """The operator product o1 o2 (o2 acts first)."""
     a1, kp1, km1, sp1, sm1 = o1
     a2, kp2, km2, sp2, sm2 = o2
-    kp = _mul(kp1, kp2)
+    kp = entry_mul(kp1, kp2)
     # Interfaces and substrates have k- identical to k+ (the same array): keep it shared.
-    km = kp if (km1 is kp1 and km2 is kp2) else _mul(km1, km2)
-    sp = _add(_mul(sp1, a2), _mul(kp1, sp2))
-    sm = sp if (sm1 is sp1 and km1 is kp1 and sm2 is sp2) else _add(_mul(sm1, a2), _mul(km1, sm2))
-    return (_mul(a1, a2), kp, km, sp, sm)
+    km = kp if (km1 is kp1 and km2 is kp2) else entry_mul(km1, km2)
+    sp = entry_add(entry_mul(sp1, a2), entry_mul(kp1, sp2))
+    sm = sp if (sm1 is sp1 and km1 is kp1 and sm2 is sp2) else entry_add(entry_mul(sm1, a2), entry_mul(km1, sm2))
+    return (entry_mul(a1, a2), kp, km, sp, sm)
 
 
 def op_add(o1: Op, o2: Op) -> Op:
-    a, kp = _add(o1[0], o2[0]), _add(o1[1], o2[1])
-    km = kp if (o1[2] is o1[1] and o2[2] is o2[1]) else _add(o1[2], o2[2])
-    sp = _add(o1[3], o2[3])
-    sm = sp if (o1[4] is o1[3] and o2[4] is o2[3]) else _add(o1[4], o2[4])
+    a, kp = entry_add(o1[0], o2[0]), entry_add(o1[1], o2[1])
+    km = kp if (o1[2] is o1[1] and o2[2] is o2[1]) else entry_add(o1[2], o2[2])
+    sp = entry_add(o1[3], o2[3])
+    sm = sp if (o1[4] is o1[3] and o2[4] is o2[3]) else entry_add(o1[4], o2[4])
     return (a, kp, km, sp, sm)
 
 
 def _inv1m(k: Entry) -> np.ndarray | float:
-    """1 / (1 - k), with |1 - k| floored at 1e-300: an exact trap (k = 1, e.g. r' = 1 over a
-    perfect mirror) only ever multiplies zero transmittances, whose product then stays 0."""
-    if k is None:
-        return 1.0
-    d = 1.0 - k
-    tiny = np.abs(d) <= 1e-300  # energies: d >= 1e-12 (tm6 floors); rare, so test first
-    if tiny.any():
-        d = np.where(tiny, 1e-300, d)
-    return 1.0 / d
+    """1 / (1 - k) (:func:`tm_core.models.common.reciprocal`); 1 for an absent k."""
+    return 1.0 if k is None else reciprocal(1.0 - k)
 
 
 def op_inv_one_minus(o: Op) -> Op:
@@ -469,12 +292,12 @@ def _swap_s(o1: Op, o2: Op, o12: Op, inv12: Op) -> Op:
     of a product commute (x * y == y * x exactly), so only s+- are recomputed."""
     a1, kp1, km1, sp1, sm1 = o1
     a2, kp2, km2, sp2, sm2 = o2
-    sp = _add(_mul(sp2, a1), _mul(kp2, sp1))
-    sm = sp if (sm2 is sp2 and km2 is kp2 and sm1 is sp1) else _add(_mul(sm2, a1), _mul(km2, sm1))
+    sp = entry_add(entry_mul(sp2, a1), entry_mul(kp2, sp1))
+    sm = sp if (sm2 is sp2 and km2 is kp2 and sm1 is sp1) else entry_add(entry_mul(sm2, a1), entry_mul(km2, sm1))
     ia, ip, im = inv12[:3]
     isp = None if sp is None else sp * ia * ip
     ism = isp if (sm is sp and o12[2] is o12[1]) else (None if sm is None else sm * ia * im)
-    return (ia, ip, im, isp, ism)  # type: ignore[return-value]
+    return (ia, ip, im, isp, ism)
 
 
 def star(top: Scattering, bottom: Scattering) -> Scattering:
