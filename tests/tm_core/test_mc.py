@@ -12,7 +12,7 @@ import pytest
 from scipy import integrate, stats
 
 from tm_core import mc
-from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_conductor_real, fresnel_dielectric
 from tm_core.stack import Conductor, Dielectric, Diffuse, Medium, Stack
 
 #: A perfect mirror: n = 1, k = 1e4 gives 1 - F <= 2e-6 per reflection for mu >= 0.01
@@ -449,13 +449,14 @@ def test_rough_dielectric_over_black_is_the_reflection_integral():
         _within(est.value[i, 0], quad, est.stderr[i, 0] + 2e-4)
 
 
-def test_fast_conductor_fresnel_equals_the_reference():
-    from tm_core.mc.kernels import conductor_fresnel
-
+def test_conductor_fresnel_of_the_walk_equals_the_reference():
+    """The real-arithmetic form the walk uses, in its layout (cosines (n, 1), channels (C,)), at
+    the materials of these tests: MIRROR's k = 1e4, an index-matched base, a dielectric base
+    with total internal reflection."""
     mu = np.linspace(0.0, 1.0, 1001)[:, None]
     eta = np.array([0.2, 1.0, 1.5, 3.0, 1.0, 0.05])
     kappa = np.array([3.0, 0.0, 1e-3, 1e4, 1e4, 0.0])
-    np.testing.assert_allclose(conductor_fresnel(mu, eta, kappa),
+    np.testing.assert_allclose(fresnel_conductor_real(mu, eta, kappa),
                                fresnel_conductor(mu, eta, kappa), atol=1e-13)
 
 

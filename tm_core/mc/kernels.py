@@ -24,13 +24,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from tm_core.kernels.fresnel import fresnel_dielectric
+from tm_core.kernels.fresnel import fresnel_conductor_real, fresnel_dielectric
 from tm_core.kernels.ggx import GRAZING_COS, ndf, sample_vndf, smith_g1
 from tm_core.kernels.hg import hg_phase, sample_hg
 
 __all__ = [
     "conductor_eval",
-    "conductor_fresnel",
     "conductor_sample",
     "dielectric_eval",
     "dielectric_sample",
@@ -238,25 +237,6 @@ def dielectric_trans_pdf(
 # --------------------------------------------------------------------------------------------
 # conductor base
 # --------------------------------------------------------------------------------------------
-def conductor_fresnel(cos_i: np.ndarray, eta: np.ndarray, kappa: np.ndarray) -> np.ndarray:
-    """Exact unpolarised conductor Fresnel in real arithmetic: ``cos_i`` (n, 1), eta/kappa (C,)."""
-    c = np.clip(cos_i, 0.0, 1.0)
-    c2 = c * c
-    s2 = 1.0 - c2
-    t0 = eta * eta - kappa * kappa - s2
-    a2b2 = np.sqrt(t0 * t0 + 4.0 * eta * eta * kappa * kappa)
-    a = np.sqrt(np.maximum(0.5 * (a2b2 + t0), 0.0))
-    t1 = a2b2 + c2
-    t2 = 2.0 * a * c
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rs = np.where(t1 + t2 > 0, (t1 - t2) / (t1 + t2), 0.0)  # 0/0: index-matched, grazing
-        t3 = a2b2 * c2 + s2 * s2
-        t4 = t2 * s2
-        rp = rs * (t3 - t4) / (t3 + t4)
-    f = 0.5 * (rs + rp)
-    return np.clip(np.where(np.isfinite(f), f, 1.0), 0.0, 1.0)
-
-
 def conductor_sample(
     w: np.ndarray, eta: np.ndarray, kappa: np.ndarray, alpha: float, u1: np.ndarray, u2: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -270,7 +250,7 @@ def conductor_sample(
     c_i = np.clip(_dot(x, h), 0.0, 1.0)
     y = unit(2.0 * c_i[:, None] * h - x)
     ok = y[:, 2] > GRAZING_COS
-    fr = conductor_fresnel(c_i[:, None], eta, kappa)
+    fr = fresnel_conductor_real(c_i[:, None], eta, kappa)
     weight = fr * np.where(ok, smith_g1(y[:, 2], a), 0.0)[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         pdf = smith_g1(x[:, 2], a) * ndf(h[:, 2], a) / (4.0 * x[:, 2])
@@ -294,7 +274,7 @@ def conductor_eval(
         pdf = g1x * d / (4.0 * cx)
     f1 = np.where(ok & np.isfinite(f1), f1, 0.0)
     pdf = np.where(ok & np.isfinite(pdf), pdf, 0.0)
-    fr = conductor_fresnel(np.clip(xh, 0.0, 1.0)[:, None], eta, kappa)
+    fr = fresnel_conductor_real(np.clip(xh, 0.0, 1.0)[:, None], eta, kappa)
     return fr * f1[:, None], pdf
 
 

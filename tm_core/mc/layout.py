@@ -28,9 +28,8 @@ from typing import Literal
 
 import numpy as np
 
-from tm_core.kernels.fresnel import fresnel_dielectric
+from tm_core.kernels.fresnel import fresnel_conductor_real, fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA
-from tm_core.mc import kernels as K
 from tm_core.stack import Stack
 
 __all__ = ["Chain", "Layout", "WalkComponent", "build_chain", "build_layout"]
@@ -223,7 +222,7 @@ def build_chain(lay: Layout, h0: np.ndarray, d_init: np.ndarray, pdf: np.ndarray
         A[:, :, R + k - 1, R + k] = t_up[:, None] * tau[:, k]
     base = lay.comps[-1]
     if base.kind == "conductor" and base.smooth:
-        fb = K.conductor_fresnel(mu[:, R - 1][:, None], base.eta, base.kappa)
+        fb = fresnel_conductor_real(mu[:, R - 1][:, None], base.eta, base.kappa)
         A[:, :, 2 * R - 1, R - 1] = np.where(reach[:, R - 1:R], fb, 0.0) * tau[:, R - 1]
     M = np.eye(2 * R) - A
     x = np.linalg.solve(M, b[..., None])[..., 0]  # (K, C, 2R)

@@ -45,7 +45,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tm_core.kernels.fresnel import fresnel_dielectric
+from tm_core.kernels.fresnel import fresnel_conductor_real, fresnel_dielectric
 from tm_core.mc import kernels as K
 from tm_core.mc.keys import DIM_RR, EV_HERO, uniforms
 from tm_core.mc.layout import Chain, Layout, WalkComponent
@@ -321,7 +321,7 @@ def _conductor_event(run: _Run, S: Walks, k: int, a: int, b: int) -> int:
         _score_base(run, S, cp, sl, ci, f, run.exit.chain.mu[ci, cp.above] * run.mis(ci, pb))
     if cp.smooth:
         wn = ws * _FLIP_Z
-        S.beta[sl] *= K.conductor_fresnel(np.abs(ws[:, 2:3]), cp.eta, cp.kappa)
+        S.beta[sl] *= fresnel_conductor_real(np.abs(ws[:, 2:3]), cp.eta, cp.kappa)
     else:
         u = uniforms(run.keys[S.wid[sl]], S.depth[sl], 2)
         wn, wgt, pdf = K.conductor_sample(ws, cp.eta, cp.kappa, cp.alpha, u[:, 0], u[:, 1])
