@@ -210,15 +210,40 @@ def _rgb(c: tuple[float, ...]) -> tuple[float, ...]:
     return c * 3 if len(c) == 1 else c
 
 
+def _require_finite(lobes: Lobes) -> None:
+    """Raise FloatingPointError if the model returned a non-finite energy or roughness.
+
+    Merging and fitting need finite lobes: a NaN roughness would otherwise surface deep in the
+    fit (no pair left to merge for ``max_lobes = 1``, a NaN bin index for more), and a NaN
+    energy would be dropped silently and leave NaN fit errors in the file.
+    """
+    for what, values in (("energy", lobes.energy), ("roughness", lobes.alpha)):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            i, j = (int(v) for v in np.argwhere(bad)[0][:2])
+            theta = float(np.degrees(np.arccos(np.clip(np.ravel(lobes.cos_theta_i)[i], -1, 1))))
+            raise FloatingPointError(
+                f"model: lobe {j} ({lobes.flux[j]}, component {int(lobes.component[j])}) has a "
+                f"non-finite {what} at {theta:.4g} deg incidence for this stack; nothing can be "
+                "exported")
+
+
 def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE
               ) -> tuple[list[GSLobe], np.ndarray, list[tuple[int, ...]], float]:
-    """Fit model lobes computed on ``FIT_THETA_DEG``.
+    """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)).
 
-    Returns the exported lobes (RGB colours), the albedo of each (K, M, C), the model lobe
-    indices behind each and the largest error of one lobe against its own target.
+    ``max_lobes`` >= 1 is assumed (``fit_stack`` checks it). Returns the exported lobes (RGB
+    colours), the albedo of each (K, M, C), the model lobe indices behind each and the largest
+    error of one lobe against its own target.
+
+    Raises
+    ------
+    ValueError          a channel count other than 1 or 3.
+    FloatingPointError  the model returned a non-finite energy or roughness.
     """
     if lobes.n_channels not in (1, 3):
         raise ValueError(f"stack: export needs 1 or 3 spectral channels, got {lobes.n_channels}")
+    _require_finite(lobes)
     groups = merge_targets(lobe_targets(lobes), max_lobes)
     fitted = fit_targets(groups, balance=balance)
     exported = [GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro, lb.weight)

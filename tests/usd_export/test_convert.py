@@ -105,6 +105,72 @@ def test_max_lobes_no_sphere_and_argument_errors(synthetic_model, tmp_path):
     assert usd_export.format_from_path("A.USDC") == "usdc"
 
 
+def test_fit_stack_checks_max_lobes():
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="max_lobes"):
+            usd_export.fit_stack(GOLD, max_lobes=bad)
+
+
+@pytest.mark.parametrize("fmt", usd_export.FORMATS)
+def test_one_lobe_export_is_valid_and_as_energy_correct_as_one_lobe_allows(fmt, tmp_path):
+    """``max_lobes = 1`` on a coated metal (examples/coated_gold, default model tmx).
+
+    All model lobes merge into one target (the model's total albedo) and one
+    generalized_schlick lobe is fitted to it. Measured against tmx: albedo RMS 0.0384, max
+    0.106 at 89 deg (the coat's Fresnel rise at grazing, which one Schlick curve at V.H cannot
+    follow together with the base), BRDF relative L1 0.297; with the default 8 lobes the max is
+    0.026. Bounds with ~25 % margin. The file is a valid MaterialX network of one lobe.
+    """
+    from service.schema import parse_stack
+
+    stack = parse_stack((ROOT / "examples" / "coated_gold.json").read_bytes())
+    res = usd_export.convert([stack], fmt, max_lobes=1)
+    (m,) = res.materials
+    assert len(m.lobes) == 1 and m.n_model_lobes > 1
+    e = m.errors
+    assert e.albedo_rms <= 0.048 and e.albedo_max <= 0.13 and e.brdf_rel_l1 <= 0.37, e
+    assert e.lobe_max == e.albedo_max   # one lobe: its own target is the whole albedo
+    if fmt == "mtlx":
+        import MaterialX as mx
+
+        from usd_export.materialx import validate
+
+        doc = mx.createDocument()
+        mx.readFromXmlString(doc, res.data.decode())
+        assert validate(doc) == (True, "")
+    else:
+        stage = _reopen(res.data, fmt, tmp_path, stem=f"one_{fmt}")
+        doc = usd_material_to_mtlx(stage.GetPrimAtPath(f"/World/Looks/{m.name}"))
+        ok, msg = doc.validate()
+        assert ok, msg
+
+
+def _nan_model(what: str):
+    """The synthetic model with a NaN roughness or energy in its forward lobe (lobe 2)."""
+    from usd_export.testing import synthetic_lobes
+
+    def model(stack: Stack, cos_theta_i: np.ndarray) -> tm_core.Lobes:
+        lobes = synthetic_lobes(stack, cos_theta_i)
+        if what == "roughness":
+            lobes.alpha[..., 2] = np.nan
+        else:
+            lobes.energy[..., 2, :] = np.nan
+        return lobes
+
+    return model
+
+
+@pytest.mark.parametrize("what", ["roughness", "energy"])
+def test_non_finite_model_lobes_are_refused_before_the_fit(what):
+    # A model that returns a NaN roughness used to surface as an AssertionError in the merge
+    # for max_lobes = 1 (no pair left to merge) and as a NaN bin index for more lobes; a NaN
+    # energy was dropped silently and left NaN fit errors. Both are refused with the lobe named.
+    with tm_core.api.MODELS.registered("nan_model", _nan_model(what)) as name:
+        for n in (1, 2, 8):
+            with pytest.raises(FloatingPointError, match=f"lobe 2 .*non-finite {what}"):
+                usd_export.convert([GOLD], "usda", max_lobes=n, model=name)
+
+
 def test_synthetic_fit_is_within_its_bounds(synthetic_model):
     # The synthetic lobes (base alpha 0.3 -> 0.45 with a gentle fall to grazing). Measured:
     # albedo rms 0.0066, max 0.021, BRDF L1 0.058. Bounds with ~25 % margin.
