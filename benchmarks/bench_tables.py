@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scripts.quadrature import reference_integrals  # noqa: E402
-from tm_core.kernels import tables  # noqa: E402
+from tm_core.kernels import table_grid, tables  # noqa: E402
 
 #: Reference rule (as FAST in tests/tm_core/test_tables.py; its own error is ~1e-4).
 FAST = {"n_v": 8, "v_panels": 15, "n_chi": 8, "chi_panels": 16}
@@ -48,7 +48,7 @@ def _near_critical(lo, hi):
         eta = r.uniform(0.3, 0.95, n)
         alpha = r.uniform(lo, hi, n)
         mu_c = np.sqrt(1 - eta**2)
-        mu = np.clip(mu_c + r.uniform(-3.0, 3.0, n) * tables.lobe_width(alpha, eta), 0, 1)
+        mu = np.clip(mu_c + r.uniform(-3.0, 3.0, n) * table_grid.lobe_width(alpha, eta), 0, 1)
         return {"mu": mu, "alpha": alpha, "eta": eta, "kappa": np.zeros(n)}
     return sample
 
@@ -139,7 +139,7 @@ def main(argv=None) -> int:
     n = 100_000
     mu, alpha = rng.uniform(size=n), rng.uniform(size=n)
     eta, kappa = rng.uniform(0.2, 4, n), rng.uniform(0, 10, n)
-    tables.load_tables()
+    table_grid.load_tables()
     for label, fn in [("fgd dielectric", lambda: tables.fgd(mu, alpha, eta)),
                       ("fgd conductor", lambda: tables.fgd(mu, alpha, eta, kappa)),
                       ("gd", lambda: tables.gd(mu, alpha)),

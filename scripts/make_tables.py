@@ -4,7 +4,7 @@ Usage: ``python scripts/make_tables.py [--out PATH]`` (also ``make tables``). De
 same inputs give the same bytes (fixed quadrature, fixed zip timestamps). Takes a few minutes on
 one core.
 
-Method (see ``scripts/quadrature.py`` and ``tm_core.kernels.tables``):
+Method (see ``scripts/quadrature.py``, ``tm_core.kernels.table_grid`` and ``tables``):
 
 * every entry is a Gauss-Legendre quadrature over microfacet normals with the visibility limit,
   the Fresnel critical angle and the TIR bound as exact breakpoints (``hspace_nodes``);
@@ -12,12 +12,13 @@ Method (see ``scripts/quadrature.py`` and ``tm_core.kernels.tables``):
   evaluate their integrands at every node directly;
 * the dielectric eta >= 1 table and the 4-D conductor table, whose Fresnel factor is smooth in
   c = wi.h, first accumulate the quadrature weight of each (mu, alpha) node onto a fine grid in c
-  (histogram with linear splitting, ``N_C`` bins), then take one matrix product with F(c; eta, kappa)
-  for all (eta, kappa) nodes at once;
-* the eta < 1 FGD (as the residual FGD - b(alpha) F(mu) E_ss) and TIR tables use a roughness-scaled
-  critical-angle warp of mu (``tm_core.kernels.tables.warp_mu``): one quadrature per (eta, alpha) node;
-* the alpha = 0 (and, for conductors, kappa = 0) slices hold the exact limits; ``tm_core.kernels.tables``
-  replaces them at query time by the exact values anyway;
+  (histogram with linear splitting, ``N_C`` bins), then take one matrix product with
+  F(c; eta, kappa) for all (eta, kappa) nodes at once;
+* the eta < 1 FGD (as the residual FGD - b(alpha) F(mu) E_ss) and TIR tables use a
+  roughness-scaled critical-angle warp of mu (``table_grid.warp_mu``): one quadrature per
+  (eta, alpha) node;
+* the alpha = 0 (and, for conductors, kappa = 0) slices hold the exact limits;
+  ``tm_core.kernels.tables`` replaces them at query time by the exact values anyway;
 * storage: uint16 quantisation, differences along the first axis, high/low byte planes, deflate.
 """
 
@@ -35,9 +36,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tm_core.kernels import tables as T  # noqa: E402
-from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric  # noqa: E402
 from scripts.quadrature import hspace_nodes  # noqa: E402
+from tm_core.kernels import table_grid as T  # noqa: E402
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric  # noqa: E402
 
 #: Bins of the c = wi.h histogram (linear splitting; F is piecewise linear between bins).
 N_C = 2049
@@ -132,7 +133,7 @@ def make_fgd_cond():
 
 
 def encode(a, lo=0.0, hi=1.0):
-    """Check the range and encode (``tm_core.kernels.tables.encode``: uint16, delta, byte planes)."""
+    """Check the range and encode (``table_grid.encode``: uint16, delta, byte planes)."""
     if not np.all(np.isfinite(a)):
         raise ValueError("non-finite table entry")
     amin, amax = float(a.min()), float(a.max())

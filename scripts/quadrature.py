@@ -49,11 +49,11 @@ import numpy as np
 
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.kernels.ggx import ALPHA_MIN, ndf, smith_g1
+from tm_core.testing import gauss_legendre
 
 __all__ = [
     "MU_FLOOR",
     "endpoint_rule",
-    "gauss_legendre",
     "hspace_nodes",
     "reference_integrals",
 ]
@@ -61,20 +61,6 @@ __all__ = [
 #: Generator and reference evaluate mu = 0 at this cosine: the mu -> 0 limit of every quantity is
 #: finite, and at 1e-6 it is reached to better than 1e-5 for alpha >= 1e-4 (G1(wi)/mu is finite).
 MU_FLOOR = 1e-6
-
-
-def gauss_legendre(n: int, panels: int = 1, a: float = 0.0, b: float = 1.0):
-    """Composite Gauss-Legendre rule on [a, b]: ``panels`` equal panels of ``n`` nodes.
-
-    Returns
-    -------
-    x, w : (panels * n,) nodes and weights (the weights sum to b - a).
-    """
-    x, w = np.polynomial.legendre.leggauss(n)
-    edges = np.linspace(a, b, panels + 1)
-    half = 0.5 * np.diff(edges)[:, None]
-    mid = 0.5 * (edges[:-1] + edges[1:])[:, None]
-    return (mid + half * x).ravel(), (half * w).ravel()
 
 
 def endpoint_rule(n: int):

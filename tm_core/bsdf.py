@@ -59,7 +59,7 @@ class LobeSample(NamedTuple):
 
 
 # ----------------------------------------------------------------------------------------------
-# Normalising tables (tm_core.kernels.tables: GD(mu, alpha), FGD(mu, alpha, eta, kappa), upper fraction)
+# Normalising tables (tm_core.kernels.tables: GD, FGD and the upper fraction)
 # ----------------------------------------------------------------------------------------------
 
 
@@ -90,7 +90,9 @@ class _CellTables(NamedTuple):
 @cache
 def _cell_tables() -> _CellTables:
     """The :class:`_CellTables` of the packaged tables (built once, read-only)."""
-    t = _tables().load_tables()
+    from tm_core.kernels.table_grid import load_tables
+
+    t = load_tables()
     if t["gd"].shape != t["upper"].shape:
         raise RuntimeError(f"gd and upper tables differ: {t['gd'].shape}, {t['upper'].shape}")
     coefs = []
@@ -141,7 +143,7 @@ def _ss_lookup(mu: np.ndarray, alpha: np.ndarray, names: tuple[str, ...]) -> lis
 
 
 def _gd(mu: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """E_ss(mu, alpha): albedo of a GGX lobe with F = 1 (docs/kernels.md#tables), via ``tables.gd``."""
+    """E_ss(mu, alpha), the albedo of a GGX lobe with F = 1, via ``tables.gd``."""
     return np.asarray(_tables().gd(mu, alpha), dtype=float)
 
 
@@ -318,7 +320,12 @@ def _terms(
 
 
 def _top_term(
-    top: TopLobe, on: np.ndarray, c2_h: np.ndarray, cos_d: np.ndarray, mi: np.ndarray, mo: np.ndarray
+    top: TopLobe,
+    on: np.ndarray,
+    c2_h: np.ndarray,
+    cos_d: np.ndarray,
+    mi: np.ndarray,
+    mo: np.ndarray,
 ) -> np.ndarray:
     """[e_0 != 0] F(wi.h) D(h) G1(wi) G1(wo) / (4 mu_i mu_o) with the top interface's alpha.
 
@@ -427,8 +434,8 @@ def pdf(lobes: Lobes, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     ``p(wo) = sum_j w_j p_j(wo) / sum_j w_j`` with ``w_j`` the channel mean of ``e_j`` and
     ``p_j = G1(w_j) D_aj(h_j) / (4 mu_i) / upper_fraction(mu_i, a_j)``: the density of
     ``reflect(w_j, h)``, h drawn from the visible normals of D_aj seen from w_j
-    (:func:`tm_core.kernels.ggx.reflection_pdf`), conditioned on ``wo.z > 0``. Each p_j, and hence the
-    mixture, integrates to 1 over the upper hemisphere. Lobe 0 of a mixture with a ``top`` is
+    (:func:`tm_core.kernels.ggx.reflection_pdf`), conditioned on ``wo.z > 0``. Each p_j, and
+    hence the mixture, integrates to 1 over the upper hemisphere. Lobe 0 of a mixture with a ``top`` is
     sampled with its fitted ``alpha[..., 0]``, not the interface's alpha (unbiased all the same:
     docs/kernels.md#the-lobe-mixture-bsdf).
 
@@ -471,7 +478,8 @@ def albedo(lobes: Lobes) -> np.ndarray:
     if lobes.normalized:
         per_lobe = e
     else:
-        per_lobe = e * _gd(np.broadcast_to(mu[..., None], lobes.alpha.shape), lobes.alpha)[..., None]
+        mu_l = np.broadcast_to(mu[..., None], lobes.alpha.shape)
+        per_lobe = e * _gd(mu_l, lobes.alpha)[..., None]
     if lobes.top is None:
         return per_lobe.sum(axis=-2)
     top = lobes.top
@@ -545,8 +553,8 @@ def sample(lobes: Lobes, wi: np.ndarray, u: np.ndarray) -> LobeSample:
 
     ``u[..., 0]`` picks lobe j with probability ``w_j / sum w`` (w_j the channel mean of ``e_j``);
     ``u[..., 1:]`` draw a visible normal h of ``D_aj`` seen from the proxy ``w_j``
-    (:func:`tm_core.kernels.ggx.sample_vndf`) and ``wo = reflect(w_j, h)``. A draw below the horizon is
-    rejected and redrawn from the same lobe with fresh uniforms hashed deterministically from the
+    (:func:`tm_core.kernels.ggx.sample_vndf`) and ``wo = reflect(w_j, h)``. A draw below the
+    horizon is rejected and redrawn from the same lobe with fresh uniforms hashed deterministically from the
     bits of ``u`` and the attempt number, up to :data:`MAX_ATTEMPTS` draws, so the density of
     ``wo`` is exactly :func:`pdf` (each lobe's VNDF density conditioned on the upper hemisphere).
 

@@ -19,10 +19,11 @@ FLUXES: tuple[Flux, ...] = ("primary", "forward", "backward")
 
 @dataclass(frozen=True, slots=True)
 class TopLobe:
-    """The exact single-scattering microfacet BRDF of the top interface (lobe 0; docs/kernels.md#the-lobe-mixture-bsdf).
+    """The exact single-scattering microfacet BRDF of the top interface (lobe 0).
 
     When a mixture carries one, lobe 0 is evaluated as F(wi.h; eta, kappa) D G2 / (4 mu_i mu_o)
-    with the interface's own ``alpha`` instead of as a fitted GGX lobe.
+    with the interface's own ``alpha`` instead of as a fitted GGX lobe, in every channel whose
+    lobe-0 energy is not 0 (docs/kernels.md#the-lobe-mixture-bsdf).
 
     eta, kappa : (C,) relative complex index of the top interface (kappa = 0 for a dielectric)
     alpha : float GGX roughness of the top interface

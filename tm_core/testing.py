@@ -1,17 +1,21 @@
 """Statistical and numerical test helpers, shipped with the package (like Mitsuba's ``mi.chi2``).
 
-Three tools, all deterministic:
+All deterministic:
 
+* :func:`gauss_legendre`: a composite Gauss-Legendre rule on an interval;
 * :func:`hemisphere_quadrature` / :func:`integrate_hemisphere`: a product quadrature over the upper
   hemisphere of outgoing directions (composite Gauss-Legendre in theta, periodic trapezoid in phi),
   for pdf normalisation and albedo checks;
 * :func:`directional_albedo_by_integration`: the integral of ``f cos(theta_o)`` for a BRDF callable;
 * :func:`chi2_test`: Pearson's chi-square goodness-of-fit test of a sampling routine against its
-  claimed density, with pooling of sparse cells, a Sidak correction for a suite of tests and an
-  optional dump of the observed / expected histograms.
+  claimed density, with pooling of sparse cells, a Sidak correction for a suite of tests
+  (:func:`sidak_threshold`) and an optional dump of the observed / expected histograms;
+  :func:`chi2_test_lobes` applies it to ``tm_core.bsdf.sample`` and ``pdf``;
+* :func:`direction_from_angles`: unit vectors from polar and azimuth angles in degrees.
 
 Conventions: directions are unit vectors in the local frame (z along the normal) pointing away from
-the surface; phi is measured from +x, so phi = 180 deg is the mirror side of wi = (sin ti, 0, cos ti).
+the surface; phi is measured from +x, so phi = 180 deg is the mirror side of
+wi = (sin ti, 0, cos ti).
 """
 
 from __future__ import annotations
@@ -20,8 +24,12 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from tm_core.lobes import Lobes
 
 __all__ = [
     "Chi2Result",
@@ -29,6 +37,7 @@ __all__ = [
     "chi2_test_lobes",
     "direction_from_angles",
     "directional_albedo_by_integration",
+    "gauss_legendre",
     "hemisphere_quadrature",
     "integrate_hemisphere",
     "sidak_threshold",
@@ -40,7 +49,9 @@ _PANEL_ORDER = 8
 _CHUNK = 1 << 16
 
 
-def direction_from_angles(theta_deg: np.ndarray | float, phi_deg: np.ndarray | float = 0.0) -> np.ndarray:
+def direction_from_angles(
+    theta_deg: np.ndarray | float, phi_deg: np.ndarray | float = 0.0
+) -> np.ndarray:
     """Unit vector (..., 3) for polar angle ``theta_deg`` and azimuth ``phi_deg`` (degrees).
 
     ``(sin t cos p, sin t sin p, cos t)``: phi = 0 is the +x side (the retro side of an incident
@@ -52,10 +63,19 @@ def direction_from_angles(theta_deg: np.ndarray | float, phi_deg: np.ndarray | f
     return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1)
 
 
-def _gauss_legendre(a: float, b: float, n_panels: int, order: int) -> tuple[np.ndarray, np.ndarray]:
-    """Composite Gauss-Legendre nodes and weights on [a, b]: ``n_panels`` panels of ``order``."""
-    x, w = np.polynomial.legendre.leggauss(order)
-    edges = np.linspace(a, b, n_panels + 1)
+def gauss_legendre(
+    n: int, panels: int = 1, a: float = 0.0, b: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Composite Gauss-Legendre rule on [a, b]: ``panels`` equal panels of ``n`` nodes each.
+
+    Returns the nodes and weights, (panels * n,) each; the weights sum to b - a.
+
+    >>> x, w = gauss_legendre(4, panels=3, a=0.0, b=2.0)
+    >>> x.shape, round(float(w.sum()), 12), round(float(np.sum(w * x**7)), 12)  # exact: 2**8 / 8
+    ((12,), 2.0, 32.0)
+    """
+    x, w = np.polynomial.legendre.leggauss(n)
+    edges = np.linspace(a, b, panels + 1)
     half = 0.5 * np.diff(edges)[:, None]
     mid = 0.5 * (edges[1:] + edges[:-1])[:, None]
     return (mid + half * x).ravel(), (half * w).ravel()
@@ -96,7 +116,7 @@ def hemisphere_quadrature(
     weight : (M,) solid-angle weights (sr)
     """
     n_panels = max(1, math.ceil(n_theta / _PANEL_ORDER))
-    theta, w_theta = _gauss_legendre(0.0, 0.5 * np.pi, n_panels, _PANEL_ORDER)
+    theta, w_theta = gauss_legendre(_PANEL_ORDER, n_panels, 0.0, 0.5 * np.pi)
     s = (np.arange(n_phi) + 0.5) * (2.0 * np.pi / n_phi)
     phi, dphi_ds = _phi_of_s(s, phi0, phi_warp)
     w_phi = dphi_ds * (2.0 * np.pi / n_phi)
@@ -171,7 +191,7 @@ def directional_albedo_by_integration(
 
 
 def sidak_threshold(significance: float, n_tests: int) -> float:
-    """Per-test significance level so that ``n_tests`` independent tests keep ``significance`` overall.
+    """Per-test level so that ``n_tests`` independent tests keep ``significance`` overall.
 
     Sidak: ``1 - (1 - significance) ** (1 / n_tests)``.
     """
@@ -274,13 +294,13 @@ def chi2_test(
     name: str = "chi2",
 ) -> Chi2Result:
     """Pearson chi-square test of a direction sampler against its density over the upper hemisphere.
-
-    Draw ``n_samples`` directions from ``sample_fn`` with uniforms from ``np.random.default_rng(seed)``,
-    histogram them over a (theta, phi) grid, and compare with the expected counts ``n_samples *
-    integral of pdf_fn over each cell`` (scaled to the valid samples: a test of shape; the
-    normalisation is checked separately). Cells with an expected count below 5 are pooled (in order of
-    increasing expectation) into one cell; the p-value comes from ``scipy.stats.chi2`` with
-    ``used cells - 1`` degrees of freedom and is compared with the Sidak-corrected level
+ Draw ``n_samples`` directions from ``sample_fn`` with uniforms from
+    ``np.random.default_rng(seed)``, histogram them over a (theta, phi) grid, and compare with the
+    expected counts ``n_samples * integral of pdf_fn over each cell`` (scaled to the valid samples:
+    a test of shape; the normalisation is checked separately). Cells with an expected count below 5
+    are pooled (in order of increasing expectation) into one cell; the p-value comes from
+    ``scipy.stats.chi2`` with ``used cells - 1`` degrees of freedom and is compared with the
+    Sidak-corrected level
     :func:`sidak_threshold` (``significance``, ``n_tests``).
 
     Parameters
@@ -295,7 +315,8 @@ def chi2_test(
     res : (int, int)
         Number of theta and phi cells.
     warp : {"theta", "mu"}
-        Cells uniform in theta (finer near the normal), or uniform in cos(theta) (equal solid angle).
+        Cells uniform in theta (finer near the normal), or uniform in cos(theta) (equal solid
+        angle).
     phi0, phi_warp : float
         Azimuth cells are uniform in the warped variable of :func:`hemisphere_quadrature`: narrower,
         by ``1 - phi_warp``, around the plane of incidence ``phi0`` (radians; the azimuth of wi);
@@ -321,89 +342,36 @@ def chi2_test(
 
     Notes
     -----
-    Sanity checks run before the chi-square and reject on their own: a negative or non-finite pdf,
-    a pdf integral above ``1 + integral_tol`` or away from the fraction of valid samples, and samples
-    in cells whose expected mass is (numerically) zero.
+    Sanity checks run before the chi-square and reject on their own: a negative or non-finite
+    pdf, a pdf integral above ``1 + integral_tol`` or away from the fraction of valid samples, and
+    samples in cells whose expected mass is (numerically) zero.
     Following Mitsuba's ``chi2`` module, the test is only as good as the quadrature of the expected
     masses: cells must be small compared with the features of the pdf (``res``, ``order``).
     """
     rng = np.random.default_rng(seed)
-    u = rng.random((n_samples, 3))
-    wo = np.asarray(sample_fn(u), dtype=float).reshape(n_samples, 3)
+    wo = np.asarray(sample_fn(rng.random((n_samples, 3))), dtype=float).reshape(n_samples, 3)
     t_edges, p_edges = _cell_edges(res, warp, phi_warp)
     valid = np.isfinite(wo).all(axis=-1) & (wo[:, 2] > 0)
-    w = wo[valid]
-    theta = np.arccos(np.clip(w[:, 2] / np.linalg.norm(w, axis=-1), -1.0, 1.0))
-    phi = np.mod(np.arctan2(w[:, 1], w[:, 0]) - phi0, 2.0 * np.pi)
-    observed, _, _ = np.histogram2d(theta, phi, bins=[t_edges, p_edges])
-
+    observed = _histogram(wo[valid], t_edges, p_edges, phi0)
     masses = _expected_masses(pdf_fn, t_edges, p_edges, order, phi0)
     pdf_integral = float(masses.sum())
     valid_fraction = float(valid.mean())
     n_valid = int(valid.sum())
     # A shape test: the expected counts are scaled to the valid samples (the normalisation has its
-    # own check below, with a tolerance for the quadrature of a normalising table).
+    # own check in _rejection, with a tolerance for the quadrature of a normalising table).
     expected = masses * (n_valid / pdf_integral) if pdf_integral > 0 else masses * 0.0
     threshold = sidak_threshold(significance, n_tests)
-
-    reason = ""
-    if not np.all(np.isfinite(masses)) or np.any(masses < 0):
-        reason = "pdf is negative or not finite in some cell"
-    elif pdf_integral > 1.0 + integral_tol:
-        reason = f"pdf integrates to {pdf_integral:.6f} > 1 over the hemisphere"
-    elif n_valid == 0:
-        reason = "no valid sample"
-    elif abs(pdf_integral - valid_fraction) > integral_tol + 5.0 * math.sqrt(
-        max(valid_fraction * (1.0 - valid_fraction), 1.0 / n_samples) / n_samples
-    ):
-        reason = (
-            f"pdf integral {pdf_integral:.6f} differs from the valid-sample fraction "
-            f"{valid_fraction:.6f}"
-        )
-    else:
-        # Samples where the pdf claims (almost) nothing: the sampler leaves the pdf's support.
-        empty = masses < 1e-8
-        stray = observed[empty].sum()
-        if stray > max(1e-5 * n_samples, 5):
-            reason = f"{int(stray)} samples fell in cells with expected count ~0"
-
-    obs, exp = observed.ravel(), expected.ravel()
-    order_idx = np.argsort(exp, kind="stable")
-    obs, exp = obs[order_idx], exp[order_idx]
-    # Pool every cell with an expected count below 5 into one cell; if that pooled cell is still
-    # below 5, keep absorbing the next-sparsest cells until it reaches 5 (or nothing is left).
-    n_pool = int(np.searchsorted(exp, 5.0, side="left"))
-    if n_pool and exp[:n_pool].sum() < 5.0:
-        n_pool = min(len(exp), int(np.searchsorted(np.cumsum(exp), 5.0, side="left")) + 1)
-    cells_obs = list(obs[n_pool:])
-    cells_exp = list(exp[n_pool:])
-    if n_pool:
-        cells_obs.append(float(obs[:n_pool].sum()))
-        cells_exp.append(float(exp[:n_pool].sum()))
-    o, e = np.asarray(cells_obs), np.asarray(cells_exp)
-    dof = max(len(e) - 1, 1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        statistic = float(np.sum(np.where(e > 0, (o - e) ** 2 / e, 0.0)))
-    from scipy import stats  # lazily: scipy.stats takes a second or more to import
-
-    p_value = float(stats.chi2.sf(statistic, dof))
+    reason = _rejection(masses, observed, valid_fraction, n_valid, n_samples, integral_tol)
+    cells = _pooled(observed.ravel(), expected.ravel())
+    statistic, dof, p_value = _pearson(cells)
     accepted = not reason and p_value > threshold
-
     dump: Path | None = None
     if dump_dir is not None:
-        dump = Path(dump_dir) / f"{name}.npz"
-        dump.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(
-            dump,
-            observed=observed,
-            expected=expected,
-            theta_edges=t_edges,
-            phi_edges=p_edges + phi0,
-        )
+        dump = _dump(Path(dump_dir) / f"{name}.npz", observed, expected, t_edges, p_edges + phi0)
     report = (
         f"{name}: {'accepted' if accepted else 'REJECTED'}; p = {p_value:.4g} "
         f"(threshold {threshold:.3g}, Sidak over {n_tests}), chi2 = {statistic:.1f}, dof = {dof}, "
-        f"cells {observed.size} ({n_pool} pooled), pdf integral {pdf_integral:.6f}, "
+        f"cells {observed.size} ({cells.n_pooled} pooled), pdf integral {pdf_integral:.6f}, "
         f"valid samples {valid_fraction:.6f}"
         + (f"; {reason}" if reason else "")
         + (f"; dump {dump}" if dump else "")
@@ -415,7 +383,7 @@ def chi2_test(
         statistic=statistic,
         dof=dof,
         n_cells=int(observed.size),
-        n_pooled=n_pool,
+        n_pooled=cells.n_pooled,
         pdf_integral=pdf_integral,
         valid_fraction=valid_fraction,
         reason=reason,
@@ -424,7 +392,100 @@ def chi2_test(
     )
 
 
-def chi2_test_lobes(lobes, wi: np.ndarray, **kwargs) -> Chi2Result:  # type: ignore[no-untyped-def]
+def _histogram(
+    w: np.ndarray, t_edges: np.ndarray, p_edges: np.ndarray, phi0: float
+) -> np.ndarray:
+    """Counts of the directions ``w`` (N, 3), z > 0, in the (theta, phi - phi0) cells."""
+    theta = np.arccos(np.clip(w[:, 2] / np.linalg.norm(w, axis=-1), -1.0, 1.0))
+    phi = np.mod(np.arctan2(w[:, 1], w[:, 0]) - phi0, 2.0 * np.pi)
+    observed, _, _ = np.histogram2d(theta, phi, bins=[t_edges, p_edges])
+    return observed
+
+
+def _rejection(
+    masses: np.ndarray,
+    observed: np.ndarray,
+    valid_fraction: float,
+    n_valid: int,
+    n_samples: int,
+    integral_tol: float,
+) -> str:
+    """Why the sampler fails before any chi-square (see :func:`chi2_test`'s Notes), or ""."""
+    pdf_integral = float(masses.sum())
+    if not np.all(np.isfinite(masses)) or np.any(masses < 0):
+        return "pdf is negative or not finite in some cell"
+    if pdf_integral > 1.0 + integral_tol:
+        return f"pdf integrates to {pdf_integral:.6f} > 1 over the hemisphere"
+    if n_valid == 0:
+        return "no valid sample"
+    variance = max(valid_fraction * (1.0 - valid_fraction), 1.0 / n_samples)
+    binomial_se = math.sqrt(variance / n_samples)
+    if abs(pdf_integral - valid_fraction) > integral_tol + 5.0 * binomial_se:
+        return (
+            f"pdf integral {pdf_integral:.6f} differs from the valid-sample fraction "
+            f"{valid_fraction:.6f}"
+        )
+    # Samples where the pdf claims (almost) nothing: the sampler leaves the pdf's support.
+    stray = observed[masses < 1e-8].sum()
+    if stray > max(1e-5 * n_samples, 5):
+        return f"{int(stray)} samples fell in cells with expected count ~0"
+    return ""
+
+
+class _Cells(NamedTuple):
+    """Observed and expected counts of the cells after pooling, and how many cells were pooled."""
+
+    observed: np.ndarray
+    expected: np.ndarray
+    n_pooled: int
+
+
+def _pooled(obs: np.ndarray, exp: np.ndarray) -> _Cells:
+    """Pool every cell with an expected count below 5 into one cell.
+
+    Cells are taken in order of increasing expectation; if the pooled cell is still below 5, it
+    keeps absorbing the next-sparsest cells until it reaches 5 (or nothing is left).
+    """
+    order_idx = np.argsort(exp, kind="stable")
+    obs, exp = obs[order_idx], exp[order_idx]
+    n_pool = int(np.searchsorted(exp, 5.0, side="left"))
+    if n_pool and exp[:n_pool].sum() < 5.0:
+        n_pool = min(len(exp), int(np.searchsorted(np.cumsum(exp), 5.0, side="left")) + 1)
+    cells_obs = list(obs[n_pool:])
+    cells_exp = list(exp[n_pool:])
+    if n_pool:
+        cells_obs.append(float(obs[:n_pool].sum()))
+        cells_exp.append(float(exp[:n_pool].sum()))
+    return _Cells(np.asarray(cells_obs), np.asarray(cells_exp), n_pool)
+
+
+def _pearson(cells: _Cells) -> tuple[float, int, float]:
+    """Pearson's statistic, its degrees of freedom (cells - 1) and the chi-square p-value."""
+    o, e = cells.observed, cells.expected
+    dof = max(len(e) - 1, 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        statistic = float(np.sum(np.where(e > 0, (o - e) ** 2 / e, 0.0)))
+    from scipy import stats  # lazily: scipy.stats takes a second or more to import
+
+    return statistic, dof, float(stats.chi2.sf(statistic, dof))
+
+
+def _dump(
+    path: Path,
+    observed: np.ndarray,
+    expected: np.ndarray,
+    theta_edges: np.ndarray,
+    phi_edges: np.ndarray,
+) -> Path:
+    """Write the observed / expected histograms and their cell edges to ``path`` (.npz)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(
+        path, observed=observed, expected=expected, theta_edges=theta_edges, phi_edges=phi_edges
+    )
+    return path
+
+
+def chi2_test_lobes(lobes: Lobes, wi: np.ndarray, **kwargs: Any) -> Chi2Result:
     """:func:`chi2_test` of ``tm_core.bsdf.sample`` against ``tm_core.bsdf.pdf`` for one ``wi``.
 
     ``lobes`` must have an empty batch shape (one incident direction ``wi``, shape (3,)); keyword

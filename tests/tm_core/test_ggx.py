@@ -19,7 +19,7 @@ from tm_core.kernels.ggx import (
     smith_lambda,
     vndf_pdf,
 )
-from scripts.quadrature import gauss_legendre
+from tm_core.testing import gauss_legendre
 
 
 def wi_of(mu):

@@ -11,12 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tm_core.kernels import tables
+from scripts.quadrature import hspace_nodes, reference_integrals
+from tm_core.kernels import table_grid, tables
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.kernels.ggx import reflect, sample_vndf
-from scripts.quadrature import hspace_nodes, reference_integrals
 
-#: Interpolation tolerance of the issue (absolute).
+#: The tables' interpolation target (absolute error), met everywhere but in CORNERS.
 TOL = 2e-3
 
 
@@ -71,38 +71,38 @@ def _random_nodes(rng, shape, n):
 @pytest.mark.slow
 def test_random_entries_match_independent_quadrature():
     rng = np.random.default_rng(20261213)
-    t = tables.load_tables()
+    t = table_grid.load_tables()
     n = 5
     errs = []
     # gd / upper
-    for i, j in zip(*_random_nodes(rng, tables.TABLE_SHAPES["gd"], n), strict=True):
-        mu, a = tables.axis_nodes("mu", 129)[i], tables.axis_nodes("alpha", 129)[j]
+    for i, j in zip(*_random_nodes(rng, table_grid.TABLE_SHAPES["gd"], n), strict=True):
+        mu, a = table_grid.axis_nodes("mu", 129)[i], table_grid.axis_nodes("alpha", 129)[j]
         r = ref(mu, a, **MID)
         errs += [("gd", mu, a, t["gd"][i, j] - r["gd"]), ("upper", mu, a, t["upper"][i, j] - r["upper"])]
     # dielectric eta >= 1
-    n_mu, n_a, n_e = tables.TABLE_SHAPES["fgd_hi"]
+    n_mu, n_a, n_e = table_grid.TABLE_SHAPES["fgd_hi"]
     for i, j, k in zip(*_random_nodes(rng, (n_mu, n_a, n_e), n), strict=True):
-        mu, a = tables.axis_nodes("mu", n_mu)[i], tables.axis_nodes("alpha", n_a)[j]
-        eta = tables.axis_nodes("eta_hi", n_e)[k]
+        mu, a = table_grid.axis_nodes("mu", n_mu)[i], table_grid.axis_nodes("alpha", n_a)[j]
+        eta = table_grid.axis_nodes("eta_hi", n_e)[k]
         errs.append(("fgd_hi", mu, a, eta, t["fgd_hi"][i, j, k] - ref(mu, a, eta, **MID)["fgd"]))
     # dielectric eta < 1 and TIR (critical-angle-relative mu axis)
-    n_x, n_a, n_c = tables.TABLE_SHAPES["fgd_lo"]
+    n_x, n_a, n_c = table_grid.TABLE_SHAPES["fgd_lo"]
     for i, j, k in zip(*_random_nodes(rng, (n_x, n_a, n_c), n), strict=True):
-        eta = tables.axis_nodes("eta_lo", n_c)[k]
+        eta = table_grid.axis_nodes("eta_lo", n_c)[k]
         mu_c = np.sqrt(max(1 - eta**2, 0.0))
-        a = tables.axis_nodes("alpha", n_a)[j]
-        mu = float(tables.unwarp_mu(tables.axis_nodes("warp", n_x)[i], mu_c,
-                                    tables.lobe_width(a, eta)))
+        a = table_grid.axis_nodes("alpha", n_a)[j]
+        mu = float(table_grid.unwarp_mu(table_grid.axis_nodes("warp", n_x)[i], mu_c,
+                                    table_grid.lobe_width(a, eta)))
         r = ref(mu, a, eta, mu_c=mu_c, **MID)
-        resid = r["fgd"] - tables.cv_weight(a) * fresnel_dielectric(mu, eta) * r["gd"]  # (stored)
+        resid = r["fgd"] - table_grid.cv_weight(a) * fresnel_dielectric(mu, eta) * r["gd"]  # (stored)
         errs += [("fgd_lo", mu, a, eta, t["fgd_lo"][i, j, k] - resid),
                  ("tir", mu, a, eta, t["tir"][i, j, k] - r["tir"])]
     # conductor (kappa node >= 1: the kappa = 0 slice is replaced by the dielectric tables)
-    n_mu, n_a, n_e, n_k = tables.TABLE_SHAPES["fgd_cond"]
+    n_mu, n_a, n_e, n_k = table_grid.TABLE_SHAPES["fgd_cond"]
     for i, j, k, m in zip(*_random_nodes(rng, (n_mu, n_a, n_e, n_k), n), strict=True):
         m = max(m, 1)
-        mu, a = tables.axis_nodes("mu", n_mu)[i], tables.axis_nodes("alpha", n_a)[j]
-        eta, kap = tables.axis_nodes("eta_cond", n_e)[k], tables.axis_nodes("kappa", n_k)[m]
+        mu, a = table_grid.axis_nodes("mu", n_mu)[i], table_grid.axis_nodes("alpha", n_a)[j]
+        eta, kap = table_grid.axis_nodes("eta_cond", n_e)[k], table_grid.axis_nodes("kappa", n_k)[m]
         errs.append(("fgd_cond", mu, a, eta, kap,
                      t["fgd_cond"][i, j, k, m] - ref(mu, a, eta, kap, **MID)["fgd"]))
     worst = max(errs, key=lambda e: abs(e[-1]))
@@ -172,7 +172,7 @@ def _corner_errors(kind, lo, hi, n, seed):
         eta = rng.uniform(0.3, 0.95, n)
         mu_c = np.sqrt(1 - eta**2)
         alpha = rng.uniform(lo, hi, n)
-        mu = np.clip(mu_c + rng.uniform(-3.0, 3.0, n) * tables.lobe_width(alpha, eta), 0, 1)
+        mu = np.clip(mu_c + rng.uniform(-3.0, 3.0, n) * table_grid.lobe_width(alpha, eta), 0, 1)
         kappa = np.zeros(n)
     else:
         eta, kappa = rng.uniform(0.6, 1.1, n), rng.uniform(lo, hi, n)
@@ -373,8 +373,8 @@ def test_broadcasting_and_shapes():
 
 def test_clamping_and_nan():
     assert tables.fgd(1.5, 0.2, 1.5) == tables.fgd(1.0, 0.2, 1.5)
-    assert tables.fgd(0.5, 0.2, 9.0) == tables.fgd(0.5, 0.2, tables.ETA_MAX)
-    assert tables.fgd(0.5, 0.2, 1.5, 99.0) > tables.fgd(0.5, 0.2, 1.5, tables.KAPPA_MAX)  # not clamped
+    assert tables.fgd(0.5, 0.2, 9.0) == tables.fgd(0.5, 0.2, table_grid.ETA_MAX)
+    assert tables.fgd(0.5, 0.2, 1.5, 99.0) > tables.fgd(0.5, 0.2, 1.5, table_grid.KAPPA_MAX)  # not clamped
     assert tables.gd(0.5, -1.0) == 1.0
     out = tables.fgd(np.array([0.5, np.nan]), 0.2, 1.5)
     assert np.isfinite(out[0]) and np.isnan(out[1])
@@ -382,7 +382,7 @@ def test_clamping_and_nan():
 
 
 def test_tables_are_cached_and_read_only():
-    t1, t2 = tables.load_tables(), tables.load_tables()
+    t1, t2 = table_grid.load_tables(), table_grid.load_tables()
     assert t1 is t2
     with pytest.raises(ValueError):
         t1["gd"][0, 0] = 0.0
@@ -404,8 +404,8 @@ def test_fgd_tends_to_a_perfect_mirror():
         np.testing.assert_allclose(tables.fgd(mu, alpha, 1.0, 1e7), tables.gd(mu, alpha),
                                    atol=1e-9)
     # continuous across the table edge
-    np.testing.assert_allclose(tables.fgd(mu, 0.2, 0.8, tables.KAPPA_MAX * (1 + 1e-9)),
-                               tables.fgd(mu, 0.2, 0.8, tables.KAPPA_MAX), atol=1e-6)
+    np.testing.assert_allclose(tables.fgd(mu, 0.2, 0.8, table_grid.KAPPA_MAX * (1 + 1e-9)),
+                               tables.fgd(mu, 0.2, 0.8, table_grid.KAPPA_MAX), atol=1e-6)
 
 
 # --- fast paths (helper "perf"): value equality with the general path --------------------------
@@ -464,7 +464,7 @@ def test_tir_single_eta_fast_path_equals_general_path(eta):
     mu = rng.uniform(0.0, 1.0, n)
     alpha = rng.uniform(0.0, 1.0, n) ** 3
     alpha[:5] = [0.0, 1e-6, 1e-4, 3e-4, 1.0]
-    mu[:8] = [0.0, 1.0, np.sqrt(1.0 - max(eta, tables.ETA_MIN) ** 2), 1e-12, 0.5, 0.3, 0.7, 0.9]
+    mu[:8] = [0.0, 1.0, np.sqrt(1.0 - max(eta, table_grid.ETA_MIN) ** 2), 1e-12, 0.5, 0.3, 0.7, 0.9]
     mu[9], alpha[10] = np.nan, np.nan
     fast = tables.tir(mu.reshape(40, 100), alpha.reshape(40, 100), np.asarray(eta))
     slow = tables._tir_general(mu.reshape(40, 100), alpha.reshape(40, 100), eta)

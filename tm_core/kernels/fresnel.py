@@ -76,9 +76,9 @@ def fresnel_conductor_real(cos_i: np.ndarray, eta: np.ndarray, kappa: np.ndarray
     ``Rs = (a^2 + b^2 - 2 a c + c^2) / (a^2 + b^2 + 2 a c + c^2)``,
     ``Rp = Rs (c^2 (a^2 + b^2) - 2 a c s^2 + s^4) / (c^2 (a^2 + b^2) + 2 a c s^2 + s^4)``,
     F = (Rs + Rp) / 2. Exact for kappa = 0 too (total internal reflection gives a = 0, F = 1);
-    eta = 1, kappa = 0 gives 0, also at grazing incidence; NaN propagates. ``eta`` and ``kappa`` enter only
-    through ``eta^2 - kappa^2`` and ``4 eta^2 kappa^2``: give them the channel axis and ``cos_i``
-    the direction axis, and those are computed once per channel.
+    eta = 1, kappa = 0 gives 0, also at grazing incidence; NaN propagates. ``eta`` and ``kappa``
+    enter only through ``eta^2 - kappa^2`` and ``4 eta^2 kappa^2``: give them the channel axis
+    and ``cos_i`` the direction axis, and those are computed once per channel.
 
     >>> import numpy as np
     >>> c, eta, kappa = np.linspace(0.0, 1.0, 5), np.array([[0.2], [1.5]]), np.array([[3.0], [0.0]])

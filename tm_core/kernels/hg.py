@@ -55,7 +55,8 @@ def ggx_to_hg(alpha: np.ndarray) -> np.ndarray:
 
 def hg_to_ggx(g: np.ndarray) -> np.ndarray:
     """alpha(g): inverse of ``ggx_to_hg``; g is floored at 0.2, alpha clamped to [1e-4, 1]."""
-    g = np.minimum(np.maximum(np.asarray(g, dtype=float), G_FLOOR), 1.0)  # = clip to [-1, 1], then floor
+    # clip to [-1, 1], then floor at G_FLOOR, in one step
+    g = np.minimum(np.maximum(np.asarray(g, dtype=float), G_FLOOR), 1.0)
     x = np.maximum((1.0 + G_FIT_C) / (g + G_FIT_C) - 1.0, 0.0)
     # x ** (1 / G_FIT_P) as exp(log(x) / G_FIT_P): ~1.6x faster than pow, equal to ~6e-16
     # relative; x = 0 (g = 1) gives exp(-inf) = 0 as pow does.
@@ -67,7 +68,8 @@ def hg_to_ggx(g: np.ndarray) -> np.ndarray:
 def backscatter_fraction_fit(g: np.ndarray) -> np.ndarray:
     """B(g): the release's quadratic fit of the HG mass beyond 90 degrees of the beam.
 
-    Clamped to [0, 0.5] for g >= 0 (so B(0) = 0.5, the exact isotropic value) and 1 - B(|g|) for g < 0.
+    Clamped to [0, 0.5] for g >= 0 (so B(0) = 0.5, the exact isotropic value) and 1 - B(|g|) for
+    g < 0.
     """
     g = np.asarray(g, dtype=float)
     a = np.abs(g)
