@@ -5,10 +5,11 @@ N concurrent httpx clients (one thread and one keep-alive connection each) for a
 requests on ``POST /v1/convert`` and ``GET /healthz``, and compares with the in-process time of
 the same conversion (``parse_stack`` of the same JSON + ``usd_export.convert``).
 
-Targets (issue 5): zero errors; one client's convert p50 over HTTP <= 1.3x in-process;
-2 workers >= 1.6x the convert throughput of 1 worker at 8 clients; p99 <= 5x p50.
+Targets (the service's performance goals): zero errors; one client's convert p50 over HTTP
+<= 1.3x in-process; 2 workers >= 1.6x the convert throughput of 1 worker at 8 clients;
+p99 <= 5x p50.
 
-Run: ``.venv/bin/python benchmarks/bench_service.py [--quick]`` (about a minute; ``--quick``
+Run: ``.venv/bin/python benchmarks/bench_service.py [--quick]`` (several minutes; ``--quick``
 runs a quarter of the requests). The client runs on the same machine and takes CPU from the
 servers; the load average before and after is printed so the figures can be judged.
 """
@@ -33,6 +34,9 @@ import httpx
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+# after the BLAS variables: NumPy (imported by usd_export) reads them when it is imported
+from usd_export import DEFAULT_MAX_LOBES  # noqa: E402
+
 STACK = {
     "name": "dusty_gold",
     "layers": [
@@ -42,7 +46,7 @@ STACK = {
         {"type": "conductor", "ior": [0.18, 0.54, 1.36], "k": [3.42, 2.23, 1.86], "alpha": 0.05},
     ],
 }
-CONVERT = {"stack": STACK, "format": "usda", "max_lobes": 8}
+CONVERT = {"stack": STACK, "format": "usda", "max_lobes": DEFAULT_MAX_LOBES}
 
 
 def free_port() -> int:
@@ -165,16 +169,16 @@ def in_process(n: int) -> tuple[float, float]:
     from service.schema import parse_stack
 
     text = json.dumps(STACK)
-    usd_export.warm_up() if hasattr(usd_export, "warm_up") else None
+    usd_export.warm_up()
     stack = parse_stack(text)
     for _ in range(10):
-        usd_export.convert([stack], "usda", max_lobes=8)
+        usd_export.convert([stack], "usda", max_lobes=DEFAULT_MAX_LOBES)
     conv, full = [], []
     for _ in range(n):
         t0 = time.perf_counter()
-        usd_export.convert([stack], "usda", max_lobes=8)
+        usd_export.convert([stack], "usda", max_lobes=DEFAULT_MAX_LOBES)
         t1 = time.perf_counter()
-        usd_export.convert([parse_stack(text)], "usda", max_lobes=8)
+        usd_export.convert([parse_stack(text)], "usda", max_lobes=DEFAULT_MAX_LOBES)
         t2 = time.perf_counter()
         conv.append(t1 - t0)
         full.append(t2 - t1)
@@ -186,10 +190,10 @@ def _convert_loop(n: int) -> float:
     from service.schema import parse_stack
 
     stack = parse_stack(json.dumps(STACK))
-    usd_export.convert([stack], "usda", max_lobes=8)
+    usd_export.convert([stack], "usda", max_lobes=DEFAULT_MAX_LOBES)
     t0 = time.perf_counter()
     for _ in range(n):
-        usd_export.convert([stack], "usda", max_lobes=8)
+        usd_export.convert([stack], "usda", max_lobes=DEFAULT_MAX_LOBES)
     return time.perf_counter() - t0
 
 
@@ -264,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
             t_in = []
             for _ in range(n_lat // (2 * rounds)):
                 t0 = time.perf_counter()
-                usd_export.convert([parse_stack(text)], "usda", max_lobes=8)
+                usd_export.convert([parse_stack(text)], "usda", max_lobes=DEFAULT_MAX_LOBES)
                 t_in.append(time.perf_counter() - t0)
             res = drive(servers[0].url, "POST", "/v1/convert", body, 1, n_lat // rounds,
                         f"1 worker: convert, 1 client r{r + 1}")  # fmt: skip

@@ -13,8 +13,8 @@ Layers of one request, outermost first:
    so the event loop keeps answering (health checks, other requests) while it runs.
 
 At start-up (lifespan) each worker imports USD and MaterialX, loads the MaterialX libraries and
-runs one small conversion, so no request pays for them. The service keeps no state between
-requests beyond its metrics.
+(unless ``Settings.warm_up`` is false) runs one small conversion, so no request pays for them.
+The service keeps no state between requests beyond its metrics.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """The ``layertm`` command line: one sub-command per module in ``service.commands``.
 
 Each module in ``service/commands/`` defines ``register(subparsers) -> None``, which adds its
-sub-parser and sets ``handler=<function(args) -> int>`` as its default. Errors go to stderr with
-exit code 2; results go to stdout.
+sub-parser and sets ``handler=<function(args) -> int>`` as its default. The handlers stand on
+:mod:`service.operations`, the layer the HTTP service uses too. User errors go to stderr with
+exit code 2 (an interrupt: 130); results go to stdout.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ __all__ = ["build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``layertm`` parser, one sub-parser per module of ``service.commands``."""
     parser = argparse.ArgumentParser(
         prog="layertm",
         description=(
@@ -37,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``layertm`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

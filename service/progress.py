@@ -40,6 +40,8 @@ class ProgressBar:
         Where to draw; default ``sys.stderr`` (looked up when drawing, so capture works).
     delay : float
         Seconds of silence before the bar first appears (default 1.0).
+    width : int
+        Characters of the bar drawn on a terminal (default 30).
     clock : callable, optional
         Time source in seconds (default ``time.monotonic``); injectable for tests.
     enabled : bool

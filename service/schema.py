@@ -9,9 +9,10 @@ parse_spec(data) -> StackSpec
 StackSpec
     The pydantic model (``StackSpec.model_json_schema()`` is the published JSON Schema);
     ``spec.to_core()`` builds the ``tm_core.Stack``.
-problems_from_validation_error(exc) -> list[Problem]
-    Turn a pydantic ``ValidationError`` (for example one raised by FastAPI on a request body
-    typed ``StackSpec``) into our ``layers[1].g: must be in (-1, 1)`` problems.
+problems_from_validation_error(exc), problems_from_error_dicts(errors) -> list[Problem]
+    Turn a pydantic ``ValidationError`` or its error dicts (for example those FastAPI reports
+    for a request body holding a ``StackSpec``) into our ``layers[1].g: must be in (-1, 1)``
+    problems.
 
 The schema accepts a diffuse base for the Monte Carlo reference; whether a model can evaluate a
 stack is checked by :func:`service.operations.stacks.check_model_support`.
@@ -35,7 +36,7 @@ layers[0].g: must be in (-1, 1)
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -70,6 +71,7 @@ __all__ = [
     "StackSpec",
     "parse_spec",
     "parse_stack",
+    "problems_from_error_dicts",
     "problems_from_validation_error",
 ]
 
@@ -301,7 +303,7 @@ class ConductorSpec(_Layer):
 
 
 class DiffuseSpec(_Layer):
-    """A Lambertian base (accepted for the Monte Carlo reference only; tm6/belcour reject it)."""
+    """A Lambertian base, for the Monte Carlo reference only (analytic models reject it)."""
 
     type: Literal["diffuse"] = Field(description="Layer type.")
     albedo: _spectral(  # type: ignore[valid-type]  # a type built by a call
@@ -324,7 +326,7 @@ def _rule(problems: list[tuple[str, str]]) -> PydanticCustomError:
 
 
 class StackSpec(BaseModel):
-    """A layered material: layers top to bottom, ending in exactly one conductor base."""
+    """A layered material: layers top to bottom, then one base (a conductor, or diffuse for mc)."""
 
     model_config = ConfigDict(
         extra="forbid",
@@ -412,15 +414,8 @@ class StackSpec(BaseModel):
 # pydantic errors -> our problems
 # --------------------------------------------------------------------------------------------
 
-_TYPE_NAMES = {
-    bool: "a boolean",
-    str: "a string",
-    int: "an integer",
-    float: "a number",
-    list: "a list",
-    dict: "an object",
-    type(None): "null",
-}
+_TYPE_NAMES = {bool: "a boolean", str: "a string", int: "an integer", float: "a number",
+               list: "a list", dict: "an object", type(None): "null"}
 
 #: Fields whose range is stated as an interval rather than as two one-sided bounds.
 _RANGES = {"alpha": "must be in [0, 1]", "g": "must be in (-1, 1)", "albedo": "must be in [0, 1]"}
@@ -509,8 +504,13 @@ def _message(err: Mapping[str, Any]) -> str:
 
 def problems_from_validation_error(exc: ValidationError) -> list[Problem]:
     """Our field-path problems for every error in a pydantic ``ValidationError``."""
+    return problems_from_error_dicts(exc.errors(include_url=False))
+
+
+def problems_from_error_dicts(errors: Iterable[Mapping[str, Any]]) -> list[Problem]:
+    """The same for pydantic's error dicts (``ValidationError.errors()``, FastAPI's errors)."""
     problems: list[Problem] = []
-    for err in exc.errors(include_url=False):
+    for err in errors:
         loc = tuple(err["loc"])
         # FastAPI prefixes body errors with ("body",); drop it so paths match the document.
         if loc and loc[0] == "body":

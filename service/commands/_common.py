@@ -75,7 +75,8 @@ def cli_command(handler: Handler) -> Handler:
     Catches :class:`CLIError`, :class:`StackError`, ``ValueError`` raised by the models
     (out-of-domain input they detect), ``ArithmeticError`` from a schema-valid but numerically
     absurd stack (e.g. an index of 5e-324; the HTTP service answers 422 for the same), and
-    ``ImportError`` of a model not installed. Anything else is a bug and keeps its traceback.
+    ``ImportError`` of a model not installed. A closed stdout (``BrokenPipeError``, e.g. piped
+    into ``head``) ends the command with 0. Anything else is a bug and keeps its traceback.
     """
 
     @functools.wraps(handler)

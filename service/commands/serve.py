@@ -1,10 +1,11 @@
 """``layertm serve``: run the HTTP conversion service on uvicorn.
 
 uvicorn runs in factory mode (``service.app:create_app``): each worker process builds its own
-application, reads its settings from the environment (``LAYERTM_API_KEY``) and imports USD and
-MaterialX once at start-up. ``--workers N`` starts N processes sharing one listening socket
-(a supervising parent plus N spawned workers, also for N = 1); the pxr work holds the GIL, so
-processes, not threads, are what scale across cores. Each worker gets one BLAS thread.
+application, reads its settings from the environment (``LAYERTM_API_KEY``,
+``LAYERTM_CPU_THREADS``) and imports USD and MaterialX once at start-up. ``--workers N`` starts
+N processes sharing one listening socket (a supervising parent plus N spawned workers, also for
+N = 1); the pxr work holds the GIL, so processes, not threads, are what scale across cores. Each
+worker gets one BLAS thread.
 
 SIGTERM or Ctrl-C stops accepting connections, lets the requests in flight finish (up to
 ``--graceful-timeout`` seconds) and exits 0.
@@ -51,7 +52,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "serve",
         help="run the HTTP conversion service (uvicorn)",
         description=(
-            "Serve the HTTP API (POST /v1/convert, /v1/lobes, /v1/albedo, /v1/brdf; GET "
+            "Serve the HTTP API (POST /v1/convert, /v1/lobes, /v1/albedo, /v1/brdf, "
+            "/v1/preview; GET "
             "/v1/presets, /healthz, /metrics; docs at /docs). Binds to loopback unless --host "
             "says otherwise. Set LAYERTM_API_KEY to require 'Authorization: Bearer <key>'."
         ),

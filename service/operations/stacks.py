@@ -30,7 +30,7 @@ def stack_for_model(spec: StackSpec, model: str) -> tm_core.Stack:
     StackError
         The model cannot evaluate the stack (paths relative to the stack document).
     ValueError
-        The core's own checks of the layers (the schema lets nothing through that they reject).
+        The core's own checks of the layers (a valid spec should never fail them).
     """
     stack = spec.to_core()
     check_model_support(stack, model)

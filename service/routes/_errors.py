@@ -14,6 +14,8 @@ from typing import Any
 
 from fastapi.responses import JSONResponse
 
+from service.schema import problems_from_error_dicts
+
 __all__ = ["ProblemError", "error_response", "format_loc", "problems_from_errors"]
 
 
@@ -70,16 +72,6 @@ LENGTH_LIMITS: dict[str, tuple[str, str]] = {
 }
 
 
-class _Errors:
-    """Adapter: a list of error dicts seen through ``ValidationError.errors(...)``."""
-
-    def __init__(self, errors: list[dict[str, Any]]) -> None:
-        self._errors = errors
-
-    def errors(self, **_: Any) -> list[dict[str, Any]]:
-        return self._errors
-
-
 def _limit_message(err: Mapping[str, Any]) -> str | None:
     """Our message for a list past one of the service's length limits (names the limit)."""
     loc = tuple(err.get("loc", ()))
@@ -96,13 +88,11 @@ def _limit_message(err: Mapping[str, Any]) -> str | None:
 def problems_from_errors(errors: Iterable[Mapping[str, Any]]) -> list[dict[str, str]]:
     """Pydantic error dicts of a request body -> the service's problem list.
 
-    Paths and messages come from :func:`service.schema.problems_from_validation_error`, the
-    function the CLI uses: errors inside ``stack`` are translated relative to the stack
+    Paths and messages come from :func:`service.schema.problems_from_error_dicts`, the
+    translation the CLI uses: errors inside ``stack`` are translated relative to the stack
     document and then prefixed with ``stack.``, so that ``stack.layers[1].g: must be in
     (-1, 1)`` over HTTP is ``layers[1].g: must be in (-1, 1)`` in the CLI.
     """
-    from service.schema import problems_from_validation_error
-
     out: list[dict[str, str]] = []
     seen: set[tuple[str, str]] = set()
 
@@ -123,7 +113,7 @@ def problems_from_errors(errors: Iterable[Mapping[str, Any]]) -> list[dict[str, 
         prefix = ""
         if loc and loc[0] == "stack":
             prefix, loc = "stack", loc[1:]
-        for p in problems_from_validation_error(_Errors([{**err, "loc": loc}])):  # type: ignore[arg-type]
+        for p in problems_from_error_dicts([{**err, "loc": loc}]):
             if not prefix:
                 add(p.loc, p.msg)
             else:

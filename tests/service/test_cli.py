@@ -1,4 +1,4 @@
-"""The layertm command line: JSON shapes of issues 2 and 3, tables, and clean user errors."""
+"""The layertm command line: the JSON of lobes, albedo and brdf, tables, and clean user errors."""
 
 from __future__ import annotations
 

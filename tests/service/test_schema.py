@@ -64,7 +64,7 @@ def problems(doc: object) -> list[str]:
 # --------------------------------------------------------------------------- accepted stacks
 
 
-def test_issue_example_builds_the_core_stack_with_three_channels():
+def test_the_dusty_gold_example_builds_the_core_stack_with_three_channels():
     stack = parse_stack(json.dumps(DUSTY_GOLD))
     assert stack.name == "dusty_gold"
     assert stack.ambient_ior == 1.0
