@@ -207,7 +207,7 @@ def _fixed_chain(lay: Layout, wo: np.ndarray, valid: np.ndarray) -> Chain:
     mu_o = wo[:, 2]
     h0 = -wo[:, :2] * (n_amb / n0)
     s0 = np.sqrt(np.sum(h0 * h0, axis=1))
-    mu0 = np.sqrt(np.maximum(1.0 - s0 * s0, 1e-300))
+    mu0 = np.sqrt(np.maximum(1.0 - s0 * s0, K.TINY))
     if lay.top is None:
         d_init = 1.0 / mu0
     else:

@@ -29,6 +29,8 @@ from tm_core.kernels.ggx import GRAZING_COS, ndf, sample_vndf, smith_g1
 from tm_core.kernels.hg import hg_phase, sample_hg
 
 __all__ = [
+    "FLIP_Z",
+    "TINY",
     "conductor_eval",
     "conductor_sample",
     "dielectric_eval",
@@ -39,9 +41,13 @@ __all__ = [
     "hg_scatter",
     "phase_eval",
     "smooth_refract",
+    "unit",
 ]
 
-_TINY = 1e-300
+#: Smallest divisor of the kernels and the walk (lengths, cosines), far below any physical value.
+TINY = 1e-300
+#: Multiplies a direction into its mirror image about the surface plane: (x, y, z) -> (x, y, -z).
+FLIP_Z = np.array([1.0, 1.0, -1.0])
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -49,8 +55,12 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def unit(v: np.ndarray) -> np.ndarray:
+    """Unit vectors along the last axis of ``v`` (..., 3); a zero vector stays zero.
+
+    Kept apart from ``tm_core.kernels.ggx.normalize``: its ``np.linalg.norm`` rounds differently
+    from this ``einsum``, and switching would move every estimate in the last bits."""
     n = np.sqrt(_dot(v, v))[..., None]
-    return v / np.maximum(n, _TINY)
+    return v / np.maximum(n, TINY)
 
 
 def _onb(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -99,7 +109,7 @@ def smooth_refract(w: np.ndarray, eta_ratio: np.ndarray) -> tuple[np.ndarray, np
     out[:, 0] = w[:, 0] * eta_ratio
     out[:, 1] = w[:, 1] * eta_ratio
     out[:, 2] = np.copysign(cos_to, w[:, 2])
-    out[tir] = w[tir] * np.array([1.0, 1.0, -1.0])
+    out[tir] = w[tir] * FLIP_Z
     return unit(out), tir
 
 

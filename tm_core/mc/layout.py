@@ -30,7 +30,7 @@ import numpy as np
 
 from tm_core.kernels.fresnel import fresnel_conductor_real, fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA
-from tm_core.stack import Stack
+from tm_core.stack import Component, Stack
 
 __all__ = ["Chain", "Layout", "WalkComponent", "build_chain", "build_layout"]
 
@@ -102,7 +102,8 @@ class Layout:
         return self.top is not None and not self.top.smooth
 
 
-def _component(comp) -> WalkComponent:  # comp: tm_core.stack.Component, not null
+def _component(comp: Component) -> WalkComponent:
+    """The walk's view of a non-null stack component."""
     if comp.kind == "interface":
         return WalkComponent("iface", n_above=comp.n_above, n_below=comp.n_below,
                              alpha=comp.alpha, smooth=comp.alpha < SMOOTH_ALPHA)
@@ -194,6 +195,8 @@ def build_chain(lay: Layout, h0: np.ndarray, d_init: np.ndarray, pdf: np.ndarray
     n_r = lay.region_n
     s0 = np.sqrt(np.sum(h0 * h0, axis=-1))
     s = s0[:, None] * n_r[0] / n_r[None, :]  # (K, R) sin of the chain direction per region
+    # the chain reaches region r if it refracts into every region down to r (no TIR; a margin of
+    # 1e-12 keeps mu away from 0)
     reach = np.logical_and.accumulate(s < 1.0 - 1e-12, axis=1)
     mu = np.where(reach, np.sqrt(np.maximum(1.0 - s * s, 0.0)), 1.0)
     hvec = h0[:, None, :] * (n_r[0] / n_r)[None, :, None]

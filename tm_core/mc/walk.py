@@ -13,17 +13,18 @@ loop. The random numbers are counter-based (:mod:`tm_core.mc.keys`).
 
 Spectral free flights
 ---------------------
-Hero-channel spectral MIS over whole paths (Wilkie et al. 2014; the balance heuristic over the
-channels): each walk draws a hero channel ``h`` uniformly and samples every free flight from
-``sigma_t[h]``. Directions do not depend on the channel, so the density of a path under channel
-``j`` differs only by its free-flight factors; the walk tracks ``r_j = log(p_j / p_h)`` and the
-per-channel throughput ``beta_c`` (surface weights and single-scattering albedos
-``sigma_s[c] / sigma_t[c]``). Channel ``c`` scores ``beta_c p_c / mean_j p_j
-= beta_c C exp(r_c - logsumexp(r))``: the estimate with the channel-averaged path density, which
-is unbiased for every channel (also for channels with sigma_t = 0) and bounded by ``C`` times the
-analog weight. (A per-event channel mixture is unbiased too but its weights multiply along long
-paths and gave heavy-tailed, useless estimates for channels with very different sigma_t.)
-Purely absorbing media are crossed deterministically with the transmittance as weight.
+Hero-channel spectral MIS over whole paths (Wilkie et al. 2014, "Hero wavelength spectral
+sampling"; the balance heuristic over the channels): each walk draws a hero channel ``h``
+uniformly and samples every free flight from ``sigma_t[h]``. Directions do not depend on the
+channel, so the density of a path under channel ``j`` differs only by its free-flight factors;
+the walk tracks ``r_j = log(p_j / p_h)`` and the per-channel throughput ``beta_c`` (surface
+weights and single-scattering albedos ``sigma_s[c] / sigma_t[c]``). Channel ``c`` scores
+``beta_c p_c / mean_j p_j = beta_c C exp(r_c - logsumexp(r))``: the estimate with the
+channel-averaged path density, which is unbiased for every channel (also for channels with
+sigma_t = 0) and bounded by ``C`` times the analog weight. (A per-event channel mixture is
+unbiased too but its weights multiply along long paths and gave heavy-tailed, useless estimates
+for channels with very different sigma_t.) Purely absorbing media are crossed deterministically
+with the transmittance as weight.
 
 Connections (BRDF estimates)
 ----------------------------
@@ -63,7 +64,6 @@ RR_Q_MIN = 1e-3
 #: it and are dropped, a downward bias (0.98392 exact vs 0.97716 +- 0.0011 for a lossless g = 0.5
 #: slab of optical depth 200 over a mirror-like base); ``WalkStats.capped`` counts them.
 MAX_DEPTH = 10_000
-_FLIP_Z = np.array([1.0, 1.0, -1.0])
 
 
 @dataclass
@@ -181,7 +181,7 @@ def _medium_event(run: _Run, S: Walks, k: int, a: int, b: int) -> int:
     sl = slice(a, b)
     zs, wz = S.z[sl], S.w[sl, 2]
     down = wz < 0
-    t_b = np.where(down, cp.thickness - zs, zs) / np.maximum(np.abs(wz), 1e-300)
+    t_b = np.where(down, cp.thickness - zs, zs) / np.maximum(np.abs(wz), K.TINY)
     if cp.mode != "scatter":
         if cp.mode == "absorb":
             S.beta[sl] *= np.exp(-cp.sigma_t * t_b[:, None])
@@ -273,7 +273,7 @@ def _interface_event(run: _Run, S: Walks, k: int, a: int, b: int) -> int:
         fr = fresnel_dielectric(np.abs(ws[:, 2]), n_to / n_from)
         refl = u[:, 0] < fr
         wt, _ = K.smooth_refract(ws, n_from / n_to)
-        wn = np.where(refl[:, None], ws * _FLIP_Z, wt)
+        wn = np.where(refl[:, None], ws * K.FLIP_Z, wt)
     else:
         wn, wgt, pdf, _ = K.dielectric_sample(ws, cp.n_above, cp.n_below, cp.alpha,
                                               u[:, 0], u[:, 1], u[:, 2],
@@ -320,7 +320,7 @@ def _conductor_event(run: _Run, S: Walks, k: int, a: int, b: int) -> int:
         f, pb = K.conductor_eval(-ws, out, cp.eta, cp.kappa, cp.alpha)
         _score_base(run, S, cp, sl, ci, f, run.exit.chain.mu[ci, cp.above] * run.mis(ci, pb))
     if cp.smooth:
-        wn = ws * _FLIP_Z
+        wn = ws * K.FLIP_Z
         S.beta[sl] *= fresnel_conductor_real(np.abs(ws[:, 2:3]), cp.eta, cp.kappa)
     else:
         u = uniforms(run.keys[S.wid[sl]], S.depth[sl], 2)
