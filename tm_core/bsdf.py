@@ -159,7 +159,7 @@ _TINY = 1e-300
 #: whole domain; the floor only keeps entries finite).
 _TABLE_FLOOR = 1e-12
 #: Directions per chunk: (L, chunk) temporaries stay in cache and peak memory stays bounded.
-CHUNK = 8192
+DIRECTIONS_PER_CHUNK = 8192
 
 
 def _check_dirs(name: str, w: np.ndarray) -> np.ndarray:
@@ -351,7 +351,7 @@ def _top_term(
 def _chunked(
     lobes: Lobes, wi: np.ndarray, wo: np.ndarray, *, want_f: bool, want_pdf: bool
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """:func:`_terms` over the broadcast batch, in chunks of :data:`CHUNK` directions."""
+    """:func:`_terms` over the broadcast batch, :data:`DIRECTIONS_PER_CHUNK` rows at a time."""
     batch = np.broadcast_shapes(lobes.energy.shape[:-2], wi.shape[:-1], wo.shape[:-1])
     n = int(np.prod(batch, dtype=np.int64))
     raw = _Raw.of(lobes, batch)
@@ -359,8 +359,8 @@ def _chunked(
     wo_f = np.broadcast_to(wo, batch + (3,)).reshape(n, 3)
     f = np.empty((n, raw.energy.shape[-1])) if want_f else None
     p = np.empty(n) if want_pdf else None
-    for start in range(0, n, CHUNK):
-        sl = slice(start, start + CHUNK)
+    for start in range(0, n, DIRECTIONS_PER_CHUNK):
+        sl = slice(start, start + DIRECTIONS_PER_CHUNK)
         chunk = raw.rows(sl)
         fc, pc = _terms(
             chunk, _LobeMajor.of(chunk), wi_f[sl], wo_f[sl], want_f=want_f, want_pdf=want_pdf
@@ -405,9 +405,9 @@ def evaluate(lobes: Lobes, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
 
     Notes
     -----
-    ``mu_i`` is taken from ``wi`` (not from ``lobes.cos_theta_i``); pass the ``wi`` the lobes
-    were computed for. NaN in a direction propagates to NaN in its result (no warning). Work is
-    done in chunks of :data:`CHUNK` directions, so memory stays bounded for any batch size.
+    ``mu_i`` is taken from ``wi`` (not from ``lobes.cos_theta_i``); pass the ``wi`` the lobes were
+    computed for. NaN in a direction propagates to NaN in its result (no warning). Work is done in
+    chunks of :data:`DIRECTIONS_PER_CHUNK` directions, so memory stays bounded for any batch size.
 
     Examples
     --------
@@ -424,7 +424,7 @@ def evaluate(lobes: Lobes, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     """
     wi, wo = _check_dirs("wi", wi), _check_dirs("wo", wo)
     f, _ = _chunked(lobes, wi, wo, want_f=True, want_pdf=False)
-    assert f is not None  # noqa: S101
+    assert f is not None
     return f
 
 
@@ -434,8 +434,8 @@ def pdf(lobes: Lobes, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     ``p(wo) = sum_j w_j p_j(wo) / sum_j w_j`` with ``w_j`` the channel mean of ``e_j`` and
     ``p_j = G1(w_j) D_aj(h_j) / (4 mu_i) / upper_fraction(mu_i, a_j)``: the density of
     ``reflect(w_j, h)``, h drawn from the visible normals of D_aj seen from w_j
-    (:func:`tm_core.kernels.ggx.reflection_pdf`), conditioned on ``wo.z > 0``. Each p_j, and
-    hence the mixture, integrates to 1 over the upper hemisphere. Lobe 0 of a mixture with a ``top`` is
+    (:func:`tm_core.kernels.ggx.reflection_pdf`), conditioned on ``wo.z > 0``. Each p_j, and hence
+    the mixture, integrates to 1 over the upper hemisphere. Lobe 0 of a mixture with a ``top`` is
     sampled with its fitted ``alpha[..., 0]``, not the interface's alpha (unbiased all the same:
     docs/kernels.md#the-lobe-mixture-bsdf).
 
@@ -453,7 +453,7 @@ def pdf(lobes: Lobes, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     """
     wi, wo = _check_dirs("wi", wi), _check_dirs("wo", wo)
     _, p = _chunked(lobes, wi, wo, want_f=False, want_pdf=True)
-    assert p is not None  # noqa: S101
+    assert p is not None
     return p
 
 
@@ -541,7 +541,7 @@ def _sample_rows(
     valid[pending] = False  # exhausted MAX_ATTEMPTS (probability <= 2**-64 per sample)
 
     f, p = _terms(raw, lm, wi, wo, want_f=True, want_pdf=True)
-    assert f is not None and p is not None  # noqa: S101
+    assert f is not None and p is not None
     good = valid & (p > 0)
     weight = np.where(good[:, None], f * (wo[:, 2] / np.where(good, p, 1.0))[:, None], 0.0)
     wo[~good] = 0.0
@@ -553,10 +553,10 @@ def sample(lobes: Lobes, wi: np.ndarray, u: np.ndarray) -> LobeSample:
 
     ``u[..., 0]`` picks lobe j with probability ``w_j / sum w`` (w_j the channel mean of ``e_j``);
     ``u[..., 1:]`` draw a visible normal h of ``D_aj`` seen from the proxy ``w_j``
-    (:func:`tm_core.kernels.ggx.sample_vndf`) and ``wo = reflect(w_j, h)``. A draw below the
-    horizon is rejected and redrawn from the same lobe with fresh uniforms hashed deterministically from the
-    bits of ``u`` and the attempt number, up to :data:`MAX_ATTEMPTS` draws, so the density of
-    ``wo`` is exactly :func:`pdf` (each lobe's VNDF density conditioned on the upper hemisphere).
+    (:func:`tm_core.kernels.ggx.sample_vndf`) and ``wo = reflect(w_j, h)``. A draw below the horizon
+    is rejected and redrawn from the same lobe with fresh uniforms hashed deterministically from the
+    bits of ``u`` and the attempt number, up to :data:`MAX_ATTEMPTS` draws, so the density of ``wo``
+    is exactly :func:`pdf` (each lobe's VNDF density conditioned on the upper hemisphere).
 
     Parameters
     ----------
@@ -588,8 +588,8 @@ def sample(lobes: Lobes, wi: np.ndarray, u: np.ndarray) -> LobeSample:
     weight = np.empty((n, flat.energy.shape[-1]))
     p = np.empty(n)
     lobe = np.empty(n, dtype=np.intp)
-    for start in range(0, n, CHUNK):
-        sl = slice(start, start + CHUNK)
+    for start in range(0, n, DIRECTIONS_PER_CHUNK):
+        sl = slice(start, start + DIRECTIONS_PER_CHUNK)
         wo[sl], weight[sl], p[sl], lobe[sl] = _sample_rows(flat.rows(sl), wi_f[sl], u_f[sl])
     return LobeSample(
         wo=wo.reshape(batch + (3,)),

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, Union
+from typing import Literal
 
 import numpy as np
 
@@ -42,15 +42,21 @@ def spectral(value: float | Sequence[float], name: str) -> tuple[float, ...]:
     if isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name}: must be a number or a sequence of numbers, got {value!r}")
     if np.ndim(value) == 0:
+        # 0-d: a number or a NumPy scalar (np.ndim does not narrow the type for mypy)
         values: tuple[float, ...] = (float(value),)  # type: ignore[arg-type]
     else:
-        values = tuple(float(v) for v in value)  # type: ignore[union-attr]
+        values = tuple(float(v) for v in value)  # type: ignore[union-attr]  # (as above)
         if not values:
             raise ValueError(f"{name}: must have at least one channel")
     for v in values:
         if not math.isfinite(v):
             raise ValueError(f"{name}: must be finite, got {v}")
     return values
+
+
+def _channels(value: tuple[float, ...] | float) -> tuple[float, ...]:
+    """A spectral field of a layer: a tuple once the layer's ``__post_init__`` has run."""
+    return value if isinstance(value, tuple) else (float(value),)
 
 
 def _scalar(value: float, name: str) -> float:
@@ -143,8 +149,8 @@ class Diffuse:
         object.__setattr__(self, "albedo", a)
 
 
-Layer = Union[Dielectric, Medium, Conductor, Diffuse]
-Base = Union[Conductor, Diffuse]
+Layer = Dielectric | Medium | Conductor | Diffuse
+Base = Conductor | Diffuse
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -223,11 +229,11 @@ class Stack:
         out: list[tuple[float, ...]] = []
         for layer in self.layers:
             if isinstance(layer, Medium):
-                out += [layer.sigma_s, layer.sigma_a]  # type: ignore[list-item]
+                out += [_channels(layer.sigma_s), _channels(layer.sigma_a)]
             elif isinstance(layer, Conductor):
-                out += [layer.ior, layer.k]  # type: ignore[list-item]
+                out += [_channels(layer.ior), _channels(layer.k)]
             elif isinstance(layer, Diffuse):
-                out.append(layer.albedo)  # type: ignore[arg-type]
+                out.append(_channels(layer.albedo))
         return out
 
     @property
@@ -237,7 +243,9 @@ class Stack:
 
     @property
     def base(self) -> Base:
-        return self.layers[-1]  # type: ignore[return-value]
+        base = self.layers[-1]
+        assert isinstance(base, Conductor | Diffuse)  # checked in __post_init__
+        return base
 
     def components(self) -> list[Component]:
         """Resolve the layers into components with relative indices, top to bottom.
@@ -274,8 +282,8 @@ class Stack:
                         n,
                         n,
                         thickness=layer.thickness,
-                        sigma_s=arr(layer.sigma_s),  # type: ignore[arg-type]
-                        sigma_a=arr(layer.sigma_a),  # type: ignore[arg-type]
+                        sigma_s=arr(layer.sigma_s),
+                        sigma_a=arr(layer.sigma_a),
                         g=layer.g,
                     )
                 )
@@ -287,12 +295,10 @@ class Stack:
                         n,
                         float("nan"),
                         alpha=layer.alpha,
-                        eta=arr(layer.ior) / n,  # type: ignore[arg-type]
-                        kappa=arr(layer.k) / n,  # type: ignore[arg-type]
+                        eta=arr(layer.ior) / n,
+                        kappa=arr(layer.k) / n,
                     )
                 )
             else:
-                out.append(
-                    Component("diffuse", i, n, float("nan"), albedo=arr(layer.albedo))  # type: ignore[arg-type]
-                )
+                out.append(Component("diffuse", i, n, float("nan"), albedo=arr(layer.albedo)))
         return out

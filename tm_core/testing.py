@@ -46,7 +46,7 @@ __all__ = [
 #: Gauss-Legendre order of each theta panel of :func:`hemisphere_quadrature`.
 _PANEL_ORDER = 8
 #: Directions evaluated per call of the integrand (bounds the memory of a quadrature).
-_CHUNK = 1 << 16
+_DIRECTIONS_PER_CALL = 1 << 16
 
 
 def direction_from_angles(
@@ -149,9 +149,9 @@ def integrate_hemisphere(
     """
     wo, weight = hemisphere_quadrature(n_theta, n_phi, phi0, phi_warp)
     total: np.ndarray | float = 0.0
-    for start in range(0, len(weight), _CHUNK):
-        values = np.asarray(fn(wo[start : start + _CHUNK]), dtype=float)
-        w = weight[start : start + _CHUNK].reshape((-1,) + (1,) * (values.ndim - 1))
+    for start in range(0, len(weight), _DIRECTIONS_PER_CALL):
+        values = np.asarray(fn(wo[start : start + _DIRECTIONS_PER_CALL]), dtype=float)
+        w = weight[start : start + _DIRECTIONS_PER_CALL].reshape((-1,) + (1,) * (values.ndim - 1))
         total = total + np.sum(values * w, axis=0)
     return np.asarray(total)
 

@@ -14,15 +14,15 @@ __all__ = [
     "GRAZING_COS",
     "SMOOTH_ALPHA",
     "flip",
+    "microfacet_reflection",
     "ndf",
     "normalize",
     "reflect",
+    "reflection_pdf",
     "sample_vndf",
     "smith_g1",
     "smith_lambda",
     "vndf_pdf",
-    "reflection_pdf",
-    "microfacet_reflection",
 ]
 
 #: Smallest GGX alpha used in evaluation: a smooth lobe is represented by this (D peak 3e7 / sr).

@@ -103,7 +103,7 @@ WARP_CORE = 0.5
 
 
 def lobe_width(alpha, eta):
-    """Spread of wo.z (and of wi.h) of a GGX(alpha) lobe at the critical angle: 2 alpha (eta + alpha).
+    """Spread of wo.z (and wi.h) of a GGX(alpha) lobe at the critical cosine: 2 alpha (eta + alpha).
 
     (Reflection tilts wo by about 2 alpha; at the critical angle sin(theta) = eta, so wo.z moves by
     2 alpha eta to first order and 2 alpha^2 to second.) Floored at 1e-6.

@@ -93,7 +93,7 @@ def _split(coord, n):
 
 
 def _lerp(table, *axes):
-    """Multilinear interpolation; each axis is a coordinate in [0, 1] (float) or a node index (int)."""
+    """Multilinear interpolation; each axis a coordinate in [0, 1] (float) or a node index (int)."""
     base, wts, frac = [], [], []
     for k, (a, n) in enumerate(zip(axes, table.shape, strict=True)):
         a = np.asarray(a)
@@ -181,7 +181,7 @@ def _fgd_dielectric(mu, alpha, eta):
         f_e = fresnel_dielectric(m, e) * gd(m, a)
         out[lo] = _alpha_blend(
             a, table.shape[1], fresnel_dielectric(m, e),
-            lambda ia: _lerp(table, cz, ia, cc) + cv_weight(a_nodes[ia]) * f_e)  # noqa: B023
+            lambda ia: _lerp(table, cz, ia, cc) + cv_weight(a_nodes[ia]) * f_e)
     return out
 
 
@@ -315,7 +315,8 @@ def _fixed_rows(a, e, k):
         return None
     n_mu = TABLE_SHAPES[name][0]
     a, e, k = a[:, None], e[:, None], k[:, None]
-    m, a, e, k = (v.reshape(-1) for v in np.broadcast_arrays(axis_nodes("mu", n_mu)[None, :], a, e, k))
+    nodes = axis_nodes("mu", n_mu)[None, :]
+    m, a, e, k = (v.reshape(-1) for v in np.broadcast_arrays(nodes, a, e, k))
     rows = _fgd_points(m, a, e, k).reshape(-1, n_mu)
     rows.setflags(write=False)
     return rows
@@ -421,7 +422,7 @@ def gd(mu, alpha):
 
 
 def upper_fraction(mu, alpha):
-    """Probability that ``reflect(wi, h)``, h from ``tm_core.kernels.ggx.sample_vndf``, has wo.z > 0.
+    """Probability that ``reflect(wi, h)``, h from ``ggx.sample_vndf``, has wo.z > 0.
 
     Equals the integral over wo.z > 0 of G1(wi) D(h) / (4 mu) dwo.
 
