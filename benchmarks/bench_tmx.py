@@ -26,9 +26,9 @@ So three cases are timed:
   modules with ``cache_clear``) cleared before
   each timed tmx call; the tables' caches stay filled for both models (tm6 gets no treatment
   because it has nothing of its own to clear): the first call of a new material;
-* ``cold-all``: as ``cold`` and in addition the tables' per-parameter caches (``tables.clear_caches()``)
-  cleared before each timed call of *both* models. ``tables.load_tables`` (reading
-  the packaged npz once per process) is never cleared.
+* ``cold-all``: as ``cold`` and in addition the tables' per-parameter caches
+  (``tables.clear_caches()``) cleared before each timed call of *both* models.
+  ``tables.load_tables`` (reading the packaged npz once per process) is never cleared.
 
 ``--modes ... fresh`` adds the first call in a new Python process (imports and the stack file
 loaded first; the packaged tables are read by that call for both models): what a one-shot CLI run

@@ -1,7 +1,7 @@
 """Belcour 2018 baseline (``model="belcour"``): closed forms, adding by hand, published behaviour.
 
-Every expected value is built from the spec section 5 equations or from physics, never copied
-from an output.
+Every expected value is built from the equations of docs/belcour.md § What is implemented or
+from physics, never copied from an output.
 """
 
 from __future__ import annotations
@@ -136,7 +136,7 @@ def test_absorbing_medium_transmits_beer_lambert_plus_single_scatter():
 
 
 def _belcour_by_hand(mu, n, a_coat, a_base, eta_b, k_b, medium=None):
-    """Coat, optional medium (d, sigma_s, sigma_a, g), conductor: spec section 5 written out for
+    """Coat, optional medium (d, sigma_s, sigma_a, g), conductor: docs/belcour.md written out for
     one incident cosine, step by step (scalars and (3,) channel arrays)."""
     # Interface 1 (air -> coat), state: R0i = Ri0 = 0, T0i = Ti0 = 1, variances 0, j = 1.
     s_r12 = f(a_coat)
@@ -147,7 +147,7 @@ def _belcour_by_hand(mu, n, a_coat, a_base, eta_b, k_b, medium=None):
     s_t21 = f(a_coat * 0.5 * abs(1 / n - 1) * n)
     j12 = n * mu_t / mu
     lobe0 = (R12, finv(0.0 + 1.0 * (0.0 + s_r12 + 0.0)))
-    R0i, T0i, Ri0, Ti0 = R12, T12, R12, T12
+    T0i, Ri0, Ti0 = T12, R12, T12  # (R0i = R12 is not needed below)
     s_t0i = s_t12
     s_ri0 = s_r12  # (r21 s_r21 + 0) / r21
     s_ti0 = s_t21

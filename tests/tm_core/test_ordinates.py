@@ -194,7 +194,7 @@ def _rough_albedo_errors(alpha, n_a, n_b):
     for n_x, n_y, RR, TT in ((n_a, n_b, R, T), (n_b, n_a, Rb, Tb)):
         eta = n_y / n_x
         mu = g.mu(n_x)[::3]
-        r, t = brute_albedo(mu, alpha, lambda c: fresnel_dielectric(c, eta), eta, n=200)
+        r, t = brute_albedo(mu, alpha, lambda c, eta=eta: fresnel_dielectric(c, eta), eta, n=200)
         assert np.all(RR.sum(0) + TT.sum(0) <= 1.0 + 1e-12)
         out.append((eta, np.abs(RR.sum(0)[::3] - r).max(), np.abs(TT.sum(0)[::3] - t).max()))
     return out
@@ -231,7 +231,8 @@ def test_rough_conductor_albedo_against_brute_force(alpha):
     assert R.shape == (2, 32, 32) and np.array_equal(R, R_s)
     mu = g.mu(1.5)[::3]
     for c in range(2):
-        r, _ = brute_albedo(mu, alpha, lambda x: fresnel_conductor(x, eta[c], kappa[c]), n=200)
+        r, _ = brute_albedo(mu, alpha, lambda x, c=c: fresnel_conductor(x, eta[c], kappa[c]),
+                            n=200)
         np.testing.assert_allclose(R[c].sum(0)[::3], r, atol=1.5e-3 if alpha < 0.2 else 6e-4)
 
 
@@ -286,7 +287,7 @@ def _exact_reversed(mu, g):
     for m in mu:
         sm = np.sqrt(1 - m * m)
 
-        def f(c):
+        def f(c, m=m, sm=sm):
             sc = np.sqrt(max(1 - c * c, 0.0))
             if sm * sc == 0:
                 frac = 1.0 if m * c < 0 else 0.0
@@ -415,7 +416,7 @@ def test_thin_medium_single_scattering(gg):
 @pytest.mark.parametrize("tau", [0.01, 1.0, 30.0, 1e4])
 def test_lossless_medium_conserves(gg, tau):
     g = ordinates.grid((1.0, 1.5), 16)
-    R, T, spec = ordinates._medium((tau,), (0.0,), gg, 1.0, 1.5, g)
+    R, T, _ = ordinates._medium((tau,), (0.0,), gg, 1.0, 1.5, g)
     assert np.all(np.isfinite(R)) and np.all(np.isfinite(T))
     assert min(R.min(), T.min()) >= -1e-12
     np.testing.assert_allclose(R.sum(-2) + T.sum(-2), 1.0, atol=1e-10)
@@ -427,7 +428,7 @@ def test_pure_absorber_and_thick_media():
     g = ordinates.grid((1.0, 1.5), 16)
     mu = g.mu(1.5)
     # channel 0 absorbs only; channel 1 scatters, so the generator path is used for both
-    R, T, spec = ordinates._medium((0.0, 2.0), (0.7, 0.1), 0.4, 0.8, 1.5, g)
+    R, T, _ = ordinates._medium((0.0, 2.0), (0.7, 0.1), 0.4, 0.8, 1.5, g)
     assert not np.any(R[0])
     np.testing.assert_allclose(T[0], np.diag(np.exp(-0.7 * 0.8 / mu)), atol=1e-13)
     assert not np.any(T[0] - np.diag(np.diag(T[0])))
@@ -714,9 +715,9 @@ def test_invalid_arguments_raise(kwargs):
       Medium(0.5, 1.0, 0.2, -0.3), Conductor((0.2, 0.4), (3.0, 2.4), 0.2)), 1e-13),
     (STACK_A.layers, 2e-4)])
 def test_partial_stack_is_the_stack_over_a_black_base(layers, tol):
-    """R_0c (spec 2.7: light transmitted below component c lost) equals the albedo of the layers
-    0..c over an index-matched black base (Conductor(n, 0): F = 0, everything enters and is
-    absorbed). Exact when the truncated stack has the same region indices (the same grid);
+    """R_0c (light transmitted below component c lost, docs/tm6.md § Lobes) equals the albedo of
+    the layers 0..c over an index-matched black base (Conductor(n, 0): F = 0, everything enters
+    and is absorbed). Exact when the truncated stack has the same region indices (the same grid);
     otherwise the grids differ (STACK_A without its 1.3 layer: measured <= 8.6e-5)."""
     st = Stack(layers)
     mu = np.array([1.0, 0.6, 0.2, 0.04])

@@ -1,6 +1,7 @@
-"""The faithful TM6 model (tm_core.models.tm6): the spec's worked numbers (section 4 Fig. 1 rows with
-errata E1, the section 2.7 example with errata E2), white furnaces, the E10 splitting
-invariance, batching, many layers, lobe layout, and physical bounds on random stacks."""
+"""The faithful TM6 model (tm_core.models.tm6): the reference numbers of docs/tm6.md (the white
+medium over a grey base, the worked example), white furnaces, invariance under splitting a medium
+or inserting an index-matched interface, batching, many layers, lobe layout, and physical bounds
+on random stacks."""
 
 from __future__ import annotations
 
@@ -25,14 +26,17 @@ def grey_base(rho):
     """FGD stand-in: the conductor reflects ``rho`` (grey, any angle); dielectrics are smooth."""
 
     def fgd(mu, alpha, eta, kappa):
-        mu, alpha, eta, kappa = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (mu, alpha, eta, kappa)))
+        mu, alpha, eta, kappa = np.broadcast_arrays(
+            *(np.asarray(v, dtype=float) for v in (mu, alpha, eta, kappa))
+        )
         return np.where(kappa > 0, rho, fresnel_conductor(mu, eta, kappa))
 
     return fgd
 
 
 def smooth_fresnel(mu, alpha, eta, kappa):
-    """The spec 2.7 "smooth-Fresnel stand-in": FGD(mu, alpha, eta, kappa) ~ F(mu; eta, kappa)."""
+    """The worked example's "smooth-Fresnel stand-in" (docs/tm6.md § Reference numbers):
+    FGD(mu, alpha, eta, kappa) ~ F(mu; eta, kappa)."""
     return fresnel_conductor(mu, eta, kappa)
 
 
@@ -42,15 +46,16 @@ def no_tir(mu, alpha, eta):
 
 def soft_tir(mu, alpha, eta):
     """A smooth, alpha-dependent TIR stand-in (a step at the critical cosine, widened by alpha):
-    enough to make the E10 "next reflecting component" rule matter."""
+    enough to make the "next reflecting component" rule matter (docs/tm6.md § Decisions)."""
     mu_c = np.sqrt(1.0 - np.asarray(eta, dtype=float) ** 2)
     x = (mu_c - np.asarray(mu)) / (0.05 + np.asarray(alpha))
     return 0.5 * (1.0 + np.tanh(2.0 * x))
 
 
 def quadrature_tir(mu, alpha, eta, n=500):
-    """TIR(mu, alpha, eta) of spec 2.2 by a stratified VNDF rule (independent of tm_core.kernels.tables):
-    the fraction of a GGX reflection lobe (F = 1, uncorrelated Smith) with sin(theta_o) > eta."""
+    """TIR(mu, alpha, eta) (docs/tm6.md § TIR) by a stratified VNDF rule (independent of
+    tm_core.kernels.tables): the fraction of a GGX reflection lobe (F = 1, uncorrelated Smith)
+    with sin(theta_o) > eta."""
     mu, alpha = np.broadcast_arrays(np.asarray(mu, dtype=float), np.asarray(alpha, dtype=float))
     u = (np.arange(n) + 0.5) / n
     u1, u2 = np.meshgrid(u, u, indexing="ij")
@@ -74,7 +79,7 @@ def totals(res):
 
 
 # ----------------------------------------------------------------------------------------------
-# Spec section 4 (Fig. 1 rows, errata E1) and section 2.7 (errata E2)
+# docs/tm6.md § Reference numbers: the white medium over a grey base, the worked example
 # ----------------------------------------------------------------------------------------------
 
 FIG1 = [
@@ -88,15 +93,18 @@ FIG1 = [
 
 @pytest.mark.parametrize(("g", "mu", "t_p", "r_b", "t_f", "energies", "asym"), FIG1)
 def test_fig1_rows(g, mu, t_p, r_b, t_f, energies, asym):
-    """Unit-depth white medium (sigma_s 0.755) over a grey rho = 0.9 smooth base, no top interface."""
+    """Unit-depth white medium (sigma_s 0.755) over a grey rho = 0.9 smooth base, no top
+    interface; the energies are per-flux totals over all lobes."""
     stack = Stack((Medium(1.0, 0.755, 0.0, g), Conductor(1.0, 1.0, 0.0)))
     res = tm6_result(stack, np.array([mu]), fgd=grey_base(0.9), tir=no_tir)
     med = res.factors[0].diag
     assert med is not None
-    np.testing.assert_allclose([med.T_p[0, 0], med.R_b[0, 0], med.T_f[0, 0]], [t_p, r_b, t_f], atol=6e-4)
+    np.testing.assert_allclose(
+        [med.T_p[0, 0], med.R_b[0, 0], med.T_f[0, 0]], [t_p, r_b, t_f], atol=6e-4
+    )
     e = totals(res)[0, :, 0]
     np.testing.assert_allclose(e, energies, atol=6e-4)
-    # E1: the asymmetries are energy-weighted means over the lobes of each flux.
+    # the asymmetries are energy-weighted means over the lobes of each flux
     lob = res.lobes
     for x, name in enumerate(tm_core.FLUXES):
         sel = [f == name for f in lob.flux]
@@ -115,13 +123,15 @@ def test_fig1_conductor_backward_lobe(mu, e_b, g_b):
     np.testing.assert_allclose([lob.energy[0, j[0], 0], res.g[0, j[0]]], [e_b, g_b], atol=6e-4)
 
 
-EXAMPLE_27 = Stack((Dielectric(1.5, 0.1), Medium(1.0, 0.755, 0.0, 0.9), Conductor(0.2, 3.0, 0.05)))
+WORKED_EXAMPLE = Stack(
+    (Dielectric(1.5, 0.1), Medium(1.0, 0.755, 0.0, 0.9), Conductor(0.2, 3.0, 0.05))
+)
 
 
-def test_section_27_example():
-    """E2: the conductor (0.2, 3) is absolute (divided by the coat's 1.5), TIR on, smooth-Fresnel
-    FGD stand-in; sum 0.8904."""
-    res = tm6_result(EXAMPLE_27, np.array([1.0]), fgd=smooth_fresnel, tir=quadrature_tir)
+def test_worked_example():
+    """The worked example: the conductor (0.2, 3) is absolute (divided by the coat's 1.5), TIR on,
+    smooth-Fresnel FGD stand-in; sum 0.8904."""
+    res = tm6_result(WORKED_EXAMPLE, np.array([1.0]), fgd=smooth_fresnel, tir=quadrature_tir)
     lob = res.lobes
     expected = {  # (component, flux): (e, g, alpha)
         (0, "primary"): (0.040, 0.881, 0.10),
@@ -140,8 +150,8 @@ def test_section_27_example():
         else:
             assert lob.energy[0, i, 0] < 1e-3, key
     np.testing.assert_allclose(lob.energy.sum(), 0.8904, atol=1e-3)
-    # E2's two wrong readings give visibly different sums.
-    no = tm6_result(EXAMPLE_27, np.array([1.0]), fgd=smooth_fresnel, tir=no_tir)
+    # the two other readings (no TIR, relative constants) give visibly different sums
+    no = tm6_result(WORKED_EXAMPLE, np.array([1.0]), fgd=smooth_fresnel, tir=no_tir)
     np.testing.assert_allclose(no.lobes.energy.sum(), 0.900, atol=1e-3)
     rel = Stack((Dielectric(1.5, 0.1), Medium(1.0, 0.755, 0.0, 0.9), Conductor(0.3, 4.5, 0.05)))
     relative = tm6_result(rel, np.array([1.0]), fgd=smooth_fresnel, tir=quadrature_tir)
@@ -154,7 +164,12 @@ def test_section_27_example():
 
 LOSSLESS = [
     (Dielectric(1.5, 0.0), Medium(1.0, 0.755, 0.0, 0.9)),
-    (Dielectric(1.5, 0.0), Medium(2.0, 1.5, 0.0, 0.0), Dielectric(1.2, 0.0), Medium(0.5, 3.0, 0.0, -0.3)),
+    (
+        Dielectric(1.5, 0.0),
+        Medium(2.0, 1.5, 0.0, 0.0),
+        Dielectric(1.2, 0.0),
+        Medium(0.5, 3.0, 0.0, -0.3),
+    ),
     (Medium(1.0, 0.755, 0.0, 0.5), Medium(3.0, 0.2, 0.0, 0.9)),
     (Dielectric(1.8, 0.3), Dielectric(1.3, 0.2), Medium(1.0, 2.0, 0.0, 0.7)),  # eta < 1 inside
     (Dielectric(1.5, 0.5), Medium(50.0, 4.0, 0.0, 0.8)),  # thick: grazing paths, no tau clamp
@@ -186,7 +201,7 @@ def test_white_furnace_real_tables(layers):
 
 
 # ----------------------------------------------------------------------------------------------
-# E10: splitting invariance
+# Splitting invariance (docs/tm6.md § Asymmetry corrections)
 # ----------------------------------------------------------------------------------------------
 
 
@@ -197,7 +212,7 @@ def flux_summary(stack, **kw):
 
 @pytest.mark.parametrize(
     "kw",
-    [dict(fgd=grey_base(0.8), tir=soft_tir), dict()],
+    [{"fgd": grey_base(0.8), "tir": soft_tir}, {}],
     ids=["injected", "real_tables"],
 )
 def test_splitting_a_medium_or_inserting_an_index_matched_interface_changes_nothing(kw):
@@ -216,15 +231,28 @@ def test_splitting_a_medium_or_inserting_an_index_matched_interface_changes_noth
             if c == 1:
                 continue  # the medium itself (its lobes are split between the halves)
             c_other = c if c == 0 else c + extra
-            j = [k for k in range(other.lobes.n_lobes) if other.lobes.component[k] == c_other and other.lobes.flux[k] == flux]
-            np.testing.assert_allclose(other.lobes.energy[:, j[0]], ref.lobes.energy[:, i], atol=1e-12)
+            j = [
+                k
+                for k in range(other.lobes.n_lobes)
+                if other.lobes.component[k] == c_other and other.lobes.flux[k] == flux
+            ]
+            np.testing.assert_allclose(
+                other.lobes.energy[:, j[0]], ref.lobes.energy[:, i], atol=1e-12
+            )
             np.testing.assert_allclose(other.lobes.alpha[:, j[0]], ref.lobes.alpha[:, i], atol=1e-9)
     # An index-matched interface emits three zero lobes.
     assert np.all(matched.lobes.energy[:, matched.lobes.component == 1] == 0.0)
 
 
 def test_zero_thickness_medium_is_no_component():
-    a = Stack((Dielectric(1.5, 0.2), Medium(0.0, 5.0, 1.0, 0.3), Medium(1.0, 0.5, 0.1, 0.5), Conductor(0.2, 3.0, 0.1)))
+    a = Stack(
+        (
+            Dielectric(1.5, 0.2),
+            Medium(0.0, 5.0, 1.0, 0.3),
+            Medium(1.0, 0.5, 0.1, 0.5),
+            Conductor(0.2, 3.0, 0.1),
+        )
+    )
     b = Stack((Dielectric(1.5, 0.2), Medium(1.0, 0.5, 0.1, 0.5), Conductor(0.2, 3.0, 0.1)))
     ea, eb = totals(tm6_result(a, MU)), totals(tm6_result(b, MU))
     np.testing.assert_allclose(ea, eb, atol=1e-13)
@@ -235,7 +263,11 @@ def test_zero_thickness_medium_is_no_component():
 # ----------------------------------------------------------------------------------------------
 
 COATED = Stack(
-    (Dielectric(1.5, 0.1), Medium(1.0, 0.755, (0.0, 0.1, 0.3), 0.9), Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), 0.05))
+    (
+        Dielectric(1.5, 0.1),
+        Medium(1.0, 0.755, (0.0, 0.1, 0.3), 0.9),
+        Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), 0.05),
+    )
 )
 
 
@@ -252,7 +284,7 @@ def test_batched_equals_one_at_a_time():
 
 
 def test_chunked_equals_unchunked():
-    mu = np.linspace(0.001, 1.0, 9000)  # more than two chunks
+    mu = np.linspace(0.001, 1.0, 9000)  # more than one block of DIRECTION_BLOCK = 8192
     a = stack_to_lobes(COATED, mu)
     b = tm6_result(COATED, mu).lobes
     np.testing.assert_array_equal(a.energy, b.energy)
@@ -299,13 +331,17 @@ def test_bare_conductor_is_one_lobe_equal_to_fgd(alpha):
 def test_ambient_index_divides_the_conductor():
     base = Conductor(0.4, 3.0, 0.2)
     wet = stack_to_lobes(Stack((base,), ambient_ior=1.33), MU)
-    np.testing.assert_allclose(wet.energy[:, 0, 0], tables.fgd(MU, 0.2, 0.4 / 1.33, 3.0 / 1.33), rtol=1e-12)
+    np.testing.assert_allclose(
+        wet.energy[:, 0, 0], tables.fgd(MU, 0.2, 0.4 / 1.33, 3.0 / 1.33), rtol=1e-12
+    )
     np.testing.assert_allclose(wet.top.eta, 0.4 / 1.33)
 
 
 def test_diffuse_base_is_rejected():
-    msg = (r"layers\[1\]: a diffuse base is not supported by model='tm6' \(no analytic model has "
-           r"one; the Monte Carlo reference tm_core.mc.albedo does\)")
+    msg = (
+        r"layers\[1\]: a diffuse base is not supported by model='tm6' \(no analytic model has "
+        r"one; the Monte Carlo reference tm_core.mc.albedo does\)"
+    )
     with pytest.raises(ValueError, match=msg):
         stack_to_lobes(Stack((Dielectric(1.5), Diffuse(0.5))), np.array([1.0]))
 
@@ -356,7 +392,10 @@ def test_very_thick_stack_at_grazing_incidence_is_finite():
 def test_rarer_layer_past_the_critical_angle():
     """eta < 1 (a dense ambient over a rarer layer): Snell fails past the critical angle; the mean
     cosine is clamped to MU_T_MIN, the results stay finite and bounded."""
-    stack = Stack((Dielectric(1.0, 0.2), Medium(1.0, 1.0, 0.1, 0.5), Conductor(0.2, 3.0, 0.2)), ambient_ior=1.5)
+    stack = Stack(
+        (Dielectric(1.0, 0.2), Medium(1.0, 1.0, 0.1, 0.5), Conductor(0.2, 3.0, 0.2)),
+        ambient_ior=1.5,
+    )
     mu = np.array([1.0, 0.8, 0.75, 0.7, 0.3, 0.01])  # critical cosine 0.745
     res = tm6_result(stack, mu)
     assert np.all(res.factors[1].mu >= MU_T_MIN)
@@ -380,14 +419,18 @@ layer_st = st.one_of(
 )
 
 
-@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(
     layers=st.lists(layer_st, min_size=0, max_size=6),
     alpha=st.floats(0.0, 1.0),
     ambient=st.sampled_from([1.0, 1.33]),
 )
 def test_random_stacks_are_physical(layers, alpha, ambient):
-    stack = Stack((*layers, Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), alpha)), ambient_ior=ambient)
+    stack = Stack(
+        (*layers, Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), alpha)), ambient_ior=ambient
+    )
     lob = stack_to_lobes(stack, MU)
     assert lob.n_lobes == 1 + 3 * len(layers)
     assert np.all(lob.energy >= 0.0)
@@ -398,21 +441,32 @@ def test_random_stacks_are_physical(layers, alpha, ambient):
 def test_lobe_g_averages_only_channels_that_carry_the_lobe():
     """Pitfall 10: a channel without scattering has no F/B lobe; it is left out of the average."""
     base = Conductor(0.2, 3.0, 0.0)
-    mixed = tm6_result(Stack((Medium(1.0, (0.0, 1.0, 1.0), 0.0, 0.7), base)), MU, fgd=grey_base(0.9), tir=no_tir)
+    mixed = tm6_result(
+        Stack((Medium(1.0, (0.0, 1.0, 1.0), 0.0, 0.7), base)), MU, fgd=grey_base(0.9), tir=no_tir
+    )
     grey = tm6_result(Stack((Medium(1.0, 1.0, 0.0, 0.7), base)), MU, fgd=grey_base(0.9), tir=no_tir)
-    f = [i for i in range(mixed.lobes.n_lobes) if mixed.lobes.flux[i] == "forward"][0]
+    f = next(i for i in range(mixed.lobes.n_lobes) if mixed.lobes.flux[i] == "forward")
     np.testing.assert_allclose(mixed.lobes.energy[:, f, 0], 0.0, atol=1e-15)
     np.testing.assert_allclose(mixed.g[:, f], grey.g[:, f], rtol=1e-12)
     # the medium's own primary lobe is empty (a slab reflects no unscattered light)
     coated = tm6_result(COATED, MU)
-    p = [i for i in range(coated.lobes.n_lobes) if coated.lobes.component[i] == 1 and coated.lobes.flux[i] == "primary"][0]
+    p = next(
+        i
+        for i in range(coated.lobes.n_lobes)
+        if coated.lobes.component[i] == 1 and coated.lobes.flux[i] == "primary"
+    )
     np.testing.assert_allclose(coated.delta[:, p], 0.0, atol=1e-15)
 
 
-@pytest.mark.parametrize("stack", [COATED, Stack((*sixteen_layers(True), Conductor(0.2, 3.0, 0.3)))], ids=["coated", "17"])
+@pytest.mark.parametrize(
+    "stack",
+    [COATED, Stack((*sixteen_layers(True), Conductor(0.2, 3.0, 0.3)))],
+    ids=["coated", "17"],
+)
 def test_adding_equals_the_transfer_matrix_extraction(stack):
-    """The reflectances come from star products (stable); the spec's transfer matrices
-    (spec 2.5, kept as diagnostics) give the same cumulative values with the 2.6 extraction."""
+    """The reflectances come from star products (stable); the transfer matrices (kept as
+    diagnostics, docs/tm6.md § Transfer form and scattering form) give the same cumulative values
+    with the extraction of the test oracle."""
     res = tm6_result(stack, MU)
     acc = None
     for k, f in enumerate(res.factors):
@@ -424,16 +478,24 @@ def test_adding_equals_the_transfer_matrix_extraction(stack):
             acc = f.M if acc is None else oracle.matmul(acc, f.M)
             R = oracle.reflectances(acc)
         full = [np.broadcast_to(v, (2, stack.n_channels, MU.size)) for v in R]
-        np.testing.assert_allclose(res.cumulative[k], np.stack([v[0].T for v in full], axis=-2), rtol=1e-8, atol=1e-12)
-        np.testing.assert_allclose(res.cumulative_g[k], np.stack([v[1].T for v in full], axis=-2), rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(
+            res.cumulative[k], np.stack([v[0].T for v in full], axis=-2), rtol=1e-8, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            res.cumulative_g[k], np.stack([v[1].T for v in full], axis=-2), rtol=1e-8, atol=1e-12
+        )
 
 
 def test_thick_white_slab_over_trapping_interfaces_conserves():
     """Found by fuzzing: a thick conservative slab at grazing incidence over two interfaces that
     totally reflect (past the critical angle) lost all digits in the transfer form (total 1.045)."""
     stack = Stack(
-        (Medium(1000.0, (0.0, 8.1, 1e-9), (1e-12, 0.0, 2.18), -0.99), Dielectric(1.0, 0.0), Dielectric(0.887, 0.0),
-         Conductor((1.16, 1.64, 1.83), (1.89, 0.0, 1.89), 0.76)),
+        (
+            Medium(1000.0, (0.0, 8.1, 1e-9), (1e-12, 0.0, 2.18), -0.99),
+            Dielectric(1.0, 0.0),
+            Dielectric(0.887, 0.0),
+            Conductor((1.16, 1.64, 1.83), (1.89, 0.0, 1.89), 0.76),
+        ),
         ambient_ior=2.0,
     )
     mu = np.array([1e-7, 1e-4, 0.01, 0.1, 1.0])
@@ -455,7 +517,11 @@ def extreme_stack(rng):
             sa = tuple(rng.choice([0.0, 1e-12, rng.uniform(0, 3)], 3))
             g = float(rng.choice([0.0, 0.99, -0.99, rng.uniform(-0.9, 0.99)]))
             layers.append(Medium(d, ss, sa, g))
-    base = Conductor(tuple(rng.uniform(0.05, 3, 3)), tuple(rng.choice([0.0, rng.uniform(0, 5)], 3)), float(rng.uniform(0, 1)))
+    base = Conductor(
+        tuple(rng.uniform(0.05, 3, 3)),
+        tuple(rng.choice([0.0, rng.uniform(0, 5)], 3)),
+        float(rng.uniform(0, 1)),
+    )
     return Stack((*layers, base), ambient_ior=float(rng.choice([1.0, 1.33, 2.0])))
 
 

@@ -1,7 +1,7 @@
-"""tmx (tm_core.models.tmx): furnace exactness, limits where it equals tm6 or the exact value, batching,
-invariants on random stacks, and a fixed set of stacks where tmx is measurably closer to stored
-Monte Carlo values than tm6 (tests/tm_core/kernels/data/tmx_golden.json; the command that produced the
-values is stored in the file)."""
+"""tmx (tm_core.models.tmx): furnace exactness, limits where it equals tm6 or the exact value,
+batching, the ablation switches, invariants on random stacks, and a fixed set of stacks where tmx
+is measurably closer to stored Monte Carlo values than tm6 (tests/tm_core/data/tmx_golden.json;
+the command that produced the values is stored in the file)."""
 
 from __future__ import annotations
 
@@ -39,7 +39,12 @@ def mirror_base(mu, alpha, eta, kappa):
 LOSSLESS = [
     (Dielectric(1.5, 0.0), Medium(1.0, 0.755, 0.0, 0.9)),
     (Dielectric(1.5, 0.3),),
-    (Dielectric(1.5, 0.0), Medium(2.0, 1.5, 0.0, 0.0), Dielectric(1.2, 0.0), Medium(0.5, 3.0, 0.0, -0.3)),
+    (
+        Dielectric(1.5, 0.0),
+        Medium(2.0, 1.5, 0.0, 0.0),
+        Dielectric(1.2, 0.0),
+        Medium(0.5, 3.0, 0.0, -0.3),
+    ),
     (Medium(1.0, 0.755, 0.0, 0.5), Medium(3.0, 0.2, 0.0, 0.9)),
     (Dielectric(1.8, 0.3), Dielectric(1.3, 0.2), Medium(1.0, 2.0, 0.0, 0.7)),  # eta < 1 inside
     (Dielectric(1.5, 0.5), Medium(50.0, 4.0, 0.0, 0.8)),  # thick: grazing paths, no tau clamp
@@ -72,8 +77,9 @@ def test_class_model_furnace_is_exact(layers):
     """The four flux classes alone (energies="classes", which give tmx its lobe split) conserve
     energy too, over an exact rho = 1 base injected through the tables."""
     stack = Stack((*layers, Conductor(1.0, 1.0, 0.2)))
-    lobes = tmx.stack_to_lobes(stack, MU, microfacet="conserving", energies="classes",
-                               fgd=mirror_base)
+    lobes = tmx.stack_to_lobes(
+        stack, MU, microfacet="conserving", energies="classes", fgd=mirror_base
+    )
     np.testing.assert_allclose(lobes.energy.sum(axis=-2), 1.0, atol=1e-9)
 
 
@@ -121,8 +127,15 @@ def test_smooth_coat_smooth_conductor_is_exact(microfacet):
 
 
 def test_batched_equals_one_at_a_time():
-    stack = Stack((Dielectric(1.5, 0.2), Medium(0.7, (1.0, 0.5, 2.0), (0.1, 0.3, 0.0), 0.6),
-                   Dielectric(1.8, 0.1), Medium(0.3, 0.5, 0.05, -0.3), Conductor(0.2, 3.0, 0.3)))
+    stack = Stack(
+        (
+            Dielectric(1.5, 0.2),
+            Medium(0.7, (1.0, 0.5, 2.0), (0.1, 0.3, 0.0), 0.6),
+            Dielectric(1.8, 0.1),
+            Medium(0.3, 0.5, 0.05, -0.3),
+            Conductor(0.2, 3.0, 0.3),
+        )
+    )
     mu = np.linspace(0.05, 1.0, 7).reshape(7, 1)
     batch = tmx.stack_to_lobes(stack, mu)
     for i in range(7):
@@ -166,7 +179,8 @@ def test_features_are_arguments():
     for name in ("trap", "split", "beams", "delta", "variance"):
         off = tmx.stack_to_lobes(stack, MU, features=tmx.Features(**{name: False}))
         assert not np.array_equal(off.alpha, base.alpha) or not np.array_equal(
-            off.energy, base.energy), name
+            off.energy, base.energy
+        ), name
     again = tmx.stack_to_lobes(stack, MU)  # the ablated runs left the default untouched
     np.testing.assert_array_equal(again.energy, base.energy)
     no_ss = tmx.stack_to_lobes(stack, MU, features=tmx.Features(ss=False))
@@ -185,8 +199,11 @@ def test_diffuse_base_message_names_the_model_and_what_works(model):
     stack = Stack((Dielectric(1.5, 0.1), Diffuse(0.5)))
     kw = {} if model is None else {"model": model}
     name = model or tm_core.DEFAULT_MODEL
-    with pytest.raises(ValueError, match=rf"layers\[1\]: a diffuse base is not supported by "
-                       rf"model='{name}' .*tm_core\.mc\.albedo"):
+    with pytest.raises(
+        ValueError,
+        match=rf"layers\[1\]: a diffuse base is not supported by "
+        rf"model='{name}' .*tm_core\.mc\.albedo",
+    ):
         tm_core.albedo(stack, MU, **kw)
     with pytest.raises(ValueError, match="model='tmx'"):
         tmx.stack_to_lobes(stack, MU, energies="classes")
@@ -219,8 +236,13 @@ def test_ss_dielectric_smooth_limit_and_bounds():
 
 layer = st.one_of(
     st.builds(Dielectric, st.floats(1.2, 2.0), st.sampled_from([0.0, 0.05, 0.3, 0.5])),
-    st.builds(Medium, st.sampled_from([0.1, 1.0, 5.0]), st.sampled_from([0.0, 0.5, 4.0]),
-              st.sampled_from([0.0, 0.2, 1.0]), st.floats(-0.7, 0.95)),
+    st.builds(
+        Medium,
+        st.sampled_from([0.1, 1.0, 5.0]),
+        st.sampled_from([0.0, 0.5, 4.0]),
+        st.sampled_from([0.0, 0.2, 1.0]),
+        st.floats(-0.7, 0.95),
+    ),
 )
 
 
@@ -268,20 +290,49 @@ def test_agrees_with_mc(name):
 EDGE = [
     # a lossless high-index layer between two lower-index smooth interfaces: ordinates totally
     # reflected on both sides form a closed loop (a singular matrix before the leak)
-    Stack((Dielectric(0.0279, 0.01), Dielectric(2.149, 0.0), Dielectric(0.1448, 0.0),
-           Dielectric(1.4367, 1.0), Conductor(1.654, 3.0, 0.5))),
-    Stack((Dielectric(1.6132, 0.0), Medium(1.0, (0.22, 0.26, 0.0), (0.0, 0.19, 0.0), -0.33),
-           Dielectric(1.202, 0.0), Conductor(2.78, 1000.0, 0.05))),
+    Stack(
+        (
+            Dielectric(0.0279, 0.01),
+            Dielectric(2.149, 0.0),
+            Dielectric(0.1448, 0.0),
+            Dielectric(1.4367, 1.0),
+            Conductor(1.654, 3.0, 0.5),
+        )
+    ),
+    Stack(
+        (
+            Dielectric(1.6132, 0.0),
+            Medium(1.0, (0.22, 0.26, 0.0), (0.0, 0.19, 0.0), -0.33),
+            Dielectric(1.202, 0.0),
+            Conductor(2.78, 1000.0, 0.05),
+        )
+    ),
     # the beam cannot enter a region of lower index than the ambient's (0 / 0 before the guard)
-    Stack((Dielectric(0.34, 0.0), Dielectric(2.008, 0.0), Conductor(2.57, 3.0, 1.0)), ambient_ior=1.33),
+    Stack(
+        (Dielectric(0.34, 0.0), Dielectric(2.008, 0.0), Conductor(2.57, 3.0, 1.0)), ambient_ior=1.33
+    ),
     # alpha = 1e-3 (rough, just): the top's tabulated r and quadrature t must not sum above 1
-    Stack((Dielectric(1.632, 0.001), Medium(1.0, (0.0114, 0.015, 0.0), (0.0, 0.008, 0.0), -0.648),
-           Conductor(1.564, 1000.0, 0.0)), ambient_ior=0.5),
+    Stack(
+        (
+            Dielectric(1.632, 0.001),
+            Medium(1.0, (0.0114, 0.015, 0.0), (0.0, 0.008, 0.0), -0.648),
+            Conductor(1.564, 1000.0, 0.0),
+        ),
+        ambient_ior=0.5,
+    ),
     # (helper "default") a top index beyond the tables' range [0.03, 4]: the top lobe integrates
     # from the clamped table (0.36 at eta 752), so the ordinates must take the same top r
     # (the mixture's albedo was 1.46 at 89.9 deg)
-    Stack((Dielectric(1000.0, 1e-5), Dielectric(0.001, 0.0), Medium(1e-6, 100.0, 0.1, -0.999),
-           Medium(50.0, 0.0, 1000.0, 0.9), Conductor(0.001, 3.0, 1.0)), ambient_ior=1.33),
+    Stack(
+        (
+            Dielectric(1000.0, 1e-5),
+            Dielectric(0.001, 0.0),
+            Medium(1e-6, 100.0, 0.1, -0.999),
+            Medium(50.0, 0.0, 1000.0, 0.9),
+            Conductor(0.001, 3.0, 1.0),
+        ),
+        ambient_ior=1.33,
+    ),
     # a smooth top's table FGD 5e-5 above the exact Fresnel over a lossless stack (1.00005)
     Stack((Dielectric(3.0, 1e-5), Medium(50.0, 1.0, 0.0, 0.999), Conductor(0.001, 0.0, 0.0))),
 ]
@@ -290,7 +341,9 @@ EDGE = [
 @pytest.mark.parametrize("stack", EDGE, ids=range(len(EDGE)))
 def test_edge_stacks_physical(stack):
     """Stacks a fuzz over the schema's ranges found: finite, non-negative, albedo <= 1."""
-    lobes = tmx.stack_to_lobes(stack, np.array([1.0, 0.7, 0.3, 0.05, 1e-3, np.cos(np.radians(89.9))]))
+    lobes = tmx.stack_to_lobes(
+        stack, np.array([1.0, 0.7, 0.3, 0.05, 1e-3, np.cos(np.radians(89.9))])
+    )
     a = bsdf.albedo(lobes)
     assert np.all(np.isfinite(lobes.energy)) and np.all(lobes.energy >= 0)
     assert np.all(np.isfinite(a)) and np.all(a <= 1.0 + 1e-9)
@@ -311,7 +364,9 @@ def test_many_distinct_indices_bounded_and_exact_when_smooth():
     n_all = [1.0] + iors
     sin0 = np.sqrt(1.0 - mu**2)
     cos = [np.sqrt(1.0 - (sin0 / n) ** 2) for n in n_all]
-    R = fresnel_conductor(cos[-1][:, None], np.array([0.5]) / n_all[-1], np.array([2.0]) / n_all[-1])
+    R = fresnel_conductor(
+        cos[-1][:, None], np.array([0.5]) / n_all[-1], np.array([2.0]) / n_all[-1]
+    )
     for k in range(len(iors) - 1, -1, -1):
         f = fresnel_dielectric(cos[k], n_all[k + 1] / n_all[k])[:, None]
         R = f + (1 - f) ** 2 * R / (1 - f * R)

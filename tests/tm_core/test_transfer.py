@@ -1,6 +1,8 @@
-"""The TM6 6x6 matrix algebra (tm_core.models.transfer): closed forms against the matrix exponential of
-the thin-slab generator, block products against dense products, the flux extraction against a
-direct 6x6 linear solve, and the overflow-free scaled form (spec 2.5-2.6, errata E3)."""
+"""The TM6 flux algebra (tm_core.models.transfer, with the transfer-form oracle of
+tests/tm_core/transfer_oracle.py): closed forms against the matrix exponential of the thin-slab
+generator, block products against dense products, the flux extraction against a direct 6x6 linear
+solve, the overflow-free scaled form without a tau clamp, and the scattering (adding) form against
+the transfer form (docs/tm6.md § Media, § Transfer form and scattering form)."""
 
 from __future__ import annotations
 
@@ -16,7 +18,8 @@ RNG = np.random.default_rng(7)
 
 
 def generator(sigma_t: float, sigma_f: float, sigma_b: float) -> np.ndarray:
-    """The thin-slab generator K of spec 2.5 (dx/ds = K x, s downward along the path)."""
+    """The thin-slab generator K (dx/ds = K x, s downward along the path; docs/tm6.md § Transfer
+    form and scattering form)."""
     K = np.zeros((6, 6))
     pd, pu, fd, fu, bd, bu = range(6)
     K[pd, pd] = -sigma_t
@@ -58,17 +61,18 @@ def test_closed_form_medium_equals_matrix_exponential(ss, sa, g, tau, weighted):
 
 
 @pytest.mark.parametrize(("ss", "sa", "g", "tau"), MEDIA)
-def test_closed_form_medium_equals_spec_formulas(ss, sa, g, tau):
-    """The overflow-free slab equals the sinh/cosh closed forms of spec 2.3 (and their limits)."""
+def test_closed_form_medium_equals_the_hyperbolic_formulas(ss, sa, g, tau):
+    """The overflow-free slab equals the sinh/cosh closed forms (docs/tm6.md § Media) and their
+    limits."""
     st, sf, sb = medium_coefficients(ss, sa, g, False)
     a, b = st - sf, sb
-    _, u, q, dn, gt = transfer.medium_slab(np.array(a), np.array(b), np.array(tau))
+    _, _, q, dn, gt = transfer.medium_slab(np.array(a), np.array(b), np.array(tau))
     R, T = b * q / dn, np.exp(-gt) / dn
     gamma = np.sqrt(max(a * a - b * b, 0.0))
     if gamma * tau > 1e-6:
         S, C = np.sinh(gamma * tau), np.cosh(gamma * tau)
         R_ref, T_ref = b * S / (gamma * C + a * S), gamma / (gamma * C + a * S)
-    else:  # sigma_a -> 0 limit (pitfall 5)
+    else:  # the lossless limit, where the hyperbolic forms are 0/0
         R_ref, T_ref = b * tau / (1 + a * tau), 1 / (1 + a * tau)
     np.testing.assert_allclose([R, T], [R_ref, T_ref], rtol=1e-6)
 
@@ -105,13 +109,16 @@ def random_medium(shape=(), c=3, scale=1.0):
 
 
 def test_block_product_equals_dense_product():
-    mats = [random_interface((4,)), random_medium((4,)), random_interface((4,)), random_medium((4,))]
+    mats = [random_interface((4,)), random_medium((4,)), random_interface((4,)),
+            random_medium((4,))]
     acc = mats[0]
     dense = oracle.to_dense(mats[0])
     for m in mats[1:]:
         acc = oracle.matmul(acc, m)
         dense = dense @ oracle.to_dense(m)
-        np.testing.assert_allclose(oracle.to_dense(acc), dense, rtol=1e-10, atol=1e-10 * np.abs(dense).max())
+        np.testing.assert_allclose(
+            oracle.to_dense(acc), dense, rtol=1e-10, atol=1e-10 * np.abs(dense).max()
+        )
 
 
 def direct_solve(M: np.ndarray, rho: float | np.ndarray) -> np.ndarray:
@@ -136,7 +143,12 @@ def direct_solve(M: np.ndarray, rho: float | np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("rho", [None, 0.0, 0.9, 1.0])
 def test_extraction_equals_direct_6x6_solve(rho):
     acc = random_interface((5,))
-    for m in (random_medium((5,)), random_interface((5,)), random_medium((5,)), random_medium((5,))):
+    for m in (
+        random_medium((5,)),
+        random_interface((5,)),
+        random_medium((5,)),
+        random_medium((5,)),
+    ):
         acc = oracle.matmul(acc, m)
     rho_arr = None if rho is None else np.full((5, 3), rho)
     R = np.stack(oracle.reflectances(acc, rho_arr), axis=-1)  # (5, 3 channels, 3 fluxes)
@@ -150,12 +162,15 @@ def test_extraction_of_a_single_medium_is_the_two_flux_slab():
     M = transfer.medium_matrix(np.array([st]), np.array([st - sf]), np.array([sb]), np.array([tau]))
     R_P, R_F, R_B = oracle.reflectances(M)
     _, _, q, dn, _ = transfer.medium_slab(np.array(st - sf), np.array(sb), np.array(tau))
-    np.testing.assert_allclose([R_P[0], R_F[0], R_B[0]], [0.0, 0.0, sb * q / dn], atol=1e-15, rtol=1e-13)
+    np.testing.assert_allclose(
+        [R_P[0], R_F[0], R_B[0]], [0.0, 0.0, sb * q / dn], atol=1e-15, rtol=1e-13
+    )
 
 
 def test_thick_stacks_stay_finite_and_reach_the_semi_infinite_limit():
-    """No tau clamp (E3): a 40-slab stack with sigma_t tau up to 1e4 per slab neither overflows
-    nor shortens the slabs; its reflectance reaches the semi-infinite two-flux value."""
+    """No tau clamp (docs/tm6.md § Decisions): a 40-slab stack with sigma_t tau up to 1e4 per slab
+    neither overflows nor shortens the slabs; its reflectance reaches the semi-infinite two-flux
+    value."""
     ss, sa, g = 5.0, 0.5, 0.5
     st, sf, sb = medium_coefficients(ss, sa, g, False)
     a, b = st - sf, sb
@@ -173,12 +188,12 @@ def test_thick_stacks_stay_finite_and_reach_the_semi_infinite_limit():
 
 
 def test_conservative_slab_is_algebraic_in_tau_not_clamped():
-    """E3: a white slab at grazing path length tau = 1e3 has R = b tau / (1 + b tau), not the
-    value at a clamped tau."""
+    """No tau clamp: a white slab at grazing path length tau = 1e3 has R = b tau / (1 + b tau),
+    not the value at a clamped tau."""
     b = 0.05
     tau = 1000.0
     M = transfer.medium_matrix(np.array([b]), np.array([b]), np.array([b]), np.array([tau]))
-    R_P, R_F, R_B = oracle.reflectances(M)
+    R_B = oracle.reflectances(M)[2]
     np.testing.assert_allclose(R_B, b * tau / (1 + b * tau), rtol=1e-12)
 
 
@@ -244,7 +259,9 @@ def test_star_product_equals_transfer_matrix(rho):
             R_star = transfer.flux_reflectances(transfer.over_substrate(S, rr))
             R_tm = oracle.reflectances(acc, rr)
         for x, y in zip(R_star, R_tm, strict=True):
-            np.testing.assert_allclose(np.broadcast_to(x, (c, n)), np.broadcast_to(y, (c, n)), rtol=1e-10, atol=1e-13)
+            np.testing.assert_allclose(
+                np.broadcast_to(x, (c, n)), np.broadcast_to(y, (c, n)), rtol=1e-10, atol=1e-13
+            )
 
 
 def test_star_product_is_stable_where_the_transfer_matrix_is_not():
@@ -276,9 +293,16 @@ def test_star_shared_scalar_parts_equal_the_plain_formula():
 
     def medium():
         t_p = rng.uniform(0.0, 0.9, (2, 3, n))
-        return tr.medium_scattering(t_p, rng.uniform(0.0, 0.5, (2, 3, n)), rng.uniform(0.0, 0.5, (2, 3, n)))
+        return tr.medium_scattering(
+            t_p, rng.uniform(0.0, 0.5, (2, 3, n)), rng.uniform(0.0, 0.5, (2, 3, n))
+        )
 
-    for top, bottom in [(iface(), medium()), (medium(), iface()), (iface(), iface()), (medium(), medium())]:
+    for top, bottom in [
+        (iface(), medium()),
+        (medium(), iface()),
+        (iface(), iface()),
+        (medium(), medium()),
+    ]:
         BR = tr.op_mul(bottom.R, top.Ru)
         got = tr._swap_s(bottom.R, top.Ru, BR, tr.op_inv_one_minus(BR))
         want = tr.op_inv_one_minus(tr.op_mul(top.Ru, bottom.R))

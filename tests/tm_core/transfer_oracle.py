@@ -40,7 +40,8 @@ def _madd(m: Mat2 | None, n: Mat2 | None) -> Mat2 | None:
         return n
     if n is None:
         return m
-    return (entry_add(m[0], n[0]), entry_add(m[1], n[1]), entry_add(m[2], n[2]), entry_add(m[3], n[3]))
+    return (entry_add(m[0], n[0]), entry_add(m[1], n[1]), entry_add(m[2], n[2]),
+            entry_add(m[3], n[3]))
 
 
 def _mscale(m: Mat2 | None, s: np.ndarray) -> Mat2 | None:
@@ -115,7 +116,8 @@ def _val(e: Entry) -> np.ndarray | float:
     return 0.0 if e is None else e
 
 
-def _collapse(z: Mat2 | None, rho: np.ndarray | None) -> tuple[np.ndarray | float, np.ndarray | float]:
+def _collapse(z: Mat2 | None,
+              rho: np.ndarray | None) -> tuple[np.ndarray | float, np.ndarray | float]:
     """``Z (1, rho)^T``: the (down, up) rows of a block under a substrate of reflectance rho."""
     if z is None:
         return 0.0, 0.0
@@ -128,7 +130,9 @@ def _collapse(z: Mat2 | None, rho: np.ndarray | None) -> tuple[np.ndarray | floa
 def reflectances(
     m: BlockMatrix | None, rho: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reflectances (R_P, R_F, R_B) of a (partial) stack for incident (P, F, B)_dn = (1, 0, 0) (spec 2.6).
+    """Reflectances (R_P, R_F, R_B) of a (partial) stack for incident (P, F, B)_dn = (1, 0, 0):
+    the boundary conditions (P, F, B)_dn = (1, 0, 0) at the top and ups = rho * downs at the
+    bottom (no upward flux without a substrate), solved on the cumulative transfer matrix.
 
     Parameters
     ----------

@@ -2,8 +2,8 @@
 
 L. Belcour, "Efficient Rendering of Layered Materials using an Atomic Decomposition with
 Statistical Operators", SIGGRAPH 2018. This is a *faithful reproduction* of the method as its
-reference code runs it (``docs/belcour.md``; spec ``tm6_model.md`` section 5), including its known
-deficiencies, so that TM6 can be measured against it:
+reference code runs it (``docs/belcour.md``), including its known deficiencies, so that TM6 can
+be measured against it:
 
 * each interface's energies come from the FGD table at a "temp roughness" that includes the spread
   of the incoming lobe;
@@ -262,7 +262,7 @@ def stack_to_lobes(stack: Stack, cos_theta_i: np.ndarray | float) -> Lobes:
 
     Notes
     -----
-    State after the components processed so far (``docs/belcour.md`` § The algorithm):
+    State after the components processed so far (``docs/belcour.md`` § What is implemented):
     spectral energies R0i, T0i (seen from the top), Ri0, Ti0 (seen from below), scalar
     variances s_t0i, s_ri0, s_ti0 and Jacobian products j0i, ji0. Each component is added with
     the adding equations; the emitted lobe has energy T0i R12 Ti0 / (1 - Ri0 R12) and variance

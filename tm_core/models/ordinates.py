@@ -21,7 +21,8 @@ conservation is exact when the component conserves it.
 Components (each from both sides where light can arrive, in the microfacet convention of
 ``tm_core.mc``):
 
-* smooth dielectric interface (alpha < SMOOTH_ALPHA = 1e-3): diagonal Fresnel reflection and transmission;
+* smooth dielectric interface (alpha < SMOOTH_ALPHA = 1e-3): diagonal Fresnel reflection and
+  transmission;
   near-smooth (alpha < NEAR_SMOOTH_ALPHA = 0.01): diagonal too, with the single-scattering
   albedos, the beam carried through (its lobes are narrower than a bin);
 * rough dielectric: the single-scattering GGX interaction of Walter et al. 2007 (VNDF from the
@@ -46,7 +47,7 @@ each bin at each level for the reflectance of each partial stack), and the per-d
 a scalar adding pass for the beam plus interpolation: constant cost per direction.
 
 Returned: the cumulative reflectances R_0c of the partial stacks 0..c (light transmitted below
-component c lost, spec 2.7), whose differences are the energies of the components' lobes.
+component c lost), whose differences are the energies of the components' lobes.
 """
 
 from __future__ import annotations

@@ -96,7 +96,7 @@ RG_BOUND = 1e3
 
 
 def refracted_cos(mu: np.ndarray, eta: float) -> np.ndarray:
-    """Cosine of the Snell-refracted mean direction, ``sqrt(1 - (1 - mu^2)/eta^2)`` (spec 2.3).
+    """Cosine of the Snell-refracted mean direction, ``sqrt(1 - (1 - mu^2)/eta^2)``.
 
     Parameters
     ----------
@@ -181,7 +181,7 @@ class TwoFluxBlock(NamedTuple):
 
 
 class MediumDiagnostics(NamedTuple):
-    """A slab's two-flux factors (N, C) (``docs/tm6.md`` § Factors): unscattered transmission
+    """A slab's two-flux factors (N, C) (``docs/tm6.md`` § Media): unscattered transmission
     T_p, back reflection R_b, forward transmission T_f, and the g-weighted R_b, T_f."""
 
     T_p: np.ndarray

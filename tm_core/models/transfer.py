@@ -107,7 +107,8 @@ def interface_matrix(
     rs_up: np.ndarray,
     ts_up: np.ndarray,
 ) -> BlockMatrix:
-    """TM6 matrix of an interface: blockdiag(A(r, t, r', t'), A_s, A_s) (spec 2.5).
+    """TM6 matrix of an interface: blockdiag(A(r, t, r', t'), A_s, A_s) (``docs/tm6.md``
+    § Transfer form and scattering form).
 
     ``A(r, t, r', t') = (1/t) [[1, -r'], [r, t t' - r r']]``; the secondary block ``A_s`` (from the
     ``s`` factors) acts on both the F and the B pair. All arguments broadcast, (..., C) or (..., 1).
@@ -120,19 +121,21 @@ def interface_matrix(
 
     kP = -np.log(np.maximum(t, TINY))
     kF = -np.log(np.maximum(ts, TINY))
-    return BlockMatrix(block(r, t, r_up, t_up), None, None, block(rs, ts, rs_up, ts_up), None, kP, kF)
+    return BlockMatrix(block(r, t, r_up, t_up), None, None, block(rs, ts, rs_up, ts_up), None,
+                       kP, kF)
 
 
 def medium_slab(
     a: np.ndarray, b: np.ndarray, tau: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Two-flux (Kubelka-Munk) slab in overflow-free form (spec 2.3 closed forms, errata E3).
+    """Two-flux (Kubelka-Munk) slab in overflow-free form (``docs/tm6.md`` § Media).
 
     With ``gamma = sqrt(a^2 - b^2)``, ``u = exp(-2 gamma tau)``, ``q = (1 - u) / (2 gamma)``
     (-> tau as gamma -> 0) and ``Dn = (1 + u)/2 + a q``:
-    ``R = b q / Dn`` and ``T = exp(-gamma tau) / Dn``; these equal ``b S / (gamma C + a S)`` and
-    ``gamma / (gamma C + a S)`` of spec 2.3 and reach the sigma_a -> 0 limits ``b tau / (1 + a tau)``,
-    ``1 / (1 + a tau)`` without a 0/0. No tau clamp: only exponentials of negative arguments occur.
+    ``R = b q / Dn`` and ``T = exp(-gamma tau) / Dn``; these equal the hyperbolic closed forms
+    ``b S / (gamma C + a S)`` and ``gamma / (gamma C + a S)`` (S = sinh, C = cosh of gamma tau)
+    and reach the sigma_a -> 0 limits ``b tau / (1 + a tau)``, ``1 / (1 + a tau)`` without a 0/0.
+    No tau clamp: only exponentials of negative arguments occur.
 
     Returns
     -------
@@ -155,7 +158,8 @@ def medium_matrix(
     tau: np.ndarray,
     slab: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> BlockMatrix:
-    """TM6 matrix of a homogeneous slab, ``exp(-K tau)`` in closed form (spec 2.5).
+    """TM6 matrix of a homogeneous slab, ``exp(-K tau)`` of the thin-slab generator K in closed
+    form (``docs/tm6.md`` § Transfer form and scattering form).
 
     Parameters
     ----------
@@ -169,11 +173,12 @@ def medium_matrix(
     Notes
     -----
     With ``1/T_f = a_M``, ``R_b/T_f = b_M`` and ``d_M = (T_f^2 - R_b^2)/T_f`` the matrix is
-    ``P = diag(1/T_p, T_p)``, ``C = diag(a_M - 1/T_p, d_M - T_p)``, ``E = Y = [[0, -b_M], [b_M, 0]]``,
-    ``X = diag(a_M, d_M)``. F/B-columns are stored times ``exp(-gamma tau)``, P-columns times
-    ``exp(-max(sigma_t, gamma) tau)``, so every stored entry is bounded.
+    ``P = diag(1/T_p, T_p)``, ``C = diag(a_M - 1/T_p, d_M - T_p)``,
+    ``E = Y = [[0, -b_M], [b_M, 0]]``, ``X = diag(a_M, d_M)``. F/B-columns are stored times
+    ``exp(-gamma tau)``, P-columns times ``exp(-max(sigma_t, gamma) tau)``, so every stored entry
+    is bounded.
     """
-    gamma, u, q, dn, gt = medium_slab(a, b, tau) if slab is None else slab
+    _, u, q, dn, gt = medium_slab(a, b, tau) if slab is None else slab
     st = sigma_t * tau
     kP = np.maximum(st, gt)
     kF = gt
@@ -201,8 +206,8 @@ def _val(e: Entry) -> np.ndarray | float:
 # A component (or a partial stack) is also described by its four scattering operators between
 # the families (P, F, B): R (reflection from above), T (transmission downward), R' and T' (from
 # below). Because primary light is never created from F or B and the F/B pair is symmetric under
-# exchange (the shared X, Y blocks of spec 2.5), every operator is lower triangular with an F/B
-# circulant block, and in the basis (P, F + B, F - B) it is five scalars
+# exchange (the shared X, Y blocks of the transfer matrices), every operator is lower triangular
+# with an F/B circulant block, and in the basis (P, F + B, F - B) it is five scalars
 #
 #     O = (a, k+, k-, s+, s-):   P -> P: a,   (F+B) -> (F+B): k+,   (F-B) -> (F-B): k-,
 #                                 P -> (F+B): s+,   P -> (F-B): s-.
@@ -224,7 +229,8 @@ def op_mul(o1: Op, o2: Op) -> Op:
     # Interfaces and substrates have k- identical to k+ (the same array): keep it shared.
     km = kp if (km1 is kp1 and km2 is kp2) else entry_mul(km1, km2)
     sp = entry_add(entry_mul(sp1, a2), entry_mul(kp1, sp2))
-    sm = sp if (sm1 is sp1 and km1 is kp1 and sm2 is sp2) else entry_add(entry_mul(sm1, a2), entry_mul(km1, sm2))
+    sm = (sp if (sm1 is sp1 and km1 is kp1 and sm2 is sp2)
+          else entry_add(entry_mul(sm1, a2), entry_mul(km1, sm2)))
     return (entry_mul(a1, a2), kp, km, sp, sm)
 
 
@@ -279,7 +285,7 @@ def interface_scattering(
 
 
 def medium_scattering(t_p: np.ndarray, r_b: np.ndarray, t_f: np.ndarray) -> Scattering:
-    """A slab: (P+F) and B form two-flux pairs (spec 2.5). Reflection swaps F and B
+    """A slab: (P+F) and B form two-flux pairs. Reflection swaps F and B
     (k+ = R_b, k- = -R_b) and sends P into B; transmission keeps F and B and turns P - T_p of the
     primary into F. The same operators from below (the slab is symmetric)."""
     r: Op = (None, r_b, -r_b, r_b, -r_b)
@@ -290,10 +296,11 @@ def medium_scattering(t_p: np.ndarray, r_b: np.ndarray, t_f: np.ndarray) -> Scat
 def _swap_s(o1: Op, o2: Op, o12: Op, inv12: Op) -> Op:
     """(I - o2 o1)^-1 given o12 = o1 o2 and inv12 = (I - o1 o2)^-1: the scalar parts (a, k+-)
     of a product commute (x * y == y * x exactly), so only s+- are recomputed."""
-    a1, kp1, km1, sp1, sm1 = o1
-    a2, kp2, km2, sp2, sm2 = o2
+    a1, _, _, sp1, sm1 = o1
+    _, kp2, km2, sp2, sm2 = o2
     sp = entry_add(entry_mul(sp2, a1), entry_mul(kp2, sp1))
-    sm = sp if (sm2 is sp2 and km2 is kp2 and sm1 is sp1) else entry_add(entry_mul(sm2, a1), entry_mul(km2, sm1))
+    sm = (sp if (sm2 is sp2 and km2 is kp2 and sm1 is sp1)
+          else entry_add(entry_mul(sm2, a1), entry_mul(km2, sm1)))
     ia, ip, im = inv12[:3]
     isp = None if sp is None else sp * ia * ip
     ism = isp if (sm is sp and o12[2] is o12[1]) else (None if sm is None else sm * ia * im)

@@ -81,7 +81,8 @@ __all__ = [
 ]
 
 #: Incident angles (degrees) at which the flux classes are evaluated for the lobe split and
-#: shapes; other angles interpolate linearly in the angle (``docs/tmx.md`` § Lobes).
+#: shapes; other angles interpolate linearly in the angle (``docs/tmx.md`` § The lobe split and
+#: roughnesses).
 SHAPE_THETA_DEG = np.concatenate([np.linspace(0.0, 88.0, 45), [89.0, 89.9]])
 
 
@@ -157,7 +158,7 @@ def stack_to_lobes(
     energies: str = "ordinates",
     fgd: FgdFn | None = None,
     tir: TirFn | None = None,
-    features: Features = Features(),
+    features: Features = Features(),  # noqa: B008 (a frozen dataclass: an immutable default)
 ) -> Lobes:
     """tmx GGX lobe mixture of ``stack`` for incident cosines ``cos_theta_i`` (docs/tmx.md).
 
@@ -224,7 +225,10 @@ def stack_to_lobes(
 
 
 def class_lobes(
-    stack: Stack, cos_theta_i: np.ndarray, *, features: Features = Features()
+    stack: Stack,
+    cos_theta_i: np.ndarray,
+    *,
+    features: Features = Features(),  # noqa: B008 (a frozen dataclass: an immutable default)
 ) -> Lobes:
     """The four flux classes alone (``energies="classes"``): tmx as it was before the ordinate
     energies, kept for the comparisons of docs/tmx.md (``scripts/accuracy_study.py``)."""

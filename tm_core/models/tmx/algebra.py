@@ -1,4 +1,5 @@
-"""The four flux classes' matrix algebra (``docs/tmx.md`` § Flux classes): sparse class matrices of
+"""The four flux classes' matrix algebra (``docs/tmx.md`` § Flux classes
+and composition): sparse class matrices of
 one component, dense (4, 4, ...) products and inverses (batch last), and the top-down adding
 pass that gives the lobe energies of the class model.
 

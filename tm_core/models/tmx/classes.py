@@ -1,4 +1,5 @@
-"""The four-flux-class model over a whole stack (``docs/tmx.md`` § Flux classes): TM6's component
+"""The four-flux-class model over a whole stack (``docs/tmx.md`` § Flux classes
+and composition): TM6's component
 factors in the class model's asymmetry units, the class matrices of every component from the
 state carried down the stack, and the lobes from the class adding pass."""
 

@@ -1,7 +1,8 @@
-"""Class matrices of a dielectric interface and of the conductor base (``docs/tmx.md``
-§ Interfaces): TM6's factors (:class:`tm_core.models.tm6.InterfaceFactors`) for the primary, the
-single-scattering transmission of the microfacet convention, diffuse transport of the scattered
-families, and the trapped class under a coat."""
+"""Class matrices of a dielectric interface and of the conductor base (``docs/tmx.md`` § The
+changes against TM6, C1, C2, C3 and C5): TM6's factors
+(:class:`tm_core.models.tm6.InterfaceFactors`) for the primary, the single-scattering
+transmission of the microfacet convention, diffuse transport of the scattered families, and the
+trapped class under a coat."""
 
 from __future__ import annotations
 

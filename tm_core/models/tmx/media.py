@@ -1,5 +1,5 @@
 """Class matrices of a homogeneous HG slab: collimated sub-beams with sources into a diffuse
-(Kubelka-Munk) pair (``docs/tmx.md`` § Media)."""
+(Kubelka-Munk) pair (``docs/tmx.md`` § The changes against TM6, C3, C4 and C6)."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ def _forward_g(t: np.ndarray) -> np.ndarray:
 
 def medium_classes(comp: Component, mu: np.ndarray, w: BeamWeights, n_ch: int,
                    features: Features) -> tuple[ClassMatrices, np.ndarray]:
-    """Class matrices of a homogeneous HG slab (``docs/tmx.md`` § Media) for mean cosines ``mu``
+    """Class matrices of a homogeneous HG slab (``docs/tmx.md``, C3, C4, C6) for mean cosines ``mu``
     (n,), and the scattered-only forward asymmetry (n,) of its retained down beam."""
     n = mu.size
     out = ClassMatrices()

@@ -1,7 +1,7 @@
 """Direction-independent quadratures of single components for the class model (cached per
 parameter set): single-scattering albedos of a rough dielectric, its averages over diffuse and
 trapped light, the first-return statistics of a coat, the normal-relative HG split and a
-conductor's hemispherical albedo (``docs/tmx.md`` § Flux classes)."""
+conductor's hemispherical albedo (``docs/tmx.md`` § The changes against TM6, C1-C4)."""
 
 from __future__ import annotations
 
@@ -144,7 +144,7 @@ def _backscatter_table(g: float) -> tuple[np.ndarray, float]:
 
 
 def normal_backscatter(mu: np.ndarray, g: float) -> tuple[np.ndarray, float]:
-    """HG mass scattered into the opposite vertical hemisphere (``docs/tmx.md`` § Media).
+    """HG mass scattered into the opposite vertical hemisphere (``docs/tmx.md``, C4).
 
     For a beam travelling with |cos| = ``mu`` to the slab normal, the fraction of HG(g)-scattered
     light whose vertical direction is reversed: 1/2 at grazing, B_exact(g) at normal incidence.
