@@ -38,7 +38,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 from pydantic import (
     BaseModel,
@@ -139,11 +139,7 @@ _JSON_BOUNDS = {"ge": "minimum", "gt": "exclusiveMinimum", "le": "maximum",
 
 
 def _spectral(description: str, **bounds: float) -> Any:
-    """A spectral value: a number or an RGB triple, each channel a finite number within bounds.
-
-    The result is a type for pydantic, built by a call: mypy cannot read it as an annotation,
-    hence the ``# type: ignore[valid-type]`` where a field uses it.
-    """
+    """A spectral value: a number or an RGB triple, each channel a finite number within bounds."""
     item = Annotated[float, Strict(), Field(allow_inf_nan=False, **bounds)]
     num_schema: dict[str, Any] = {"type": "number"}
     num_schema.update((json_key, bounds[key]) for key, json_key in _JSON_BOUNDS.items()
@@ -151,6 +147,35 @@ def _spectral(description: str, **bounds: float) -> Any:
     array = {"type": "array", "items": num_schema, "minItems": 3, "maxItems": 3}
     schema = {"description": description, "anyOf": [num_schema, array]}
     return Annotated[tuple[item, item, item], BeforeValidator(_as_triple), WithJsonSchema(schema)]
+
+
+_CONDUCTOR_N = (
+    "Real part n of the absolute (vacuum-referenced) complex index, > 0: a number or an RGB "
+    "triple. Give ior and k, or material."
+)
+_CONDUCTOR_K = (
+    "Extinction coefficient k of the absolute complex index, >= 0: a number or an RGB triple. "
+    "Give ior and k, or material."
+)
+#: The spectral field types. The type checker sees RGB triples: it cannot read a type built by
+#: a call.
+if TYPE_CHECKING:
+    RGB = tuple[float, float, float]
+    Scattering = RGB
+    Absorption = RGB
+    ConductorN = RGB
+    ConductorK = RGB
+    Albedo = RGB
+else:
+    Scattering = _spectral(
+        "Scattering coefficient per unit length, >= 0: a number or an RGB triple.", ge=0.0
+    )
+    Absorption = _spectral(
+        "Absorption coefficient per unit length, >= 0: a number or an RGB triple.", ge=0.0
+    )
+    ConductorN = _spectral(_CONDUCTOR_N, gt=0.0)
+    ConductorK = _spectral(_CONDUCTOR_K, ge=0.0)
+    Albedo = _spectral("Lambertian albedo, in [0, 1]: a number or an RGB triple.", ge=0.0, le=1.0)
 
 
 Alpha = Annotated[
@@ -208,12 +233,8 @@ class MediumSpec(_Layer):
         description="Slab thickness, >= 0, in the length unit of 1/sigma (optical depth is "
         "(sigma_s + sigma_a) * thickness).",
     )
-    sigma_s: _spectral(  # type: ignore[valid-type]  # a type built by a call
-        "Scattering coefficient per unit length, >= 0: a number or an RGB triple.", ge=0.0
-    )
-    sigma_a: _spectral(  # type: ignore[valid-type]  # a type built by a call
-        "Absorption coefficient per unit length, >= 0: a number or an RGB triple.", ge=0.0
-    ) = (0.0, 0.0, 0.0)
+    sigma_s: Scattering
+    sigma_a: Absorption = (0.0, 0.0, 0.0)
     g: Number = Field(
         0.0,
         gt=-1.0,
@@ -235,30 +256,8 @@ class ConductorSpec(_Layer):
     )
 
     type: Literal["conductor"] = Field(description="Layer type.")
-    ior: (
-        _spectral(  # type: ignore[valid-type]  # a type built by a call
-            "Real part n of the absolute (vacuum-referenced) complex index, > 0: a number or an "
-            "RGB triple. Give ior and k, or material.",
-            gt=0.0,
-        )
-        | None
-    ) = Field(
-        None,
-        description="Real part n of the absolute (vacuum-referenced) complex index, > 0: a "
-        "number or an RGB triple. Give ior and k, or material.",
-    )
-    k: (
-        _spectral(  # type: ignore[valid-type]  # a type built by a call
-            "Extinction coefficient k of the absolute complex index, >= 0: a number or an RGB "
-            "triple. Give ior and k, or material.",
-            ge=0.0,
-        )
-        | None
-    ) = Field(
-        None,
-        description="Extinction coefficient k of the absolute complex index, >= 0: a number or "
-        "an RGB triple. Give ior and k, or material.",
-    )
+    ior: ConductorN | None = Field(None, description=_CONDUCTOR_N)
+    k: ConductorK | None = Field(None, description=_CONDUCTOR_K)
     material: PresetName | None = Field(
         None,
         description=f"Preset name instead of ior and k: one of {_KNOWN_PRESETS} (RGB bands at "
@@ -299,16 +298,16 @@ class ConductorSpec(_Layer):
         """The absolute (n, k) RGB triples, from the preset if one is named."""
         if self.material is not None:
             return PRESETS[self.material]
-        return tuple(self.ior), tuple(self.k)  # type: ignore[arg-type]  # both set (validator)
+        if self.ior is None or self.k is None:  # excluded by _ior_k_or_material
+            raise ValueError("a conductor needs ior and k, or a preset material")
+        return tuple(self.ior), tuple(self.k)
 
 
 class DiffuseSpec(_Layer):
     """A Lambertian base, for the Monte Carlo reference only (analytic models reject it)."""
 
     type: Literal["diffuse"] = Field(description="Layer type.")
-    albedo: _spectral(  # type: ignore[valid-type]  # a type built by a call
-        "Lambertian albedo, in [0, 1]: a number or an RGB triple.", ge=0.0, le=1.0
-    )
+    albedo: Albedo
 
 
 LayerSpec = Annotated[

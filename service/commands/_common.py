@@ -5,7 +5,8 @@
 * :func:`load_stack` / :func:`load_spec` read a stack file through the one schema.
 * :func:`add_stack_argument`, :func:`add_model_arguments`: the common arguments.
 * :func:`angle`, :func:`direction_pair`, :func:`positive_int`: argparse ``type=`` functions.
-* :func:`write_json` (stdout, plain lists and numbers) and :func:`format_table`.
+* :func:`write_json` (stdout, plain lists and numbers), :func:`format_table`,
+  :func:`channel_table` and :func:`model_note` for the tables.
 * :func:`mc_progress`: the progress bar handed to Monte Carlo runs.
 
 The model names and defaults come from :mod:`service.operations.defaults`, the JSON values from
@@ -31,6 +32,7 @@ from service.operations.defaults import (
     DEFAULT_SAMPLES,
     DEFAULT_SEED,
     MAX_THETA_DEG,
+    MC_MODEL,
     MODELS,
 )
 from service.operations.encoding import jsonable
@@ -43,12 +45,14 @@ __all__ = [
     "add_model_arguments",
     "add_stack_argument",
     "angle",
+    "channel_table",
     "cli_command",
     "direction_pair",
     "format_table",
     "load_spec",
     "load_stack",
     "mc_progress",
+    "model_note",
     "positive_int",
     "stack_title",
     "write_json",
@@ -270,10 +274,41 @@ def format_table(
     return "\n".join(out)
 
 
+def channel_table(
+    key_headers: Sequence[str],
+    keys: Sequence[Sequence[Any]],
+    quantity: str,
+    values: Sequence[Sequence[float]],
+    stderr: Sequence[Sequence[float]] | None = None,
+) -> str:
+    """One row per key: the key columns, ``quantity`` per channel (R, G, B when there are three)
+    and, for a Monte Carlo estimate, the standard error per channel."""
+    n_c = len(values[0])
+    channels = "RGB" if n_c == 3 else [str(c) for c in range(n_c)]
+    headers = [*key_headers, *[f"{quantity} {c}" for c in channels]]
+    if stderr is not None:
+        headers += [f"stderr {c}" for c in channels]
+    rows = []
+    for i, key in enumerate(keys):
+        row = [*key, *values[i]]
+        if stderr is not None:
+            row += stderr[i]
+        rows.append(row)
+    return format_table(headers, rows)
+
+
+def model_note(args: argparse.Namespace) -> str:
+    """How the numbers were computed, for a title: the model, and for mc its samples and seed."""
+    if args.model == MC_MODEL:
+        return f"{args.model}, {args.samples} samples, seed {args.seed}"
+    return str(args.model)
+
+
 def mc_progress(label: str, quiet: bool = False) -> ProgressBar:
     """The progress bar for a Monte Carlo run: silent for the first second, then on stderr."""
     return ProgressBar(label, enabled=not quiet)
 
 
 def stack_title(stack: tm_core.Stack, path: str) -> str:
+    """The title of a stack's tables: its name, or the file name without its extension."""
     return stack.name or Path(path).stem

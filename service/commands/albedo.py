@@ -14,10 +14,11 @@ from service.commands._common import (
     add_model_arguments,
     add_stack_argument,
     angle,
+    channel_table,
     cli_command,
-    format_table,
     load_stack,
     mc_progress,
+    model_note,
     stack_title,
     write_json,
 )
@@ -57,18 +58,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         write_json(data)
         return 0
-    n_c = len(data["albedo"][0])
-    channels = "RGB" if n_c == 3 else [str(c) for c in range(n_c)]
-    headers = ["theta_deg", *[f"albedo {c}" for c in channels]]
-    if "stderr" in data:
-        headers += [f"stderr {c}" for c in channels]
-    rows = []
-    for i, theta in enumerate(data["theta_deg"]):
-        row = [theta, *data["albedo"][i]]
-        if "stderr" in data:
-            row += data["stderr"][i]
-        rows.append(row)
-    title = f"{stack_title(stack, args.stack)}: directional albedo ({args.model}"
-    title += f", {args.samples} samples, seed {args.seed})" if args.model == "mc" else ")"
-    sys.stdout.write(title + "\n" + format_table(headers, rows) + "\n")
+    keys = [[theta] for theta in data["theta_deg"]]
+    table = channel_table(["theta_deg"], keys, "albedo", data["albedo"], data.get("stderr"))
+    title = f"{stack_title(stack, args.stack)}: directional albedo ({model_note(args)})"
+    sys.stdout.write(title + "\n" + table + "\n")
     return 0

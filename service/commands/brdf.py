@@ -18,11 +18,12 @@ from service.commands._common import (
     add_model_arguments,
     add_stack_argument,
     angle,
+    channel_table,
     cli_command,
     direction_pair,
-    format_table,
     load_stack,
     mc_progress,
+    model_note,
     stack_title,
     write_json,
 )
@@ -65,21 +66,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         write_json(data)
         return 0
-    n_c = len(data["f"][0])
-    channels = "RGB" if n_c == 3 else [str(c) for c in range(n_c)]
-    headers = ["theta_o", "phi_o", *[f"f {c}" for c in channels]]
-    if "stderr" in data:
-        headers += [f"stderr {c}" for c in channels]
-    rows = []
-    for i, (t, p) in enumerate(data["wo_deg"]):
-        row = [t, p, *data["f"][i]]
-        if "stderr" in data:
-            row += data["stderr"][i]
-        rows.append(row)
+    table = channel_table(["theta_o", "phi_o"], data["wo_deg"], "f", data["f"], data.get("stderr"))
     title = (
         f"{stack_title(stack, args.stack)}: BRDF f(wi, wo) [1/sr] at theta_i = "
-        f"{data['theta_i_deg']} deg ({args.model}"
+        f"{data['theta_i_deg']} deg ({model_note(args)})"
     )
-    title += f", {args.samples} samples, seed {args.seed})" if args.model == "mc" else ")"
-    sys.stdout.write(title + "\n" + format_table(headers, rows) + "\n")
+    sys.stdout.write(title + "\n" + table + "\n")
     return 0
