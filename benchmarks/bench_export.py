@@ -9,15 +9,15 @@ N repeats (after one warm-up run that pays the pxr / MaterialX imports) of
 * model    : tm_core lobes and albedo on the 46 fit angles (the default model, tmx; the
              warm-up run also pays tmx's per-stack set-up, cached afterwards, so the medians are
              for a stack already seen: a first conversion of a new 3-component stack took 135 ms
-             CPU against 67 ms with tm6, measured by helper "default")
-* fit      : targets, merging, generalized_schlick fits (usd_export.fit)
+             CPU against 67 ms with tm6 when tmx became the default)
+* fit      : targets, merging, generalized_schlick fits (usd_export.merge, usd_export.fit)
 * measure  : BRDF error grid (model BRDF and exported network on 7 x 768 direction pairs)
 * build    : the UsdShade stage (material, network, preview surface, sphere, binding)
 * serialise: layer.ExportToString() (usda), or Export + read back (usdc), or MaterialX
              build + validate + XML (mtlx)
 
-and the share of each stage in the in-process usda convert. Target (issue 4): a 3-component
-stack converts to usda in under 100 ms median, with model + fit at most half of it.
+and the share of each stage in the in-process usda convert. The project's target: a 3-component
+stack converts to usda in under 100 ms median, with model + fit + measure at most half of it.
 """
 
 from __future__ import annotations
@@ -50,17 +50,18 @@ CLOCK = time.perf_counter
 
 def _one(stack: Stack, fmt: str) -> dict[str, float]:
     t: dict[str, float] = {}
-    fit = pipeline.fit_stack(stack, 8, DEFAULT_MODEL, timings=t, clock=CLOCK)
+    fit = pipeline.fit_stack(stack, usd_export.DEFAULT_MAX_LOBES, DEFAULT_MODEL, timings=t,
+                             clock=CLOCK)
     res_name = usd_export.unique_names([stack.name])[0]
-    prov = usd_export._provenance(stack, fit, "1.39.5" if fit.retro else "1.39")
-    normal = tuple(tuple(float(v) for v in e[0]) for e in fit.lobe_albedo)
+    prov = usd_export.provenance(stack, fit)
+    normal = usd_export.normal_albedo(fit)
     t0 = CLOCK()
     if fmt == "mtlx":
         materialx.to_mtlx_bytes([(res_name, fit.lobes, json.dumps(prov))])
         t["build"] = 0.0
         t["serialise"] = CLOCK() - t0
         return t
-    stage, layer = usd.build_stage([usd.MaterialSpec(res_name, fit.lobes, normal, prov)])
+    _, layer = usd.build_stage([usd.MaterialSpec(res_name, fit.lobes, normal, prov)])
     t1 = CLOCK()
     t["build"] = t1 - t0
     if fmt == "usda":

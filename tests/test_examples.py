@@ -31,6 +31,8 @@ def test_example_parses(path: Path):
 
 
 def test_fig1_stacks_are_the_paper_configuration():
+    # Fig. 1 of Randrianandrasana, Callet and Lucas 2021, "Transfer matrix based layered
+    # materials rendering": a unit-depth non-absorbing HG medium on smooth gold.
     for g in (0.9, 0.0):
         spec = parse_spec((ROOT / "validation" / f"fig1_g{round(g * 100):03d}.json").read_bytes())
         medium, base = spec.layers
@@ -40,7 +42,9 @@ def test_fig1_stacks_are_the_paper_configuration():
         assert base.material == "gold" and base.alpha == 0.0
 
 
-def test_suite_covers_what_the_issue_asks_for():
+def test_validation_suite_covers_the_edge_cases():
+    """No top interface; smooth and rough coats, two coats; thin and thick, back- and
+    forward-scattering, absorbing media; smooth and rough bases."""
     stacks = [parse_stack(p.read_bytes()) for p in sorted((ROOT / "validation").glob("*.json"))]
     media = [m for s in stacks for m in s.layers if isinstance(m, tm_core.Medium)]
     coats = [d for s in stacks for d in s.layers if isinstance(d, tm_core.Dielectric)]

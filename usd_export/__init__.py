@@ -3,8 +3,9 @@
 Entry points
 ------------
 convert(stacks, fmt, *, max_lobes=DEFAULT_MAX_LOBES, sphere=True, names=None, model=...)
-    -> ConvertResult. Fit each stack's lobes to MaterialX ``generalized_schlick_bsdf`` nodes and serialise them as
-    one ``.usda`` / ``.usdc`` material library or one ``.mtlx`` document (bytes, deterministic).
+    -> ConvertResult. Fit each stack's lobes to MaterialX ``generalized_schlick_bsdf`` nodes and
+    serialise them as one ``.usda`` / ``.usdc`` material library or one ``.mtlx`` document
+    (bytes, deterministic). The conventions of the files: docs/export.md.
 fit_stack(stack, max_lobes=DEFAULT_MAX_LOBES, model=DEFAULT_MODEL) -> MaterialFit
     Only the fit, with its errors (``usd_export.pipeline``).
 network.evaluate / network.albedo
@@ -51,6 +52,9 @@ __all__ = [
     "format_from_path",
     "layertm_version",
     "material_name",
+    "min_materialx_version",
+    "normal_albedo",
+    "provenance",
     "sanitize",
     "stack_to_json",
     "unique_names",
@@ -69,12 +73,14 @@ MEDIA_TYPES = {
     "usdc": "application/octet-stream",
     "mtlx": "application/xml",
 }
-#: Oldest MaterialX whose pbrlib has every input we author (retroreflective appeared in 1.39.5).
+#: Oldest MaterialX that reads a material with a retroreflective lobe (the input appeared in
+#: 1.39.5), and any other material (the version the documents are written as).
 MIN_MTLX_RETRO = "1.39.5"
 MIN_MTLX = "1.39"
 
 
 def layertm_version() -> str:
+    """The installed package's version, recorded in the provenance ("0+unknown" if none)."""
     try:
         return metadata.version("layertm")
     except metadata.PackageNotFoundError:  # pragma: no cover - source checkout without install
@@ -90,7 +96,10 @@ def format_from_path(path: str | Path) -> str:
     return ext
 
 
-def _spectral(v: tuple[float, ...]) -> float | list[float]:
+def _spectral(v: tuple[float, ...] | float) -> float | list[float]:
+    """One number for one channel, else a list (the stack-file form)."""
+    if not isinstance(v, tuple):
+        return float(v)
     return float(v[0]) if len(v) == 1 else [float(x) for x in v]
 
 
@@ -102,21 +111,26 @@ def stack_to_json(stack: tm_core.Stack) -> str:
             layers.append({"type": "dielectric", "ior": layer.ior, "alpha": layer.alpha})
         elif isinstance(layer, tm_core.Medium):
             layers.append({"type": "medium", "thickness": layer.thickness,
-                           "sigma_s": _spectral(layer.sigma_s),  # type: ignore[arg-type]
-                           "sigma_a": _spectral(layer.sigma_a),  # type: ignore[arg-type]
+                           "sigma_s": _spectral(layer.sigma_s),
+                           "sigma_a": _spectral(layer.sigma_a),
                            "g": layer.g})
         elif isinstance(layer, tm_core.Conductor):
-            layers.append({"type": "conductor", "ior": _spectral(layer.ior),  # type: ignore[arg-type]
-                           "k": _spectral(layer.k), "alpha": layer.alpha})  # type: ignore[arg-type]
+            layers.append({"type": "conductor", "ior": _spectral(layer.ior),
+                           "k": _spectral(layer.k), "alpha": layer.alpha})
         else:
-            layers.append({"type": "diffuse", "albedo": _spectral(layer.albedo)})  # type: ignore[union-attr]
+            layers.append({"type": "diffuse", "albedo": _spectral(layer.albedo)})
     doc: dict[str, Any] = {"name": stack.name, "ambient_ior": stack.ambient_ior, "layers": layers}
     return json.dumps(doc, separators=(",", ":"), sort_keys=False, allow_nan=False)
 
 
 @dataclass(frozen=True)
 class MaterialReport:
-    """What was exported for one stack (see /work/notes/export-api.md)."""
+    """What was exported for one stack: its name, lobes, fit errors and needs.
+
+    ``min_materialx`` is the oldest MaterialX that reads it ("1.39.5" with a retroreflective
+    lobe, else "1.39"); ``n_model_lobes`` the model's lobe count; ``model`` the model's name.
+    ``to_dict`` gives the CLI's ``--json`` form.
+    """
 
     name: str
     lobes: tuple[GSLobe, ...]
@@ -150,25 +164,40 @@ class ConvertResult:
         return MEDIA_TYPES[self.fmt]
 
 
-def _provenance(stack: tm_core.Stack, fit: MaterialFit, min_mtlx: str) -> dict[str, Any]:
-    e = fit.errors
+def min_materialx_version(fit: MaterialFit) -> str:
+    """The oldest MaterialX that reads ``fit``'s lobes (``MIN_MTLX_RETRO`` or ``MIN_MTLX``)."""
+    return MIN_MTLX_RETRO if fit.retro else MIN_MTLX
+
+
+def provenance(stack: tm_core.Stack, fit: MaterialFit) -> dict[str, Any]:
+    """The provenance record of one exported material (docs/export.md, section 7)."""
     return {
         "sourceStack": stack_to_json(stack),
         "layertmVersion": layertm_version(),
         "model": fit.model,
         "modelLobeCount": int(fit.n_model_lobes),
         "lobeCount": len(fit.lobes),
-        "minMaterialXVersion": min_mtlx,
+        "minMaterialXVersion": min_materialx_version(fit),
         "preview": "UsdPreviewSurface single-lobe approximation (lossy)",
-        "fit": {**e.to_dict(), "thetaGridDeg": "0:88:2,89"},
+        "fit": {**fit.errors.to_dict(), "thetaGridDeg": "0:88:2,89"},
     }
+
+
+def normal_albedo(fit: MaterialFit) -> tuple[tuple[float, float, float], ...]:
+    """Each exported lobe's RGB directional albedo at normal incidence (grey for one channel)."""
+    out = []
+    for e in fit.lobe_albedo:
+        c = [float(v) for v in e[0]]
+        r, g, b = c * 3 if len(c) == 1 else c
+        out.append((r, g, b))
+    return tuple(out)
 
 
 def warm_up() -> None:
     """Import pxr and MaterialX and load the MaterialX data library now (about 0.3 s)."""
     from usd_export import materialx, usd
 
-    usd._pxr()
+    usd.load_pxr()
     materialx.data_library()
 
 
@@ -198,8 +227,9 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
 
     Raises
     ------
-    ValueError   bad ``fmt``, ``max_lobes``, ``names`` length, no stacks, or a stack the model
-                 rejects (message names the parameter).
+    ValueError          bad ``fmt``, ``max_lobes``, ``names`` length, ``balance``, no stacks,
+                        or a stack the model rejects (the message names the parameter).
+    FloatingPointError  the model returned non-finite lobes for a stack (``fit_lobes``).
     """
     if fmt not in FORMATS:
         raise ValueError(f"fmt: must be one of {list(FORMATS)}, got {fmt!r}")
@@ -211,24 +241,20 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
         raise ValueError(f"names: expected {len(stacks)} names, got {len(raw)}")
     final = unique_names(raw)
     fits = [fit_stack(s, max_lobes, model, balance=balance) for s in stacks]  # checks max_lobes
-    reports = []
-    entries = []
-    for stack, name, fit in zip(stacks, final, fits, strict=True):
-        min_mtlx = MIN_MTLX_RETRO if fit.retro else MIN_MTLX
-        prov = _provenance(stack, fit, min_mtlx)
-        reports.append(MaterialReport(name, fit.lobes, fit.errors, min_mtlx, fit.n_model_lobes,
-                                      fit.model))
-        normal = tuple(tuple(float(v) for v in (list(e[0]) * 3 if len(e[0]) == 1 else e[0]))
-                       for e in fit.lobe_albedo)
-        entries.append((name, fit.lobes, prov, normal))
+    reports = tuple(MaterialReport(name, fit.lobes, fit.errors, min_materialx_version(fit),
+                                   fit.n_model_lobes, fit.model)
+                    for name, fit in zip(final, fits, strict=True))
+    provs = [provenance(stack, fit) for stack, fit in zip(stacks, fits, strict=True)]
     if fmt == "mtlx":
         from usd_export.materialx import to_mtlx_bytes
 
-        data = to_mtlx_bytes([(n, lobes, json.dumps(prov, separators=(",", ":"), sort_keys=True))
-                              for n, lobes, prov, _ in entries])
+        data = to_mtlx_bytes([(name, fit.lobes, json.dumps(prov, separators=(",", ":"),
+                                                           sort_keys=True))
+                              for name, fit, prov in zip(final, fits, provs, strict=True)])
     else:
         from usd_export.usd import MaterialSpec, to_usd_bytes
 
-        data = to_usd_bytes([MaterialSpec(n, tuple(lobes), normal, prov)
-                             for n, lobes, prov, normal in entries], fmt, sphere)
-    return ConvertResult(data, fmt, tuple(reports))
+        data = to_usd_bytes([MaterialSpec(name, fit.lobes, normal_albedo(fit), prov)
+                             for name, fit, prov in zip(final, fits, provs, strict=True)],
+                            fmt, sphere)
+    return ConvertResult(data, fmt, reports)

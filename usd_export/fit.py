@@ -168,7 +168,8 @@ def _solve_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarr
                   iters: int = 10, upper: np.ndarray | float = 1.0,
                   scale: np.ndarray | None = None, want_max: bool = True
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
-    """Least-squares c0, c90 in [0, 1] for E(c) = c0 m0 + c90 m1 + k (c0^2 m2 + 2 c0 c90 m3 + c90^2 m4).
+    """Least-squares c0, c90 in [0, upper] for E(c) = c0 m0 + c90 m1 + k (c0^2 m2 + 2 c0 c90 m3
+    + c90^2 m4).
 
     mom : (..., M, 5) moments; k : (..., M); e : (..., M, C) target; omega : (M,) or (..., M, C)
     weights (all leading axes broadcast).
@@ -189,7 +190,8 @@ def _solve_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarr
     W = np.broadcast_to(omega[:, None] if omega.ndim == 1 else omega, U.shape[:-1])
     Ut = np.moveaxis(U, -3, -2)                                             # (..., C, M, 6)
     G = np.swapaxes(Ut * np.moveaxis(W, -2, -1)[..., None], -1, -2) @ Ut    # (..., C, 6, 6)
-    G = np.asarray(G * scale[..., None, :, None] * scale[..., None, None, :]) if scale is not None else G
+    if scale is not None:
+        G = np.asarray(G * scale[..., None, :, None] * scale[..., None, None, :])
     lam = 1e-8 * float(np.mean(W.sum(-2)))
     c0 = np.zeros(G.shape[:-2])
     c90 = np.zeros(G.shape[:-2])
@@ -241,7 +243,7 @@ def _asymmetric_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, rounds: in
             break
         r = network.energy_from_moments(mom, k, c0[..., None, :], c90[..., None, :]) - e
         omega = np.where(r > 0, overshoot, 1.0) / m
-    assert err is not None  # noqa: S101
+    assert err is not None  # want_max=True: _solve_colors returned the max residual
     return c0, c90, err
 
 
@@ -270,7 +272,7 @@ def _minimax_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, rounds: int =
         a = np.abs(r) + 1e-3 * err[..., None, :] + 1e-12
         omega = omega * a
         omega = omega / omega.sum(-2, keepdims=True)
-    assert best is not None  # noqa: S101
+    assert best is not None  # rounds >= 1
     return best[0], best[1]
 
 

@@ -1,6 +1,6 @@
 """The exported network as a MaterialX document (``.mtlx``), validated against the data library.
 
-Per material ``N`` (usd_materialx.md 2.2, explicit-nodegraph layout)::
+Per material ``N`` (docs/export.md, section 4)::
 
     <nodegraph name="NG_N">
       <generalized_schlick_bsdf name="lobe0" type="BSDF"> color0 color82=1 color90 exponent
@@ -11,9 +11,11 @@ Per material ``N`` (usd_materialx.md 2.2, explicit-nodegraph layout)::
     <surface name="SR_N" type="surfaceshader"> bsdf -> NG_N.bsdf </surface>
     <surfacematerial name="N" type="material"> surfaceshader -> SR_N </surfacematerial>
 
-``retroreflective`` is authored only when true (it exists since MaterialX 1.39.5, P3). The
-provenance (the same JSON as the USD ``customData``) is the ``doc`` string of the
-``surfacematerial``. MaterialX is imported lazily; the data library is loaded once per process.
+``weight`` is authored only when not 1 and ``retroreflective`` only when true (the input exists
+since MaterialX 1.39.5: a material without retro lobes stays readable by older consumers;
+docs/export.md, section 3). The provenance (the same JSON as the USD ``customData``) is the
+``doc`` string of the ``surfacematerial``. MaterialX is imported lazily; the data library is
+loaded once per process.
 """
 
 from __future__ import annotations
@@ -91,7 +93,10 @@ def build_document(materials: Sequence[tuple[str, Sequence[GSLobe], str]]) -> An
 
 
 def validate(doc: Any) -> tuple[bool, str]:
-    """``doc.validate()`` against the data library (without it validate() is vacuous, P8)."""
+    """``doc.validate()`` against the data library (attached to ``doc``; returns (ok, message)).
+
+    Without a data library MaterialX's ``validate()`` checks nothing and answers success.
+    """
     doc.setDataLibrary(data_library())
     ok, msg = doc.validate()
     return bool(ok), str(msg)

@@ -8,10 +8,12 @@ module restates, in vectorised NumPy, what ``pbrlib/genglsl/mx_generalized_schli
     f cos(theta_o) = weight D(H) F(V.H) G2(N.L, N.V) comp / (4 N.V)               (per lobe)
     F(x)   = color0 + (color90 - color0) (1 - x)^exponent        (Hoffman-Schlick, F82 term = 0
                                                                   because color82 = 1)
-    G2     = height-correlated Smith, 2 NL NV / (NV sqrt(a2 + (1-a2) NL^2) + NL sqrt(a2 + (1-a2) NV^2))
+    G2     = height-correlated Smith,
+             2 NL NV / (NV sqrt(a2 + (1-a2) NL^2) + NL sqrt(a2 + (1-a2) NV^2))
     comp   = 1 + F (1 - Ess) / Ess,  Ess = Ess(N.V, alpha): MaterialX's rational fit
              ``mx_ggx_dir_albedo_analytic`` with F0 = F90 = 1 (the default
-             DIRECTIONAL_ALBEDO_METHOD 0) -- the Turquin multiple-scattering compensation (P6).
+             DIRECTIONAL_ALBEDO_METHOD 0) -- MaterialX's multiple-scattering compensation
+             (docs/export.md, section 9).
 
 ``V`` is the direction to the viewer (our ``wi``), ``L`` the light (our ``wo``). A retroreflective
 lobe replaces V by reflect(-V, N) = flip(V) before everything else. GLSL clamps
@@ -47,8 +49,8 @@ __all__ = [
 EPS = 1e-8
 
 # Coefficients of MaterialX's rational quadratic fit of the GGX directional albedo
-# (mx_ggx_dir_albedo_analytic), rows: 1, x, y, xy, x2, y2, x2 y, x y2, x2 y2 with x = N.V, y = alpha;
-# columns: numerator A, numerator B, denominator A, denominator B.
+# (mx_ggx_dir_albedo_analytic), rows: 1, x, y, xy, x2, y2, x2 y, x y2, x2 y2 with x = N.V,
+# y = alpha; columns: numerator A, numerator B, denominator A, denominator B.
 _ESS_COEFFS = np.array(
     [
         [0.1003, 0.9345, 1.0, 1.0],
@@ -237,8 +239,8 @@ def _cap_point(mu: np.ndarray, sin_v: np.ndarray, vx: np.ndarray, vz: np.ndarray
     return vdh, 2.0 * vdh * hz / hn - mu
 
 
-def vndf_quadrature(cos_v: np.ndarray, alpha: np.ndarray, n_phi: int = 16, n_t: int = 16
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def vndf_quadrature(cos_v: np.ndarray, alpha: np.ndarray | float, n_phi: int = 16,
+                    n_t: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Deterministic quadrature nodes for integrals of a GGX lobe over reflected directions.
 
     For a view direction V = (sqrt(1 - mu^2), 0, mu), maps a grid of the VNDF construction's
@@ -358,7 +360,8 @@ def albedo(lobes: Sequence[GSLobe], cos_theta: np.ndarray, n_phi: int = 16, n_t:
 
 def energy_from_moments(mom: np.ndarray, k: np.ndarray, c0: np.ndarray, c90: np.ndarray
                         ) -> np.ndarray:
-    """Lobe albedo from ``lobe_albedo_moments``: c0 m0 + c90 m1 + k (c0^2 m2 + 2 c0 c90 m3 + c90^2 m4).
+    """Lobe albedo from ``lobe_albedo_moments``: c0 m0 + c90 m1 + k (c0^2 m2 + 2 c0 c90 m3
+    + c90^2 m4), for node weight 1 (multiply by the weight).
 
     mom : (..., 5); k : (...) = (1 - Ess) / Ess; c0, c90 : (..., C). Returns (..., C).
     """

@@ -35,11 +35,12 @@ __all__ = ["BRDF_THETA_I_DEG", "FitErrors", "MaterialFit", "brdf_grid", "fit_lob
            "lobe_targets"]
 
 #: Weight of each lobe's own energy error against the material's total in the joint colour
-#: balance (usd_export.fit._balance); None fits every lobe on its own. Measured on the example
-#: stacks (total albedo max error / BRDF L2 / L1): 0.05 -> 0.009-0.021 / 0.21-0.40 / 0.13-0.21;
-#: 0.3 -> 0.012-0.059 / 0.19-0.27 / 0.12-0.20; None -> 0.09-0.18 / 0.03-0.15 / 0.11-0.16.
-#: The default favours the issue's energy target; a larger value keeps each lobe (e.g. a clear
-#: coat's Fresnel lobe) closer to its own curve.
+#: balance (``usd_export.fit``); None fits every lobe on its own. Measured on the five example
+#: stacks with tmx (total albedo max error / BRDF rel. L2 / L1): 0.05 -> 0.004-0.026 /
+#: 0.13-0.37 / 0.10-0.14; 0.3 -> 0.011-0.051 / 0.09-0.28 / 0.08-0.12; None -> 0.051-0.226 /
+#: 0.02-0.11 / 0.07-0.15. The default favours the energy target (the total albedo within 0.01
+#: of the model at every angle); a larger value keeps each lobe (e.g. a clear coat's Fresnel
+#: lobe) closer to its own curve.
 BALANCE: float | None = 0.05
 #: Incident polar angles (degrees) of the BRDF error grid.
 BRDF_THETA_I_DEG = np.array([0.0, 15.0, 30.0, 45.0, 60.0, 70.0, 80.0])
@@ -246,8 +247,8 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
     _require_finite(lobes)
     groups = merge_targets(lobe_targets(lobes), max_lobes)
     fitted = fit_targets(groups, balance=balance)
-    exported = [GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro, lb.weight)
-                for lb, _ in fitted]
+    exported = [GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro,
+                       lb.weight) for lb, _ in fitted]
     per = (np.stack([e for _, e in fitted]) if fitted
            else np.zeros((0, FIT_THETA_DEG.size, lobes.n_channels)))
     own = float(max((np.abs(e - g.energy).max() for (_, e), g in zip(fitted, groups,

@@ -1,21 +1,30 @@
-"""A synthetic lobe model for testing the exporter without the physics models.
+"""Test support for the exporter, shipped with the package like ``tm_core.testing``.
 
-:func:`synthetic_lobes` maps any stack to a fixed, smooth, angle-dependent 4-lobe mixture with
-the same structure as TM6's (an exact top-interface lobe, a primary base lobe whose roughness
-grows towards grazing, a forward lobe and a retroreflective backward lobe). Register it as a
-model in tests::
+Nothing in ``usd_export`` imports this module; the test-suite does, and so may a user who wants
+to check an exported file the same way.
 
-    monkeypatch.setitem(tm_core.api.MODELS, "synthetic", "usd_export.testing:synthetic_lobes")
+* :func:`synthetic_lobes` maps any stack to a fixed, smooth, angle-dependent 4-lobe mixture with
+  the same structure as TM6's (an exact top-interface lobe, a primary base lobe whose roughness
+  grows towards grazing, a forward lobe and a retroreflective backward lobe), so the exporter
+  can be tested without the physics models. Give it a name for a ``with`` block::
+
+      with tm_core.api.MODELS.registered("synthetic", synthetic_lobes) as name:
+          usd_export.convert([stack], "usda", model=name)
+
+* :func:`usd_material_to_mtlx` rebuilds a MaterialX document from a UsdShade material, the check
+  of a USD network against MaterialX that usd-core cannot do itself.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
 import tm_core
 from tm_core.lobes import Lobes, TopLobe
 
-__all__ = ["synthetic_lobes"]
+__all__ = ["synthetic_lobes", "usd_material_to_mtlx"]
 
 
 def synthetic_lobes(stack: tm_core.Stack, cos_theta_i: np.ndarray) -> Lobes:
@@ -46,10 +55,11 @@ def synthetic_lobes(stack: tm_core.Stack, cos_theta_i: np.ndarray) -> Lobes:
     )
 
 
-def usd_material_to_mtlx(material: object) -> object:
+def usd_material_to_mtlx(material: Any) -> Any:
     """Rebuild a MaterialX document from a UsdShade material's ``outputs:mtlx:surface`` network.
 
-    The check of usd_materialx.md 3.4 (usd-core has no usdMtlx): walk from the terminal to every
+    usd-core cannot read MaterialX, so this is how the tests check a UsdShade network against it
+    (docs/export.md, section 5): walk from the terminal to every
     shader, instantiate each ``info:id`` nodedef from the MaterialX data library, copy the
     authored inputs with the nodedef's types and turn USD connections into ``nodename``
     references (a NodeGraph output is followed through to the node that feeds it). Returns the
@@ -68,33 +78,34 @@ def usd_material_to_mtlx(material: object) -> object:
     lib = data_library()
     doc = mx.createDocument()
     doc.setDataLibrary(lib)
-    mat = UsdShade.Material(material)  # type: ignore[call-arg]
-    made: dict[str, object] = {}
+    mat = UsdShade.Material(material)
+    made: dict[str, Any] = {}
 
-    def resolve(output: object) -> object:
+    def resolve(output: Any) -> Any:
         """The UsdShade.Shader behind a connectable output (through NodeGraph outputs)."""
-        prim = output.GetPrim()  # type: ignore[attr-defined]
+        prim = output.GetPrim()
         if prim.IsA(UsdShade.Shader):
             return UsdShade.Shader(prim)
         if prim.IsA(UsdShade.NodeGraph):
-            src = output.GetConnectedSources()[0]  # type: ignore[attr-defined]
+            src = output.GetConnectedSources()[0]
             if not src:
-                raise ValueError(f"{output.GetAttr().GetPath()}: not connected")  # type: ignore[attr-defined]
+                raise ValueError(f"{output.GetAttr().GetPath()}: not connected")
             return resolve(src[0].source.GetOutput(src[0].sourceName))
         raise ValueError(f"{prim.GetPath()}: connection to a non-shader")
 
-    def node(shader: object) -> object:
-        path = str(shader.GetPath())  # type: ignore[attr-defined]
+    def node(shader: Any) -> Any:
+        """The MaterialX node of a UsdShade shader (made once, its inputs and connections)."""
+        path = str(shader.GetPath())
         if path in made:
             return made[path]
-        sid = shader.GetIdAttr().Get()  # type: ignore[attr-defined]
+        sid = shader.GetIdAttr().Get()
         nd = lib.getNodeDef(sid)
         if nd is None:
             raise ValueError(f"{path}: unknown MaterialX nodedef {sid!r}")
         name = path.strip("/").replace("/", "_")
         n = doc.addNodeInstance(nd, name)
         made[path] = n
-        for inp in shader.GetInputs():  # type: ignore[attr-defined]
+        for inp in shader.GetInputs():
             iname = inp.GetBaseName()
             decl = nd.getActiveInput(iname)
             if decl is None:

@@ -1,6 +1,6 @@
 """The exported network as a UsdShade material library (``.usda`` / ``.usdc``).
 
-Layout (usd_materialx.md 3.2-3.3, 4)::
+Layout (docs/export.md, sections 5 and 6)::
 
     /World                      Xform, kind component (defaultPrim; upAxis Y; metersPerUnit 1)
       /Looks                    Scope
@@ -18,8 +18,9 @@ Layout (usd_materialx.md 3.2-3.3, 4)::
       /Sphere                   preview sphere bound to the material (one material), or
       /Spheres/<name>           one sphere per material, 2.5 units apart along +X (a library)
 
-pxr is imported lazily and once. Each call builds its own anonymous layer (thread-safe per call,
-P12). ``.usdc`` goes through a temporary file (P11).
+pxr is imported lazily and once. Each call builds its own anonymous layer, so concurrent calls
+share no stage. ``.usdc`` goes through a temporary file: a layer exported to a string is always
+text.
 """
 
 from __future__ import annotations
@@ -29,28 +30,37 @@ import os
 import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from usd_export.network import GSLobe
 
-__all__ = ["MaterialSpec", "PreviewParams", "build_stage", "preview_params", "to_usd_bytes"]
+__all__ = ["MaterialSpec", "PreviewParams", "Pxr", "build_stage", "load_pxr", "preview_params",
+           "to_usd_bytes"]
 
-#: MaterialX version the network is written for (config:mtlx:version; see P3 for 1.39.5).
+#: MaterialX version the network is written for (``config:mtlx:version``). It cannot tell 1.39.4
+#: from 1.39.5, which ``retroreflective`` needs: the provenance records that minimum.
 MTLX_CONFIG_VERSION = "1.39"
 #: Lobes rougher than this (or retroreflective) go to the preview's diffuse term.
 PREVIEW_DIFFUSE_ALPHA = 0.5
 
 
+class Pxr(NamedTuple):
+    """The pxr modules the writer uses (pxr has no type stubs: each is ``Any`` to mypy)."""
+
+    Gf: Any
+    Kind: Any
+    Sdf: Any
+    Usd: Any
+    UsdGeom: Any
+    UsdShade: Any
+
+
 @functools.lru_cache(maxsize=1)
-def _pxr() -> Any:
+def load_pxr() -> Pxr:
+    """Import the pxr modules (about 0.25 s, once per process)."""
     from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade
 
-    class _P:
-        pass
-
-    p = _P()
-    p.Gf, p.Kind, p.Sdf, p.Usd, p.UsdGeom, p.UsdShade = Gf, Kind, Sdf, Usd, UsdGeom, UsdShade
-    return p
+    return Pxr(Gf, Kind, Sdf, Usd, UsdGeom, UsdShade)
 
 
 @dataclass(frozen=True)
@@ -94,9 +104,14 @@ def preview_params(lobes: Sequence[GSLobe], normal_albedo: Sequence[Sequence[flo
             wsum += w
             asum += w * lb.alpha
     alpha = asum / wsum if wsum > 0 else 0.5
-    clamp = lambda v: float(min(max(round(v, 6), 0.0), 1.0))  # noqa: E731
-    return PreviewParams(tuple(clamp(v) for v in diff), tuple(clamp(v) for v in spec),  # type: ignore[arg-type]
-                         clamp(alpha ** 0.5))
+    d0, d1, d2 = (_unit(v) for v in diff)
+    s0, s1, s2 = (_unit(v) for v in spec)
+    return PreviewParams((d0, d1, d2), (s0, s1, s2), _unit(alpha ** 0.5))
+
+
+def _unit(v: float) -> float:
+    """``v`` rounded to 6 decimals and clamped to [0, 1]."""
+    return float(min(max(round(v, 6), 0.0), 1.0))
 
 
 def _set_custom(prim: Any, prefix: str, data: Mapping[str, Any]) -> None:
@@ -109,19 +124,19 @@ def _set_custom(prim: Any, prefix: str, data: Mapping[str, Any]) -> None:
             prim.SetCustomDataByKey(path, value)
 
 
-def _bsdf_out(p: Any, prim: Any, name: str = "out") -> Any:
+def _bsdf_out(p: Pxr, prim: Any, name: str = "out") -> Any:
     o = prim.CreateOutput(name, p.Sdf.ValueTypeNames.Token)
     o.SetRenderType("BSDF")
     return o
 
 
-def _bsdf_in(p: Any, shader: Any, name: str) -> Any:
+def _bsdf_in(p: Pxr, shader: Any, name: str) -> Any:
     i = shader.CreateInput(name, p.Sdf.ValueTypeNames.Token)
     i.SetRenderType("BSDF")
     return i
 
 
-def _material(p: Any, stage: Any, spec: MaterialSpec) -> Any:
+def _material(p: Pxr, stage: Any, spec: MaterialSpec) -> Any:
     Sdf, UsdShade, Gf = p.Sdf, p.UsdShade, p.Gf
     T = Sdf.ValueTypeNames
     mat = UsdShade.Material.Define(stage, f"/World/Looks/{spec.name}")
@@ -173,7 +188,7 @@ def _material(p: Any, stage: Any, spec: MaterialSpec) -> Any:
 
 def build_stage(materials: Sequence[MaterialSpec], sphere: bool = True) -> tuple[Any, Any]:
     """A stage on a new anonymous layer with every material; returns (stage, layer)."""
-    p = _pxr()
+    p = load_pxr()
     Sdf, Usd, UsdGeom, UsdShade = p.Sdf, p.Usd, p.UsdGeom, p.UsdShade
     layer = Sdf.Layer.CreateAnonymous(".usda")
     stage = Usd.Stage.Open(layer)
@@ -201,7 +216,7 @@ def build_stage(materials: Sequence[MaterialSpec], sphere: bool = True) -> tuple
 
 def to_usd_bytes(materials: Sequence[MaterialSpec], fmt: str, sphere: bool = True) -> bytes:
     """Serialise: ``usda`` through ``layer.ExportToString()``, ``usdc`` through a temp file."""
-    stage, layer = build_stage(materials, sphere)
+    _, layer = build_stage(materials, sphere)
     if fmt == "usda":
         return str(layer.ExportToString()).encode("utf-8")
     if fmt != "usdc":

@@ -8,15 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pxr import Usd, UsdShade
 
 import tm_core
 import usd_export
 from tm_core import Conductor, Dielectric, Medium, Stack
-
-pxr = pytest.importorskip("pxr")
-from pxr import Usd, UsdShade  # noqa: E402
-
-from usd_export.testing import usd_material_to_mtlx  # noqa: E402
+from usd_export.testing import usd_material_to_mtlx
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = sorted((ROOT / "examples").glob("*.json"))
@@ -271,7 +268,7 @@ def test_cli_converts_several_stacks_into_a_library(tmp_path, capsys):
 def test_cli_errors_go_to_stderr_with_exit_2(argv, message, tmp_path, capsys):
     argv = [s.format(a=EXAMPLES[0], tmp=tmp_path) for s in argv]
     try:
-        code, out, err = _cli(argv, capsys)
+        code, _, err = _cli(argv, capsys)
     except SystemExit as e:  # argparse errors
         code, err = e.code, capsys.readouterr().err
     assert code == 2 and message in err
@@ -376,7 +373,7 @@ EXAMPLE_BOUNDS = {
         "two_coat_chromium": (0.0075, 0.016, 0.26),   # measured 0.0059, 0.0126 (76 deg), 0.205
     },
 }
-#: Examples whose exported albedo misses the issue-4 target (within 0.01 of the model at every
+#: Examples whose exported albedo misses the energy target (within 0.01 of the model at every
 #: angle), with the measured worst error: a strict xfail each, so a fit that starts meeting the
 #: target is noticed (XPASS) and the mark removed.
 MISSES_TARGET = {
@@ -400,7 +397,7 @@ def _target_cases():
         for name in sorted(EXAMPLE_BOUNDS[model]):
             miss = MISSES_TARGET[model].get(name)
             marks = () if miss is None else pytest.mark.xfail(
-                strict=True, reason=f"issue 4 energy target (exported albedo within 0.01 of "
+                strict=True, reason=f"the energy target (exported albedo within 0.01 of "
                 f"{model} at every angle) is missed by {miss}: Schlick at V.H cannot follow the "
                 "coat's grazing transmission loss of a rough base lobe")
             yield pytest.param(model, name, marks=marks, id=f"{model}-{name}")

@@ -98,7 +98,7 @@ def test_joint_balance_makes_the_sum_follow_the_total_albedo():
     together = sum(e for _, e in joint)
     assert np.abs(together - total).max() < 0.5 * np.abs(alone - total).max()
     # only colours move: roughness, exponent and weight are the per-lobe fit's
-    for (a, _), (b, _) in zip(fit.fit_targets([sharp, base]), joint):
+    for (a, _), (b, _) in zip(fit.fit_targets([sharp, base]), joint, strict=True):
         assert (a.alpha, a.exponent, a.weight, a.retro) == (b.alpha, b.exponent, b.weight, b.retro)
     # and the energies returned are the evaluator's albedo of the written lobes
     np.testing.assert_allclose(together, nw.albedo([lb for lb, _ in joint], MU), atol=1e-12)

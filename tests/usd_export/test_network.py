@@ -35,13 +35,16 @@ def _true_ess(mu, alpha, n=500):
     h /= np.linalg.norm(h, axis=-1, keepdims=True)
     a2 = alpha**2
     d = a2 / (np.pi * (h[..., 2] ** 2 * (a2 - 1) + 1) ** 2)
-    lam = lambda c: 0.5 * (np.sqrt(1 + a2 * (1 - c * c) / (c * c)) - 1)  # noqa: E731
+    def lam(c):
+        return 0.5 * (np.sqrt(1 + a2 * (1 - c * c) / (c * c)) - 1)
+
     g2 = 1 / (1 + lam(mu) + lam(wo[..., 2]))
     return float(np.sum(d * g2 / (4 * mu) * dw))
 
 
 @pytest.mark.parametrize(("alpha", "comp"), [(0.2, 1.02), (0.5, 1.22), (1.0, 2.1)])
-def test_compensation_at_normal_incidence_matches_p6(alpha, comp):
+def test_compensation_at_normal_incidence_is_as_documented(alpha, comp):
+    # docs/export.md, section 9: about 1.02, 1.22 and 2.1 for F = 0.5
     assert nw.compensation(1.0, alpha, np.array([0.5]))[0] == pytest.approx(comp, abs=0.035)
 
 

@@ -5,12 +5,10 @@ from __future__ import annotations
 import json
 
 import pytest
+from pxr import Sdf, Usd, UsdGeom, UsdShade
 
-pxr = pytest.importorskip("pxr")
-from pxr import Sdf, Usd, UsdGeom, UsdShade  # noqa: E402
-
-from usd_export import materialx, usd  # noqa: E402
-from usd_export.testing import usd_material_to_mtlx  # noqa: E402
+from usd_export import materialx, usd
+from usd_export.testing import usd_material_to_mtlx
 
 PROV = {"sourceStack": '{"layers":[]}', "model": "tm6", "fit": {"albedoMaxError": 0.01}}
 
@@ -80,7 +78,8 @@ def test_stage_reopens_and_network_walks_to_every_lobe(fmt, lobes, tmp_path):
     assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
     mat = UsdShade.Material(stage.GetPrimAtPath("/World/Looks/Gold"))
     assert mat
-    # usd-core does not know the schema (P5): read the authored list op, not GetAppliedSchemas()
+    # usd-core does not know the schema (docs/export.md, section 5): read the authored list op,
+    # not GetAppliedSchemas()
     assert "MaterialXConfigAPI" in mat.GetPrim().GetMetadata("apiSchemas").GetAddedOrExplicitItems()
     assert mat.GetPrim().GetAttribute("config:mtlx:version").Get() == "1.39"
     shaders = _walk(mat)
@@ -89,7 +88,7 @@ def test_stage_reopens_and_network_walks_to_every_lobe(fmt, lobes, tmp_path):
     adds = [s for s in shaders if s.GetIdAttr().Get() == "ND_add_bsdf"]
     assert len(schlick) == len(lobes) and len(adds) == len(lobes) - 1
     T = Sdf.ValueTypeNames
-    for sh, lb in zip(schlick, lobes):
+    for sh, lb in zip(schlick, lobes, strict=True):
         types = {i.GetBaseName(): i.GetTypeName() for i in sh.GetInputs()}
         assert types["color0"] == T.Color3f and types["color90"] == T.Color3f
         assert types["color82"] == T.Color3f and types["roughness"] == T.Float2
@@ -101,7 +100,7 @@ def test_stage_reopens_and_network_walks_to_every_lobe(fmt, lobes, tmp_path):
         if lb.retro:
             assert retro.GetTypeName() == T.Bool and retro.Get() is True
         else:
-            assert not retro  # authored only when true (P3)
+            assert not retro  # authored only when true: older MaterialX lacks the input
 
 
 def test_preview_fallback_binding_and_provenance(lobes, tmp_path):
@@ -124,7 +123,7 @@ def test_preview_fallback_binding_and_provenance(lobes, tmp_path):
 def test_library_has_one_material_and_sphere_each_and_no_sphere_option(lobes, tmp_path):
     specs = [_spec("A", lobes), _spec("B", lobes[:1])]
     stage = _open(usd.to_usd_bytes(specs, "usda"), "usda", tmp_path)
-    for i, name in enumerate(["A", "B"]):
+    for name in ["A", "B"]:
         sph = stage.GetPrimAtPath(f"/World/Spheres/{name}")
         assert UsdShade.MaterialBindingAPI(sph).ComputeBoundMaterial()[0].GetPath() == \
             Sdf.Path(f"/World/Looks/{name}")
@@ -151,8 +150,10 @@ def test_usd_network_converts_to_valid_materialx_and_generates_glsl(fmt, lobes, 
     gen = mx_glsl.GlslShaderGenerator.create()
     ctx = mx_gen.GenContext(gen)
     ctx.registerSourceCodeSearchPath(mx.getDefaultDataSearchPath())
-    # FIS (the default), not SPECULAR_ENVIRONMENT_NONE (P9)
-    assert ctx.getOptions().hwSpecularEnvironmentMethod == mx_gen.HwSpecularEnvironmentMethod.SPECULAR_ENVIRONMENT_FIS
+    # FIS, the default: MaterialX 1.39.5 emits GLSL that does not compile with
+    # SPECULAR_ENVIRONMENT_NONE (an undeclared u_refractionTwoSided)
+    fis = mx_gen.HwSpecularEnvironmentMethod.SPECULAR_ENVIRONMENT_FIS
+    assert ctx.getOptions().hwSpecularEnvironmentMethod == fis
     shader = gen.generate("Gold", doc.getNode("Gold"), ctx)
     src = shader.getSourceCode(mx_gen.PIXEL_STAGE)
     assert "mx_generalized_schlick_bsdf" in src and "mx_add_bsdf" in src
@@ -166,7 +167,7 @@ def test_usdvalidation_reports_only_missing_mtlx_sdr_nodes(lobes, tmp_path):
     vals = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
     errors = UsdValidation.ValidationContext(vals).Validate(Usd.Stage.Open(str(path)))
     names = {e.GetName() for e in errors}
-    # usd-core has no MaterialX Sdr plugin (P1): only those false positives are allowed.
+    # usd-core has no registry entries for MaterialX nodes: only those false positives are allowed.
     assert names <= {"MissingShaderIdInRegistry"}, [(e.GetName(), e.GetMessage()) for e in errors]
 
 
