@@ -62,7 +62,7 @@ TARGET_LOBES, TARGET_BRDF, TARGET_MB = 30.0, 15.0, 500.0
 
 
 def single_lobe(wi: np.ndarray, wo: np.ndarray, alpha: float) -> np.ndarray:
-    """One GGX reflection lobe, f = D G1(wi) G1(wo) / (4 mu_i mu_o), in plain NumPy (the yardstick)."""
+    """One GGX lobe, f = D G1(wi) G1(wo) / (4 mu_i mu_o), in plain NumPy (the yardstick)."""
     h = wi + wo
     h /= np.linalg.norm(h, axis=-1, keepdims=True)
     a2 = alpha * alpha
@@ -158,8 +158,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"layertm core benchmark: model={args.model}, numpy {np.__version__}, {args.clock} time, "
           f"median of interleaved repeats; ratio = time / time of one plain-NumPy GGX lobe")
     print(f"load average {' '.join(f'{v:.1f}' for v in os.getloadavg())} on {os.cpu_count()} CPUs")
-    header = (f"{'stack':<18} {'lobes':>5} {'N':>7} | {'one lobe':>9} | {'lobes/s':>10} {'ratio':>6} | "
-              f"{'brdf/s':>10} {'ratio':>6} | {'evaluate':>6} | {'sample/s':>10} {'ratio':>6}")
+    header = (f"{'stack':<18} {'lobes':>5} {'N':>7} | {'one lobe':>9} | "
+              f"{'lobes/s':>10} {'ratio':>6} | {'brdf/s':>10} {'ratio':>6} | {'evaluate':>6} | "
+              f"{'sample/s':>10} {'ratio':>6}")
     print(header)
     print("-" * len(header))
     results: dict[tuple[str, int], dict[str, float]] = {}

@@ -48,7 +48,7 @@ def _rel_sd(est: mc.Estimate, n: int) -> float:
 def bench_mc(stack: Stack, mu: float, target: float, seed: int) -> dict:
     pilot_n = 20_000
     est = mc.albedo(stack, mu, pilot_n, seed=seed)
-    n = max(1000, int(math.ceil((_rel_sd(est, pilot_n) / target) ** 2)))
+    n = max(1000, math.ceil((_rel_sd(est, pilot_n) / target) ** 2))
     for attempt in range(3):
         stats = mc.WalkStats()
         t0, c0 = time.perf_counter(), time.process_time()
@@ -57,7 +57,7 @@ def bench_mc(stack: Stack, mu: float, target: float, seed: int) -> dict:
         rel = float(np.max(est.stderr / est.value))
         if rel <= target:
             break
-        n = int(math.ceil(n * (rel / target) ** 2 * 1.05))
+        n = math.ceil(n * (rel / target) ** 2 * 1.05)
     return {"n": n, "seconds": secs, "cpu": cpu, "rel": rel, "value": est.value, "stats": stats}
 
 

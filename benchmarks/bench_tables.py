@@ -1,10 +1,10 @@
-"""Accuracy and speed of tm_core.kernels.tables: interpolation error at random off-grid points by region.
+"""Accuracy and speed of tm_core.kernels.tables: interpolation error at random off-grid points.
 
-Usage: ``python benchmarks/bench_tables.py [--n 200] [--seed 0] [--corners] [--no-timing]``. For each region it draws n
-random points (uniform in the stated ranges), compares the table lookup with the independent
-reference quadrature (``scripts.quadrature.reference_integrals``) and prints the max, the 99th
-percentile and the mean absolute error, and where the max occurs. Then it times the lookups on
-1e5 points.
+Usage: ``python benchmarks/bench_tables.py [--n 200] [--seed 0] [--corners] [--no-timing]``. For
+each region it draws n random points (uniform in the stated ranges), compares the table lookup
+with the independent reference quadrature (``scripts.quadrature.reference_integrals``) and prints
+the max, the 99th percentile and the mean absolute error, and where the max occurs. Then it times
+the lookups on 1e5 points.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import numpy as np
 # of the installed package.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scripts.quadrature import reference_integrals  # noqa: E402
-from tm_core.kernels import table_grid, tables  # noqa: E402
+from scripts.quadrature import reference_integrals
+from tm_core.kernels import table_grid, tables
 
 #: Reference rule (as FAST in tests/tm_core/test_tables.py; its own error is ~1e-4).
 FAST = {"n_v": 8, "v_panels": 15, "n_chi": 8, "chi_panels": 16}
@@ -67,7 +67,8 @@ CORNERS = {
     "fgd near critical, alpha in [0.03, 0.3]": ("fgd", _near_critical(0.03, 0.3)),
     "tir near critical, alpha < 4.3e-4": ("tir", _near_critical(0.0, 4.3e-4)),
     "tir near critical, alpha in [4.3e-4, 0.03]": ("tir", _near_critical(4.3e-4, 0.03)),
-    "fgd grazing mu < 3 alpha, alpha < 0.05, eta in [1, 4]": ("fgd", lambda r, n: _grazing(r, n, 0)),
+    "fgd grazing mu < 3 alpha, alpha < 0.05, eta in [1, 4]":
+        ("fgd", lambda r, n: _grazing(r, n, 0)),
     "fgd grazing mu < 3 alpha, alpha < 0.05, metals": ("fgd", lambda r, n: _grazing(r, n, 1)),
     "gd grazing mu < 3 alpha, alpha < 0.05": ("gd", lambda r, n: _grazing(r, n, 0)),
     "fgd weak absorber eta in [0.6, 1.1], kappa < 0.5": ("fgd", lambda r, n: {
@@ -131,7 +132,8 @@ def main(argv=None) -> int:
         want = np.array([truth(q, mu, alpha, p, i) for i in range(args.n)])
         err = np.abs(got - want)
         i = int(err.argmax())
-        where = ", ".join(f"{k}={float(v[i]):.8g}" for k, v in {"mu": mu, "alpha": alpha, **p}.items())
+        inputs = {"mu": mu, "alpha": alpha, **p}
+        where = ", ".join(f"{k}={float(v[i]):.8g}" for k, v in inputs.items())
         print(f"{name:52s} max {err.max():.2e}  p99 {np.quantile(err, 0.99):.2e}  "
               f"mean {err.mean():.1e}  (max at {where}; table {got[i]:.5f} ref {want[i]:.5f})")
     if args.no_timing:

@@ -158,11 +158,12 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "tm_core" / "data" / T.TABLE_FILE)
+    default_out = ROOT / "tm_core" / "kernels" / "data" / T.TABLE_FILE
+    ap.add_argument("--out", type=Path, default=default_out)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     data = {}
-    ranges = {name: (0.0, 1.0) for name in T.TABLE_SHAPES}
+    ranges = dict.fromkeys(T.TABLE_SHAPES, (0.0, 1.0))
     ranges["fgd_lo"] = (-1.0, 1.0)  # a residual
     gd, up = make_gd_upper()
     data["gd"], data["upper"] = encode(gd), encode(up)
@@ -177,8 +178,8 @@ def main(argv=None) -> int:
     for name, shape in T.TABLE_SHAPES.items():
         assert data[name].shape == (2, *shape), (name, data[name].shape, shape)
     meta = {"version": T.FORMAT_VERSION, "shapes": {k: list(v) for k, v in T.TABLE_SHAPES.items()},
-            "quant": T.QUANT, "n_c": N_C, "range": ranges, "quadrature": QUAD, "quadrature_lo": QUAD_LO,
-            "domain": {k: list(v) for k, v in T.DOMAIN.items()}}
+            "quant": T.QUANT, "n_c": N_C, "range": ranges, "quadrature": QUAD,
+            "quadrature_lo": QUAD_LO, "domain": {k: list(v) for k, v in T.DOMAIN.items()}}
     data["meta"] = np.array(json.dumps(meta, sort_keys=True))
     write_npz(args.out, data)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB) in "

@@ -13,12 +13,13 @@ reflection lobe about ``wi = (sqrt(1 - mu^2), 0, mu)`` (uncorrelated Smith; docs
   reflections that stays in the upper hemisphere);
 * TIR numerator: the E_ss integral restricted to 0 < wo.z < mu_c (mu_c = sqrt(1 - eta^2)).
 
-**Generator** (:func:`hspace_nodes`; used by ``scripts/make_tables.py``). Integrates over microfacet normals h in spherical coordinates
-(theta_h, phi_h). The GGX ``D cos(theta_h)`` measure becomes uniform in phi and equal to
-``sin(2 t) dt`` in the *stretched* polar angle ``t = atan(tan(theta_h) / alpha)``, so the peak of
-D is resolved for every alpha. With ``wo = reflect(wi, h)`` and dwo = 4 (wi.h) dh the integrand is
-``G1(wi) (wi.h) / (mu cos(theta_h)) * q(h)``. Everything that would make the integrand non-smooth is
-computed in closed form: for fixed phi_h,
+**Generator** (:func:`hspace_nodes`; used by ``scripts/make_tables.py``). Integrates over microfacet
+normals h in spherical coordinates (theta_h, phi_h). The GGX ``D cos(theta_h)`` measure becomes
+uniform in phi and equal to ``sin(2 t) dt`` in the *stretched* polar angle
+``t = atan(tan(theta_h) / alpha)``, so the peak of D is resolved for every alpha. With
+``wo = reflect(wi, h)`` and dwo = 4 (wi.h) dh the integrand is
+``G1(wi) (wi.h) / (mu cos(theta_h)) * q(h)``. Everything that would make the integrand non-smooth
+is computed in closed form: for fixed phi_h,
 
 * ``wi.h = R cos(theta_h - delta)`` and ``wo.z = R cos(2 theta_h - delta)`` with
   ``R = hypot(sin(theta_i) cos(phi_h), mu)`` and ``delta = atan2(sin(theta_i) cos(phi_h), mu)``,
@@ -179,8 +180,9 @@ def reference_integrals(mu, alpha, eta=1.0, kappa=0.0, mu_c=0.0, *, n_v=16, v_pa
     psi_max = pi/2 + atan2(sin(theta_i) cos(chi), mu), the exact upper limit of v; the TIR bound
     wo.z = mu_c and (dielectric, eta < 1) the Fresnel critical cone wi.h = sqrt(1 - eta^2) split
     the psi range into up to five pieces. Composite Gauss-Legendre in v (v_panels / 5 panels per
-    piece) and chi; D from ``tm_core.kernels.ggx.ndf``. The kinks of the integrand where a breakpoint
-    appears (as a function of chi) are not resolved, so convergence is algebraic (~1e-4).
+    piece) and chi; D from ``tm_core.kernels.ggx.ndf``. The kinks of the integrand where a
+    breakpoint appears (as a function of chi) are not resolved, so convergence is algebraic
+    (~1e-4).
 
     Parameters
     ----------
@@ -225,7 +227,8 @@ def reference_integrals(mu, alpha, eta=1.0, kappa=0.0, mu_c=0.0, *, n_v=16, v_pa
     psi_e = np.sort(np.clip(np.stack(edges), 0.0, psi_max), axis=0)
     v_e = np.arctan(np.tan(0.5 * psi_e) / alpha)  # (6, n_chi): five pieces
     n_p = v_e.shape[0] - 1
-    v = (v_e[:-1, None, :] + np.diff(v_e, axis=0)[:, None, :] * x[None, :, None]).reshape(-1, chi.size)
+    v = v_e[:-1, None, :] + np.diff(v_e, axis=0)[:, None, :] * x[None, :, None]
+    v = v.reshape(-1, chi.size)
     dv = np.repeat(np.diff(v_e, axis=0), x.size, axis=0)  # (5 n_v, n_chi)
     wx = np.tile(wx, n_p)
     tv = np.tan(v)

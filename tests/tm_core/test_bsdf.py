@@ -122,7 +122,9 @@ def test_top_lobe_is_the_exact_interface_brdf():
     np.testing.assert_allclose(bsdf.evaluate(lobes, wi, wo), ref, rtol=1e-12, atol=1e-300)
 
 
-@pytest.mark.parametrize("top", [None, DIELECTRIC_TOP, CONDUCTOR_TOP], ids=["no_top", "coat", "gold"])
+@pytest.mark.parametrize(
+    "top", [None, DIELECTRIC_TOP, CONDUCTOR_TOP], ids=["no_top", "coat", "gold"]
+)
 @pytest.mark.parametrize("normalized", [True, False], ids=["normalized", "plain"])
 @pytest.mark.parametrize("theta_deg", THETAS)
 def test_albedo_matches_integral_of_f_cos(theta_deg, normalized, top):
@@ -348,7 +350,9 @@ def test_one_lobe_set_broadcasts_over_many_directions():
     wo = random_dirs(rng, 24).reshape(2, 3, 4, 3)
     f = bsdf.evaluate(lobes, wi_of(60.0), wo)
     assert f.shape == (2, 3, 4, RGB)
-    np.testing.assert_allclose(f.reshape(-1, RGB), bsdf.evaluate(lobes, wi_of(60.0), wo.reshape(-1, 3)))
+    np.testing.assert_allclose(
+        f.reshape(-1, RGB), bsdf.evaluate(lobes, wi_of(60.0), wo.reshape(-1, 3))
+    )
 
 
 # ----------------------------------------------------------------------------------------------

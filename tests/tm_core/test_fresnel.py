@@ -50,14 +50,17 @@ def test_brewster_angle_p_polarisation_vanishes():
 def test_kappa_to_zero_equals_dielectric():
     cos_i = np.linspace(0.0, 1.0, 201)
     for eta in (0.4, 0.8, 1.0, 1.5, 3.0):
-        np.testing.assert_allclose(fresnel_conductor(cos_i, eta, 0.0), fresnel_dielectric(cos_i, eta),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            fresnel_conductor(cos_i, eta, 0.0), fresnel_dielectric(cos_i, eta), atol=1e-12
+        )
         # A tiny absorption moves the result continuously. Inside TIR the change is first order in
         # kappa (the evanescent wave is absorbed), elsewhere second order: test O(kappa) scaling
         # away from the critical angle.
         far = np.abs(cos_i - np.sqrt(max(1 - eta**2, 0))) > 1e-2
-        dev = [np.max(np.abs(fresnel_conductor(cos_i, eta, k) - fresnel_dielectric(cos_i, eta))[far])
-               for k in (1e-6, 1e-8)]
+        dev = [
+            np.max(np.abs(fresnel_conductor(cos_i, eta, k) - fresnel_dielectric(cos_i, eta))[far])
+            for k in (1e-6, 1e-8)
+        ]
         assert dev[0] < 1e-3
         assert dev[1] <= 0.011 * dev[0] + 1e-15
 
@@ -67,8 +70,9 @@ def test_reciprocity_of_refraction():
     cos_i = np.linspace(0.0, 1.0, 101)
     for eta in (1.33, 1.5, 2.4):
         cos_t = np.sqrt(1 - (1 - cos_i**2) / eta**2)
-        np.testing.assert_allclose(fresnel_dielectric(cos_t, 1 / eta), fresnel_dielectric(cos_i, eta),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            fresnel_dielectric(cos_t, 1 / eta), fresnel_dielectric(cos_i, eta), atol=1e-12
+        )
         np.testing.assert_allclose(fresnel_conductor(cos_t, 1 / eta, 0.0),
                                    fresnel_conductor(cos_i, eta, 0.0), atol=1e-12)
 

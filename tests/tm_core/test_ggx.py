@@ -36,7 +36,8 @@ def h_grid(alpha, n_t=24, t_panels=16, n_phi=24, phi_panels=16):
     theta = np.arctan(alpha * np.tan(t))
     dtheta = alpha / (np.cos(t) ** 2 * (1.0 + (alpha * np.tan(t)) ** 2))
     st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
-    h = np.stack(np.broadcast_arrays(st * np.cos(phi), st * np.sin(phi), ct), axis=-1).reshape(-1, 3)
+    h = np.stack(np.broadcast_arrays(st * np.cos(phi), st * np.sin(phi), ct), axis=-1)
+    h = h.reshape(-1, 3)
     w = ((wt * dtheta)[:, None] * st * wphi[None, :]).ravel()
     return h, w
 
@@ -139,7 +140,9 @@ def _wo_grid(mu, alpha, n=16, panels=32):
     return wo.reshape(-1, 3), w.ravel()
 
 
-@pytest.mark.parametrize(("mu", "alpha"), [(1.0, 0.5), (0.6, 0.2), (0.3, 0.9), (0.1, 0.3), (0.8, 0.02)])
+@pytest.mark.parametrize(
+    ("mu", "alpha"), [(1.0, 0.5), (0.6, 0.2), (0.3, 0.9), (0.1, 0.3), (0.8, 0.02)]
+)
 def test_reflection_pdf_integrates_to_upper_fraction(mu, alpha):
     wo, w = _wo_grid(mu, alpha)
     total = np.sum(reflection_pdf(wi_of(mu), wo, alpha) * w)
@@ -160,8 +163,9 @@ def test_microfacet_reflection_reciprocal_and_pdf_consistent():
     wo = normalize(rng.normal(size=(500, 3)) * [1, 1, 1] + [0, 0, 1.5])
     wi[:, 2], wo[:, 2] = np.abs(wi[:, 2]), np.abs(wo[:, 2])
     alpha = rng.uniform(0.01, 1.0, 500)
-    np.testing.assert_allclose(microfacet_reflection(wi, wo, alpha), microfacet_reflection(wo, wi, alpha),
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        microfacet_reflection(wi, wo, alpha), microfacet_reflection(wo, wi, alpha), rtol=1e-12
+    )
     # f cos(theta_o) / pdf = G1(wo): the VNDF sampling weight of a reflection lobe
     f = microfacet_reflection(wi, wo, alpha)
     p = reflection_pdf(wi, wo, alpha)

@@ -128,6 +128,7 @@ def test_hg_to_ggx_exp_log_form_equals_pow_form():
     g = np.concatenate([np.linspace(-1.0, 1.0, 20001), [0.2, 1.0, 0.999999999]])
     gg = np.clip(g, -1.0, 1.0)
     gg = np.maximum(gg, hg.G_FLOOR)
-    ref = hg.G_FIT_A0 * np.maximum((1.0 + hg.G_FIT_C) / (gg + hg.G_FIT_C) - 1.0, 0.0) ** (1.0 / hg.G_FIT_P)
+    x = np.maximum((1.0 + hg.G_FIT_C) / (gg + hg.G_FIT_C) - 1.0, 0.0)
+    ref = hg.G_FIT_A0 * x ** (1.0 / hg.G_FIT_P)
     ref = np.clip(ref, 1e-4, 1.0)
     np.testing.assert_allclose(hg.hg_to_ggx(g), ref, rtol=1e-14, atol=0.0)

@@ -4,12 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-import tm_core
-from tm_core import bsdf, testing
-from tm_core.kernels import ggx
-from tm_core.testing import chi2_test, chi2_test_lobes, direction_from_angles
-
 from test_bsdf import (
     CONDUCTOR_TOP,
     DIELECTRIC_TOP,
@@ -20,7 +14,13 @@ from test_bsdf import (
     wi_of,
 )
 
-CASES = [(name, None) for name in sorted(MIXTURES)] + [("mixed", DIELECTRIC_TOP), ("sharp", CONDUCTOR_TOP)]
+import tm_core
+from tm_core import bsdf, testing
+from tm_core.kernels import ggx
+from tm_core.testing import chi2_test, chi2_test_lobes, direction_from_angles
+
+CASES = [(name, None) for name in sorted(MIXTURES)]
+CASES += [("mixed", DIELECTRIC_TOP), ("sharp", CONDUCTOR_TOP)]
 #: Every chi-square test of this module that must accept, for the Sidak correction.
 N_TESTS = (len(CASES) + len(TM6_STACKS)) * len(THETAS) + 2
 
@@ -98,7 +98,7 @@ def test_chi2_accepts_cosine_sampling():
 
 
 def test_chi2_accepts_raw_vndf_reflection_with_losses():
-    # Raw VNDF reflection loses the draws below the horizon; its pdf integrates to the same fraction.
+    # Raw VNDF reflection loses the draws below the horizon; its pdf integrates to that fraction.
     sample, pdf = _ggx_pair(0.5, 0.5, 80.0)
     result = chi2_test(sample, pdf, seed=2)
     assert result.accepted, result.report

@@ -78,7 +78,10 @@ def test_random_entries_match_independent_quadrature():
     for i, j in zip(*_random_nodes(rng, table_grid.TABLE_SHAPES["gd"], n), strict=True):
         mu, a = table_grid.axis_nodes("mu", 129)[i], table_grid.axis_nodes("alpha", 129)[j]
         r = ref(mu, a, **MID)
-        errs += [("gd", mu, a, t["gd"][i, j] - r["gd"]), ("upper", mu, a, t["upper"][i, j] - r["upper"])]
+        errs += [
+            ("gd", mu, a, t["gd"][i, j] - r["gd"]),
+            ("upper", mu, a, t["upper"][i, j] - r["upper"]),
+        ]
     # dielectric eta >= 1
     n_mu, n_a, n_e = table_grid.TABLE_SHAPES["fgd_hi"]
     for i, j, k in zip(*_random_nodes(rng, (n_mu, n_a, n_e), n), strict=True):
@@ -91,10 +94,11 @@ def test_random_entries_match_independent_quadrature():
         eta = table_grid.axis_nodes("eta_lo", n_c)[k]
         mu_c = np.sqrt(max(1 - eta**2, 0.0))
         a = table_grid.axis_nodes("alpha", n_a)[j]
-        mu = float(table_grid.unwarp_mu(table_grid.axis_nodes("warp", n_x)[i], mu_c,
-                                    table_grid.lobe_width(a, eta)))
+        z = table_grid.axis_nodes("warp", n_x)[i]
+        mu = float(table_grid.unwarp_mu(z, mu_c, table_grid.lobe_width(a, eta)))
         r = ref(mu, a, eta, mu_c=mu_c, **MID)
-        resid = r["fgd"] - table_grid.cv_weight(a) * fresnel_dielectric(mu, eta) * r["gd"]  # (stored)
+        # the stored residual
+        resid = r["fgd"] - table_grid.cv_weight(a) * fresnel_dielectric(mu, eta) * r["gd"]
         errs += [("fgd_lo", mu, a, eta, t["fgd_lo"][i, j, k] - resid),
                  ("tir", mu, a, eta, t["tir"][i, j, k] - r["tir"])]
     # conductor (kappa node >= 1: the kappa = 0 slice is replaced by the dielectric tables)
@@ -258,7 +262,9 @@ def test_corner_meets_tolerance(corner):
 def test_smooth_limit_is_exact_fresnel():
     mu = np.linspace(0.0, 1.0, 41)
     for eta in (0.4, 0.9, 1.0, 1.5, 3.0):
-        np.testing.assert_allclose(tables.fgd(mu, 0.0, eta), fresnel_dielectric(mu, eta), atol=1e-12)
+        np.testing.assert_allclose(
+            tables.fgd(mu, 0.0, eta), fresnel_dielectric(mu, eta), atol=1e-12
+        )
     np.testing.assert_allclose(tables.fgd(mu, 0.0, 0.3, 4.0), fresnel_conductor(mu, 0.3, 4.0),
                                atol=1e-12)
     np.testing.assert_array_equal(tables.gd(mu, 0.0), 1.0)
@@ -322,7 +328,9 @@ def test_upper_fraction_matches_sample_vndf():
     n = 200_000
     for mu, alpha in [(0.2, 0.5), (0.6, 0.9), (0.05, 0.1)]:
         wi = np.array([np.sqrt(1 - mu**2), 0.0, mu])
-        h = sample_vndf(np.broadcast_to(wi, (n, 3)), alpha, rng.uniform(size=n), rng.uniform(size=n))
+        h = sample_vndf(
+            np.broadcast_to(wi, (n, 3)), alpha, rng.uniform(size=n), rng.uniform(size=n)
+        )
         p = np.mean(reflect(wi, h)[:, 2] > 0)
         sigma = np.sqrt(p * (1 - p) / n)
         assert tables.upper_fraction(mu, alpha) == pytest.approx(p, abs=4 * sigma + 2e-4)
@@ -332,17 +340,26 @@ def test_ordering_fgd_le_gd_le_upper():
     rng = np.random.default_rng(11)
     mu, alpha = rng.uniform(size=500), rng.uniform(size=500)
     eta, kappa = rng.uniform(0.1, 4, 500), rng.uniform(0, 10, 500) * (rng.uniform(size=500) < 0.5)
-    f, g, u = tables.fgd(mu, alpha, eta, kappa), tables.gd(mu, alpha), tables.upper_fraction(mu, alpha)
+    f, g, u = (
+        tables.fgd(mu, alpha, eta, kappa),
+        tables.gd(mu, alpha),
+        tables.upper_fraction(mu, alpha),
+    )
     assert np.all((f >= 0) & (f <= g + 1e-4) & (g <= u + 1e-4) & (u <= 1.0))
 
 
-@pytest.mark.parametrize(("mu", "alpha", "eta"), [(0.05, 0.5, 0.9), (0.3, 0.1, 0.7), (0.9, 0.01, 0.67),
-                                              (0.02, 0.8, 1.5), (0.5, 0.3, 0.2)])
+@pytest.mark.parametrize(
+    ("mu", "alpha", "eta"),
+    [(0.05, 0.5, 0.9), (0.3, 0.1, 0.7), (0.9, 0.01, 0.67), (0.02, 0.8, 1.5), (0.5, 0.3, 0.2)],
+)
 def test_generator_quadrature_is_converged(mu, alpha, eta):
     """The generator's rules (as in scripts/make_tables.py) against twice the order."""
     mu_c = np.sqrt(max(1 - eta**2, 0.0)) if eta < 1 else None
     fine = {"n_phi": 16, "phi_panels": 24, "n_t": 32}
-    for rule in ({"n_phi": 8, "phi_panels": 12, "n_t": 16}, {"n_phi": 8, "phi_panels": 8, "n_t": 10}):
+    for rule in (
+        {"n_phi": 8, "phi_panels": 12, "n_t": 16},
+        {"n_phi": 8, "phi_panels": 8, "n_t": 10},
+    ):
         vals = []
         for kw in (rule, fine):
             q = hspace_nodes(np.array([mu]), alpha, c_crit=mu_c, mu_c=mu_c, **kw)
@@ -374,7 +391,8 @@ def test_broadcasting_and_shapes():
 def test_clamping_and_nan():
     assert tables.fgd(1.5, 0.2, 1.5) == tables.fgd(1.0, 0.2, 1.5)
     assert tables.fgd(0.5, 0.2, 9.0) == tables.fgd(0.5, 0.2, table_grid.ETA_MAX)
-    assert tables.fgd(0.5, 0.2, 1.5, 99.0) > tables.fgd(0.5, 0.2, 1.5, table_grid.KAPPA_MAX)  # not clamped
+    kappa_max = table_grid.KAPPA_MAX
+    assert tables.fgd(0.5, 0.2, 1.5, 99.0) > tables.fgd(0.5, 0.2, 1.5, kappa_max)  # not clamped
     assert tables.gd(0.5, -1.0) == 1.0
     out = tables.fgd(np.array([0.5, np.nan]), 0.2, 1.5)
     assert np.isfinite(out[0]) and np.isnan(out[1])
@@ -431,13 +449,17 @@ def test_fgd_fixed_parameters_fast_path_equals_general_path(seed):
     assert fast.shape == slow.shape
     np.testing.assert_array_equal(fast, slow)  # same bits: batch-independent results
     # against the plain multilinear lookup (sums in another order)
-    m, a, e, k = (v.reshape(-1) for v in np.broadcast_arrays(mu[None, :], tables._alpha(alpha), eta, kappa))
+    m, a, e, k = (
+        v.reshape(-1) for v in np.broadcast_arrays(mu[None, :], tables._alpha(alpha), eta, kappa)
+    )
     plain = tables._fgd_points(m, a, e, k).reshape(fast.shape)
     np.testing.assert_allclose(fast, plain, rtol=1e-13, atol=1e-15)
     # one point at a time (fast path, cached rows) equals the batch
     for i in range(0, n, 397):
         np.testing.assert_array_equal(
-            tables.fgd(mu[i : i + 1], alpha, eta, kappa), tables.fgd(mu, alpha, eta, kappa)[..., i : i + 1])
+            tables.fgd(mu[i : i + 1], alpha, eta, kappa),
+            tables.fgd(mu, alpha, eta, kappa)[..., i : i + 1],
+        )
 
 
 def test_fgd_fast_path_declines_exact_limit_nodes():
@@ -474,4 +496,6 @@ def test_tir_single_eta_fast_path_equals_general_path(eta):
     for i in range(12):
         assert np.array_equal(tables.tir(mu[i], alpha[i], eta), slow.reshape(-1)[i], equal_nan=True)
     mixed = tables.tir(mu[:12], alpha[:12], np.r_[eta, 0.5, 1.2, 0.999, np.full(8, eta)])
-    np.testing.assert_array_equal(mixed[[0, 4, 5, 6, 7, 8, 11]], slow.reshape(-1)[[0, 4, 5, 6, 7, 8, 11]])
+    np.testing.assert_array_equal(
+        mixed[[0, 4, 5, 6, 7, 8, 11]], slow.reshape(-1)[[0, 4, 5, 6, 7, 8, 11]]
+    )
