@@ -10,13 +10,16 @@ Entry points
 Stack, Dielectric, Medium, Conductor, Diffuse
     The layered material as frozen dataclasses (``tm_core.stack``).
 lobes(stack, cos_theta_i, model=DEFAULT_MODEL)
-    The lobe mixture for a batch of incident cosines (``tm_core.lobes.Lobes``).
+    The lobe mixture for a batch of incident cosines (``tm_core.lobes.Lobes``). ``model`` is a
+    name of ``MODELS`` or a callable ``(stack, cos_theta_i) -> Lobes`` (``tm_core.api.LobeModel``).
 albedo(stack, cos_theta_i, model=DEFAULT_MODEL)
     Directional albedo, (..., C).
 brdf(stack, wi, wo, model=DEFAULT_MODEL), pdf(...), sample(...)
     The BSDF of the mixture: f (no cosine), the sampling density, and importance sampling.
 
-Only NumPy and SciPy are imported here: no I/O beyond the packaged tables, no web, no USD.
+tm_core stands on the standard library, NumPy and SciPy only (``tests/tm_core/test_imports.py``
+checks it): no web, schema or USD library; its only I/O reads the packaged tables (and writes
+``tm_core.testing.chi2_test``'s optional histogram dump).
 """
 
 from tm_core.api import DEFAULT_MODEL, MODELS, albedo, brdf, lobes, pdf, sample

@@ -1,7 +1,8 @@
 """The model output: a mixture of GGX reflection lobes for a batch of incident directions.
 
-Every analytic model (``tm6``, ``belcour``, later ``tmx``) produces a :class:`Lobes`; the mixture's
-``evaluate`` / ``pdf`` / ``sample`` live in :mod:`tm_core.bsdf` and are shared by all of them.
+Every analytic model (``tmx``, ``tm6``, ``belcour``) produces a :class:`Lobes`; the mixture's
+``evaluate`` / ``pdf`` / ``sample`` / ``albedo`` live in :mod:`tm_core.bsdf` and are shared by all
+of them.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ class Lobes:
 
     cos_theta_i : (...)        incident cosines the lobes were computed for, in (0, 1]
     energy : (..., L, C)       energy of each lobe (>= 0)
-    alpha : (..., L)           GGX roughness of each lobe, in [1e-4, 1]
+    alpha : (..., L)           GGX roughness of each lobe, in [ALPHA_MIN, 1] = [1e-4, 1]
     retro : (L,) bool          True: the lobe is centred on the retro-reflection direction
                                (incident proxy flip(wi)); False: on the mirror direction
     flux : tuple of L str      "primary", "forward" or "backward": the flux the lobe came from

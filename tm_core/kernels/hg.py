@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from tm_core.kernels.ggx import ALPHA_MIN
+
 __all__ = [
     "G_FIT_A0",
     "G_FIT_C",
+    "G_FLOOR",
     "G_FIT_P",
     "backscatter_fraction_exact",
     "backscatter_fraction_fit",
@@ -21,6 +24,7 @@ __all__ = [
     "sample_hg",
 ]
 
+#: The constants c, alpha_0 and p of G(alpha) = -c + (1 + c) / (1 + (alpha / alpha_0)^p).
 G_FIT_C = 0.085
 G_FIT_A0 = 0.5
 G_FIT_P = 1.3
@@ -39,7 +43,7 @@ def sample_hg(g: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Cosine (to the propagation direction) of an HG-distributed scattering direction."""
     g = np.asarray(g, dtype=float)
     u = np.asarray(u, dtype=float)
-    small = np.abs(g) < 1e-3
+    small = np.abs(g) < 1e-3  # nearly isotropic: the inversion below is 0/0 at g = 0
     gs = np.where(small, 1.0, g)
     s = (1.0 - gs * gs) / (1.0 - gs + 2.0 * gs * u)
     cos_hg = (1.0 + gs * gs - s * s) / (2.0 * gs)
@@ -54,7 +58,7 @@ def ggx_to_hg(alpha: np.ndarray) -> np.ndarray:
 
 
 def hg_to_ggx(g: np.ndarray) -> np.ndarray:
-    """alpha(g): inverse of ``ggx_to_hg``; g is floored at 0.2, alpha clamped to [1e-4, 1]."""
+    """alpha(g): inverse of ``ggx_to_hg``; g is floored at 0.2, alpha clamped to [ALPHA_MIN, 1]."""
     # clip to [-1, 1], then floor at G_FLOOR, in one step
     g = np.minimum(np.maximum(np.asarray(g, dtype=float), G_FLOOR), 1.0)
     x = np.maximum((1.0 + G_FIT_C) / (g + G_FIT_C) - 1.0, 0.0)
@@ -62,7 +66,7 @@ def hg_to_ggx(g: np.ndarray) -> np.ndarray:
     # relative; x = 0 (g = 1) gives exp(-inf) = 0 as pow does.
     with np.errstate(divide="ignore"):
         a = G_FIT_A0 * np.exp(np.log(x) * (1.0 / G_FIT_P))
-    return np.minimum(np.maximum(a, 1e-4), 1.0)
+    return np.minimum(np.maximum(a, ALPHA_MIN), 1.0)
 
 
 def backscatter_fraction_fit(g: np.ndarray) -> np.ndarray:
