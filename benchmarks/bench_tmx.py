@@ -52,6 +52,7 @@ import subprocess
 import sys
 import time
 import tracemalloc
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -199,7 +200,10 @@ def load_stack(path: str) -> tm_core.Stack:
     return parse_stack(Path(path).read_bytes())
 
 
-def main(argv: list[str] | None = None) -> int:
+Say = Callable[..., None]
+
+
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=0, help="repeats (best of) per case (default: "
                     "auto, warm 21/11/3, cold 5/5/3 for 1/1024/1e5 directions)")
@@ -217,7 +221,110 @@ def main(argv: list[str] | None = None) -> int:
                     help="re-run with OPENBLAS_NUM_THREADS=N (the pool is fixed when numpy is "
                     "imported); tmx's per-stack work is small-matrix BLAS, whose idle threads "
                     "spin and count as CPU time on a busy machine")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _time_mode(mode: str, args: argparse.Namespace, stacks: dict, files: dict,
+               say: Say) -> tuple[dict, dict]:
+    """One case over every stack and batch size: the times and the verdicts per batch size."""
+    say()
+    say(f"== {mode} ==")
+    head = f"{'stack':28s}" + "".join(
+        f" | {'tm6 ms':>9s} {'tmx ms':>9s} {'ratio':>6s}" for _ in args.batches)
+    say(f"{'':28s}" + "".join(f" | {f'{n} directions':^26s}" for n in args.batches))
+    say(head)
+    say("-" * len(head))
+    res: dict = {}
+    for name, stack in stacks.items():
+        row = f"{name:28s}"
+        for n in args.batches:
+            rep = args.repeat or REPEATS.get(mode, REPEATS["cold"]).get(n, 3)
+            if mode == "fresh":
+                t = time_fresh(files[name], n, rep)
+            else:
+                t = time_pair(stack, cosines(n), mode, rep)
+            res.setdefault(n, {})[name] = t
+            row += f" | {t['tm6'] * 1e3:9.3f} {t['tmx'] * 1e3:9.3f} {t['tmx'] / t['tm6']:6.2f}"
+        say(row)
+    tot = f"{'TOTAL (sum)':28s}"
+    worst = f"{'worst stack ratio':28s}"
+    verdicts: dict = {}
+    for n in args.batches:
+        per = res[n]
+        s6 = sum(v["tm6"] for v in per.values())
+        sx = sum(v["tmx"] for v in per.values())
+        ratios = {k: v["tmx"] / v["tm6"] for k, v in per.items()}
+        wk = max(ratios, key=ratios.get)
+        tot += f" | {s6 * 1e3:9.3f} {sx * 1e3:9.3f} {sx / s6:6.2f}"
+        worst += f" | {wk[:19]:>19s} {ratios[wk]:6.2f}"
+        verdicts[n] = {
+            "tm6_total_s": s6, "tmx_total_s": sx, "ratio_total": sx / s6,
+            "ratio_min": min(ratios.values()), "ratio_max": ratios[wk], "worst_stack": wk,
+            "stacks_over_target": sorted(k for k, r in ratios.items() if r > TARGET),
+            "met_total": sx / s6 <= TARGET, "met_each": ratios[wk] <= TARGET,
+        }
+    say("-" * len(head))
+    say(tot)
+    say(worst)
+    return res, verdicts
+
+
+def _report_targets(args: argparse.Namespace, verdicts: dict, say: Say) -> None:
+    say()
+    say(f"target: tmx within {TARGET:g}x of tm6 on the same batch (total = ratio of the summed "
+        f"times; each = every stack)")
+    for mode in args.modes:
+        for n in args.batches:
+            v = verdicts[mode][n]
+            over = len(v["stacks_over_target"])
+            each = "met" if v["met_each"] else f"MISSED ({over} stacks over)"
+            say(f"  {mode:8s} n={n:<7d} total {v['ratio_total']:6.2f}  "
+                f"{'met' if v['met_total'] else 'MISSED':6s}  each: "
+                f"{v['ratio_min']:.2f}..{v['ratio_max']:.2f} {each}")
+    say(f"  results of every in-process timed call equal to the warm-up call's (energy, alpha): "
+        f"{'yes' if not MISMATCHES else 'NO: ' + ', '.join(MISMATCHES)}")
+
+
+def _setup_costs(args: argparse.Namespace, res: dict, stacks: dict, say: Say) -> dict:
+    """tmx's per-stack set-up: cold minus warm time at the smallest batch."""
+    setup: dict = {}
+    if "warm" not in res:
+        return setup
+    for mode in ("cold", "cold-all"):
+        if mode not in res:
+            continue
+        n = min(args.batches)
+        setup[mode] = {k: res[mode][n][k]["tmx"] - res["warm"][n][k]["tmx"] for k in stacks}
+        wk = max(setup[mode], key=setup[mode].get)
+        med = statistics.median(setup[mode].values())
+        med6 = statistics.median(r["tm6"] for r in res["warm"][n].values())
+        say(f"  tmx per-stack set-up in {mode!r} (cold - warm tmx time at n={n}): median "
+            f"{med * 1e3:.1f} ms, max {setup[mode][wk] * 1e3:.1f} ms ({wk}); tm6 at n={n}: "
+            f"median {med6 * 1e3:.2f} ms")
+    return setup
+
+
+def _memory(stacks: dict, say: Say) -> dict:
+    """Peak memory (tracemalloc) of one call on 1e5 directions, per stack."""
+    mem: dict = {}
+    n = 100_000
+    mu = cosines(n)
+    say()
+    say(f"peak memory of one call on {n} directions (tracemalloc, MiB):")
+    say(f"  {'stack':28s} {'tm6':>7s} {'tmx warm':>9s} {'tmx cold':>9s}")
+    for name, stack in stacks.items():
+        mem[name] = {"tm6": peak_mib(stack, mu, "tm6", False),
+                     "tmx_warm": peak_mib(stack, mu, "tmx", False),
+                     "tmx_cold": peak_mib(stack, mu, "tmx", True)}
+        m = mem[name]
+        say(f"  {name:28s} {m['tm6']:7.1f} {m['tmx_warm']:9.1f} {m['tmx_cold']:9.1f}")
+    mx = {k: max(m[k] for m in mem.values()) for k in ("tm6", "tmx_warm", "tmx_cold")}
+    say(f"  {'max':28s} {mx['tm6']:7.1f} {mx['tmx_warm']:9.1f} {mx['tmx_cold']:9.1f}")
+    return mem
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     if args.fresh_child:
         fresh_child(args.fresh_child[0], args.fresh_child[1], int(args.fresh_child[2]))
         return 0
@@ -227,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
         os.execve(sys.executable, [sys.executable, str(Path(__file__).resolve())] + rest, env)
     out = sys.stderr if args.json == "-" else sys.stdout
 
-    def say(*a) -> None:
+    def say(*a: object) -> None:
         print(*a, file=out, flush=True)
 
     paths = sorted((ROOT / "examples" / "validation").glob("*.json"))
@@ -250,89 +357,10 @@ def main(argv: list[str] | None = None) -> int:
     verdicts: dict = {}
     cpu0 = CLOCK()
     for mode in args.modes:
-        say()
-        say(f"== {mode} ==")
-        head = f"{'stack':28s}" + "".join(
-            f" | {'tm6 ms':>9s} {'tmx ms':>9s} {'ratio':>6s}" for _ in args.batches)
-        say(f"{'':28s}" + "".join(f" | {f'{n} directions':^26s}" for n in args.batches))
-        say(head)
-        say("-" * len(head))
-        res[mode] = {}
-        for name, stack in stacks.items():
-            row = f"{name:28s}"
-            for n in args.batches:
-                rep = args.repeat or REPEATS.get(mode, REPEATS["cold"]).get(n, 3)
-                if mode == "fresh":
-                    t = time_fresh(files[name], n, rep)
-                else:
-                    t = time_pair(stack, cosines(n), mode, rep)
-                res[mode].setdefault(n, {})[name] = t
-                row += f" | {t['tm6'] * 1e3:9.3f} {t['tmx'] * 1e3:9.3f} {t['tmx'] / t['tm6']:6.2f}"
-            say(row)
-        tot = f"{'TOTAL (sum)':28s}"
-        worst = f"{'worst stack ratio':28s}"
-        verdicts[mode] = {}
-        for n in args.batches:
-            per = res[mode][n]
-            s6 = sum(v["tm6"] for v in per.values())
-            sx = sum(v["tmx"] for v in per.values())
-            ratios = {k: v["tmx"] / v["tm6"] for k, v in per.items()}
-            wk = max(ratios, key=ratios.get)
-            tot += f" | {s6 * 1e3:9.3f} {sx * 1e3:9.3f} {sx / s6:6.2f}"
-            worst += f" | {wk[:19]:>19s} {ratios[wk]:6.2f}"
-            verdicts[mode][n] = {
-                "tm6_total_s": s6, "tmx_total_s": sx, "ratio_total": sx / s6,
-                "ratio_min": min(ratios.values()), "ratio_max": ratios[wk], "worst_stack": wk,
-                "stacks_over_target": sorted(k for k, r in ratios.items() if r > TARGET),
-                "met_total": sx / s6 <= TARGET, "met_each": ratios[wk] <= TARGET,
-            }
-        say("-" * len(head))
-        say(tot)
-        say(worst)
-
-    say()
-    say(f"target: tmx within {TARGET:g}x of tm6 on the same batch (total = ratio of the summed "
-        f"times; each = every stack)")
-    for mode in args.modes:
-        for n in args.batches:
-            v = verdicts[mode][n]
-            over = len(v["stacks_over_target"])
-            each = "met" if v["met_each"] else f"MISSED ({over} stacks over)"
-            say(f"  {mode:8s} n={n:<7d} total {v['ratio_total']:6.2f}  "
-                f"{'met' if v['met_total'] else 'MISSED':6s}  each: "
-                f"{v['ratio_min']:.2f}..{v['ratio_max']:.2f} {each}")
-
-    say(f"  results of every in-process timed call equal to the warm-up call's (energy, alpha): "
-        f"{'yes' if not MISMATCHES else 'NO: ' + ', '.join(MISMATCHES)}")
-    setup: dict = {}
-    if "warm" in res:
-        for mode in ("cold", "cold-all"):
-            if mode not in res:
-                continue
-            n = min(args.batches)
-            setup[mode] = {k: res[mode][n][k]["tmx"] - res["warm"][n][k]["tmx"] for k in stacks}
-            wk = max(setup[mode], key=setup[mode].get)
-            med = statistics.median(setup[mode].values())
-            med6 = statistics.median(r["tm6"] for r in res["warm"][n].values())
-            say(f"  tmx per-stack set-up in {mode!r} (cold - warm tmx time at n={n}): median "
-                f"{med * 1e3:.1f} ms, max {setup[mode][wk] * 1e3:.1f} ms ({wk}); tm6 at n={n}: "
-                f"median {med6 * 1e3:.2f} ms")
-
-    mem: dict = {}
-    if not args.no_memory:
-        n = 100_000
-        mu = cosines(n)
-        say()
-        say(f"peak memory of one call on {n} directions (tracemalloc, MiB):")
-        say(f"  {'stack':28s} {'tm6':>7s} {'tmx warm':>9s} {'tmx cold':>9s}")
-        for name, stack in stacks.items():
-            mem[name] = {"tm6": peak_mib(stack, mu, "tm6", False),
-                         "tmx_warm": peak_mib(stack, mu, "tmx", False),
-                         "tmx_cold": peak_mib(stack, mu, "tmx", True)}
-            m = mem[name]
-            say(f"  {name:28s} {m['tm6']:7.1f} {m['tmx_warm']:9.1f} {m['tmx_cold']:9.1f}")
-        mx = {k: max(m[k] for m in mem.values()) for k in ("tm6", "tmx_warm", "tmx_cold")}
-        say(f"  {'max':28s} {mx['tm6']:7.1f} {mx['tmx_warm']:9.1f} {mx['tmx_cold']:9.1f}")
+        res[mode], verdicts[mode] = _time_mode(mode, args, stacks, files, say)
+    _report_targets(args, verdicts, say)
+    setup = _setup_costs(args, res, stacks, say)
+    mem = {} if args.no_memory else _memory(stacks, say)
     load1 = os.getloadavg()
     code1 = git_state()
     if code1 != code0:  # modules are imported once, but say that the tree moved during the run
@@ -349,8 +377,7 @@ def main(argv: list[str] | None = None) -> int:
             "blas_threads": blas_threads(), "loadavg_start": load0, "loadavg_end": load1,
             "batches": args.batches, "target_ratio": TARGET,
             "tmx_caches_cleared_cold": [f"{f.__module__}.{f.__name__}" for f in TMX_CACHES],
-            "tables_caches_cleared_cold_all": ["tm_core.kernels.tables._FIXED_ROWS",
-                                               "tm_core.kernels.tables._tir_slice"],
+            "tables_caches_cleared_cold_all": ["tm_core.kernels.tables.clear_caches"],
             "times_s": {mode: {str(n): per for n, per in r.items()} for mode, r in res.items()},
             "summary": {mode: {str(n): v for n, v in r.items()} for mode, r in verdicts.items()},
             "peak_mib_1e5": mem, "tmx_setup_s": setup, "result_mismatches": MISMATCHES,

@@ -217,15 +217,20 @@ N_CURVE = 129
 _CURVE_MU = curve_nodes(N_CURVE)
 
 
-@lru_cache(maxsize=256)
-def ss_curve(alpha: float, eta: float, n_nodes: int = N_CURVE,
-             n_u: int = N_VNDF) -> tuple[np.ndarray, np.ndarray]:
-    """Single-scattering albedos (R_ss, T_ss) of a rough dielectric on ``curve_nodes(n_nodes)``
-    by :func:`vndf_scatter` with ``n_u`` uniforms per axis: the sums of its weights (light from
-    the side of index 1 into relative index ``eta``). The ordinates use (N_CURVE, N_VNDF),
-    tmx's direction-independent averages (65, 32)."""
-    _, w_r, _, w_t = vndf_scatter(curve_nodes(n_nodes), alpha, eta, n_u)
+def ss_albedos(scatter: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Single-scattering albedos (R_ss, T_ss) (M,) of a rough dielectric from its
+    :func:`vndf_scatter` result: the sums of the reflected and refracted weights."""
+    _, w_r, _, w_t = scatter
     return w_r.sum(axis=1), w_t.sum(axis=1)
+
+
+@lru_cache(maxsize=256)
+def ss_curve(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`ss_albedos` on ``curve_nodes(N_CURVE)`` with ``N_VNDF`` uniforms per axis (light
+    from the side of index 1 into relative index ``eta``), for near-smooth components. (tmx's
+    averages use the same albedos on 65 nodes with 32 uniforms, ``tmx.single``.)"""
+    return ss_albedos(vndf_scatter(_CURVE_MU, alpha, eta))
 
 
 @lru_cache(maxsize=256)

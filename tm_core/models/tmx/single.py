@@ -42,6 +42,19 @@ def mu_grid() -> np.ndarray:
     return ordinates.curve_nodes(MU_NODES)
 
 
+@lru_cache(maxsize=256)
+def _vndf_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`ordinates.vndf_scatter` on ``mu_grid()`` (``N_U`` uniforms per axis), shared by the
+    single-scattering albedos and the first-return statistics."""
+    return ordinates.vndf_scatter(mu_grid(), alpha, eta, n_u=N_U)
+
+
+@lru_cache(maxsize=256)
+def _ss_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
+    """(R_ss, T_ss) on ``mu_grid()`` (:func:`ordinates.ss_albedos`)."""
+    return ordinates.ss_albedos(_vndf_nodes(alpha, eta))
+
+
 def hemispherical(values: np.ndarray) -> np.ndarray:
     """2 int_0^1 f(mu) mu dmu from values at the 24 Gauss-Legendre cosines (last axis)."""
     return 2.0 * np.sum(values * (_HEMI_W * _HEMI_MU), axis=-1)
@@ -60,7 +73,7 @@ def ss_dielectric(mu: np.ndarray, alpha: float, eta: float) -> tuple[np.ndarray,
     Returns
     -------
     R_ss, T_ss : (...) ndarrays; R_ss + T_ss <= 1, the rest is the single-scattering loss. Off the
-    smooth case, interpolated on ``mu_grid()`` in the curve of :func:`ordinates.ss_curve`
+    smooth case, interpolated on ``mu_grid()`` in the albedos of :func:`ordinates.ss_albedos`
     (Walter et al. 2007: VNDF expectations of F G1 of the reflected and (1 - F) G1 of the
     refracted direction, as the Monte Carlo reference samples them).
     """
@@ -68,7 +81,7 @@ def ss_dielectric(mu: np.ndarray, alpha: float, eta: float) -> tuple[np.ndarray,
     if alpha < SMOOTH_ALPHA:
         f = fresnel_dielectric(mu, np.asarray(eta))
         return f, 1.0 - f
-    r, t = ordinates.ss_curve(float(alpha), float(eta), MU_NODES, N_U)
+    r, t = _ss_nodes(float(alpha), float(eta))
     grid = mu_grid()
     return np.interp(mu, grid, r), np.interp(mu, grid, t)
 
@@ -119,7 +132,7 @@ def return_statistics(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]
     of each refracted direction (a smooth base): per cosine node of ``mu_grid()``, the
     expectations over the single-scattering transmitted distribution of R_ss from below and of
     R_ss in the escape cone."""
-    _, _, yt_z, w = ordinates.vndf_scatter(mu_grid(), alpha, eta, n_u=N_U)
+    _, _, yt_z, w = _vndf_nodes(alpha, eta)
     r_b, _ = ss_dielectric(yt_z, alpha, 1.0 / eta)
     cone = yt_z > np.sqrt(max(1.0 - 1.0 / (eta * eta), 0.0))
     den = np.maximum(w.sum(axis=1), 1e-300)
