@@ -310,10 +310,7 @@ def _binned_moments(hist: np.ndarray, exponents: np.ndarray) -> np.ndarray:
 
 def _exact_moments(x: np.ndarray, w: np.ndarray, exponent: np.ndarray) -> np.ndarray:
     """Moments (N, 5) of N quadrature rows, each with its own exponent (N,) or one for all."""
-    s = np.power(1.0 - x, np.asarray(exponent, dtype=float).reshape(-1, 1))
-    t = 1.0 - s
-    return np.stack([(w * t).sum(-1), (w * s).sum(-1), (w * t * t).sum(-1),
-                     (w * s * t).sum(-1), (w * s * s).sum(-1)], axis=-1)
+    return network.schlick_moments(x, w, np.asarray(exponent, dtype=float).reshape(-1, 1))
 
 
 def _weights(targets: Sequence[LobeTarget]) -> np.ndarray:

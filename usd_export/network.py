@@ -40,8 +40,8 @@ __all__ = [
     "energy_from_moments",
     "ess_analytic",
     "evaluate",
-    "lobe_albedo_moments",
     "schlick",
+    "schlick_moments",
     "vndf_quadrature",
 ]
 
@@ -317,18 +317,25 @@ def vndf_quadrature(cos_v: np.ndarray, alpha: np.ndarray | float, n_phi: int = 1
     return x.reshape(m, -1), w.reshape(m, -1), cos_l.reshape(m, -1)
 
 
-def lobe_albedo_moments(cos_v: np.ndarray, alpha: float, exponent: float, n_phi: int = 16,
-                        n_t: int = 16) -> np.ndarray:
-    """Moments of one lobe's directional albedo, for the energy model of ``fit``.
+def schlick_moments(x: np.ndarray, w: np.ndarray, exponent: np.ndarray | float) -> np.ndarray:
+    """Moments of a lobe's directional albedo over its quadrature, for the energy model of ``fit``.
 
     The albedo of a lobe with Schlick weight F = c0 (1 - s) + c90 s, s = (1 - V.H)^p, is
 
         E(mu) = c0 m0 + c90 m1 + k(mu) (c0^2 m2 + 2 c0 c90 m3 + c90^2 m4),   k = (1 - Ess) / Ess
 
-    Returns (M, 5) ndarray: m0..m4 = integrals of (1-s), s, (1-s)^2, s(1-s), s^2 against
-    D G2 / (4 N.V) dL.
+    (:func:`energy_from_moments`), with m0..m4 the integrals of (1-s), s, (1-s)^2, s(1-s), s^2
+    against D G2 / (4 N.V) dL.
+
+    Parameters
+    ----------
+    x, w : (..., Q) ndarray   V.H and weights of the quadrature nodes (:func:`vndf_quadrature`)
+    exponent : float or ndarray   p, broadcasting against ``x``
+
+    Returns
+    -------
+    (..., 5) ndarray   m0..m4.
     """
-    x, w, _ = vndf_quadrature(cos_v, alpha, n_phi, n_t)
     s = np.power(1.0 - x, exponent)
     t = 1.0 - s
     return np.stack([(w * t).sum(-1), (w * s).sum(-1), (w * t * t).sum(-1),
@@ -348,11 +355,7 @@ def albedo(lobes: Sequence[GSLobe], cos_theta: np.ndarray, n_phi: int = 16, n_t:
     flat = mu.reshape(-1)
     k, m = a.size, flat.size
     x, w, _ = vndf_quadrature(np.tile(flat, k), np.repeat(a, m), n_phi, n_t)   # (K*M, Q)
-    x, w = x.reshape(k, m, -1), w.reshape(k, m, -1)
-    s = np.power(1.0 - x, p[:, None, None])
-    t = 1.0 - s
-    mom = np.stack([(w * t).sum(-1), (w * s).sum(-1), (w * t * t).sum(-1),
-                    (w * s * t).sum(-1), (w * s * s).sum(-1)], axis=-1)          # (K, M, 5)
+    mom = schlick_moments(x.reshape(k, m, -1), w.reshape(k, m, -1), p[:, None, None])  # (K,M,5)
     kk = (1.0 - (e := ess_analytic(flat[None, :], a[:, None]))) / e              # (K, M)
     out = (wt[:, None, None] * energy_from_moments(mom, kk, c0[:, None, :], c90[:, None, :])).sum(0)
     return out.reshape(mu.shape + (-1,))
@@ -360,7 +363,7 @@ def albedo(lobes: Sequence[GSLobe], cos_theta: np.ndarray, n_phi: int = 16, n_t:
 
 def energy_from_moments(mom: np.ndarray, k: np.ndarray, c0: np.ndarray, c90: np.ndarray
                         ) -> np.ndarray:
-    """Lobe albedo from ``lobe_albedo_moments``: c0 m0 + c90 m1 + k (c0^2 m2 + 2 c0 c90 m3
+    """Lobe albedo from :func:`schlick_moments`: c0 m0 + c90 m1 + k (c0^2 m2 + 2 c0 c90 m3
     + c90^2 m4), for node weight 1 (multiply by the weight).
 
     mom : (..., 5); k : (...) = (1 - Ess) / Ess; c0, c90 : (..., C). Returns (..., C).

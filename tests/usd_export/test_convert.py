@@ -13,6 +13,7 @@ from pxr import Usd, UsdShade
 import tm_core
 import usd_export
 from tm_core import Conductor, Dielectric, Medium, Stack
+from usd_export import materialx
 from usd_export.testing import usd_material_to_mtlx
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -20,6 +21,15 @@ EXAMPLES = sorted((ROOT / "examples").glob("*.json"))
 
 GOLD = Stack((Dielectric(1.5, 0.05), Medium(0.5, 0.3, (0.05, 0.1, 0.3), 0.5),
               Conductor((0.2, 0.5, 1.3), (3.4, 2.2, 1.9), 0.2)), name="coated gold!")
+
+
+def _read_mtlx(data: bytes):
+    """The MaterialX document in ``.mtlx`` bytes."""
+    import MaterialX as mx
+
+    doc = mx.createDocument()
+    mx.readFromXmlString(doc, data.decode())
+    return doc
 
 
 def _reopen(data: bytes, fmt: str, tmp_path: Path, stem: str = "x") -> Usd.Stage:
@@ -39,13 +49,8 @@ def test_convert_every_format_reopens_with_provenance(fmt, synthetic_model, tmp_
         assert 1 <= len(m.lobes) <= 8 and m.min_materialx == "1.39.5"  # synthetic has a retro lobe
         assert np.isfinite(list(m.errors.to_dict().values())).all()
     if fmt == "mtlx":
-        import MaterialX as mx
-
-        from usd_export.materialx import validate
-
-        doc = mx.createDocument()
-        mx.readFromXmlString(doc, res.data.decode())
-        assert validate(doc) == (True, "")
+        doc = _read_mtlx(res.data)
+        assert materialx.validate(doc) == (True, "")
         prov = json.loads(doc.getNode("coated_gold").getDocString())
     else:
         stage = _reopen(res.data, fmt, tmp_path)
@@ -128,13 +133,8 @@ def test_one_lobe_export_is_valid_and_as_energy_correct_as_one_lobe_allows(fmt, 
     assert e.albedo_rms <= 0.048 and e.albedo_max <= 0.13 and e.brdf_rel_l1 <= 0.37, e
     assert e.lobe_max == e.albedo_max   # one lobe: its own target is the whole albedo
     if fmt == "mtlx":
-        import MaterialX as mx
-
-        from usd_export.materialx import validate
-
-        doc = mx.createDocument()
-        mx.readFromXmlString(doc, res.data.decode())
-        assert validate(doc) == (True, "")
+        doc = _read_mtlx(res.data)
+        assert materialx.validate(doc) == (True, "")
     else:
         stage = _reopen(res.data, fmt, tmp_path, stem=f"one_{fmt}")
         doc = usd_material_to_mtlx(stage.GetPrimAtPath(f"/World/Looks/{m.name}"))
@@ -180,11 +180,7 @@ def test_synthetic_fit_is_within_its_bounds(synthetic_model):
 
 def _provenance_model(data: bytes, fmt: str, tmp_path: Path, name: str) -> str:
     if fmt == "mtlx":
-        import MaterialX as mx
-
-        doc = mx.createDocument()
-        mx.readFromXmlString(doc, data.decode())
-        return json.loads(doc.getNode(name).getDocString())["model"]
+        return json.loads(_read_mtlx(data).getNode(name).getDocString())["model"]
     stage = _reopen(data, fmt, tmp_path, stem=f"prov_{fmt}")
     return stage.GetPrimAtPath(f"/World/Looks/{name}").GetCustomDataByKey("layertm:model")
 

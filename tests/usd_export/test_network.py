@@ -83,8 +83,8 @@ def test_vndf_quadrature_albedo_matches_brute_force(alpha, retro):
 def test_quadrature_converges():
     mu = np.cos(np.radians([0.0, 30.0, 60.0, 75.0, 85.0]))
     for alpha in (1e-4, 0.05, 0.3, 1.0):
-        ref = nw.lobe_albedo_moments(mu, alpha, 3.0, 128, 128)
-        got = nw.lobe_albedo_moments(mu, alpha, 3.0)
+        ref = nw.schlick_moments(*nw.vndf_quadrature(mu, alpha, 128, 128)[:2], 3.0)
+        got = nw.schlick_moments(*nw.vndf_quadrature(mu, alpha)[:2], 3.0)
         np.testing.assert_allclose(got, ref, atol=1e-3)
 
 
