@@ -2,7 +2,7 @@
 
 The formulas and conventions: docs/kernels.md#the-lobe-mixture-bsdf.
 
-Every analytic model (``tm6``, ``belcour``, ...) produces a :class:`tm_core.lobes.Lobes`; this
+Every analytic model (``tmx``, ``tm6``, ``belcour``) produces a :class:`tm_core.lobes.Lobes`; this
 module turns it into a reflectance function, shared by all of them.
 
 Conventions
@@ -158,7 +158,8 @@ _TINY = 1e-300
 #: Floor of the normalising tables in divisions (GD >= 0.3 and the upper fraction >= 0.5 on the
 #: whole domain; the floor only keeps entries finite).
 _TABLE_FLOOR = 1e-12
-#: Directions per chunk: (L, chunk) temporaries stay in cache and peak memory stays bounded.
+#: Directions evaluated per pass: (L, chunk) temporaries stay in cache and peak memory stays
+#: bounded whatever the batch size.
 DIRECTIONS_PER_CHUNK = 8192
 
 
