@@ -47,18 +47,17 @@ def _is_tag(part: object) -> bool:
     )
 
 
-def format_loc(loc: Iterable[Any], union_tags: Iterable[str] = ()) -> str:
-    """``('stack', 'layers', 1, 'medium', 'g') -> 'stack.layers[1].g'``.
+def format_loc(loc: Iterable[Any]) -> str:
+    """A request-field path written like the CLI's: ``('wo_deg', 2, 0) -> 'wo_deg[2][0]'``.
 
-    Integers become ``[i]``; ``union_tags`` (the discriminator values of tagged unions, such as
-    the layer kinds) and pydantic's internal validator names are dropped.
+    Integers become ``[i]``; the names pydantic gives its internal validators and unions are
+    dropped. (Paths inside the stack are written by :mod:`service.schema`.)
     """
-    tags = set(union_tags)
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in tags or _is_tag(part):
+        elif _is_tag(part):
             continue
         else:
             out += ("." if out else "") + str(part)

@@ -55,7 +55,7 @@ DELETE = object()
 
 def problems(doc: object) -> list[str]:
     with pytest.raises(StackError) as info:
-        parse_stack(doc)  # type: ignore[arg-type]
+        parse_stack(doc)  # type: ignore[arg-type]  # wrong documents on purpose
     lines = str(info.value).splitlines()
     assert lines == [str(p) for p in info.value.problems]
     return lines
