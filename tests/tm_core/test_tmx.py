@@ -192,6 +192,19 @@ def test_features_are_arguments():
         tmx.Features().trap = False  # type: ignore[misc]  # the point: it is frozen
 
 
+def test_n_segment_is_an_argument():
+    """The ordinates per segment are an argument of the ordinate energies (no module state):
+    the default is ordinates.N_SEGMENT, a finer grid moves the energies a little."""
+    from tm_core.models import ordinates
+
+    stack = Stack((Dielectric(1.5, 0.3), Conductor(0.2, 3.0, 0.1)))
+    base = tmx.stack_to_lobes(stack, MU)
+    same = tmx.stack_to_lobes(stack, MU, n_segment=ordinates.N_SEGMENT)
+    np.testing.assert_array_equal(base.energy, same.energy)
+    fine = tmx.stack_to_lobes(stack, MU, n_segment=32)
+    assert 0.0 < np.abs(fine.energy - base.energy).max() < 5e-3
+
+
 @pytest.mark.parametrize("model", [None, "tmx", "tm6", "belcour"])
 def test_diffuse_base_message_names_the_model_and_what_works(model):
     """A diffuse base: every analytic model says that it is the one asked for (the default is

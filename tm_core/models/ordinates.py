@@ -1,5 +1,8 @@
 """N-flux (discrete-ordinate) transfer matrices: the energy solver of ``model="tmx"``.
 
+(Over 600 lines: one solver whose grid, component matrices, importance tables and per-direction
+pass share the grid's conventions; its tests reach into the component matrices.)
+
 TM6 and its four-class extension carry light in a handful of fluxes per depth, each with one
 path cosine; the measured errors of both (``docs/tmx.md``) come from what those few numbers cannot
 hold: the angular distribution of light trapped under a coat, the path lengths of diffuse light,
@@ -64,7 +67,21 @@ from tm_core.kernels.hg import sample_hg
 from tm_core.models.common import DIRECTION_BLOCK, positive_ratio
 from tm_core.stack import Component, Stack
 
-__all__ = ["N_SEGMENT", "Grid", "grid", "partial_reflectances", "vndf_scatter", "vndf_uniforms"]
+__all__ = [
+    "MAX_FULL_SEGMENTS",
+    "NEAR_SMOOTH_ALPHA",
+    "N_CURVE",
+    "N_SEGMENT",
+    "Grid",
+    "curve_nodes",
+    "grid",
+    "partial_reflectances",
+    "specular_albedos",
+    "ss_albedos",
+    "ss_curve",
+    "vndf_scatter",
+    "vndf_uniforms",
+]
 
 #: Ordinates per segment of the Snell invariant (between consecutive indices of the stack).
 N_SEGMENT = 16

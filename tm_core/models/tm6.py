@@ -1,5 +1,8 @@
 """The six-flux transfer-matrix model TM6 (Randrianandrasana et al. 2021), faithful mode.
 
+(Over 600 lines: TM6's five steps and the typed factors they pass on, which tmx builds on, in the
+order of ``docs/tm6.md``.)
+
 Entry point: :func:`stack_to_lobes` (``model="tm6"`` in :mod:`tm_core.api`). :func:`tm6_result`
 returns the same lobes plus the intermediate quantities (per-lobe asymmetries, cumulative
 reflectances, component factors) for tests and diagnostics.

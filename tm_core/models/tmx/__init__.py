@@ -159,6 +159,7 @@ def stack_to_lobes(
     fgd: FgdFn | None = None,
     tir: TirFn | None = None,
     features: Features = Features(),  # noqa: B008 (a frozen dataclass: an immutable default)
+    n_segment: int = ordinates.N_SEGMENT,
 ) -> Lobes:
     """tmx GGX lobe mixture of ``stack`` for incident cosines ``cos_theta_i`` (docs/tmx.md).
 
@@ -182,6 +183,9 @@ def stack_to_lobes(
         "classes").
     features : Features
         Switches of the individual changes (ablation studies); the default is the model.
+    n_segment : int
+        Ordinates per segment of the Snell invariant of the ordinate energies
+        (:func:`tm_core.models.ordinates.partial_reflectances`; convergence studies).
 
     Returns
     -------
@@ -216,7 +220,7 @@ def stack_to_lobes(
     comps = supported_components(stack, "tmx")
     share, alpha, slots, top = _interpolated_shapes(stack, mu0, microfacet, features)
     R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
-                                       n_segment=ordinates.N_SEGMENT,
+                                       n_segment=n_segment,
                                        top=top_albedos(stack, mu0, microfacet, comps))  # (N, K, C)
     dR = np.maximum(np.diff(R, axis=-2, prepend=0.0), 0.0)
     comp = np.array([k for k, _ in slots])
