@@ -64,7 +64,7 @@ import numpy as np
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA, sample_vndf, smith_g1
 from tm_core.kernels.hg import sample_hg
-from tm_core.models.common import DIRECTION_BLOCK, positive_ratio
+from tm_core.models.common import DIRECTION_BLOCK, TINY, positive_ratio
 from tm_core.stack import Component, Stack
 
 __all__ = [
@@ -468,7 +468,7 @@ def _beam(op: _Op, s0: np.ndarray, n_ch: int, microfacet: str):
     if c.kind == "medium":
         st = (np.asarray(c.sigma_s) + np.asarray(c.sigma_a))[None, :]
         with np.errstate(divide="ignore"):
-            t = np.exp(-st * c.thickness / np.maximum(mu_a, 1e-300))
+            t = np.exp(-st * c.thickness / np.maximum(mu_a, TINY))
         return zero, t, zero, t
     if c.alpha >= NEAR_SMOOTH_ALPHA:
         return zero, zero, zero, zero
@@ -554,6 +554,9 @@ def _importance(ops: list[_Op], u0: np.ndarray, m_lev: list[int]):
     return A, B, A_T
 
 
+#: Bound on block x K x (K + 1) of the beam pass, which holds K + 1 arrays of K x block x C:
+#: the block of directions shrinks with the component count (<= ~50 MB at any K).
+BEAM_PASS_ENTRIES = 2_000_000
 #: Up to this many distinct region indices every segment gets ``n_segment`` ordinates; beyond, the
 #: total is kept at about ``MAX_FULL_SEGMENTS * n_segment`` (at least 2 per segment), so that the
 #: cost of a stack with many distinct indices stays bounded (the matrices grow with the ordinate
@@ -601,7 +604,7 @@ def _system(stack: Stack, microfacet: str, n_segment: int) -> _System:
     for j, op in enumerate(ops):
         if op.spec is not None:  # a medium
             coll = 1.0 - op.spec  # the collided fraction on the ordinates
-            inv = positive_ratio(1.0, coll, 1e-300)
+            inv = positive_ratio(1.0, coll, TINY)
             A[j] = A[j] * inv[None]
             Bj = B[j]
             if Bj is not None:
@@ -708,7 +711,7 @@ def partial_reflectances(
     s0 = n0 * np.sqrt(np.maximum(1.0 - mu0 * mu0, 0.0))
     R = np.empty((mu0.size, K, n_ch))
     # blocks: bounded temporaries (the beam pass holds K + 1 arrays of K x block x C)
-    block = max(64, min(DIRECTION_BLOCK, 2_000_000 // (K * (K + 1))))
+    block = max(64, min(DIRECTION_BLOCK, BEAM_PASS_ENTRIES // (K * (K + 1))))
     for lo in range(0, mu0.size, block):
         sl = slice(lo, lo + block)
         R[sl] = _directions(system, s0[sl], None if top is None else (top[0][sl], top[1][sl]),

@@ -36,6 +36,7 @@ from tm_core.kernels.ggx import SMOOTH_ALPHA
 from tm_core.lobes import Lobes, TopLobe
 from tm_core.models import ordinates
 from tm_core.models.common import (
+    TINY,
     FgdFn,
     Slot,
     TirFn,
@@ -105,8 +106,8 @@ def _shares(energy: np.ndarray, slots: list[Slot]) -> np.ndarray:
     for k in np.unique(comp):
         sel = np.flatnonzero(comp == k)
         tot = energy[..., sel, :].sum(axis=-2, keepdims=True)
-        share[..., sel, :] = positive_ratio(energy[..., sel, :], tot, 1e-300)
-        share[..., sel[0], :] = np.where(tot[..., 0, :] > 1e-300, share[..., sel[0], :], 1.0)
+        share[..., sel, :] = positive_ratio(energy[..., sel, :], tot, TINY)
+        share[..., sel[0], :] = np.where(tot[..., 0, :] > TINY, share[..., sel[0], :], 1.0)
     return share
 
 

@@ -12,6 +12,7 @@ import numpy as np
 from tm_core.lobes import TopLobe
 from tm_core.models import tm6
 from tm_core.models.common import (
+    TINY,
     FgdFn,
     Slot,
     TirFn,
@@ -56,8 +57,8 @@ def _returned_asymmetry(comps: list[Component], facs: list[tm6.Factors]) -> dict
             r = f.e.r
             t = 1.0 - r
             gr, gt, gtu = f.g_r, f.g_t, f.g_t_up
-            R_new = r + t * t * R / np.maximum(1.0 - r * R, 1e-300)
-            Rg = r * gr + t * gt * t * gtu * Rg / np.maximum(1.0 - r * gr * Rg, 1e-300)
+            R_new = r + t * t * R / np.maximum(1.0 - r * R, TINY)
+            Rg = r * gr + t * gt * t * gtu * Rg / np.maximum(1.0 - r * gr * Rg, TINY)
             R = R_new
     return out
 

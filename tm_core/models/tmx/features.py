@@ -10,6 +10,7 @@ import numpy as np
 
 from tm_core.kernels.ggx import ALPHA_MIN
 from tm_core.models import belcour, tm6
+from tm_core.models.common import TINY
 
 __all__ = [
     "MICROFACET",
@@ -70,7 +71,7 @@ def g_of_alpha(alpha: np.ndarray) -> np.ndarray:
 def alpha_of_g(g: np.ndarray) -> np.ndarray:
     """Inverse of :func:`g_of_alpha`, clamped to [ALPHA_MIN, 1]; replaces TM6's alpha(g) (whose
     floor at g = 0.2 sends every broader lobe to alpha = 1)."""
-    g = np.clip(np.asarray(g, dtype=float), 1e-300, 1.0)
+    g = np.clip(np.asarray(g, dtype=float), TINY, 1.0)
     return np.clip(belcour.variance_to_roughness(-np.log(g)), ALPHA_MIN, 1.0)
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from tm_core.kernels.hg import backscatter_fraction_fit
 from tm_core.models import transfer
-from tm_core.models.common import ratio
+from tm_core.models.common import TINY, ratio
 from tm_core.models.tm6 import RATIO_EPS
 from tm_core.models.tmx.algebra import B, ClassMatrices, F, P, T
 from tm_core.models.tmx.features import Features, hg_g
@@ -51,7 +51,7 @@ def _source(a: np.ndarray, b: np.ndarray, k: np.ndarray, s_f: np.ndarray, s_b: n
     gamma = np.sqrt(np.maximum(a * a - b * b, 0.0))
     # a beam decaying at the slab's own rate gamma is a 0/0 of the particular solution: the mean
     # of the solutions at k (1 +- 1e-4)
-    near = np.abs(k - gamma) < 1e-4 * np.maximum(k, 1e-300)
+    near = np.abs(k - gamma) < 1e-4 * np.maximum(k, TINY)
     if np.any(near):
         r1, t1 = solve(np.where(near, k * (1 + 1e-4), k))
         r2, t2 = solve(np.where(near, k * (1 - 1e-4), k))

@@ -14,7 +14,7 @@ from tm_core.kernels.fresnel import fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA
 from tm_core.kernels.hg import sample_hg
 from tm_core.models import ordinates
-from tm_core.models.common import FgdFn
+from tm_core.models.common import TINY, FgdFn
 
 __all__ = [
     "MU_NODES",
@@ -135,7 +135,7 @@ def return_statistics(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]
     _, _, yt_z, w = _vndf_nodes(alpha, eta)
     r_b, _ = ss_dielectric(yt_z, alpha, 1.0 / eta)
     cone = yt_z > np.sqrt(max(1.0 - 1.0 / (eta * eta), 0.0))
-    den = np.maximum(w.sum(axis=1), 1e-300)
+    den = np.maximum(w.sum(axis=1), TINY)
     return (w * r_b).sum(1) / den, (w * r_b * cone).sum(1) / den
 
 
