@@ -1,9 +1,9 @@
 """``POST /v1/preview``: a PNG of the stack on a sphere, model and exported network side by side.
 
-The picture is the CLI's ``layertm preview`` (the operation :func:`service.operations.preview.
-preview`); size, samples per pixel and their product are capped (``Limits.max_preview_*``) so that
-one request stays within a few seconds, and the defaults are smaller than the CLI's for the same
-reason (:data:`SIZE`, :data:`SPP`).
+The picture is the CLI's ``layertm preview``: both come from the operation
+:func:`service.operations.preview.preview`. Size, samples per pixel and their product are capped
+(``Limits.max_preview_*``) so that one request stays within a few seconds, and the defaults are
+smaller than the CLI's for the same reason (:data:`SIZE`, :data:`SPP`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pydantic_core import PydanticCustomError
 import tm_core
 from service.operations.defaults import DEFAULT_MAX_LOBES, DEFAULT_SEED, PREVIEW_ENV, PREVIEW_LIGHT
 from service.operations.preview import ENVIRONMENTS
-from service.operations.preview import preview as render_preview
+from service.operations.preview import preview as render_preview  # the route is named preview
 from service.routes._common import (
     DEFAULT_MODEL,
     ERROR_RESPONSES,
