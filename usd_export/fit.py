@@ -57,9 +57,9 @@ __all__ = [
 FIT_THETA_DEG = np.r_[np.arange(0.0, 89.0, 2.0), 89.0]
 #: Candidate Schlick exponents: a log grid from 0.012 to 40 (ratio 2^(1/4)); 5 is on it.
 EXPONENTS = np.round(5.0 * 2.0 ** (np.arange(-35, 13) / 4.0), 4)
-#: Energy target (absolute albedo error at every angle). A lobe fitted on its own whose
-#: least-squares colours miss 0.2 x this somewhere is re-fitted by minimax; the minimax colours
-#: are kept if they meet the target or halve the least-squares worst case.
+#: Energy target (absolute albedo error at every angle). When lobes fitted on their own miss
+#: 0.2 x this somewhere, minimax colours are tried; they are kept where they meet the target or
+#: halve the least-squares worst case (``_lone_colors``).
 ENERGY_TARGET = 0.01
 #: Least-squares weight of angles where a lobe that cannot follow its target is too bright.
 OVERSHOOT_WEIGHT = 10.0
@@ -133,7 +133,7 @@ def representative_alpha(target: LobeTarget, theta_deg: np.ndarray = FIT_THETA_D
 
 
 # ---------------------------------------------------------------------------------------------
-# Fitting one lobe
+# The colours of a lobe, for given moments: least squares, asymmetric, minimax
 # ---------------------------------------------------------------------------------------------
 
 def _phi(c0: np.ndarray, c90: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -233,7 +233,8 @@ def _asymmetric_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, rounds: in
 
     Where a target curve cannot be followed (typically the grazing fall of a rough base lobe
     under a coat), too much energy is worse than too little: the lobes' sum must not exceed the
-    model's albedo (and 1). Iteratively reweighted; returns c0, c90 and the max error (..., C).
+    model's albedo (and 1). Iteratively reweighted. mom : (..., M, 5); k : (..., M);
+    e : (..., M, C); returns c0, c90 and the max absolute error over the angles, each (..., C).
     """
     m = mom.shape[-2]
     omega = np.full(e.shape, 1.0 / m)
@@ -253,7 +254,7 @@ def _minimax_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, rounds: int =
 
     Lawson's algorithm: repeated weighted least squares, each angle's weight multiplied by its
     absolute residual (plus a floor so that no angle drops out), per channel. Keeps the best
-    (smallest max error) iterate. Shapes as in :func:`_solve_colors` without the P axis.
+    (smallest max error) iterate. Shapes as in :func:`_asymmetric_colors`; returns c0, c90.
     """
     m = mom.shape[-2]
     omega = np.full(e.shape, 1.0 / m)
@@ -276,9 +277,14 @@ def _minimax_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, rounds: int =
     return best[0], best[1]
 
 
-def _histograms(x: np.ndarray, w: np.ndarray, n_bins: int = 129) -> np.ndarray:
-    """Quadrature weights binned by V.H onto a uniform grid with hat weights: (N, n_bins).
+# ---------------------------------------------------------------------------------------------
+# Moments: exact, or from a histogram of V.H for scanning many exponents
+# ---------------------------------------------------------------------------------------------
 
+def _histograms(x: np.ndarray, w: np.ndarray, n_bins: int = 129) -> np.ndarray:
+    """Quadrature weights (N, Q) binned by V.H (N, Q) onto a uniform grid with hat weights.
+
+    Returns (N, n_bins).
     Moments of any function of V.H are then one small matrix product (second-order accurate),
     so scanning exponents costs no N * Q powers.
     """
@@ -430,10 +436,11 @@ def _lone_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, upper: np.ndarra
     """Effective colours (K, C) of lobes fitted each on its own (no joint balance).
 
     Least squares that weight excess energy ``OVERSHOOT_WEIGHT`` times more than missing energy
-    (:func:`_asymmetric_colors`); where their worst error exceeds 0.2 ``ENERGY_TARGET``, the
-    colours that minimise the worst-case error (:func:`_minimax_colors`) replace them if those
-    meet ``ENERGY_TARGET`` at every angle or halve the worst case. (An unreachable target spread
-    evenly over all angles would spoil the angles that could be right.)
+    (:func:`_asymmetric_colors`). If any lobe's worst error exceeds 0.2 ``ENERGY_TARGET``, the
+    colours that minimise the worst-case error (:func:`_minimax_colors`) are computed for all
+    and replace the least-squares ones of each lobe and channel where they meet
+    ``ENERGY_TARGET`` at every angle or halve the worst case. (An unreachable target spread
+    evenly over all angles by minimax would spoil the angles that could be right.)
     mom : (K, M, 5); k : (K, M) compensation factor over the node weight; e : (K, M, C).
     """
     a_eff, b_eff, err_ls = _asymmetric_colors(mom, k, e, upper=upper)
@@ -455,9 +462,12 @@ def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90
     Where one lobe cannot follow its own target (a rough base lobe under a coat keeps too much
     energy at grazing), the others absorb the difference, so the material's albedo is right;
     the ``lam`` term keeps each lobe close to its own target (its share of the BRDF shape).
-    Projected Gauss-Newton with backtracking, vectorised over the channels.
+    Projected Gauss-Newton with backtracking, vectorised over the channels; then
+    ``BALANCE_ROUNDS`` - 1 Lawson rounds reweight the sum's term by the size of its error, and
+    the round with the smallest worst-case error of the sum is kept.
 
-    mom : (K, M, 5); k : (K, M); wt : (K,); c0, c90 : (K, C) start; e : (K, M, C) targets;
+    mom : (K, M, 5); k : (K, M) = (1 - Ess) / Ess; wt : (K,) node weights; c0, c90 : (K, C)
+    start; e : (K, M, C) targets;
     lam : (K,) weights of the per-lobe terms.
     Returns c0, c90 (K, C), rounded to 6 significant digits.
     """

@@ -34,6 +34,7 @@ MTLX_VERSION = "1.39"
 
 @functools.lru_cache(maxsize=1)
 def _mx() -> Any:
+    """The MaterialX module, imported on first use (MaterialX has no type stubs: Any)."""
     import MaterialX as mx
 
     return mx
@@ -49,6 +50,7 @@ def data_library() -> Any:
 
 
 def _add_lobes(mx: Any, graph: Any, lobes: Sequence[GSLobe]) -> Any:
+    """The lobe nodes and their ``add`` chain in ``graph``; returns the last node."""
     prev = None
     for i, lb in enumerate(lobes):
         n = graph.addNode("generalized_schlick_bsdf", f"lobe{i}", "BSDF")

@@ -1,4 +1,4 @@
-"""NumPy evaluator of the exported network, exactly as MaterialX 1.39.5 (GLSL) renders it.
+"""NumPy evaluator of the exported network, as MaterialX 1.39.5's GLSL computes it (in float64).
 
 The exported material is a sum (``add_bsdf``) of ``generalized_schlick_bsdf`` lobes with
 ``color82 = 1``, isotropic roughness ``(alpha, alpha)`` and optional ``retroreflective``. This
@@ -21,7 +21,11 @@ N.V, N.L, V.H to [1e-8, 1], alpha to [1e-8, 1] and colours to >= 0; so do we. Di
 horizon give 0 (a light below the surface does not illuminate it).
 
 This evaluator is the measuring stick of the fit (``usd_export.fit``): the fit errors stored in
-the exported files compare it with the model, so it must agree with MaterialX, not with us.
+the exported files compare it with the model, so it must agree with MaterialX, not with us. The
+tests read the Ess coefficients and the Fresnel and compensation expressions from the installed
+MaterialX's GLSL source. Below: a deterministic quadrature of one lobe's reflected hemisphere
+(:func:`vndf_quadrature`) and the albedo moments the fitter works with (:func:`schlick_moments`,
+:func:`energy_from_moments`).
 """
 
 from __future__ import annotations
@@ -70,7 +74,8 @@ _ESS_COEFFS = np.array(
 class GSLobe:
     """One exported ``generalized_schlick_bsdf`` lobe (color82 = 1).
 
-    color0, color90 : tuple of 3 float   Schlick curve at V.H = 1 and V.H = 0, in [0, 1]
+    color0, color90 : tuple of C float   Schlick curve at V.H = 1 and V.H = 0, in [0, 1] (C = 3
+                                         in the files; the fitter works with the model's C)
     exponent : float                     Schlick exponent, > 0
     alpha : float                        GGX roughness (isotropic, MaterialX ``roughness = (a, a)``)
     retro : bool                         ``retroreflective``
@@ -100,7 +105,8 @@ class GSLobe:
 
 
 def _params(lobes: Sequence[GSLobe]) -> tuple[np.ndarray, ...]:
-    """Stack lobe parameters: c0, c90 (K, C), exponent, alpha (K,), retro (K,) bool."""
+    """Lobe parameters as arrays, clamped like GLSL: c0, c90 (K, C) >= 0; exponent (K,); alpha
+    (K,) in [EPS, 1]; retro (K,) bool; weight (K,)."""
     if not lobes:
         raise ValueError("lobes: need at least one lobe")
     c0 = np.maximum(np.array([lb.color0 for lb in lobes], dtype=float), 0.0)
@@ -113,7 +119,7 @@ def _params(lobes: Sequence[GSLobe]) -> tuple[np.ndarray, ...]:
 
 
 def ess_analytic(cos_v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """MaterialX's fitted GGX directional albedo with F0 = F90 = 1 (``mx_ggx_dir_albedo``).
+    """MaterialX's fitted GGX directional albedo, F0 = F90 = 1 (``mx_ggx_dir_albedo_analytic``).
 
     Parameters
     ----------

@@ -1,10 +1,11 @@
 """Stack -> fitted network, with the fit errors measured against the model.
 
-:func:`fit_stack` runs the model on the fit angles, turns its lobes into targets (one per model
-lobe: its directional albedo per angle, its roughness per angle, its retro flag; the exact
-top-interface lobe keeps its exact alpha), merges them (:func:`usd_export.fit.merge_targets`),
-fits each group (:func:`usd_export.fit.fit_targets`) and measures the result with the NumPy
-evaluator of the exported network (:mod:`usd_export.network`):
+:func:`fit_stack` runs the model on the fit angles, refuses non-finite lobes, turns the lobes
+into targets (one per model lobe: its directional albedo per angle, its roughness per angle, its
+retro flag; the exact top-interface lobe keeps its exact alpha), merges them
+(:func:`usd_export.merge.merge_targets`), fits each group (:func:`usd_export.fit.fit_targets`)
+and measures the result with the NumPy evaluator of the exported network
+(:mod:`usd_export.network`); the errors are rounded to 4 significant digits:
 
 * albedo: exported minus model directional albedo on ``FIT_THETA_DEG`` (0..88 deg every 2 deg,
   and 89 deg), RMS and max over angles and channels, and the angle of the max;
@@ -54,8 +55,9 @@ class FitErrors:
     albedo_max_theta_deg : float     incident angle of ``albedo_max``
     brdf_rel_l2, brdf_rel_l1 : float relative L2 / L1 norm of the f cos(theta_o) difference
     lobe_max : float                 largest albedo error of one exported lobe against its own
-                                     model lobe (group), any angle and channel: how far the
-                                     joint balance moved energy between lobes
+                                     model lobe (group), any angle and channel: its own fit
+                                     error plus how far the joint balance moved energy
+    All rounded to 4 significant digits.
     """
 
     albedo_rms: float
@@ -173,6 +175,7 @@ def brdf_grid(n_theta_h: int = 32, n_phi: int = 24) -> tuple[np.ndarray, np.ndar
 
 def _brdf_errors(stack: tm_core.Stack, exported: Sequence[GSLobe], model: str, channels: int
                  ) -> tuple[float, float]:
+    """Relative L2 and L1 norms of exported minus model f cos(theta_o) on :func:`brdf_grid`."""
     from tm_core import bsdf
 
     wi, wo, weight = brdf_grid()
@@ -195,6 +198,8 @@ def _brdf_errors(stack: tm_core.Stack, exported: Sequence[GSLobe], model: str, c
 
 
 class _Clock:
+    """Adds the time since the previous lap to ``sink[name]`` (if there is a sink)."""
+
     def __init__(self, sink: dict[str, float] | None, clock: Callable[[], float]) -> None:
         self.sink = sink
         self.clock = clock
@@ -208,6 +213,7 @@ class _Clock:
 
 
 def _rgb(c: tuple[float, ...]) -> tuple[float, ...]:
+    """One channel as grey RGB; three unchanged."""
     return c * 3 if len(c) == 1 else c
 
 
@@ -275,7 +281,11 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     Raises
     ------
     ValueError
-        ``max_lobes`` < 1, a channel count other than 1 or 3, or a stack the model rejects.
+        ``max_lobes`` not an integer >= 1 (the one check of it on the way to the fitter),
+        ``balance`` negative or not finite, a channel count other than 1 or 3, or a stack the
+        model rejects.
+    FloatingPointError
+        The model returned a non-finite energy or roughness (:func:`fit_lobes`).
     """
     if balance is not None and not (np.isfinite(balance) and balance >= 0):
         raise ValueError(f"balance: must be a number >= 0 or None, got {balance!r}")

@@ -115,6 +115,7 @@ def _unit(v: float) -> float:
 
 
 def _set_custom(prim: Any, prefix: str, data: Mapping[str, Any]) -> None:
+    """``data`` as customData under ``prefix`` (nested mappings as nested dictionaries)."""
     for key in sorted(data):
         value = data[key]
         path = f"{prefix}:{key}"
