@@ -385,19 +385,29 @@ def _running(geo: _Geometry, A: np.ndarray, A_s: np.ndarray, g_media: np.ndarray
     return Running(A, A_s, A_jR, As_jR), eff, A_j, As_j
 
 
+def _moved(r: np.ndarray, t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(r, t) after the fraction x of t is reflected instead."""
+    return r + x * t, t - x * t
+
+
+def _floored(pair: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(r, t) with t floored at T_MIN and r = 1 - t: no perfectly opaque interface."""
+    t = np.maximum(pair[1], T_MIN)
+    return 1.0 - t, t
+
+
 def _tir(geo: _Geometry, run: Running, tir: TirFn, maps: AsymmetryMaps) -> InterfaceEnergies:
     """Step 3b: TIR moves x t from transmission to reflection, for the lobes going down into a
     rarer medium (eta < 1, at the spreads of A, A_s) or coming back up from a denser one (at mu_t
     and the spreads of A_jR, As_jR); then the floor T_MIN, r = 1 - t."""
     r = geo.r
     t = 1.0 - r
-    e = {"r": r, "t": t, "r_up": r, "t_up": t, "rs": r, "ts": t, "rs_up": r, "ts_up": t}
+    down = up = down_s = up_s = (r, t)
     if geo.eta < 1.0:
         a_in = maps.alpha_of_g(np.concatenate([run.A, run.A_s]))
         x = tir(np.concatenate([geo.mu, geo.mu]), a_in, np.asarray(geo.eta))
         x = np.minimum(np.maximum(np.asarray(x).reshape(2, -1), 0.0), 1.0)
-        e["r"], e["t"] = r + x[0] * t, t - x[0] * t
-        e["rs"], e["ts"] = r + x[1] * t, t - x[1] * t
+        down, down_s = _moved(r, t, x[0]), _moved(r, t, x[1])
     else:
         x = tir(
             np.concatenate([geo.mu_t, geo.mu_t]),
@@ -405,12 +415,8 @@ def _tir(geo: _Geometry, run: Running, tir: TirFn, maps: AsymmetryMaps) -> Inter
             np.asarray(1.0 / geo.eta),
         )
         x = np.minimum(np.maximum(np.asarray(x).reshape(2, -1), 0.0), 1.0)
-        e["r_up"], e["t_up"] = r + x[0] * t, t - x[0] * t
-        e["rs_up"], e["ts_up"] = r + x[1] * t, t - x[1] * t
-    for name in ("", "_up", "s", "s_up"):  # no perfectly opaque interface (T_MIN), r + t = 1
-        e["t" + name] = np.maximum(e["t" + name], T_MIN)
-        e["r" + name] = 1.0 - e["t" + name]
-    return InterfaceEnergies(**e)
+        up, up_s = _moved(r, t, x[0]), _moved(r, t, x[1])
+    return InterfaceEnergies(*_floored(down), *_floored(up), *_floored(down_s), *_floored(up_s))
 
 
 def _interface(geo: _Geometry, run: Running, eff: EffectiveAsymmetries, tir: TirFn,
