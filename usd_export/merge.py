@@ -122,7 +122,6 @@ def merge_targets(targets: Sequence[LobeTarget], max_lobes: int = DEFAULT_MAX_LO
         merge(pair)
     while len(groups) > max_lobes:                                       # 4. surplus
         pair = best_pair(True, None, False) or best_pair(False, None, False)
-        if pair is None:
-            raise AssertionError("merge_targets: no pair to merge")  # unreachable: >= 2 groups
+        assert pair is not None  # >= 2 groups, finite positive costs (fit_lobes checks)
         merge(pair)
     return groups
