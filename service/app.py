@@ -34,9 +34,9 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from service.http_errors import ProblemError, error_response, problems_from_errors
 from service.metrics import Metrics, MetricsMiddleware
 from service.routes import ROUTERS
-from service.routes._errors import ProblemError, error_response, problems_from_errors
 from service.settings import Settings
 
 __all__ = ["ApiKeyMiddleware", "BodyLimitMiddleware", "create_app"]

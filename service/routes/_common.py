@@ -19,10 +19,10 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 import tm_core
+from service.http_errors import ProblemError
 from service.operations.defaults import ANALYTIC_MODELS, DEFAULT_MODEL, MAX_THETA_DEG, MODELS
 from service.operations.encoding import jsonable
 from service.operations.stacks import stack_for_model
-from service.routes._errors import ProblemError
 from service.schema import Number, StackError, StackSpec
 from service.settings import LIMITS
 
