@@ -410,7 +410,7 @@ def _medium(sigma_s: tuple[float, ...], sigma_a: tuple[float, ...], gg: float, d
 class _Op:
     """One component on the grid: matrices (C, out, in) for light from above (R: up above, T: down
     below) and from below (Rb: down below, Tb: up above), their scattered parts (``*_s``), and the
-    region indices above and below."""
+    region indices above and below; the base (a conductor) has only R and R_s."""
 
     comp: Component
     n_a: float
