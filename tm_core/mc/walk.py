@@ -112,6 +112,7 @@ class Walks(NamedTuple):
     pdf_last: np.ndarray  # (m,) density of the last non-delta sample (BRDF mode)
 
     def take(self, rows: np.ndarray) -> Walks:
+        """The walks at ``rows``, in that order (copies)."""
         return Walks(*(np.take(a, rows, axis=0) for a in self))
 
 
@@ -152,24 +153,24 @@ def power_heuristic(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
         return np.where(s > 0, a2 / s, 1.0)
 
 
+def _rowmax(a: np.ndarray) -> np.ndarray:
+    """Largest entry of each row of ``a`` (n, C) (a loop over the few channels: faster than
+    ``a.max(axis=1)`` on (n, 3) arrays)."""
+    m = a[:, 0]
+    for j in range(1, a.shape[1]):
+        m = np.maximum(m, a[:, j])
+    return m
+
+
 def _spectral_scale(r_log: np.ndarray) -> np.ndarray:
     """Spectral-MIS factor p_c / mean_j p_j = C exp(r_c - logsumexp(r)), (n, C)."""
     C = r_log.shape[-1]
-    m = r_log[:, 0]
-    for j in range(1, C):
-        m = np.maximum(m, r_log[:, j])  # r_hero = 0, so m >= 0 is finite
+    m = _rowmax(r_log)  # r_hero = 0, so m >= 0 is finite
     e = np.exp(r_log - m[:, None])
     s = e[:, 0].copy()
     for j in range(1, C):
         s += e[:, j]
     return e * (C / s)[:, None]
-
-
-def _rowmax(a: np.ndarray) -> np.ndarray:
-    m = a[:, 0]
-    for j in range(1, a.shape[1]):
-        m = np.maximum(m, a[:, j])
-    return m
 
 
 # --------------------------------------------------------------------------------------------
