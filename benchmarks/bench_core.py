@@ -31,6 +31,7 @@ import statistics
 import sys
 import time
 import tracemalloc
+from collections.abc import Callable
 
 import numpy as np
 
@@ -90,7 +91,7 @@ def directions(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 CLOCK = time.process_time
 
 
-def timed(fn) -> float:  # type: ignore[no-untyped-def]
+def timed(fn: Callable[[], object]) -> float:
     t0 = CLOCK()
     fn()
     return CLOCK() - t0

@@ -13,8 +13,8 @@ from tm_core.kernels.ggx import ALPHA_MIN
 __all__ = [
     "G_FIT_A0",
     "G_FIT_C",
-    "G_FLOOR",
     "G_FIT_P",
+    "G_FLOOR",
     "backscatter_fraction_exact",
     "backscatter_fraction_fit",
     "ggx_to_hg",

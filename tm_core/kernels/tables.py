@@ -208,6 +208,7 @@ def _fgd_conductor(mu, alpha, eta, kappa):
         rest = ~on0
         if np.any(rest):
             cm_r, ce_r, ik_r = cm[rest], ce[rest], ik[rest]
+            # B023: the lambda is called by _alpha_blend at once, within this iteration
             v[rest] = _alpha_blend(alpha[rest], n_a, smooth[rest],
                                    lambda ia: _lerp(table, cm_r, ia, ce_r, ik_r))  # noqa: B023
         res += w * v
