@@ -208,7 +208,7 @@ class Stack:
         layers = tuple(self.layers)
         object.__setattr__(self, "layers", layers)
         if not layers:
-            raise ValueError("layers: the stack is empty; it needs a conductor base")
+            raise ValueError("layers: the stack is empty; it needs a base (a conductor)")
         n0 = _scalar(self.ambient_ior, "ambient_ior")
         if n0 <= 0:
             raise ValueError(f"ambient_ior: must be > 0, got {n0}")
@@ -220,7 +220,10 @@ class Stack:
             if is_base and i != len(layers) - 1:
                 raise ValueError(f"layers[{i}]: the base must be the last layer")
         if not isinstance(layers[-1], (Conductor, Diffuse)):
-            raise ValueError("layers: the last layer must be a conductor base")
+            raise ValueError(
+                "layers: the last layer must be a base: a conductor (or a diffuse base, which only "
+                "the Monte Carlo reference tm_core.mc takes)"
+            )
         channels = {len(v) for v in self._spectral_values() if len(v) > 1}
         if len(channels) > 1:
             raise ValueError(f"layers: spectral values disagree on the channel count {channels}")
