@@ -1,0 +1,166 @@
+"""Accuracy and cost of the angular solution ``tm_core.models.angular`` (docs/angular.md).
+
+Run::
+
+    .venv/bin/python benchmarks/bench_angular.py accuracy [--orders M] [--n-mu N]
+        [--samples S] [--cache PATH] [--stacks a,b,...]
+    .venv/bin/python benchmarks/bench_angular.py cost [--orders M] [--n-mu N]
+
+``accuracy``: for each stack of ``examples/validation/`` (read with ``service.schema``), f against
+``tm_core.mc.brdf`` (``S`` walks per direction pair, seed 1) at theta_i = 0, 30, 60, 80 degrees,
+in-plane (theta_o = -80 ... 80, negative on the mirror side) and off-plane (phi_o = 90 degrees,
+theta_o = 15 ... 80); the albedo against ``tm_core.mc.albedo`` (``S`` walks, seed 2) at the same
+incident angles; and the reciprocity error sum |f(i, o) - f(o, i)| / sum f over all the pairs of
+those directions. A pair passes when |f - mc| <= 3 stderr + 0.02 mc in every channel. The Monte
+Carlo values are cached in ``PATH`` (JSON keyed by stack, samples and seed), computed when
+missing.
+
+``cost``: set-up time of a new stack (the solution's cache cleared) and the evaluation time per
+direction on 1e5 random direction pairs, process CPU time, per stack with its component count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from service.schema import parse_stack  # noqa: E402  (after the root is on sys.path)
+from tm_core import mc  # noqa: E402
+from tm_core.models import angular  # noqa: E402
+from tm_core.stack import Stack  # noqa: E402
+
+THETA_I = (0.0, 30.0, 60.0, 80.0)
+IN_PLANE = (-80.0, -60.0, -45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0, 60.0, 80.0)
+OFF_PLANE = (15.0, 30.0, 45.0, 60.0, 80.0)
+
+
+def stacks(names: list[str] | None = None) -> dict[str, Stack]:
+    """The validation stacks by name (all of them, or ``names``)."""
+    out = {}
+    for path in sorted((ROOT / "examples" / "validation").glob("*.json")):
+        if names is None or path.stem in names:
+            out[path.stem] = parse_stack(json.loads(path.read_text()))
+    return out
+
+
+def _dir(theta_deg: float, phi_deg: float) -> list[float]:
+    t, p = np.radians(theta_deg), np.radians(phi_deg)
+    return [float(np.sin(t) * np.cos(p)), float(np.sin(t) * np.sin(p)), float(np.cos(t))]
+
+
+def directions() -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(wi, wo) (P, 3) of the accuracy pairs and a label per pair."""
+    wi, wo, labels = [], [], []
+    for ti in THETA_I:
+        for to in IN_PLANE:
+            wi.append(_dir(ti, 0.0))
+            wo.append(_dir(abs(to), 180.0 if to < 0 else 0.0))
+            labels.append(f"{ti:g}/{to:g}")
+        for to in OFF_PLANE:
+            wi.append(_dir(ti, 0.0))
+            wo.append(_dir(to, 90.0))
+            labels.append(f"{ti:g}/{to:g}@90")
+    return np.array(wi), np.array(wo), labels
+
+
+def references(name: str, stack: Stack, samples: int, cache: Path) -> dict:
+    """mc BRDF and albedo of ``stack`` at the accuracy directions (cached in ``cache``)."""
+    data = json.loads(cache.read_text()) if cache.exists() else {}
+    key = f"{name}:{samples}"
+    if key not in data:
+        wi, wo, _ = directions()
+        t0 = time.perf_counter()
+        e = mc.brdf(stack, wi, wo, n_samples=samples, seed=1)
+        a = mc.albedo(stack, np.cos(np.radians(THETA_I)), n_samples=samples, seed=2)
+        data = json.loads(cache.read_text()) if cache.exists() else {}
+        data[key] = {"f": e.value.tolist(), "f_err": e.stderr.tolist(),
+                     "albedo": a.value.tolist(), "albedo_err": a.stderr.tolist(),
+                     "seconds": time.perf_counter() - t0}
+        cache.write_text(json.dumps(data))
+    return data[key]
+
+
+def reciprocity(bsdf: angular.AngularBSDF) -> float:
+    """sum |f(i, o) - f(o, i)| / sum f over the accuracy directions, both ways round."""
+    wi, wo, _ = directions()
+    f1, f2 = bsdf.f(wi, wo), bsdf.f(wo, wi)
+    return float(np.abs(f1 - f2).sum() / max(0.5 * (f1 + f2).sum(), 1e-300))
+
+
+def accuracy(args: argparse.Namespace) -> None:
+    cache = Path(args.cache)
+    names = args.stacks.split(",") if args.stacks else None
+    print(f"orders {args.orders}, n_mu {args.n_mu}, mc samples {args.samples}")
+    print(f"{'stack':30s} {'pass':>7s} {'worst':>7s} {'at':>10s} {'rel L1':>7s} "
+          f"{'albedo':>8s} {'alb z':>6s} {'recip':>7s} {'setup s':>7s}")
+    for name, stack in stacks(names).items():
+        ref = references(name, stack, args.samples, cache)
+        angular.clear_cache()
+        t0 = time.process_time()
+        bsdf = angular.solve(stack, orders=args.orders, n_mu=args.n_mu)
+        setup = time.process_time() - t0
+        wi, wo, labels = directions()
+        f = bsdf.f(wi, wo)
+        v, err = np.array(ref["f"]), np.array(ref["f_err"])
+        excess = np.abs(f - v) - (3.0 * err + 0.02 * v)
+        ok = np.all(excess <= 0.0, axis=-1)
+        scale = np.where(v > 0, v, 1.0)
+        worst = int(np.argmax(np.max(excess / scale, axis=-1)))
+        rel = float(np.abs(f - v).sum() / max(v.sum(), 1e-300))
+        alb = bsdf.albedo(np.cos(np.radians(THETA_I)))
+        av, ae = np.array(ref["albedo"]), np.array(ref["albedo_err"])
+        dz = float(np.max(np.abs(alb - av) / np.maximum(ae, 1e-12)))
+        print(f"{name:30s} {int(ok.sum()):3d}/{ok.size:3d} "
+              f"{float(np.max(np.abs(f[worst] - v[worst]) / scale[worst])):7.3f} "
+              f"{labels[worst]:>10s} {rel:7.4f} {float(np.max(np.abs(alb - av))):8.5f} "
+              f"{dz:6.2f} {reciprocity(bsdf):7.4f} {setup:7.2f}")
+        if args.verbose:
+            for k in np.flatnonzero(~ok):
+                print(f"    {labels[k]:>10s} f {np.round(f[k], 4)} mc {np.round(v[k], 4)} "
+                      f"+- {np.round(err[k], 4)}")
+
+
+def cost(args: argparse.Namespace) -> None:
+    rng = np.random.default_rng(0)
+    n = 100_000
+    a = rng.normal(size=(n, 3))
+    b = rng.normal(size=(n, 3))
+    a[:, 2] = np.abs(a[:, 2])
+    b[:, 2] = np.abs(b[:, 2])
+    print(f"orders {args.orders}, n_mu {args.n_mu}; process CPU seconds")
+    print(f"{'stack':30s} {'K':>3s} {'setup s':>8s} {'eval us/dir':>12s}")
+    for name, stack in stacks().items():
+        angular.clear_cache()
+        t0 = time.process_time()
+        bsdf = angular.solve(stack, orders=args.orders, n_mu=args.n_mu)
+        t1 = time.process_time()
+        bsdf.f(a, b)
+        t2 = time.process_time()
+        k = sum(1 for c in stack.components() if not c.is_null)
+        print(f"{name:30s} {k:3d} {t1 - t0:8.3f} {1e6 * (t2 - t1) / n:12.2f}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("what", choices=("accuracy", "cost"))
+    p.add_argument("--orders", type=int, default=angular.DEFAULT_ORDERS)
+    p.add_argument("--n-mu", type=int, default=angular.DEFAULT_N_MU)
+    p.add_argument("--samples", type=int, default=20_000)
+    p.add_argument("--cache", default="angular_mc_cache.json")
+    p.add_argument("--stacks", default="")
+    p.add_argument("--verbose", action="store_true")
+    args = p.parse_args(argv)
+    accuracy(args) if args.what == "accuracy" else cost(args)
+
+
+if __name__ == "__main__":
+    main()
