@@ -19,6 +19,7 @@ __all__ = [
     "normalize",
     "reflect",
     "reflection_pdf",
+    "reflection_terms",
     "sample_vndf",
     "smith_g1",
     "smith_lambda",
@@ -119,6 +120,24 @@ def vndf_pdf(wi: np.ndarray, h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     return np.where(cos_i > GRAZING_COS, p, 0.0)
 
 
+def reflection_terms(
+    cos_i: np.ndarray, cos_o: np.ndarray, cos_h: np.ndarray, alpha: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The single-scattering GGX reflection with F = 1 and its VNDF sampling density, unmasked.
+
+    f = D(h) G1(wi) G1(wo) / (4 wi.z wo.z) (no cosine) and p = G1(wi) D(h) / (4 wi.z), the
+    solid-angle density of wo = reflect(wi, h) with h from ``sample_vndf``, from the cosines of
+    wi, wo and the half vector h. The one definition of both: the callers apply their own horizon
+    and half-vector masks (division by zero gives inf / nan there, which they replace).
+    """
+    d = ndf(cos_h, alpha)
+    g1_i = smith_g1(cos_i, alpha)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = d * g1_i * smith_g1(cos_o, alpha) / (4.0 * cos_i * cos_o)
+        p = g1_i * d / (4.0 * cos_i)
+    return f, p
+
+
 def reflection_pdf(wi: np.ndarray, wo: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     """Solid-angle density of wo = reflect(wi, h) with h from ``sample_vndf``.
 
@@ -127,8 +146,7 @@ def reflection_pdf(wi: np.ndarray, wo: np.ndarray, alpha: np.ndarray) -> np.ndar
     h = normalize(wi + wo)
     cos_i, cos_o = wi[..., 2], wo[..., 2]
     ok = (cos_i > GRAZING_COS) & (cos_o > 0) & (np.sum(wi * h, axis=-1) > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p = smith_g1(cos_i, alpha) * ndf(h[..., 2], alpha) / (4.0 * cos_i)
+    _, p = reflection_terms(cos_i, cos_o, h[..., 2], alpha)
     return np.where(ok, p, 0.0)
 
 
@@ -140,7 +158,5 @@ def microfacet_reflection(wi: np.ndarray, wo: np.ndarray, alpha: np.ndarray) -> 
     h = normalize(wi + wo)
     cos_i, cos_o = wi[..., 2], wo[..., 2]
     ok = (cos_i > GRAZING_COS) & (cos_o > GRAZING_COS)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f = (ndf(h[..., 2], alpha) * smith_g1(cos_i, alpha) * smith_g1(cos_o, alpha)
-             / (4.0 * cos_i * cos_o))
+    f, _ = reflection_terms(cos_i, cos_o, h[..., 2], alpha)
     return np.where(ok, f, 0.0)

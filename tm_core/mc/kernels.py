@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from tm_core.kernels.fresnel import fresnel_conductor_real, fresnel_dielectric
-from tm_core.kernels.ggx import GRAZING_COS, ndf, sample_vndf, smith_g1
+from tm_core.kernels.ggx import GRAZING_COS, ndf, reflection_terms, sample_vndf, smith_g1
 from tm_core.kernels.hg import hg_phase, sample_hg
 
 __all__ = [
@@ -262,8 +262,7 @@ def conductor_sample(
     ok = y[:, 2] > GRAZING_COS
     fr = fresnel_conductor_real(c_i[:, None], eta, kappa)
     weight = fr * np.where(ok, smith_g1(y[:, 2], a), 0.0)[:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pdf = smith_g1(x[:, 2], a) * ndf(h[:, 2], a) / (4.0 * x[:, 2])
+    _, pdf = reflection_terms(x[:, 2], y[:, 2], h[:, 2], a)
     pdf = np.where(ok & np.isfinite(pdf), pdf, 0.0)
     return y, weight, pdf
 
@@ -277,11 +276,7 @@ def conductor_eval(
     h = unit(x + y)
     xh = _dot(x, h)
     ok = (cx > GRAZING_COS) & (cy > GRAZING_COS) & (xh > 0)
-    d = ndf(h[:, 2], a)
-    g1x = smith_g1(cx, a)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f1 = d * g1x * smith_g1(cy, a) / (4.0 * cx * cy)
-        pdf = g1x * d / (4.0 * cx)
+    f1, pdf = reflection_terms(cx, cy, h[:, 2], a)
     f1 = np.where(ok & np.isfinite(f1), f1, 0.0)
     pdf = np.where(ok & np.isfinite(pdf), pdf, 0.0)
     fr = fresnel_conductor_real(np.clip(xh, 0.0, 1.0)[:, None], eta, kappa)
