@@ -32,14 +32,14 @@ G_FIT_P = 1.3
 G_FLOOR = 0.2
 
 
-def hg_phase(cos_theta: np.ndarray, g: np.ndarray) -> np.ndarray:
+def hg_phase(cos_theta: np.ndarray, g: np.ndarray | float) -> np.ndarray:
     """HG phase function per steradian; ``cos_theta`` between propagation directions."""
     g = np.asarray(g, dtype=float)
     denom = 1.0 + g * g - 2.0 * g * np.asarray(cos_theta)
     return (1.0 - g * g) / (4.0 * np.pi * denom * np.sqrt(denom))
 
 
-def sample_hg(g: np.ndarray, u: np.ndarray) -> np.ndarray:
+def sample_hg(g: np.ndarray | float, u: np.ndarray) -> np.ndarray:
     """Cosine (to the propagation direction) of an HG-distributed scattering direction."""
     g = np.asarray(g, dtype=float)
     u = np.asarray(u, dtype=float)

@@ -90,7 +90,7 @@ def hg_scatter(w: np.ndarray, g: float, u1: np.ndarray, u2: np.ndarray) -> np.nd
 
 def phase_eval(w_in: np.ndarray, w_out: np.ndarray, g: float) -> np.ndarray:
     """HG phase value (= sampling pdf) between travel directions, per steradian."""
-    return hg_phase(np.clip(_dot(w_in, w_out), -1.0, 1.0), np.asarray(g))
+    return hg_phase(np.clip(_dot(w_in, w_out), -1.0, 1.0), g)
 
 
 # --------------------------------------------------------------------------------------------
