@@ -72,10 +72,10 @@ def normalized(m: BlockMatrix) -> BlockMatrix:
         n2 = np.where(n2 > TINY, n2, 1.0)
         s1, s2 = 1.0 / n1, 1.0 / n2
         return BlockMatrix(
-            _mscale(m.P, s1),  # type: ignore[arg-type]
+            _mscale(m.P, s1),  # type: ignore[arg-type]  # P is never None, nor its scaling
             _mscale(m.C, s1),
             _mscale(m.E, s1),
-            _mscale(m.X, s2),  # type: ignore[arg-type]
+            _mscale(m.X, s2),  # type: ignore[arg-type]  # X is never None, nor its scaling
             _mscale(m.Y, s2),
             m.kP + np.log(n1),
             m.kF + np.log(n2),
@@ -108,6 +108,7 @@ def matmul(m: BlockMatrix, n: BlockMatrix, normalize: bool = True) -> BlockMatri
         kP = m.kP + n.kP
     X = _madd(_mm(m.X, n.X), _mm(m.Y, n.Y))
     Y = _madd(_mm(m.X, n.Y), _mm(m.Y, n.X))
+    # products of the never-None P and X blocks are not None
     out = BlockMatrix(P, C, E, X, Y, kP, m.kF + n.kF)  # type: ignore[arg-type]
     return normalized(out) if normalize else out
 

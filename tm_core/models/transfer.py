@@ -254,6 +254,7 @@ def op_inv_one_minus(o: Op) -> Op:
     im = ip if km is kp else _inv1m(km)
     isp = None if sp is None else sp * ia * ip
     ism = isp if (sm is sp and km is kp) else (None if sm is None else sm * ia * im)
+    # 1 / (1 - k) is the float 1.0 for an absent k, which Entry (ndarray | None) does not name
     return (ia, ip, im, isp, ism)  # type: ignore[return-value]
 
 
@@ -272,6 +273,7 @@ class Scattering:
 
 
 #: The identity operator (the transmission of an empty stack).
+#: (Scalar 1.0 entries broadcast like arrays; Entry does not name floats.)
 IDENTITY: Op = (1.0, 1.0, 1.0, None, None)  # type: ignore[assignment]
 
 
