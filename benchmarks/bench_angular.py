@@ -3,7 +3,7 @@
 Run::
 
     .venv/bin/python benchmarks/bench_angular.py accuracy [--orders M] [--n-mu N]
-        [--samples S] [--cache PATH] [--stacks a,b,...]
+        [--samples S] [--cache PATH] [--stacks a,b,...] [--recheck N] [--verbose]
     .venv/bin/python benchmarks/bench_angular.py cost [--orders M] [--n-mu N]
 
 ``accuracy``: for each stack of ``examples/validation/`` (read with ``service.schema``), f against
@@ -13,7 +13,9 @@ theta_o = 15 ... 80); the albedo against ``tm_core.mc.albedo`` (``S`` walks, see
 incident angles; and the reciprocity error sum |f(i, o) - f(o, i)| / sum f over all the pairs of
 those directions. A pair passes when |f - mc| <= 3 stderr + 0.02 mc in every channel. The Monte
 Carlo values are cached in ``PATH`` (JSON keyed by stack, samples and seed), computed when
-missing.
+missing. ``--recheck N``: every failing pair is estimated again, independently (``N`` walks,
+seed 7; mc's standard errors of 1e4 walks are themselves noisy where rare paths dominate) and
+judged against that estimate too.
 
 ``cost``: set-up time of a new stack (the solution's cache cleared) and the evaluation time per
 direction on 1e5 random direction pairs, process CPU time, per stack with its component count.
@@ -89,6 +91,19 @@ def references(name: str, stack: Stack, samples: int, cache: Path) -> dict:
     return data[key]
 
 
+def recheck(name: str, stack: Stack, label: str, wi: np.ndarray, wo: np.ndarray,
+            samples: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
+    """An independent mc estimate (``samples`` walks, seed 7) of one pair (cached)."""
+    data = json.loads(cache.read_text()) if cache.exists() else {}
+    key = f"{name}:recheck:{samples}:{label}"
+    if key not in data:
+        e = mc.brdf(stack, wi, wo, n_samples=samples, seed=7)
+        data = json.loads(cache.read_text()) if cache.exists() else {}
+        data[key] = {"f": e.value.tolist(), "f_err": e.stderr.tolist()}
+        cache.write_text(json.dumps(data))
+    return np.array(data[key]["f"]), np.array(data[key]["f_err"])
+
+
 def reciprocity(bsdf: angular.AngularBSDF) -> float:
     """sum |f(i, o) - f(o, i)| / sum f over the accuracy directions, both ways round."""
     wi, wo, _ = directions()
@@ -123,10 +138,16 @@ def accuracy(args: argparse.Namespace) -> None:
               f"{float(np.max(np.abs(f[worst] - v[worst]) / scale[worst])):7.3f} "
               f"{labels[worst]:>10s} {rel:7.4f} {float(np.max(np.abs(alb - av))):8.5f} "
               f"{dz:6.2f} {reciprocity(bsdf):7.4f} {setup:7.2f}")
-        if args.verbose:
+        if args.verbose or args.recheck:
             for k in np.flatnonzero(~ok):
-                print(f"    {labels[k]:>10s} f {np.round(f[k], 4)} mc {np.round(v[k], 4)} "
-                      f"+- {np.round(err[k], 4)}")
+                line = (f"    {labels[k]:>10s} f {np.round(f[k], 4)} mc {np.round(v[k], 4)} "
+                        f"+- {np.round(err[k], 4)}")
+                if args.recheck:
+                    r, re = recheck(name, stack, labels[k], wi[k], wo[k], args.recheck, cache)
+                    good = bool(np.all(np.abs(f[k] - r) <= 3.0 * re + 0.02 * r))
+                    line += (f"; {args.recheck} walks, seed 7: {np.round(r, 4)} "
+                             f"+- {np.round(re, 4)} {'pass' if good else 'FAIL'}")
+                print(line)
 
 
 def cost(args: argparse.Namespace) -> None:
@@ -158,6 +179,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--cache", default="angular_mc_cache.json")
     p.add_argument("--stacks", default="")
     p.add_argument("--verbose", action="store_true")
+    p.add_argument("--recheck", type=int, default=0,
+                   help="re-estimate failing pairs with this many walks (seed 7)")
     args = p.parse_args(argv)
     accuracy(args) if args.what == "accuracy" else cost(args)
 

@@ -50,9 +50,9 @@ __all__ = [
 ]
 
 #: Default number of azimuthal Fourier orders (m = 0 .. ORDERS - 1).
-DEFAULT_ORDERS = 48
+DEFAULT_ORDERS = 64
 #: Default number of ordinates per segment of the Snell invariant.
-DEFAULT_N_MU = 48
+DEFAULT_N_MU = 64
 #: Directions evaluated per block (bounded temporaries of (block, M, C)).
 BLOCK = 4096
 
@@ -76,6 +76,27 @@ def _interp_weights(x: np.ndarray, nodes_desc: np.ndarray):
     j = np.clip(np.searchsorted(asc, x), 1, n - 1)
     t = np.clip((x - asc[j - 1]) / (asc[j] - asc[j - 1]), 0.0, 1.0)
     return n - j, n - 1 - j, t
+
+
+def _cubic_weights(x: np.ndarray, nodes_desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic Lagrange interpolation of values at the descending nodes at ``x`` (N,): indices
+    and weights (N, 4) of the four nodes around each point (fewer distinct ones at the ends,
+    where x is clamped to the node range)."""
+    asc = nodes_desc[::-1]
+    n = asc.size
+    if n < 4:
+        k0, k1, t = _interp_weights(x, nodes_desc)
+        return np.stack([k0, k1], axis=-1), np.stack([1 - t, t], axis=-1)
+    xc = np.clip(x, asc[0], asc[-1])
+    j = np.clip(np.searchsorted(asc, xc) - 2, 0, n - 4)
+    idx = j[:, None] + np.arange(4)[None, :]
+    xs = asc[idx]
+    w = np.ones((x.size, 4))
+    for k in range(4):
+        for m in range(4):
+            if m != k:
+                w[:, k] *= (xc - xs[:, m]) / (xs[:, k] - xs[:, m])
+    return n - 1 - idx, w
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,13 +151,12 @@ class AngularBSDF:
                 f_ex = f_ex * np.exp(-sy.exact_tau[None, :] * np.maximum(path, 0.0))
             out += f_ex
         if sy.below:
-            ko0, ko1, to = _interp_weights(wo[:, 2], sy.mu_e)
-            ki0, ki1, ti = _interp_weights(wi[:, 2], sy.mu_e)
-            P = sy.P
-            tab = (((1 - to) * (1 - ti))[:, None, None] * P[ko0, ki0]
-                   + ((1 - to) * ti)[:, None, None] * P[ko0, ki1]
-                   + (to * (1 - ti))[:, None, None] * P[ko1, ki0]
-                   + (to * ti)[:, None, None] * P[ko1, ki1])  # (N, M, C)
+            ko, wgt_o = _cubic_weights(wo[:, 2], sy.mu_e)
+            ki, wgt_i = _cubic_weights(wi[:, 2], sy.mu_e)
+            tab = np.zeros((wi.shape[0],) + sy.P.shape[2:])  # (N, M, C)
+            for a in range(ko.shape[1]):
+                for b in range(ki.shape[1]):
+                    tab += (wgt_o[:, a] * wgt_i[:, b])[:, None, None] * sy.P[ko[:, a], ki[:, b]]
             dphi = (np.arctan2(wo[:, 1], wo[:, 0]) - np.arctan2(wi[:, 1], wi[:, 0]) - np.pi)
             m = np.arange(self.orders)
             c = np.cos(dphi[:, None] * m[None, :]) / np.pi

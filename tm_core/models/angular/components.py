@@ -52,6 +52,9 @@ __all__ = [
 #: ``TAYLOR`` terms is exact to ~1e-9 of the thin slab's scattering.
 THIN = 1.0 / 64.0
 TAYLOR = 4
+#: Orders of a phase function below this fraction of order 0 (largest entry) are dropped: the
+#: medium scatters nothing in them (an isotropic medium has order 0 only).
+ORDER_FLOOR = 1e-9
 
 
 @dataclass(frozen=True)
@@ -395,7 +398,7 @@ def _medium(comp: Component, g: Grid, orders: int, quad: Quadrature) -> Block:
     P_dd, P_du, mu = _phase(g, n, comp.g, orders, quad)
     # orders whose phase matrices vanish scatter nothing (isotropic: order 0 only)
     size = np.abs(P_dd).max(axis=(1, 2, 3)) + np.abs(P_du).max(axis=(1, 2, 3))
-    active = np.flatnonzero(size > 1e-13 * size[0])
+    active = np.flatnonzero(size > ORDER_FLOOR * size[0])
     # channels with equal coefficients are solved once
     pairs, inverse = np.unique(np.stack([ss, st], axis=1), axis=0, return_inverse=True)
     Rs, Ts = _slab(P_dd[active], P_du[active], np.maximum(mu, 1e-300), pairs[:, 0], pairs[:, 1],

@@ -6,7 +6,8 @@ One set of ordinates is shared by every region of a stack: nodes of the Snell in
 ``s = n sin(theta)``, which a smooth interface conserves. A region of index ``n`` uses the nodes
 with ``s < n``. The nodes are Gauss-Legendre in the region cosine on each segment
 ``[b_(j-1), b_j]`` of ``s`` between consecutive distinct indices of the stack (``b_0 = 0``), in
-the region of index ``b_j``, so that each segment is resolved where it is most grazing. Node ``k``
+the region of index ``b_j``, so that each segment is resolved where it is most grazing
+(:func:`segment_counts` per segment). Node ``k``
 carries the weight ``W_k`` of the measure ``s ds = n^2 mu dmu`` (the etendue per radian of
 azimuth, the same in every region), and a bin ``[e_k, e_(k+1))`` of ``s`` with exactly that
 measure.
@@ -27,7 +28,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["Grid", "make_grid", "vndf_quadrature"]
+__all__ = ["Grid", "make_grid", "segment_counts", "vndf_quadrature"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,13 +59,21 @@ class Grid:
         return np.minimum(np.searchsorted(self.edges[1:m], s, side="right"), m - 1)
 
 
+def segment_counts(n_mu: int, n_segments: int) -> tuple[int, ...]:
+    """Ordinates per segment: ``n_mu`` on the first one (the directions that reach the ambient
+    when it has the smallest index), half as many (at least 4) on the others, which hold light
+    that only scattering brings out."""
+    return (n_mu,) + (max(4, n_mu // 2),) * (n_segments - 1)
+
+
 @lru_cache(maxsize=32)
 def make_grid(breaks: tuple[float, ...], n_mu: int) -> Grid:
-    """Ordinates for the sorted distinct indices ``breaks``, ``n_mu`` per segment."""
-    x, w = np.polynomial.legendre.leggauss(n_mu)
+    """Ordinates for the sorted distinct indices ``breaks``: :func:`segment_counts` of them per
+    segment."""
     s_all, w_all, e_all = [], [], [np.zeros(1)]
     lo = 0.0
-    for b in breaks:
+    for b, count in zip(breaks, segment_counts(n_mu, len(breaks)), strict=True):
+        x, w = np.polynomial.legendre.leggauss(count)
         mu_hi = np.sqrt(max(1.0 - (lo / b) ** 2, 0.0))
         mu = 0.5 * mu_hi * (x + 1.0)[::-1]  # descending mu = ascending s
         wm = 0.5 * mu_hi * w[::-1]

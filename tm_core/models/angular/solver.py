@@ -201,16 +201,19 @@ def build(stack: Stack, orders: int, n_mu: int, quad: Quadrature) -> System:
 def _with_pole(P: np.ndarray, albedo_e: np.ndarray,
                mu_e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The tables with a node at the pole (mu = 1) prepended: order 0 and the albedo
-    extrapolated linearly in the cosine from the first two ordinates (near the pole a smooth
-    function of the direction is linear in the cosine along a ring average), the higher orders
-    0 (a smooth function has no azimuthal dependence at the pole)."""
-    if mu_e.size < 2:
+    extrapolated from the first ordinates by the Lagrange polynomial in the cosine (a smooth
+    function of the direction is analytic in the cosine at the pole), at least 0; the higher
+    orders 0 (a smooth function has no azimuthal dependence at the pole)."""
+    k = min(4, mu_e.size)
+    if k < 2:
         return P, albedo_e, mu_e
-    lam = (1.0 - mu_e[0]) / (mu_e[0] - mu_e[1])
+    xs = mu_e[:k]
+    lam = np.array([np.prod([(1.0 - xs[m]) / (xs[j] - xs[m]) for m in range(k) if m != j])
+                    for j in range(k)])
 
     def pole(a: np.ndarray, axis: int) -> np.ndarray:
-        a0, a1 = np.take(a, [0], axis=axis), np.take(a, [1], axis=axis)
-        return np.concatenate([np.maximum(a0 + lam * (a0 - a1), 0.0), a], axis=axis)
+        head = np.tensordot(lam, np.take(a, np.arange(k), axis=axis), axes=(0, axis))
+        return np.concatenate([np.expand_dims(np.maximum(head, 0.0), axis), a], axis=axis)
 
     P = pole(pole(P, 0), 1)
     P[0, :, 1:] = 0.0
