@@ -253,6 +253,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "`Authorization: Bearer <key>` (not needed for `/healthz`)."
         ),
         lifespan=lifespan,
+        # the interactive docs are served by service.routes.docs (local assets, no CDN)
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.metrics = metrics
