@@ -3,6 +3,8 @@
 * :func:`cli_command` wraps a handler: :class:`CLIError`, :class:`service.schema.StackError`
   and model ``ValueError`` become one message on stderr and exit code 2, never a traceback.
 * :func:`load_stack` / :func:`load_spec` read a stack file through the one schema.
+* :func:`check_output_path` / :func:`check_output_dir`: an output file or folder checked
+  writable before any work, so a bad ``-o`` fails at once in one line.
 * :func:`add_stack_argument`, :func:`add_model_arguments`: the common arguments.
 * :func:`angle`, :func:`direction_pair`, :func:`positive_int`: argparse ``type=`` functions.
 * :func:`write_json` (stdout, plain lists and numbers), :func:`format_table`,
@@ -16,10 +18,13 @@ The model names and defaults come from :mod:`service.operations.defaults`, the J
 from __future__ import annotations
 
 import argparse
+import errno
 import functools
 import json
 import math
+import os
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
@@ -46,6 +51,8 @@ __all__ = [
     "add_stack_argument",
     "angle",
     "channel_table",
+    "check_output_dir",
+    "check_output_path",
     "cli_command",
     "direction_pair",
     "format_table",
@@ -151,6 +158,71 @@ def load_stack(path: str | Path, model: str | None = None) -> tm_core.Stack:
         return stack_for_model(spec, model)
     except StackError as e:
         raise CLIError("\n".join(f"{path}: {p}" for p in e.problems)) from None
+
+
+# --------------------------------------------------------------------------- output paths
+
+
+def _reason(e: OSError) -> str:
+    return (e.strerror or str(e)).lower() if e.errno != errno.EROFS else "read-only file system"
+
+
+def _probe(folder: Path, what: str) -> None:
+    """Create and remove a temporary file in ``folder``: the one honest test of writability
+    (``os.access`` says yes to root on any folder, and nothing on /proc or a read-only mount)."""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".layertm-probe.", suffix=".tmp", dir=folder)
+    except OSError as e:
+        raise CLIError(f"{what}: cannot write in {folder}: {_reason(e)}") from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def check_output_path(path: str | Path, option: str = "-o/--output") -> Path:
+    """Check, before any work, that the file ``path`` can be written (atomically: a temporary
+    file in its folder, then a rename over it). Creates nothing that stays.
+
+    Raises
+    ------
+    CLIError
+        One line naming the option and the path: its folder is missing, not a folder or not
+        writable, or ``path`` is a directory, e.g.
+        ``-o/--output out/x.png: cannot write: folder out does not exist``.
+    """
+    path = Path(path)
+    what = f"{option} {path}"
+    if path.is_dir():
+        raise CLIError(f"{what}: cannot write: is a directory, not a file")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.exists():
+        raise CLIError(f"{what}: cannot write: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise CLIError(f"{what}: cannot write: {folder} is not a folder")
+    _probe(folder, what)
+    return path
+
+
+def check_output_dir(path: str | Path, option: str = "--out") -> Path:
+    """Check, before any work, that the folder ``path`` exists and is writable, or can be
+    created (its nearest existing ancestor is a writable folder). Creates nothing.
+
+    Raises
+    ------
+    CLIError
+        One line naming the option and the path, e.g. ``--out report.md: exists and is not a
+        directory`` or ``--out /proc/x: cannot write in /proc: no such file or directory``.
+    """
+    path = Path(path)
+    what = f"{option} {path}"
+    if path.exists() and not path.is_dir():
+        raise CLIError(f"{what}: exists and is not a directory")
+    ancestor = path.absolute()
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise CLIError(f"{what}: cannot write: {ancestor} is not a folder")
+    _probe(ancestor, what)
+    return path
 
 
 # --------------------------------------------------------------------------- arguments

@@ -17,6 +17,7 @@ from typing import Any
 import usd_export
 from service.commands._common import (
     CLIError,
+    check_output_path,
     cli_command,
     format_table,
     load_stack,
@@ -84,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         fmt = usd_export.format_from_path(args.output)
     except ValueError as e:
         raise CLIError(str(e)) from None
+    check_output_path(args.output)
     stacks = [load_stack(path, model=args.model) for path in args.stacks]
     names = [usd_export.material_name(s.name, path) for s, path in zip(stacks, args.stacks,
                                                                       strict=True)]

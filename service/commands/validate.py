@@ -18,6 +18,7 @@ from typing import Any
 import tm_core
 from service.commands._common import (
     CLIError,
+    check_output_dir,
     cli_command,
     load_spec,
     positive_int,
@@ -136,9 +137,7 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError("\n".join(problems))
     models = args.models or report.DEFAULT_MODELS
     brdf_samples = args.brdf_samples or min(DEFAULT_BRDF_SAMPLES, max(args.samples // 5, 1))
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"--out {out}: exists and is not a directory")
+    out = check_output_dir(args.out)
     command = "layertm validate " + " ".join(
         [*(str(p) for p in args.stacks), "--out", str(out), "--samples", str(args.samples),
          "--brdf-samples", str(brdf_samples), "--seed", str(args.seed),

@@ -288,3 +288,45 @@ def test_jsonable_and_table_helpers():
         "a": [1.0, None], "b": 3, "c": True}
     table = format_table(["x", "name"], [[1.5, "a"], [10.25, "bb"]])
     assert table.splitlines() == ["      x  name", "-------  ----", " 1.5000  a", "10.2500  bb"]
+
+
+# --------------------------------------------------------------------------- output paths
+
+
+def test_check_output_path_accepts_a_writable_file_and_leaves_nothing(tmp_path):
+    from service.commands._common import check_output_path
+
+    assert check_output_path(tmp_path / "x.png") == tmp_path / "x.png"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(("target", "message"), [
+    ("{tmp}/no/dir/x.png", "folder {tmp}/no/dir does not exist"),
+    ("{tmp}/file/x.png", "{tmp}/file is not a folder"),
+    ("{tmp}", "is a directory, not a file"),
+    ("/proc/x.png", "cannot write in /proc"),
+])
+def test_check_output_path_names_the_problem_in_one_line(target, message, tmp_path):
+    from service.commands._common import CLIError, check_output_path
+
+    if target.startswith("/proc") and not Path("/proc/self").exists():
+        pytest.skip("no /proc on this platform")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(CLIError) as info:
+        check_output_path(target.format(tmp=tmp_path))
+    text = str(info.value)
+    assert "\n" not in text and message.format(tmp=tmp_path) in text
+    assert text.startswith(f"-o/--output {target.format(tmp=tmp_path)}: ")
+    assert [p.name for p in tmp_path.iterdir()] == ["file"]
+
+
+def test_check_output_dir_allows_a_new_folder_but_not_a_file(tmp_path):
+    from service.commands._common import CLIError, check_output_dir
+
+    assert check_output_dir(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "file").write_text("")
+    with pytest.raises(CLIError, match="exists and is not a directory"):
+        check_output_dir(tmp_path / "file")
+    with pytest.raises(CLIError, match="is not a folder"):
+        check_output_dir(tmp_path / "file" / "sub")
