@@ -30,6 +30,7 @@ import numpy as np
 
 from tm_core.kernels.fresnel import fresnel_conductor_real
 from tm_core.kernels.ggx import ALPHA_MIN, GRAZING_COS, reflect, sample_vndf
+from tm_core.kernels.numerics import TINY
 from tm_core.kernels.rng import splitmix64, unit_interval
 from tm_core.lobes import Lobes, TopLobe
 
@@ -153,8 +154,6 @@ def _gd(mu: np.ndarray, alpha: np.ndarray) -> np.ndarray:
 # with (n, 1) ones, and on reductions over a short trailing axis).
 # ----------------------------------------------------------------------------------------------
 
-#: Floor of squared norms in divisions (a zero norm only occurs for wo = -wi, masked anyway).
-_TINY = 1e-300
 #: Floor of the normalising tables in divisions (GD >= 0.3 and the upper fraction >= 0.5 on the
 #: whole domain; the floor only keeps entries finite).
 _TABLE_FLOOR = 1e-12
@@ -184,8 +183,9 @@ def _half_cos2(wi: np.ndarray, wo: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     ii = wx * wx + wy * wy + wz * wz
     nn = ii + (ox * ox + oy * oy + oz * oz)
     sz2 = np.square(wz + oz)
-    n2_m = np.maximum(nn + 2.0 * (p + zz), _TINY)
-    n2_r = np.maximum(nn + 2.0 * (zz - p), _TINY)
+    # Squared norms floored at TINY: a zero norm only occurs for wo = -wi, masked anyway.
+    n2_m = np.maximum(nn + 2.0 * (p + zz), TINY)
+    n2_r = np.maximum(nn + 2.0 * (zz - p), TINY)
     cos_d = (ii + p + zz) / np.sqrt(n2_m)  # wi . h_m
     return sz2 / n2_m, sz2 / n2_r, cos_d
 

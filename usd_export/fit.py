@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tm_core.kernels.ggx import ALPHA_MIN
+from tm_core.kernels.numerics import TINY
 from usd_export import network
 from usd_export.network import GSLobe
 
@@ -205,7 +206,7 @@ def _solve_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarr
         g0, g9 = g[..., 0] + lam * d, g[..., 1] - lam * d
         a00, a01, a11 = h[..., 0, 0] + lam, h[..., 0, 1] - lam, h[..., 1, 1] + lam
         det = a00 * a11 - a01 * a01
-        det = np.where(det > 0, det, 1e-300)
+        det = np.where(det > 0, det, TINY)
         d0, d9 = (a11 * g0 - a01 * g9) / det, (a00 * g9 - a01 * g0) / det
         # Backtracking over a few step lengths (the compensation term makes the problem
         # strongly nonlinear for small node weights): keep the best projected candidate.

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from tm_core.kernels.numerics import TINY
+
 __all__ = ["fresnel_conductor", "fresnel_conductor_real", "fresnel_dielectric"]
 
 
 _FMAX = float(np.finfo(np.float64).max)
-#: Floor of the denominators of the real form; they vanish only with no interface (eta = 1,
-#: kappa = 0) at grazing incidence, where the numerators vanish too.
-_TINY = 1e-300
 
 
 def _nan_to_one(f: np.ndarray) -> np.ndarray:
@@ -95,10 +94,12 @@ def fresnel_conductor_real(cos_i: np.ndarray, eta: np.ndarray, kappa: np.ndarray
     ab2 = np.sqrt(t0 * t0 + 4.0 * np.square(eta * kappa))  # a^2 + b^2
     a = np.sqrt(np.maximum(0.5 * (ab2 + t0), 0.0))
     two_ac = 2.0 * a * c
-    rs = (ab2 - two_ac + c2) / np.maximum(ab2 + two_ac + c2, _TINY)
+    # The denominators vanish only with no interface (eta = 1, kappa = 0) at grazing incidence,
+    # where the numerators vanish too: floored at TINY.
+    rs = (ab2 - two_ac + c2) / np.maximum(ab2 + two_ac + c2, TINY)
     u = c2 * ab2 + s2 * s2
     v = two_ac * s2
-    rp = rs * (u - v) / np.maximum(u + v, _TINY)
+    rp = rs * (u - v) / np.maximum(u + v, TINY)
     f = np.clip(0.5 * (rs + rp), 0.0, 1.0)
     # eta = 1 + 0i is no interface: 0, also at grazing incidence where the form above is 0/0.
     return np.where((eta == 1.0) & (kappa == 0.0), 0.0, f)

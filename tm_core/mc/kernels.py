@@ -27,6 +27,7 @@ import numpy as np
 from tm_core.kernels.fresnel import fresnel_conductor_real, fresnel_dielectric
 from tm_core.kernels.ggx import GRAZING_COS, ndf, reflection_terms, sample_vndf, smith_g1
 from tm_core.kernels.hg import hg_phase, sample_hg
+from tm_core.kernels.numerics import TINY
 
 __all__ = [
     "FLIP_Z",
@@ -44,8 +45,6 @@ __all__ = [
     "unit",
 ]
 
-#: Smallest divisor of the kernels and the walk (lengths, cosines), far below any physical value.
-TINY = 1e-300
 #: Multiplies a direction into its mirror image about the surface plane: (x, y, z) -> (x, y, -z).
 FLIP_Z = np.array([1.0, 1.0, -1.0])
 

@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from tm_core.kernels.numerics import TINY
 from tm_core.lobes import FLUXES, Lobes, TopLobe
 from tm_core.stack import Component, Stack
 
@@ -78,9 +79,6 @@ def positive_ratio(num: np.ndarray | float, den: np.ndarray | float,
     n, d = np.broadcast_arrays(np.asarray(num, dtype=float), np.asarray(den, dtype=float))
     return np.divide(n, d, out=np.zeros(n.shape), where=d > eps)
 
-
-#: Smallest |denominator| in :func:`reciprocal` (its log, -690.8, keeps log-scales finite).
-TINY = 1e-300
 
 
 def reciprocal(den: np.ndarray | float) -> np.ndarray | float:
