@@ -16,6 +16,10 @@ albedo(stack, cos_theta_i, model=DEFAULT_MODEL)
     Directional albedo, (..., C).
 brdf(stack, wi, wo, model=DEFAULT_MODEL), pdf(...), sample(...)
     The BSDF of the mixture: f (no cosine), the sampling density, and importance sampling.
+set_cache_budget(max_bytes), cache_info(), clear_caches()
+    The models' caches of direction-independent work (per stack and per parameter set) share
+    one budget in bytes, default 256 MiB (``tm_core.cache``); ``cache_info()`` reports the
+    budget, the bytes and entries held, hits and misses.
 
 tm_core stands on the standard library, NumPy and SciPy only (``tests/tm_core/test_imports.py``
 checks it): no web, schema or USD library; its only I/O reads the packaged tables (and writes
@@ -23,6 +27,7 @@ checks it): no web, schema or USD library; its only I/O reads the packaged table
 """
 
 from tm_core.api import DEFAULT_MODEL, MODELS, albedo, brdf, lobes, pdf, sample
+from tm_core.cache import CacheInfo, cache_info, clear_caches, set_cache_budget
 from tm_core.lobes import FLUXES, Lobes, TopLobe
 from tm_core.stack import Component, Conductor, Dielectric, Diffuse, Medium, Stack
 
@@ -30,6 +35,7 @@ __all__ = [
     "DEFAULT_MODEL",
     "FLUXES",
     "MODELS",
+    "CacheInfo",
     "Component",
     "Conductor",
     "Dielectric",
@@ -40,7 +46,10 @@ __all__ = [
     "TopLobe",
     "albedo",
     "brdf",
+    "cache_info",
+    "clear_caches",
     "lobes",
     "pdf",
     "sample",
+    "set_cache_budget",
 ]

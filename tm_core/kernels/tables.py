@@ -56,11 +56,11 @@ point.
 
 from __future__ import annotations
 
-from functools import lru_cache
 from itertools import product
 
 import numpy as np
 
+from tm_core.cache import bounded_cache
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.kernels.ggx import ALPHA_MIN
 from tm_core.kernels.table_grid import (
@@ -273,12 +273,7 @@ def _fgd_fixed(mu, alpha, eta, kappa):
         return None
     shape = np.broadcast_shapes(mu.shape, pars[0].shape)
     a, e, k = (v.reshape(-1) for v in pars)
-    key = (a.tobytes(), e.tobytes(), k.tobytes())
-    if key not in _FIXED_ROWS:  # first call with these parameter sets
-        if len(_FIXED_ROWS) >= 512:
-            _FIXED_ROWS.clear()
-        _FIXED_ROWS[key] = _fixed_rows(a, e, k)
-    t1 = _FIXED_ROWS[key]
+    t1 = _cached_rows(a.tobytes(), e.tobytes(), k.tobytes())
     if t1 is None:
         return None
     n_mu = t1.shape[1]
@@ -293,8 +288,11 @@ def _fgd_fixed(mu, alpha, eta, kappa):
     return np.where(bad, np.nan, out)
 
 
-#: (alpha, eta, kappa) bytes of the raw parameter sets -> their mu rows (or None: not linear).
-_FIXED_ROWS: dict[tuple[bytes, bytes, bytes], np.ndarray | None] = {}
+@bounded_cache(maxsize=512)
+def _cached_rows(a: bytes, e: bytes, k: bytes) -> np.ndarray | None:
+    """:func:`_fixed_rows` of the raw parameter sets given as the bytes of their float64
+    (alpha, eta, kappa) arrays (the key of the cache)."""
+    return _fixed_rows(*(np.frombuffer(b, dtype=np.float64) for b in (a, e, k)))
 
 
 def _fixed_rows(a, e, k):
@@ -469,7 +467,7 @@ def tir(mu, alpha, eta):
     return _tir_general(mu, alpha, eta)
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def _tir_slice(e: float) -> np.ndarray:
     """The TIR table interpolated along its eta axis at ``e`` (< 1): (n_z, n_alpha), read-only."""
     table = load_tables()["tir"]
@@ -484,7 +482,7 @@ def clear_caches() -> None:
 
     For benchmarks of first calls; results do not depend on the caches.
     """
-    _FIXED_ROWS.clear()
+    _cached_rows.cache_clear()
     _tir_slice.cache_clear()
 
 

@@ -56,11 +56,11 @@ component c lost), whose differences are the energies of the components' lobes.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
 
+from tm_core.cache import bounded_cache
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA, sample_vndf, smith_g1
 from tm_core.kernels.hg import sample_hg
@@ -125,7 +125,7 @@ class Grid:
         return np.sqrt(np.maximum(1.0 - np.square(self.s[:m] / n), 0.0))
 
 
-@lru_cache(maxsize=64)
+@bounded_cache(maxsize=64)
 def grid(breaks: tuple[float, ...], n_segment: int = N_SEGMENT) -> Grid:
     """Ordinates for the sorted distinct region indices ``breaks``: ``n_segment`` Gauss-Legendre
     cosines on each segment [b_(j-1), b_j] of s (b_0 = 0), in the region of index b_j."""
@@ -164,7 +164,7 @@ def _deposit(g: Grid, m: int, s: np.ndarray, w: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Component matrices (cached per parameter set and ordinate grid; direction-independent)
 # --------------------------------------------------------------------------------------------
-@lru_cache(maxsize=8)
+@bounded_cache(maxsize=8)
 def vndf_uniforms(n_u: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Quadrature over the VNDF sampler's uniforms: (u1, u2, weight), flat (n_u^2 / 2,) each,
     weights summing to 1. u1 (azimuth of the visible normal) by the midpoint rule on [0, 1/2)
@@ -223,7 +223,7 @@ def _s_of(mu: np.ndarray, n: float) -> np.ndarray:
     return n * np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
 
 
-@lru_cache(maxsize=8)
+@bounded_cache(maxsize=8)
 def curve_nodes(n: int) -> np.ndarray:
     """``n`` cosines on [0, 1] for albedo curves, dense at grazing: linspace(0, 1, n)^1.5."""
     return np.linspace(0.0, 1.0, n) ** 1.5
@@ -242,7 +242,7 @@ def ss_albedos(scatter: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     return w_r.sum(axis=1), w_t.sum(axis=1)
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def ss_curve(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`ss_albedos` on ``curve_nodes(N_CURVE)`` with ``N_VNDF`` uniforms per axis (light
     from the side of index 1 into relative index ``eta``), for near-smooth components. (tmx's
@@ -250,7 +250,7 @@ def ss_curve(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     return ss_albedos(vndf_scatter(_CURVE_MU, alpha, eta))
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def _ss_conductor_curve(alpha: float, eta: tuple[float, ...],
                         kappa: tuple[float, ...]) -> np.ndarray:
     """Single-scattering albedo (C, M) of a rough conductor on ``_CURVE_MU``."""
@@ -284,7 +284,7 @@ def specular_albedos(kind: str, alpha: float, eta, kappa, mu: np.ndarray, microf
     return r, t
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def _interface(alpha: float, n_a: float, n_b: float, g: Grid, microfacet: str):
     """Grid matrices (R, T, R', T') (out, in) of a dielectric interface (index n_a above, n_b
     below) and their scattered (non-specular) parts."""
@@ -326,7 +326,7 @@ def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
     return np.clip(yz, 0.0, 1.0), fresnel_conductor(c[None], e, k) * (g1 * q)[None]
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def _conductor(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...], n_a: float, g: Grid):
     """Grid reflection matrix (C, out, in) of the conductor base and its scattered part."""
     mu = g.mu(n_a)
@@ -339,7 +339,7 @@ def _conductor(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...], n
     return R, R
 
 
-@lru_cache(maxsize=128)
+@bounded_cache(maxsize=128)
 def _phase(gg: float, n: float, g: Grid) -> tuple[np.ndarray, np.ndarray]:
     """Order-0 HG phase matrices of a region: (P_same, P_reverse) (out, in), the fractions of the
     light scattered from a down ordinate that leave down / up (columns of the sum are 1)."""
@@ -370,7 +370,7 @@ def _expm_unit(x: np.ndarray) -> np.ndarray:
     return out
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def _medium(sigma_s: tuple[float, ...], sigma_a: tuple[float, ...], gg: float, d: float, n: float,
             g: Grid):
     """Grid matrices (R, T) (C, m, m) of a homogeneous HG slab (the same from both sides), and
@@ -587,7 +587,7 @@ class _System(NamedTuple):
     n_comps: int
 
 
-@lru_cache(maxsize=64)
+@bounded_cache(maxsize=64)
 def _system(stack: Stack, microfacet: str, n_segment: int) -> _System:
     """The direction-independent part for a stack: grid, component matrices, shed tables."""
     comps = stack.components()

@@ -28,10 +28,9 @@ class model over a stack), and here the model itself.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 
+from tm_core.cache import bounded_cache
 from tm_core.kernels.ggx import SMOOTH_ALPHA
 from tm_core.lobes import Lobes, TopLobe
 from tm_core.models import ordinates
@@ -87,7 +86,7 @@ __all__ = [
 SHAPE_THETA_DEG = np.concatenate([np.linspace(0.0, 88.0, 45), [89.0, 89.9]])
 
 
-@lru_cache(maxsize=64)
+@bounded_cache(maxsize=64)
 def _shape_nodes(stack: Stack, microfacet: str,
                  features: Features) -> tuple[np.ndarray, np.ndarray, list[Slot], TopLobe | None]:
     """Per-component energy shares (M, L, C) and roughnesses (M, L) of the lobes at the angles

@@ -5,11 +5,11 @@ conductor's hemispherical albedo (``docs/tmx.md`` § The changes against TM6, C1
 
 from __future__ import annotations
 
-from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
 
+from tm_core.cache import bounded_cache
 from tm_core.kernels.fresnel import fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA
 from tm_core.kernels.hg import sample_hg
@@ -42,14 +42,14 @@ def mu_grid() -> np.ndarray:
     return ordinates.curve_nodes(MU_NODES)
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def _vndf_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`ordinates.vndf_scatter` on ``mu_grid()`` (``N_U`` uniforms per axis), shared by the
     single-scattering albedos and the first-return statistics."""
     return ordinates.vndf_scatter(mu_grid(), alpha, eta, n_u=N_U)
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def _ss_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     """(R_ss, T_ss) on ``mu_grid()`` (:func:`ordinates.ss_albedos`)."""
     return ordinates.ss_albedos(_vndf_nodes(alpha, eta))
@@ -99,7 +99,7 @@ class InterfaceAverages(NamedTuple):
     t_trap: float
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def diffuse_interface(alpha: float, eta: float, microfacet: str) -> InterfaceAverages:
     """Direction-independent averages of a dielectric interface (relative index ``eta`` below).
 
@@ -126,7 +126,7 @@ def diffuse_interface(alpha: float, eta: float, microfacet: str) -> InterfaceAve
                              float(hemispherical(r_b)), float(hemispherical(t_b)), r_trap, t_trap)
 
 
-@lru_cache(maxsize=256)
+@bounded_cache(maxsize=256)
 def return_statistics(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     """First return of light transmitted down by a rough coat and sent back up along the mirror
     of each refracted direction (a smooth base): per cosine node of ``mu_grid()``, the
@@ -139,7 +139,7 @@ def return_statistics(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]
     return (w * r_b).sum(1) / den, (w * r_b * cone).sum(1) / den
 
 
-@lru_cache(maxsize=64)
+@bounded_cache(maxsize=64)
 def _backscatter_table(g: float) -> tuple[np.ndarray, float]:
     """u(mu) on ``mu_grid()`` and its mu-average (see :func:`normal_backscatter`)."""
     n_xi = 512
@@ -171,7 +171,7 @@ def normal_backscatter(mu: np.ndarray, g: float) -> tuple[np.ndarray, float]:
     return np.interp(np.asarray(mu, dtype=float), mu_grid(), tab), u_d
 
 
-@lru_cache(maxsize=64)
+@bounded_cache(maxsize=64)
 def rho_hemi(fgd: FgdFn, alpha: float, eta: tuple[float, ...],
              kappa: tuple[float, ...]) -> np.ndarray:
     """Hemispherical (cosine-weighted) albedo of a conductor, per channel (C,)."""
