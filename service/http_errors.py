@@ -14,9 +14,15 @@ from typing import Any
 
 from fastapi.responses import JSONResponse
 
-from service.schema import problems_from_error_dicts
+from service.schema import StackError, exact, load_json, problems_from_error_dicts
 
-__all__ = ["ProblemError", "error_response", "format_loc", "problems_from_errors"]
+__all__ = [
+    "ProblemError",
+    "error_response",
+    "format_loc",
+    "malformed_json_problems",
+    "problems_from_errors",
+]
 
 
 class ProblemError(Exception):
@@ -84,6 +90,50 @@ def _limit_message(err: Mapping[str, Any]) -> str | None:
     )
 
 
+#: Request fields whose upper bound is a service limit of another name (field -> the limit, as
+#: the 422 names it), and the seed, whose bound is the 32-bit range.
+BOUND_NAMES: dict[str, str] = {
+    "samples": "limit max_mc_samples",
+    "size": "limit max_preview_size",
+    "spp": "limit max_preview_spp",
+    "seed": "2**32 - 1: seeds are unsigned 32-bit integers",
+}
+
+
+def _bound_message(err: Mapping[str, Any]) -> str | None:
+    """``must be <= 100000 (limit max_mc_samples)`` for a top-level field of :data:`BOUND_NAMES`."""
+    loc = tuple(err.get("loc", ()))
+    if err.get("type") != "less_than_equal" or len(loc) != 1 or loc[0] not in BOUND_NAMES:
+        return None
+    bound = (err.get("ctx") or {}).get("le")
+    if not isinstance(bound, (int, float)):
+        return None
+    return f"must be <= {exact(bound)} ({BOUND_NAMES[str(loc[0])]})"
+
+
+def malformed_json_problems(
+    errors: Iterable[Mapping[str, Any]], body: Any
+) -> list[dict[str, str]] | None:
+    """The 400 problems of a body that is not JSON, or None when no error is ``json_invalid``.
+
+    ``body`` is the text FastAPI failed to decode (``RequestValidationError.body``); it is
+    decoded again by :func:`service.schema.load_json`, the CLI's decoder, so both front ends
+    give the same message: line and column, a trailing comma named as such.
+    """
+    invalid = [e for e in errors if e.get("type") == "json_invalid"]
+    if not invalid:
+        return None
+    if isinstance(body, (str, bytes, bytearray)):
+        try:
+            load_json(body)
+        except StackError as e:
+            return [{"loc": "body", "msg": f"malformed JSON: {p.msg}"} for p in e.problems]
+    # not reached for FastAPI's errors (their body is the text that failed); kept total
+    pos = invalid[0].get("loc", ("body", "?"))[-1]
+    why = (invalid[0].get("ctx") or {}).get("error", "invalid JSON")
+    return [{"loc": "body", "msg": f"malformed JSON: {why} at character {pos}"}]
+
+
 def problems_from_errors(errors: Iterable[Mapping[str, Any]]) -> list[dict[str, str]]:
     """Pydantic error dicts of a request body -> the service's problem list.
 
@@ -105,7 +155,7 @@ def problems_from_errors(errors: Iterable[Mapping[str, Any]]) -> list[dict[str, 
         loc = tuple(err.get("loc", ()))
         if loc and loc[0] == "body":
             loc = loc[1:]
-        limit_msg = _limit_message({**err, "loc": loc})
+        limit_msg = _limit_message({**err, "loc": loc}) or _bound_message({**err, "loc": loc})
         if limit_msg is not None:
             add(format_loc(loc), limit_msg)
             continue

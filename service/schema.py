@@ -9,6 +9,9 @@ parse_spec(data) -> StackSpec
 StackSpec
     The pydantic model (``StackSpec.model_json_schema()`` is the published JSON Schema);
     ``spec.to_core()`` builds the ``tm_core.Stack``.
+load_json(text) -> Any
+    Decode JSON text (both front ends: the CLI's files and the HTTP bodies' syntax errors), with
+    the line and column of a syntax error and a trailing comma named as such.
 problems_from_validation_error(exc), problems_from_error_dicts(errors) -> list[Problem]
     Turn a pydantic ``ValidationError`` or its error dicts (for example those FastAPI reports
     for a request body holding a ``StackSpec``) into our ``layers[1].g: must be in (-1, 1)``
@@ -38,7 +41,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
@@ -69,6 +72,8 @@ __all__ = [
     "Problem",
     "StackError",
     "StackSpec",
+    "exact",
+    "load_json",
     "parse_spec",
     "parse_stack",
     "problems_from_error_dicts",
@@ -149,9 +154,16 @@ def _spectral(description: str, **bounds: float) -> Any:
     return Annotated[tuple[item, item, item], BeforeValidator(_as_triple), WithJsonSchema(schema)]
 
 
+#: Physical range of a refractive index (real part): outside it the models' arithmetic is
+#: meaningless (the fuzzer found indices such as 5e-324 that overflow the relative indices).
+INDEX_RANGE = (1e-3, 1e3)
+_LO, _HI = INDEX_RANGE
+#: The rule of every refractive index, as the schema states it and the errors say it.
+_PHYSICAL = f"must be in [{_LO:g}, {_HI:g}] (a physical refractive index)"
+
 _CONDUCTOR_N = (
-    "Real part n of the absolute (vacuum-referenced) complex index, > 0: a number or an RGB "
-    "triple. Give ior and k, or material."
+    f"Real part n of the absolute (vacuum-referenced) complex index, in [{_LO:g}, {_HI:g}]: a "
+    "number or an RGB triple. Give ior and k, or material."
 )
 _CONDUCTOR_K = (
     "Extinction coefficient k of the absolute complex index, >= 0: a number or an RGB triple. "
@@ -173,7 +185,7 @@ else:
     Absorption = _spectral(
         "Absorption coefficient per unit length, >= 0: a number or an RGB triple.", ge=0.0
     )
-    ConductorN = _spectral(_CONDUCTOR_N, gt=0.0)
+    ConductorN = _spectral(_CONDUCTOR_N, ge=_LO, le=_HI)
     ConductorK = _spectral(_CONDUCTOR_K, ge=0.0)
     Albedo = _spectral("Lambertian albedo, in [0, 1]: a number or an RGB triple.", ge=0.0, le=1.0)
 
@@ -188,25 +200,6 @@ Alpha = Annotated[
 ]
 
 
-#: Physical range of a refractive index (real part): outside it the models' arithmetic is
-#: meaningless (the fuzzer found indices such as 5e-324 that overflow the relative indices).
-INDEX_RANGE = (1e-3, 1e3)
-
-
-_Index = TypeVar("_Index", float, tuple[float, ...])
-
-
-def _check_index(value: _Index) -> _Index:
-    lo, hi = INDEX_RANGE
-    values = value if isinstance(value, tuple) else (value,)
-    if any(not lo <= v <= hi for v in values):
-        raise PydanticCustomError(
-            "index_range", "must be in [{lo}, {hi}] (a physical refractive index)",
-            {"lo": f"{lo:g}", "hi": f"{hi:g}"},
-        )
-    return value
-
-
 class _Layer(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -216,12 +209,12 @@ class DielectricSpec(_Layer):
 
     type: Literal["dielectric"] = Field(description="Layer type.")
     ior: Number = Field(
-        gt=0.0,
-        description="Absolute (real) refractive index of the material below the interface, > 0.",
+        ge=_LO,
+        le=_HI,
+        description="Absolute (real) refractive index of the material below the interface, in "
+        f"[{_LO:g}, {_HI:g}].",
     )
     alpha: Alpha = 0.0
-
-    _index = field_validator("ior")(_check_index)
 
 
 class MediumSpec(_Layer):
@@ -264,11 +257,6 @@ class ConductorSpec(_Layer):
         f"{', '.join(f'{w:g}' for w in PRESET_WAVELENGTHS_NM)} nm).",
     )
     alpha: Alpha = 0.0
-
-    @field_validator("ior")
-    @classmethod
-    def _physical_ior(cls, value: tuple[float, ...] | None) -> tuple[float, ...] | None:
-        return value if value is None else _check_index(value)
 
     @field_validator("material")
     @classmethod
@@ -361,9 +349,12 @@ class StackSpec(BaseModel):
         "", max_length=MAX_NAME_CHARS, description="Material name (used by the exporters)."
     )
     ambient_ior: Number = Field(
-        1.0, gt=0.0, description="Refractive index of the ambient medium above the stack, > 0."
+        1.0,
+        ge=_LO,
+        le=_HI,
+        description=f"Refractive index of the ambient medium above the stack, in [{_LO:g}, "
+        f"{_HI:g}].",
     )
-    _ambient_index = field_validator("ambient_ior")(_check_index)
     layers: list[LayerSpec] = Field(
         min_length=1,
         max_length=MAX_LAYERS,
@@ -417,7 +408,17 @@ _TYPE_NAMES = {bool: "a boolean", str: "a string", int: "an integer", float: "a 
                list: "a list", dict: "an object", type(None): "null"}
 
 #: Fields whose range is stated as an interval rather than as two one-sided bounds.
-_RANGES = {"alpha": "must be in [0, 1]", "g": "must be in (-1, 1)", "albedo": "must be in [0, 1]"}
+_RANGES = {"alpha": "must be in [0, 1]", "g": "must be in (-1, 1)", "albedo": "must be in [0, 1]",
+           "ior": _PHYSICAL, "ambient_ior": _PHYSICAL}
+
+
+def exact(bound: float) -> str:
+    """A bound as the errors print it: integers in full (4294967295, not 4.29497e+09), other
+    numbers in their shortest exact form (0.001, 89.9)."""
+    if isinstance(bound, int) and not isinstance(bound, bool):
+        return str(bound)
+    x = float(bound)
+    return str(int(x)) if x.is_integer() and abs(x) < 2**53 else repr(x)
 
 
 def _got(value: Any) -> str:
@@ -465,10 +466,16 @@ def _message(err: Mapping[str, Any]) -> str:
         return "missing required field"
     if kind == "extra_forbidden":
         return "unknown field"
-    if kind in ("float_type", "float_parsing", "int_type", "int_parsing"):
+    if kind in ("int_type", "int_parsing", "int_from_float"):
+        if isinstance(value, float) and not isinstance(value, bool):
+            return f"must be an integer (no decimal point), got {value!r}"  # 8.0 for 8
+        return f"must be an integer, got {_got(value)}"
+    if kind in ("float_type", "float_parsing"):
         if isinstance(value, int) and not isinstance(value, bool):
             return "must be finite (no NaN or infinity)"  # an integer beyond float range
         return f"must be a number, got {_got(value)}"
+    if kind == "bool_type":
+        return f"must be true or false, got {_got(value)}"
     if kind == "finite_number":
         return "must be finite (no NaN or infinity)"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
@@ -476,8 +483,7 @@ def _message(err: Mapping[str, Any]) -> str:
             return _RANGES[field]
         op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<",
               "less_than_equal": "<="}[kind]
-        bound = next(iter(ctx.values()))
-        return f"must be {op} {bound:g}"
+        return f"must be {op} {exact(next(iter(ctx.values())))}"
     if kind in ("string_type", "string_sub_type"):
         return f"must be a string, got {_got(value)}"
     if kind == "string_too_long":
@@ -551,26 +557,48 @@ def _merge_channels(problems: list[Problem]) -> list[Problem]:
 # --------------------------------------------------------------------------------------------
 
 
-def _decode(data: bytes | str | Mapping[str, Any]) -> Any:
-    if isinstance(data, Mapping):
-        return dict(data)
+def _syntax_error(e: json.JSONDecodeError) -> str:
+    """``invalid JSON at line L, column C: why``; a trailing comma is named, at the comma."""
+    doc, pos = e.doc, e.pos
+    if pos < len(doc) and doc[pos] in "]}":
+        before = doc[:pos].rstrip()
+        if before.endswith(","):
+            comma = len(before) - 1
+            line = doc.count("\n", 0, comma) + 1
+            column = comma - (doc.rfind("\n", 0, comma) + 1) + 1
+            closing = "array" if doc[pos] == "]" else "object"
+            return (
+                f"invalid JSON at line {line}, column {column}: trailing comma before the end of "
+                f"the {closing} (JSON allows none)"
+            )
+    return f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}"
+
+
+def load_json(data: bytes | bytearray | str) -> Any:
+    """Decode JSON text as both front ends do; raises :class:`StackError` naming line and column.
+
+    ``json.loads`` reads NaN/Infinity literals (and overflowing numbers as inf), so the schema
+    can reject them with a field path instead of a bare syntax error.
+    """
     if isinstance(data, (bytes, bytearray)):
         try:
             data = bytes(data).decode("utf-8-sig")
         except UnicodeDecodeError as e:
             raise StackError([Problem("", f"not UTF-8 text (byte {e.start})")]) from None
-    if not isinstance(data, str):
-        return data  # an already-decoded document of the wrong kind: parse_spec names it
     try:
-        # json.loads reads NaN/Infinity literals (and overflowing numbers as inf), so the schema
-        # can reject them with a field path instead of a bare syntax error.
         return json.loads(data)
     except json.JSONDecodeError as e:
-        raise StackError(
-            [Problem("", f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}")]
-        ) from None
+        raise StackError([Problem("", _syntax_error(e))]) from None
     except RecursionError:
         raise StackError([Problem("", "invalid JSON: nested too deeply")]) from None
+
+
+def _decode(data: bytes | str | Mapping[str, Any]) -> Any:
+    if isinstance(data, Mapping):
+        return dict(data)
+    if not isinstance(data, (bytes, bytearray, str)):
+        return data  # an already-decoded document of the wrong kind: parse_spec names it
+    return load_json(data)
 
 
 def parse_spec(data: bytes | str | Mapping[str, Any]) -> StackSpec:

@@ -12,15 +12,20 @@ import pytest
 import tm_core
 from service.operations.stacks import check_model_support
 from service.schema import (
+    INDEX_RANGE,
     MAX_LAYERS,
     Problem,
     StackError,
     StackSpec,
+    exact,
+    load_json,
     parse_spec,
     parse_stack,
     problems_from_validation_error,
 )
 from tm_core.presets import PRESET_SOURCES, PRESETS
+
+PHYSICAL = "must be in [0.001, 1000] (a physical refractive index)"
 
 GOLD = {"type": "conductor", "material": "gold", "alpha": 0.05}
 DUSTY_GOLD = {
@@ -211,11 +216,11 @@ def test_diffuse_base_is_accepted_by_the_schema_but_not_by_tm6_or_belcour():
         # |g| >= 1
         (with_layer(1, g=1.0), ["layers[1].g: must be in (-1, 1)"]),
         (with_layer(1, g=-1.0), ["layers[1].g: must be in (-1, 1)"]),
-        # ior <= 0
-        (with_layer(0, ior=0.0), ["layers[0].ior: must be > 0"]),
-        (with_layer(2, ior=[0.18, -0.54, 1.36]), ["layers[2].ior[1]: must be > 0"]),
+        # ior <= 0 (below the physical range)
+        (with_layer(0, ior=0.0), [f"layers[0].ior: {PHYSICAL}"]),
+        (with_layer(2, ior=[0.18, -0.54, 1.36]), [f"layers[2].ior[1]: {PHYSICAL}"]),
         (with_layer(2, k=-1), ["layers[2].k: must be >= 0"]),
-        ({**DUSTY_GOLD, "ambient_ior": 0}, ["ambient_ior: must be > 0"]),
+        ({**DUSTY_GOLD, "ambient_ior": 0}, [f"ambient_ior: {PHYSICAL}"]),
         # diffuse albedo
         (
             {"layers": [{"type": "diffuse", "albedo": [0.5, 1.2, 0.5]}]},
@@ -272,11 +277,43 @@ def test_every_problem_is_reported_at_once():
 
 
 def test_invalid_json_names_line_and_column():
-    text = '{\n  "layers": [\n    {"type": "dielectric", "ior": 1.5,}\n  ]\n}'
-    assert problems(text) == [
-        "invalid JSON at line 3, column 39: Expecting property name enclosed in double quotes"
-    ]
+    text = '{\n  "layers": [\n    {"type": "dielectric" "ior": 1.5}\n  ]\n}'
+    assert problems(text) == ["invalid JSON at line 3, column 27: Expecting ',' delimiter"]
     assert problems(b"\xff\xfe{") == ["not UTF-8 text (byte 0)"]
+
+
+@pytest.mark.parametrize(
+    ("text", "where", "closing"),
+    [
+        ('{\n  "layers": [\n    {"type": "dielectric", "ior": 1.5,}\n  ]\n}', "3, column 38",
+         "object"),
+        ('{"layers": [{"type": "conductor", "material": "gold"},\n\n  ]}', "1, column 54",
+         "array"),
+    ],
+)
+def test_a_trailing_comma_is_named_at_the_comma(text, where, closing):
+    # json.loads says "Expecting property name enclosed in double quotes" / "Expecting value"
+    # at the closing bracket, which sends a reader looking for a missing name
+    assert problems(text) == [
+        f"invalid JSON at line {where}: trailing comma before the end of the {closing} (JSON "
+        "allows none)"
+    ]
+
+
+def test_load_json_is_the_decoder_of_parse_spec():
+    assert load_json(b'\xef\xbb\xbf{"a": [1, NaN]}')["a"][0] == 1  # BOM, NaN literal read
+    with pytest.raises(StackError) as info:
+        load_json("[1,]")
+    assert str(info.value) == (
+        "invalid JSON at line 1, column 3: trailing comma before the end of the array (JSON "
+        "allows none)"
+    )
+
+
+def test_bounds_print_exactly():
+    assert [exact(b) for b in (2**32 - 1, 0.001, 1000.0, 89.9, 1e-300)] == [
+        "4294967295", "0.001", "1000", "89.9", "1e-300"
+    ]
 
 
 def test_pathological_json():
@@ -381,14 +418,12 @@ def test_json_schema_is_generated_with_descriptions():
     json.dumps(schema)  # serialisable
 
 
-PHYSICAL = "must be in [0.001, 1000] (a physical refractive index)"
-
-
 @pytest.mark.parametrize(
     ("data", "problem"),
     [
         (with_layer(0, ior=5e-324), f"layers[0].ior: {PHYSICAL}"),
-        (with_layer(2, ior=[0.18, 2e3, 1.36]), f"layers[2].ior: {PHYSICAL}"),
+        (with_layer(2, ior=[0.18, 2e3, 1.36]), f"layers[2].ior[1]: {PHYSICAL}"),
+        (with_layer(2, ior=2e3), f"layers[2].ior: {PHYSICAL}"),
         ({**DUSTY_GOLD, "ambient_ior": 1e-9}, f"ambient_ior: {PHYSICAL}"),
     ],
 )
@@ -397,3 +432,18 @@ def test_indices_must_be_physical(data, problem):
     with pytest.raises(StackError) as exc:
         parse_stack(data)
     assert [str(p) for p in exc.value.problems] == [problem]
+
+
+def test_the_published_schema_states_the_index_range():
+    # what the validator accepts is what the schema says (an OpenAPI fuzzer relies on it)
+    defs = StackSpec.model_json_schema()["$defs"]
+    lo, hi = INDEX_RANGE
+    assert defs["DielectricSpec"]["properties"]["ior"] | {"minimum": lo, "maximum": hi} == (
+        defs["DielectricSpec"]["properties"]["ior"]
+    )
+    assert StackSpec.model_json_schema()["properties"]["ambient_ior"]["minimum"] == lo
+    [conductor_n, _null] = defs["ConductorSpec"]["properties"]["ior"]["anyOf"]
+    number, triple = conductor_n["anyOf"]
+    assert (number["minimum"], number["maximum"]) == (triple["items"]["minimum"], hi) == (lo, hi)
+    for value in (lo, hi):
+        parse_stack(with_layer(0, ior=value))
