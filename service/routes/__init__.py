@@ -1,10 +1,21 @@
-"""One router per resource of the HTTP service; :data:`ROUTERS` lists them in OpenAPI order."""
+"""One router per resource of the HTTP service; :data:`ROUTERS` lists them in OpenAPI order
+(the last, :mod:`service.routes.docs`, serves the interactive docs and is not in the schema)."""
 
 from __future__ import annotations
 
 from fastapi import APIRouter
 
-from service.routes import albedo, brdf, convert, health, lobes, metrics, presets, preview
+from service.routes import (
+    albedo,
+    brdf,
+    convert,
+    docs,
+    health,
+    lobes,
+    metrics,
+    presets,
+    preview,
+)
 
 __all__ = ["ROUTERS"]
 
@@ -17,4 +28,5 @@ ROUTERS: tuple[APIRouter, ...] = (
     presets.router,
     health.router,
     metrics.router,
+    docs.router,
 )
