@@ -18,7 +18,9 @@ seed 7; mc's standard errors of 1e4 walks are themselves noisy where rare paths 
 judged against that estimate too.
 
 ``cost``: set-up time of a new stack (the solution's cache cleared) and the evaluation time per
-direction on 1e5 random direction pairs, process CPU time, per stack with its component count.
+direction on 1e5 random direction pairs, process CPU time, per stack with its component count
+K; then the same for 1, 2 and 4 repetitions of a rough coat (n 1.5, alpha 0.2) over an absorbing
+medium, over a rough conductor (K = 3, 5, 9: the growth in layers).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ if str(ROOT) not in sys.path:
 from service.schema import parse_stack  # noqa: E402  (after the root is on sys.path)
 from tm_core import mc  # noqa: E402
 from tm_core.models import angular  # noqa: E402
-from tm_core.stack import Stack  # noqa: E402
+from tm_core.stack import Conductor, Dielectric, Medium, Stack  # noqa: E402
 
 THETA_I = (0.0, 30.0, 60.0, 80.0)
 IN_PLANE = (-80.0, -60.0, -45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0, 60.0, 80.0)
@@ -168,6 +170,19 @@ def cost(args: argparse.Namespace) -> None:
         t2 = time.process_time()
         k = sum(1 for c in stack.components() if not c.is_null)
         print(f"{name:30s} {k:3d} {t1 - t0:8.3f} {1e6 * (t2 - t1) / n:12.2f}")
+    for pairs in (1, 2, 4):
+        layers: list = []
+        for _ in range(pairs):
+            layers += [Dielectric(1.5, 0.2), Medium(0.3, 0.5, (0.05, 0.1, 0.2), 0.5)]
+        stack = Stack((*layers, Conductor((0.2, 0.9, 1.1), (3.0, 2.4, 2.2), 0.2)))
+        angular.clear_cache()
+        t0 = time.process_time()
+        bsdf = angular.solve(stack, orders=args.orders, n_mu=args.n_mu)
+        t1 = time.process_time()
+        bsdf.f(a, b)
+        t2 = time.process_time()
+        print(f"{f'{pairs} x (rough coat + medium)':30s} {2 * pairs + 1:3d} {t1 - t0:8.3f} "
+              f"{1e6 * (t2 - t1) / n:12.2f}")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 #: Default number of azimuthal Fourier orders (m = 0 .. ORDERS - 1).
-DEFAULT_ORDERS = 64
+DEFAULT_ORDERS = 40
 #: Default number of ordinates per segment of the Snell invariant.
 DEFAULT_N_MU = 64
 #: Directions evaluated per block (bounded temporaries of (block, M, C)).
@@ -150,7 +150,7 @@ class AngularBSDF:
                     path = 1.0 / wi[:, 2:3] + 1.0 / wo[:, 2:3]
                 f_ex = f_ex * np.exp(-sy.exact_tau[None, :] * np.maximum(path, 0.0))
             out += f_ex
-        if sy.below:
+        if sy.has_table:
             ko, wgt_o = _cubic_weights(wo[:, 2], sy.mu_e)
             ki, wgt_i = _cubic_weights(wi[:, 2], sy.mu_e)
             tab = np.zeros((wi.shape[0],) + sy.P.shape[2:])  # (N, M, C)

@@ -63,7 +63,7 @@ def segment_counts(n_mu: int, n_segments: int) -> tuple[int, ...]:
     """Ordinates per segment: ``n_mu`` on the first one (the directions that reach the ambient
     when it has the smallest index), half as many (at least 4) on the others, which hold light
     that only scattering brings out."""
-    return (n_mu,) + (max(4, n_mu // 2),) * (n_segments - 1)
+    return (n_mu,) + (max(8, n_mu // 4),) * (n_segments - 1)
 
 
 @lru_cache(maxsize=32)

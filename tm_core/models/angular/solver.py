@@ -23,6 +23,7 @@ is removed: its paths are purely specular, a delta lobe of the BSDF that f does 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -67,6 +68,11 @@ class System:
     P: np.ndarray
     albedo_e: np.ndarray
     n_channels: int
+
+    @cached_property
+    def has_table(self) -> bool:
+        """Whether any light that went below the top contributes to f."""
+        return bool(np.any(self.P))
 
 
 def _solve_loop(R_below: np.ndarray, Rb: np.ndarray, rhs: np.ndarray) -> np.ndarray:
