@@ -9,11 +9,16 @@ Layers of one request, outermost first:
 2. :class:`ApiKeyMiddleware` (only with an API key): 401 without the right bearer token.
 3. :class:`BodyLimitMiddleware`: reads the raw body, 413 past the limit, before any parsing.
 4. FastAPI: routing, validation (400 malformed JSON, 422 invalid body), the route.
-5. The route runs the CPU-bound work in a thread (:func:`service.routes._common.run_cpu`),
-   so the event loop keeps answering (health checks, other requests) while it runs.
+5. :class:`InternalErrorMiddleware`: an unexpected exception is a logged 500, and the
+   keep-alive connection stays usable.
+6. The route runs the CPU-bound work in one of the worker's CPU slots, a killable child process
+   (:mod:`service.worker_pool`), so the event loop keeps answering (health checks, other
+   requests) while it runs, a request past its deadline or whose client went away is stopped
+   at once, and a full queue is answered 503 with ``Retry-After``.
 
 At start-up (lifespan) each worker imports USD and MaterialX, loads the MaterialX libraries and
-(unless ``Settings.warm_up`` is false) runs one small conversion, so no request pays for them.
+(unless ``Settings.warm_up`` is false) runs one small conversion, then starts its CPU slots
+(children of a forkserver that has imported the same), so no request pays for them.
 The service keeps no state between requests beyond its metrics.
 """
 
@@ -38,8 +43,9 @@ from service.http_errors import ProblemError, error_response, problems_from_erro
 from service.metrics import Metrics, MetricsMiddleware
 from service.routes import ROUTERS
 from service.settings import Settings
+from service.worker_pool import CpuPool, InternalError
 
-__all__ = ["ApiKeyMiddleware", "BodyLimitMiddleware", "create_app"]
+__all__ = ["ApiKeyMiddleware", "BodyLimitMiddleware", "InternalErrorMiddleware", "create_app"]
 
 log = logging.getLogger("layertm.service")
 
@@ -182,12 +188,46 @@ async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResp
 
 
 async def _problem_error(request: Request, exc: ProblemError) -> JSONResponse:
-    return error_response(exc.status_code, exc.problems)
+    return error_response(exc.status_code, exc.problems, getattr(exc, "headers", None))
 
 
-async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
-    log.exception("unhandled error on %s %s", request.method, request.url.path)
-    return error_response(500, [{"loc": "server", "msg": "internal error"}])
+class InternalErrorMiddleware:
+    """An unexpected exception (a bug) becomes a logged 500, and the connection stays usable.
+
+    Starlette's own last-resort handler answers 500 but re-raises, and uvicorn then closes the
+    keep-alive connection, so the client's next request failed too. This middleware sits
+    inside the others: it logs the traceback once and answers 500 without re-raising (or, if
+    the answer had already started, leaves the connection to the server to close).
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracking_send)
+        except Exception as exc:
+            if started:
+                raise
+            detail = f"\n{exc}" if isinstance(exc, InternalError) else ""
+            log.error(
+                "unhandled error on %s %s%s",
+                scope.get("method"),
+                scope.get("path"),
+                detail,
+                exc_info=not isinstance(exc, InternalError),
+            )
+            await _send_error(send, 500, "server", "internal error")
 
 
 def _start_worker(settings: Settings) -> dict[str, Any]:
@@ -237,10 +277,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.worker = await anyio.to_thread.run_sync(_start_worker, settings)
+        cpu = app.state.cpu_pool = CpuPool.from_settings(settings)
+        await anyio.to_thread.run_sync(cpu.start)
         app.state.ready = True
         log.info("layertm worker %s ready: %s", os.getpid(), app.state.worker)
         yield
         app.state.ready = False
+        cpu.close()
 
     app = FastAPI(
         title="layertm",
@@ -268,9 +311,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(StarletteHTTPException, _http_error)  # type: ignore[arg-type]
     app.add_exception_handler(ProblemError, _problem_error)  # type: ignore[arg-type]
-    app.add_exception_handler(Exception, _unexpected_error)
 
     # add_middleware wraps: the last added is the outermost
+    app.add_middleware(InternalErrorMiddleware)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.limits.max_body_bytes)
     if settings.api_key:
         app.add_middleware(ApiKeyMiddleware, api_key=settings.api_key)

@@ -1,4 +1,4 @@
-"""Settings of the HTTP service: the optional API key, the request limits, the CPU pool.
+"""Settings of the HTTP service: the optional API key, the request limits, the CPU slots.
 
 The limits are part of the API: they appear in the OpenAPI schema (``maxItems``, ``maximum``) and
 in the 422 messages that name them, so the request types read them from the module constant
@@ -65,10 +65,18 @@ class Limits:
     max_preview_spp: int = 64
     #: Pixels x samples of one preview picture (bounds its time: ~1e7 is a few seconds).
     max_preview_work: int = 512 * 512 * 16
+    #: Wall-clock seconds of any CPU-bound request once it has a CPU slot: its child process is
+    #: killed at this deadline (503), and a request whose estimated cost is over it is refused
+    #: before it starts (422, ``service.routes._common.estimate_seconds``).
+    request_seconds: float = 15.0
 
 
 LIMITS = Limits()
 DEFAULT_CPU_THREADS = 2
+#: Resident memory of one CPU slot's child process after a job; over it, the child is replaced.
+DEFAULT_SLOT_MEMORY_BYTES = 768 * 2**20
+#: Byte budget of tm_core's caches in each CPU slot (``tm_core.set_cache_budget``).
+DEFAULT_CACHE_BYTES = 256 * 2**20
 
 
 def _int_env(environ: Mapping[str, str], name: str, default: int, lo: int, hi: int) -> int:
@@ -94,9 +102,20 @@ class Settings:
         If set, every request except ``GET /healthz`` must carry ``Authorization: Bearer <key>``
         (compared in constant time); otherwise the answer is 401.
     cpu_threads : int
-        CPU-bound jobs (model evaluation, USD/MaterialX authoring) that one worker process runs
-        at the same time, in threads off the event loop. The pxr calls hold the GIL, so more
-        threads do not add throughput inside one process; scale with worker processes instead.
+        CPU slots of one worker process: CPU-bound jobs (model evaluation, USD/MaterialX
+        authoring) that it runs at the same time, each in its own killable child process
+        (:mod:`service.worker_pool`).
+    queue_max : int
+        Requests that may wait for a CPU slot in one worker (default 2 per slot); one more is
+        answered 503 with ``Retry-After`` at once.
+    queue_seconds : float
+        Longest wait for a CPU slot; then 503 with ``Retry-After``.
+    slot_memory_bytes : int
+        Memory budget of one CPU slot: a child whose resident memory is over it after a job is
+        replaced. A worker's memory is bounded by its own (~200 MB with USD and MaterialX)
+        plus ``cpu_threads x slot_memory_bytes``.
+    cache_bytes : int
+        Byte budget of tm_core's caches in each CPU slot (part of ``slot_memory_bytes``).
     warm_up : bool
         Run one small conversion at start-up (lifespan), so that the first request does not pay
         for the USD schema registry and the MaterialX libraries.
@@ -108,20 +127,35 @@ class Settings:
     cpu_threads: int = DEFAULT_CPU_THREADS
     warm_up: bool = True
     limits: Limits = LIMITS
+    queue_max: int = 2 * DEFAULT_CPU_THREADS
+    queue_seconds: float = 0.5
+    slot_memory_bytes: int = DEFAULT_SLOT_MEMORY_BYTES
+    cache_bytes: int = DEFAULT_CACHE_BYTES
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> Settings:
-        """Settings from ``LAYERTM_API_KEY`` and ``LAYERTM_CPU_THREADS`` (defaults otherwise).
+        """Settings from ``LAYERTM_API_KEY``, ``LAYERTM_CPU_THREADS``, ``LAYERTM_QUEUE_MAX``
+        and ``LAYERTM_SLOT_MEMORY_MB`` (defaults otherwise; the queue defaults to 2 per slot).
 
         An empty ``LAYERTM_API_KEY`` means no key.
         """
         env = os.environ if environ is None else environ
         key = env.get("LAYERTM_API_KEY", "")
+        threads = _int_env(env, "LAYERTM_CPU_THREADS", DEFAULT_CPU_THREADS, 1, 64)
+        memory_mb = _int_env(
+            env, "LAYERTM_SLOT_MEMORY_MB", DEFAULT_SLOT_MEMORY_BYTES >> 20, 256, 1 << 20
+        )
         return cls(
             api_key=key or None,
-            cpu_threads=_int_env(env, "LAYERTM_CPU_THREADS", DEFAULT_CPU_THREADS, 1, 64),
+            cpu_threads=threads,
+            queue_max=_int_env(env, "LAYERTM_QUEUE_MAX", 2 * threads, 0, 4096),
+            slot_memory_bytes=memory_mb << 20,
+            cache_bytes=min(DEFAULT_CACHE_BYTES, (memory_mb << 20) // 3),
         )
 
     def __repr__(self) -> str:  # never print the key
         key = "set" if self.api_key else None
-        return f"Settings(api_key={key}, cpu_threads={self.cpu_threads}, warm_up={self.warm_up})"
+        return (
+            f"Settings(api_key={key}, cpu_threads={self.cpu_threads}, queue_max={self.queue_max}, "
+            f"slot_memory_bytes={self.slot_memory_bytes}, warm_up={self.warm_up})"
+        )

@@ -2,13 +2,14 @@
 
 uvicorn runs in factory mode (``service.app:create_app``): each worker process builds its own
 application, reads its settings from the environment (``LAYERTM_API_KEY``,
-``LAYERTM_CPU_THREADS``) and imports USD and MaterialX once at start-up. ``--workers N`` starts
-N processes sharing one listening socket (a supervising parent plus N spawned workers, also for
-N = 1); the pxr work holds the GIL, so processes, not threads, are what scale across cores. Each
-worker gets one BLAS thread.
+``LAYERTM_CPU_THREADS``, ...) and imports USD and MaterialX once at start-up. ``--workers N``
+starts N processes, each with its own ``SO_REUSEPORT`` listening socket so that the kernel
+spreads the connections over them (a supervising parent plus N spawned workers, also for N = 1;
+:mod:`service.http_server`). Each worker gets one BLAS thread.
 
-SIGTERM or Ctrl-C stops accepting connections, lets the requests in flight finish (up to
-``--graceful-timeout`` seconds) and exits 0.
+SIGTERM or Ctrl-C closes every listening socket at once (new connections are refused), lets the
+requests in flight finish (up to ``--graceful-timeout`` seconds) and exits 0. A connection that
+has not sent a complete request within ``--read-timeout`` seconds is closed.
 """
 
 from __future__ import annotations
@@ -85,14 +86,29 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="SECONDS",
         help="on SIGTERM, wait at most this long for requests in flight (default 30)",
     )
+    p.add_argument(
+        "--read-timeout",
+        type=float,
+        default=5.0,
+        metavar="SECONDS",
+        help="close a connection that has not sent a complete request (headers and body) this "
+        "long after it opened or after the previous answer (default 5)",
+    )
+    p.add_argument(
+        "--max-connections",
+        type=int,
+        default=1024,
+        metavar="N",
+        help="open connections per worker; past it the one waiting longest for its request is "
+        "closed (default 1024)",
+    )
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Start uvicorn and block until it stops; the exit code is uvicorn's (0 after SIGTERM)."""
-    import uvicorn
-    from uvicorn.config import STARTUP_FAILURE
-    from uvicorn.supervisors import Multiprocess
+    """Start the workers and block until they stop; 0 after SIGTERM / Ctrl-C, 1 if the port
+    cannot be bound, 3 if a worker failed to start."""
+    from service.http_server import ServeOptions, supervise
 
     host, port = args.host, args.port
     if not _is_loopback(host):
@@ -114,32 +130,19 @@ def run(args: argparse.Namespace) -> int:
     # parent only supervises them (restarts a crashed worker, forwards SIGTERM).
     for var in BLAS_THREAD_VARIABLES:
         os.environ.setdefault(var, "1")
-    config = uvicorn.Config(
-        "service.app:create_app",
-        factory=True,
+    opts = ServeOptions(
         host=host,
         port=port,
-        workers=args.workers,
-        lifespan="on",
         log_level=args.log_level,
         access_log=args.access_log,
-        timeout_graceful_shutdown=args.graceful_timeout,
+        graceful_timeout=args.graceful_timeout,
+        read_timeout=args.read_timeout,
+        max_connections=args.max_connections,
     )
-    try:
-        sock = config.bind_socket()
-    except (OSError, SystemExit):  # uvicorn has logged the reason (address in use, ...)
-        print(f"layertm serve: cannot listen on {host}:{port}", file=sys.stderr)
-        return 1
-    supervisor = Multiprocess(config, sockets=[sock])
-    # SIGTERM / Ctrl-C: the supervisor asks every worker to stop; each stops accepting, lets
-    # its requests in flight finish (up to --graceful-timeout) and exits; then the parent
-    # returns here and the command exits 0.
-    supervisor.run()
-    sock.close()
-    if any(p.exitcode == STARTUP_FAILURE for p in supervisor.processes):
+    code = supervise(opts, args.workers)
+    if code == 3:
         print("layertm serve: a worker failed to start (see the log above)", file=sys.stderr)
-        return 3
-    return 0
+    return code
 
 
 def _env_key() -> bool:

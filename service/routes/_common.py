@@ -1,4 +1,4 @@
-"""Pieces shared by the routes: request field types, the CPU pool, error mapping, JSON answers.
+"""Pieces shared by the routes: request field types, the CPU slots, error mapping, JSON answers.
 
 The model names, defaults and JSON conversion come from :mod:`service.operations`, the layer the
 CLI stands on too, so both front ends offer the same models and print the same JSON.
@@ -6,13 +6,11 @@ CLI stands on too, so both front ends offer the same models and print the same J
 
 from __future__ import annotations
 
-import functools
 import logging
+import traceback
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar, cast
 
-import anyio
-import anyio.to_thread
 import numpy as np
 from fastapi import Request
 from fastapi.responses import JSONResponse
@@ -25,6 +23,7 @@ from service.operations.encoding import jsonable
 from service.operations.stacks import stack_for_model
 from service.schema import Number, StackError, StackSpec
 from service.settings import LIMITS
+from service.worker_pool import CpuPool, InternalError, JobKilled, Overloaded
 
 __all__ = [
     "DEFAULT_MODEL",
@@ -38,13 +37,20 @@ __all__ = [
     "ModelOrMC",
     "RequestModel",
     "Seed",
+    "Unavailable",
+    "check_estimate",
     "core_stack",
+    "estimate_seconds",
     "finite_json",
+    "pool",
     "run_cpu",
     "stack_problems",
 ]
 
 T = TypeVar("T")
+#: The status recorded (never received) for a request whose client went away mid-computation
+#: (the code nginx logs for it; not part of the API).
+CLIENT_GONE = 499
 log = logging.getLogger("layertm.service")
 
 #: A polar angle in degrees, in [0, 89.9] like the CLI's (the models need cos(theta) > 0).
@@ -101,6 +107,12 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     413: {"model": ErrorBody, "description": "Body over the size limit (max_body_bytes)."},
     415: {"model": ErrorBody, "description": "The body is not declared as application/json."},
     422: {"model": ErrorBody, "description": "Invalid stack or request: every problem listed."},
+    503: {
+        "model": ErrorBody,
+        "description": "No CPU slot free (the queue is full or the wait too long) or the "
+        "computation passed its deadline (request_seconds); `Retry-After` says when to retry.",
+        "headers": {"Retry-After": {"schema": {"type": "integer"}, "description": "Seconds."}},
+    },
 }
 
 
@@ -124,49 +136,140 @@ def core_stack(spec: StackSpec, model: str) -> tm_core.Stack:
     return stack
 
 
-def _limiter(request: Request) -> anyio.CapacityLimiter:
-    state = request.app.state
-    limiter = getattr(state, "cpu_limiter", None)
-    if limiter is None:  # created on first use, inside the event loop
-        limiter = state.cpu_limiter = anyio.CapacityLimiter(state.settings.cpu_threads)
-    return limiter
-
-
 class MCTimeLimit(Exception):
     """A Monte Carlo run stopped at its deadline (see :mod:`service.routes._mc`)."""
 
 
-def _guarded(call: Callable[[], T]) -> T:
-    # Floating-point errors raise (FloatingPointError) instead of warning and returning NaN:
-    # the same policy as the test suite (RuntimeWarnings from tm_core are errors), applied per
-    # thread (np.errstate is context-local). Underflow to 0 stays benign.
-    with np.errstate(divide="raise", over="raise", invalid="raise"):
-        return call()
+class Unavailable(ProblemError):
+    """503 with ``Retry-After``: the worker has no CPU slot for the request now."""
+
+    def __init__(self, loc: str, msg: str, retry_after: int) -> None:
+        super().__init__([(loc, msg)], status_code=503)
+        self.headers = {"Retry-After": str(retry_after)}
+
+
+def pool(request: Request) -> CpuPool:
+    """This worker's CPU slots, created (and its children started) on first use."""
+    state = request.app.state
+    cpu = getattr(state, "cpu_pool", None)
+    if cpu is None:  # an application used without its lifespan (a bare TestClient)
+        cpu = state.cpu_pool = CpuPool.from_settings(state.settings)
+    return cpu
+
+
+def _job(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]) -> tuple[Any, ...]:
+    """Run in a CPU slot's child: ``("ok", value)``, ``("problem", [(loc, msg)], note)`` for the
+    failures that are the input's, ``("error", traceback)`` for anything else (a bug: 500).
+
+    Floating-point errors raise (FloatingPointError) instead of warning and returning NaN: the
+    same policy as the test suite (RuntimeWarnings from tm_core are errors). Underflow to 0
+    stays benign.
+    """
+    try:
+        with np.errstate(divide="raise", over="raise", invalid="raise"):
+            return ("ok", fn(*args, **kwargs))
+    except StackError as e:
+        return ("problem", stack_problems(e).problems, None)
+    except ProblemError as e:
+        return ("problem", e.problems, None)
+    except MCTimeLimit as e:
+        return ("problem", [{"loc": "samples", "msg": str(e)}], None)
+    except ValueError as e:
+        return ("problem", [{"loc": "stack", "msg": f"cannot be evaluated: {e}"}], None)
+    except (ArithmeticError, RuntimeWarning) as e:  # e.g. 1/eta for an index of 5e-324
+        msg = f"cannot be evaluated: numerical failure ({type(e).__name__}: {e})"
+        return ("problem", [{"loc": "stack", "msg": msg}], f"numerical failure: {e!r}")
+    except Exception:
+        return ("error", traceback.format_exc())
+
+
+async def _disconnected(request: Request) -> None:
+    """Return when the client goes away (the body has been read: only the disconnect is left)."""
+    while True:
+        message = await request.receive()
+        if message["type"] == "http.disconnect":
+            return
 
 
 async def run_cpu(request: Request, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-    """Run CPU-bound ``fn(*args, **kwargs)`` in a worker thread, off the event loop.
+    """Run CPU-bound ``fn(*args, **kwargs)`` in one of the worker's CPU slots, a child process.
 
-    At most ``Settings.cpu_threads`` jobs run at once per worker process; the others wait
-    (without blocking the loop). ``ValueError`` from the model or the exporter (input that the
-    schema lets through but the mathematics rejects) becomes a 422 on ``stack``, and so does a
-    floating-point error (division by zero, overflow, invalid operation: absurd but schema-valid
-    values such as an index of 5e-324), which raises instead of producing NaN.
+    ``fn`` and its arguments must be picklable (module-level functions, plain data). At most
+    ``Settings.cpu_threads`` jobs run at once per worker; up to ``queue_max`` wait, each at
+    most ``queue_seconds``; beyond that the answer is 503 with ``Retry-After``. A job still
+    running after ``Limits.request_seconds`` is killed (503); a job whose client goes away is
+    killed at once (within milliseconds of the disconnect) and its route cancelled.
+
+    ``ValueError`` from the model or the exporter (input that the schema lets through but the
+    mathematics rejects) becomes a 422 on ``stack``, and so does a floating-point error
+    (division by zero, overflow, invalid operation: absurd but schema-valid values such as an
+    index of 5e-324), which raises instead of producing NaN. Any other exception is a bug: it is
+    logged with its traceback and answered 500.
     """
-    call = functools.partial(_guarded, functools.partial(fn, *args, **kwargs))
+    cpu = pool(request)
+    limits = request.app.state.settings.limits
     try:
-        return await anyio.to_thread.run_sync(call, limiter=_limiter(request))
-    except StackError as e:
-        raise stack_problems(e) from None
-    except MCTimeLimit as e:
-        raise ProblemError([("samples", str(e))]) from None
-    except ValueError as e:
-        raise ProblemError([("stack", f"cannot be evaluated: {e}")]) from None
-    except (ArithmeticError, RuntimeWarning) as e:  # e.g. 1/eta for an index of 5e-324
-        log.warning("numerical failure for a request: %r", e)
+        out = await cpu.run(
+            _job, (fn, args, kwargs), limits.request_seconds, lambda: _disconnected(request)
+        )
+    except Overloaded as e:
+        raise Unavailable("server", f"busy: {e}; retry later", e.retry_after) from None
+    except JobKilled as e:
+        if e.reason == "deadline":
+            msg = (
+                f"the computation was stopped after {limits.request_seconds:g} s "
+                "(limit request_seconds): ask for a smaller stack, fewer angles or pixels"
+            )
+            raise Unavailable("server", msg, 1) from None
+        raise RuntimeError(f"the CPU slot's process died during the request ({e})") from None
+    if out is None:  # the client went away: this answer goes nowhere, the metrics count it
+        raise ProblemError([("client", "closed the connection")], status_code=CLIENT_GONE)
+    if out[0] == "problem":
+        if out[2]:
+            log.warning("%s", out[2])
+        raise ProblemError([(p["loc"], p["msg"]) for p in out[1]])
+    if out[0] == "error":
+        raise InternalError(out[1])
+    return cast(T, out[1])
+
+
+def estimate_seconds(
+    stack: tm_core.Stack, *, pixels: int = 0, spp: int = 0, lobes: int = 0
+) -> float:
+    """A conservative estimate of one request's CPU time on one core, seconds.
+
+    Calibrated on the measurements of issue 16 and ``benchmarks/load_fault.py`` (2-core
+    machine): the per-stack set-up grows with the number of distinct layer indices ``d``
+    (0.7 s at 8, 1.5 s at 32, 4.7 s at 63: ``0.6 + (d / 30)^2``) and with the layers; a
+    preview costs about 6e-7 s per pixel x (samples + 2) x layer (a 64-layer, 512-pixel,
+    16-sample preview took 162 s) and its network fit about 1.2 ms per lobe x layer.
+    """
+    layers = len(stack.layers)
+    distinct = len({getattr(layer, "ior", None) for layer in stack.layers} - {None})
+    seconds = 0.6 + (distinct / 30) ** 2 + 0.05 * layers
+    if pixels:
+        seconds += 6e-7 * pixels * (spp + 2) * layers
+    seconds += 1.2e-3 * lobes * layers
+    return seconds
+
+
+def check_estimate(request: Request, seconds: float, what: str, loc: str = "stack") -> None:
+    """422 if a request's estimated CPU time is over ``Limits.request_seconds``.
+
+    ``what`` describes the cost drivers in the message, e.g. "64 layers at 512^2 x 16 samples".
+    """
+    limit = request.app.state.settings.limits.request_seconds
+    if seconds > limit:
         raise ProblemError(
-            [("stack", f"cannot be evaluated: numerical failure ({type(e).__name__}: {e})")]
-        ) from None
+            [
+                (
+                    loc,
+                    f"{what} would take about {seconds:.0f} s, over the {limit:g} s a request may "
+                    "compute (limit request_seconds): ask for a smaller stack, fewer pixels or "
+                    "samples",
+                )
+            ]
+        )
 
 
 def finite_json(body: Any) -> JSONResponse:

@@ -2,8 +2,10 @@
 
 The picture is the CLI's ``layertm preview``: both come from the operation
 :func:`service.operations.preview.preview`. Size, samples per pixel and their product are capped
-(``Limits.max_preview_*``) so that one request stays within a few seconds, and the defaults are
-smaller than the CLI's for the same reason (:data:`SIZE`, :data:`SPP`).
+(``Limits.max_preview_*``), and the cost estimated from the stack as well
+(:func:`service.routes._common.estimate_seconds`: layers x pixels x samples) must fit in
+``Limits.request_seconds``, else 422 before any work. The defaults are smaller than the CLI's for
+the same reason (:data:`SIZE`, :data:`SPP`).
 """
 
 from __future__ import annotations
@@ -28,7 +30,9 @@ from service.routes._common import (
     Model,
     RequestModel,
     Seed,
+    check_estimate,
     core_stack,
+    estimate_seconds,
     run_cpu,
 )
 from service.schema import Number, StackSpec
@@ -127,5 +131,13 @@ async def preview(body: PreviewRequest, request: Request) -> Response:
     """The stack on a sphere under a directional light and an environment, rendered with the
     model (left) and the exported lobe network (right), as `layertm preview` draws it."""
     stack = core_stack(body.stack, body.model)
+    pixels = body.size * body.size
+    lobes = body.max_lobes if body.network else 0
+    check_estimate(
+        request,
+        estimate_seconds(stack, pixels=pixels, spp=body.spp, lobes=lobes),
+        f"a {len(stack.layers)}-layer preview of {body.size}^2 pixels x {body.spp} samples",
+        "spp",
+    )
     png = await run_cpu(request, _render, stack, body)
     return Response(png, media_type="image/png")

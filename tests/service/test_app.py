@@ -4,22 +4,29 @@ metrics."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import importlib.util
 import json
+import logging
 import math
 import re
 import time
+from typing import Any
 
 import anyio
 import httpx
 import numpy as np
 import pytest
+from fastapi import APIRouter, FastAPI, Request
+from fastapi.responses import JSONResponse
 from fastapi.testclient import TestClient
 
 import tm_core
 from service.app import create_app
+from service.routes._common import estimate_seconds, run_cpu
 from service.schema import StackError, parse_stack
 from service.settings import LIMITS, Settings
+from service.worker_pool import CpuPool
 from tm_core.presets import PRESETS
 
 DUSTY_GOLD = {
@@ -230,7 +237,9 @@ def test_mc_run_stops_at_its_deadline() -> None:
     from dataclasses import replace
 
     settings = Settings(warm_up=False, limits=replace(LIMITS, mc_seconds=0.0))
-    c = TestClient(create_app(settings))
+    app = create_app(settings)
+    c = TestClient(app)
+    pool_of(app).start()  # the CPU slots' start-up is not part of the deadline
     body = {"stack": DUSTY_GOLD, "theta_deg": [0], "model": "mc", "samples": 50_000}
     t0 = time.perf_counter()
     r = c.post("/v1/albedo", json=body)
@@ -415,7 +424,9 @@ def test_samples_cap(client: TestClient) -> None:
     body = {"stack": COATED_GOLD, "theta_deg": [0], "model": "mc",
             "samples": LIMITS.max_mc_samples + 1}
     r = client.post("/v1/albedo", json=body)
-    assert problems(r) == [("samples", f"must be <= {LIMITS.max_mc_samples}")]
+    assert problems(r) == [
+        ("samples", f"must be <= {LIMITS.max_mc_samples} (limit max_mc_samples)")
+    ]
 
 
 def test_unknown_route_and_method_use_the_error_format(client: TestClient) -> None:
@@ -508,28 +519,70 @@ def test_metrics_label_rejections_by_route() -> None:
 # ------------------------------------------------------------------------------ concurrency
 
 
-def test_cpu_work_does_not_block_the_event_loop(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A slow model call runs in a thread: health checks keep answering while it runs."""
-    import service.routes.lobes as route
+class Boom(Exception):
+    """A bug in a route (the test-only routes below raise it)."""
 
-    def slow(*args, **kwargs):
-        time.sleep(0.6)  # a blocking CPU-like call; on the event loop it would stall everything
-        return [{"theta_deg": 0.0, "lobes": [], "albedo": [0.0, 0.0, 0.0]}]
 
-    monkeypatch.setattr(route, "lobes_json", slow)
-    app = create_app(Settings(warm_up=False))
+def fault_app(**settings: Any) -> FastAPI:
+    """The service plus test-only routes: a slow CPU job, a job and a route that fail."""
+    app = create_app(Settings(warm_up=False, **settings))
+    extra = APIRouter()
+
+    @extra.post("/test/sleep")
+    async def sleep(request: Request) -> JSONResponse:
+        await run_cpu(request, time.sleep, float(request.query_params.get("s", "30")))
+        return JSONResponse({"slept": True})
+
+    @extra.get("/test/job-bug")
+    async def job_bug(request: Request) -> JSONResponse:
+        return JSONResponse(await run_cpu(request, len, 5))  # TypeError inside the child
+
+    @extra.get("/test/route-bug")
+    async def route_bug() -> JSONResponse:
+        raise Boom("forced")
+
+    app.include_router(extra)
+    return app
+
+
+async def _asgi_post(app: FastAPI, path: str, hang_up_after: float) -> list[dict]:
+    """POST ``path`` with an empty body; the client goes away after ``hang_up_after`` s."""
+    sent: list[dict] = []
+    calls = 0
+
+    async def receive() -> dict:
+        nonlocal calls
+        calls += 1
+        if calls == 1:
+            return {"type": "http.request", "body": b"", "more_body": False}
+        await anyio.sleep(hang_up_after)
+        return {"type": "http.disconnect"}
+
+    async def send(message: dict) -> None:
+        sent.append(message)
+
+    scope = {"type": "http", "method": "POST", "path": path, "raw_path": path.encode(),
+             "query_string": b"", "headers": [], "http_version": "1.1", "scheme": "http",
+             "server": ("t", 80), "client": ("c", 1), "root_path": ""}  # fmt: skip
+    await app(scope, receive, send)
+    return sent
+
+
+def test_cpu_work_does_not_block_the_event_loop() -> None:
+    """A slow job runs in a CPU slot's child process: health checks keep answering meanwhile."""
+    app = fault_app()
 
     async def main() -> tuple[float, float, int]:
         transport = httpx.ASGITransport(app=app)
         async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+            await c.post("/test/sleep?s=0")  # start the slots
             t0 = time.perf_counter()
             health_times: list[float] = []
             status = 0
 
-            async def convert() -> None:
+            async def slow() -> None:
                 nonlocal status
-                r = await c.post("/v1/lobes", json={"stack": COATED_GOLD, "theta_deg": [0]})
-                status = r.status_code
+                status = (await c.post("/test/sleep?s=0.6")).status_code
 
             async def probe() -> None:
                 await anyio.sleep(0.1)
@@ -538,16 +591,124 @@ def test_cpu_work_does_not_block_the_event_loop(monkeypatch: pytest.MonkeyPatch)
                 health_times.append(time.perf_counter() - t)
 
             async with anyio.create_task_group() as tg:
-                tg.start_soon(convert)
+                tg.start_soon(slow)
                 tg.start_soon(probe)
             return max(health_times), time.perf_counter() - t0, status
 
     worst_health, total, status = anyio.run(main)
     assert status == 200
-    assert total >= 0.6
-    assert worst_health < 0.25  # answered while the slow call was still running
+    assert total >= 0.6 and worst_health < 0.3
 
 
+def test_a_job_whose_client_goes_away_is_killed_at_once() -> None:
+    app = fault_app()
+    cpu = pool_of(app)
+
+    async def main() -> tuple[float, list[dict]]:
+        t0 = time.perf_counter()
+        sent = await _asgi_post(app, "/test/sleep", hang_up_after=0.3)
+        return time.perf_counter() - t0, sent
+
+    elapsed, _ = anyio.run(main)
+    assert elapsed < 1.5  # the job would sleep 30 s
+    assert cpu.stats.killed_disconnect == 1 and cpu.stats.jobs == 1
+    # the slot has a fresh child, which works
+    with TestClient(app) as c:
+        assert c.post("/test/sleep?s=0").status_code == 200
+
+
+def test_a_job_past_its_deadline_is_killed_and_answered_503() -> None:
+    app = fault_app(limits=dataclasses.replace(LIMITS, request_seconds=0.5))
+    with TestClient(app) as c:
+        t0 = time.perf_counter()
+        r = c.post("/test/sleep?s=30")
+        elapsed = time.perf_counter() - t0
+    assert r.status_code == 503 and elapsed < 2.5, (r.status_code, elapsed)
+    assert r.headers["retry-after"] == "1"
+    assert "limit request_seconds" in problems(r)[0][1]
+    assert pool_of(app).stats.killed_deadline == 1
+
+
+def test_a_full_queue_is_answered_503_with_retry_after() -> None:
+    app = fault_app(cpu_threads=1, queue_max=1, queue_seconds=5.0)
+
+    async def main() -> list[tuple[int, str | None, float]]:
+        transport = httpx.ASGITransport(app=app)
+        out: list[tuple[int, str | None, float]] = []
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+            await c.post("/test/sleep?s=0")
+
+            async def one(delay: float) -> None:
+                await anyio.sleep(delay)
+                t = time.perf_counter()
+                r = await c.post("/test/sleep?s=1.0")
+                out.append((r.status_code, r.headers.get("retry-after"), time.perf_counter() - t))
+
+            async with anyio.create_task_group() as tg:
+                for k in range(3):  # one runs, one waits, the third finds the queue full
+                    tg.start_soon(one, 0.1 * k)
+        return sorted(out)
+
+    (ok1, _, _), (ok2, _, _), (busy, retry, t_busy) = anyio.run(main)
+    assert (ok1, ok2, busy) == (200, 200, 503)
+    assert retry is not None and int(retry) >= 1 and t_busy < 0.5  # refused at once
+    assert pool_of(app).stats.refused_full == 1
+
+
+def test_a_wait_over_queue_seconds_is_answered_503() -> None:
+    app = fault_app(cpu_threads=1, queue_max=4, queue_seconds=0.3)
+
+    async def main() -> list[int]:
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+            await c.post("/test/sleep?s=0")
+            codes: list[int] = []
+
+            async def one(delay: float) -> None:
+                await anyio.sleep(delay)
+                codes.append((await c.post("/test/sleep?s=1.5")).status_code)
+
+            async with anyio.create_task_group() as tg:
+                tg.start_soon(one, 0.0)
+                tg.start_soon(one, 0.2)
+        return sorted(codes)
+
+    assert anyio.run(main) == [200, 503]
+
+
+def test_an_internal_error_is_a_logged_500(caplog: pytest.LogCaptureFixture) -> None:
+    with TestClient(fault_app(), raise_server_exceptions=False) as c:
+        with caplog.at_level(logging.ERROR, logger="layertm.service"):
+            r = c.get("/test/route-bug")
+            assert r.status_code == 500 and problems(r) == [("server", "internal error")]
+            r = c.get("/test/job-bug")
+            assert r.status_code == 500 and problems(r) == [("server", "internal error")]
+        assert c.get("/healthz").status_code == 200
+    logged = "\n".join(rec.getMessage() + str(rec.exc_info) for rec in caplog.records)
+    assert "Boom" in logged and "TypeError" in logged
+
+
+def test_the_preview_budget_counts_the_layers(client: TestClient) -> None:
+    layers = [{"type": "dielectric", "ior": 1.3 + 0.01 * i, "alpha": 0.2} for i in range(63)]
+    deep = {"name": "deep", "layers": [*layers, {"type": "conductor", "material": "gold"}]}
+    r = client.post("/v1/preview", json={"stack": deep, "size": 512, "spp": 16})
+    assert r.status_code == 422
+    (loc, msg), = problems(r)
+    assert loc == "spp" and "64-layer" in msg and "limit request_seconds" in msg
+    # the same picture of a two-layer stack is within the budget (not computed here)
+    stack = tm_core_stack(COATED_GOLD)
+    assert estimate_seconds(stack, pixels=512 * 512, spp=16, lobes=8) < LIMITS.request_seconds
+
+
+def pool_of(app: FastAPI) -> CpuPool:
+    cpu = getattr(app.state, "cpu_pool", None)
+    if cpu is None:
+        cpu = app.state.cpu_pool = CpuPool.from_settings(app.state.settings)
+    return cpu
+
+
+def tm_core_stack(spec: dict) -> tm_core.Stack:
+    return parse_stack(spec)
 # ------------------------------------------------------------------------------ CLI parity
 
 

@@ -1,0 +1,53 @@
+"""The child side of :mod:`service.worker_pool`: the loop one CPU slot's process runs.
+
+This module is the forkserver's preload (``service.worker_pool.PRELOAD``): importing it imports
+the models, the exporters, USD, MaterialX and the route modules whose functions the jobs name,
+so that a child forked from the forkserver starts with all of them loaded (and shares their
+pages with its siblings). :func:`prepare` (run once in the forkserver, at import) loads the
+MaterialX libraries as well.
+"""
+
+from __future__ import annotations
+
+import signal
+from multiprocessing.connection import Connection
+from typing import Any
+
+import service.routes  # noqa: F401  (preload: the route modules and everything they import)
+import tm_core
+import usd_export
+
+__all__ = ["child_main", "prepare"]
+
+
+def prepare() -> None:
+    """Load the MaterialX libraries and the USD schema registry (what a first request pays)."""
+    usd_export.warm_up()
+
+
+def child_main(conn: Connection, cache_bytes: int) -> None:
+    """Run jobs ``(fn, args)`` from ``conn`` until it closes; answer ``(fn(*args), rss)``.
+
+    ``fn`` must not raise: the routes' job wrapper (``service.routes._common``) turns every
+    exception into a value. Anything that escapes anyway is answered as ``(None, -1)`` and the
+    parent treats the child as dead.
+    """
+    from service.worker_pool import rss_bytes
+
+    # Ctrl-C reaches the whole process group: the worker, not its children, decides what stops
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    tm_core.set_cache_budget(cache_bytes)
+    while True:
+        try:
+            fn, args = conn.recv()
+        except (EOFError, OSError):  # the worker closed the pipe or exited
+            return
+        try:
+            result: Any = fn(*args)
+        except BaseException:
+            conn.send((None, -1))
+            continue
+        conn.send((result, rss_bytes()))
+
+
+prepare()
