@@ -1,0 +1,409 @@
+"""Evaluate an exported material with the GLSL that MaterialX generates for it, headless.
+
+The check of ``usd_export.network`` against MaterialX itself (tests/usd_export/test_glsl.py):
+
+* :func:`generate` runs MaterialX's ``GlslShaderGenerator`` on one material of a document, with
+  one bound ``directional_light`` and the chosen specular environment method (filtered
+  importance sampling, FIS, or prefilter). The pixel stage is used exactly as generated. The
+  vertex stage is the generated one with a single line changed: ``gl_Position`` comes from an
+  extra attribute ``i_pixel`` (the output pixel of the sample) instead of the camera matrices.
+* :class:`Renderer` compiles both stages in an OpenGL 4 core context made without a display
+  (moderngl's EGL backend; Mesa's llvmpipe on a machine with no GPU) and draws one point per
+  sample into a float32 target, read back as an (M, 3) array.
+
+Each sample is a pair (wi, wo) of unit vectors in the local frame (z = normal, as in
+``usd_export.network``): wi the direction to the viewer, wo the direction to the light. The light
+is fixed in world space at ``LIGHT_WORLD``; each sample gets its own rotation R with
+R wo = LIGHT_WORLD, and is drawn with normal R z, tangent R x and view direction R wi (the
+generated shader takes V = normalize(u_viewPosition - positionWorld) with u_viewPosition = 0, so
+the vertex sits at -R wi). The directional light's radiance times the generated code's
+``response`` is then ``LIGHT_INTENSITY`` f cos(theta_o); :meth:`Renderer.direct` divides it out.
+:meth:`Renderer.environment` turns the light off and puts the material under a uniform white
+environment (radiance 1), so the pixel is the directional albedo as that lighting path computes
+it.
+
+:func:`direct_albedo_quadrature` integrates the direct-light response over light directions
+(deterministic, mixture importance in each lobe's half-vector distribution), so the same GLSL
+gives the albedo under lights that the environment paths must match.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from usd_export.network import GSLobe
+
+__all__ = [
+    "LIGHT_INTENSITY",
+    "LIGHT_WORLD",
+    "GLUnavailableError",
+    "GeneratedShader",
+    "Renderer",
+    "direct_albedo_quadrature",
+    "directions",
+    "generate",
+    "gl_context",
+    "lobes_from_document",
+]
+
+#: World-space direction to the light (any unit vector; the rotations carry the samples to it).
+LIGHT_WORLD = np.array([0.0, 0.0, 1.0])
+#: The directional light's intensity (its colour is white).
+LIGHT_INTENSITY = 2.0
+#: Output target width in pixels (samples fill rows of this many points).
+WIDTH = 256
+_MARK = "gl_Position = u_viewProjectionMatrix * hPositionWorld;"
+
+
+class GLUnavailableError(RuntimeError):
+    """No OpenGL context can be made here (the message says what failed)."""
+
+
+@functools.lru_cache(maxsize=1)
+def gl_context() -> Any:
+    """A standalone OpenGL >= 4.0 core context through EGL (cached per process).
+
+    Raises GLUnavailableError naming what is missing: the moderngl package, libEGL / libGL, or
+    a context (no EGL device or Mesa driver).
+    """
+    try:
+        import moderngl
+    except ImportError as exc:
+        raise GLUnavailableError(f"moderngl is not installed ({exc})") from exc
+    # Mesa's EGL without a display server: the surfaceless platform (no X, no GPU needed).
+    os.environ.setdefault("EGL_PLATFORM", "surfaceless")
+    # (moderngl's stub types each keyword setting as a dict: pass them as a mapping)
+    settings: dict[str, Any] = {"backend": "egl"}
+    try:
+        ctx = moderngl.create_context(standalone=True, require=400, **settings)
+    except Exception as exc:  # glcontext raises plain Exceptions for a missing library
+        raise GLUnavailableError(f"no EGL OpenGL 4 context: {type(exc).__name__}: {exc}") from exc
+    return ctx
+
+
+@dataclass(frozen=True, slots=True)
+class GeneratedShader:
+    """What MaterialX generated for one material, split into code and values.
+
+    ``vertex`` and ``pixel`` are the generated stages with the material's name replaced by
+    ``MATERIAL`` and the initial values of the material's own uniforms (every uniform not named
+    ``u_*``: the node inputs) removed; ``values`` holds those values, the authored inputs at the
+    precision of the document and the rest as the generator wrote them. Drawing the stripped
+    code with ``values`` set is drawing the material's own code, and materials whose networks
+    have the same structure share one compiled program (Mesa's shader cache keys on the text,
+    so a re-fitted export compiles nothing new).
+    """
+
+    name: str
+    vertex: str
+    pixel: str
+    values: dict[str, Any]
+    method: str
+
+
+def _data_library() -> Any:
+    from usd_export.materialx import data_library
+
+    return data_library()
+
+
+_UNIFORM = re.compile(r"^(uniform\s+(\w+)\s+(\w+))\s*=\s*(.+?);[ \t]*$", re.MULTILINE)
+
+
+def _parse_glsl_value(kind: str, text: str) -> Any:
+    """A uniform initializer of GLSL type ``kind`` as a Python value (tuple for vectors)."""
+    if kind == "bool":
+        return text.strip() == "true"
+    if kind == "int":
+        return int(text)
+    if kind == "float":
+        return float(text)
+    m = re.fullmatch(r"vec[234]\((.*)\)", text.strip())
+    if m is None:
+        raise ValueError(f"unsupported uniform initializer {kind} {text!r}")
+    return tuple(float(v) for v in m.group(1).split(","))
+
+
+def _strip_uniforms(source: str) -> tuple[str, dict[str, Any]]:
+    values: dict[str, Any] = {}
+
+    def repl(m: re.Match[str]) -> str:
+        if m.group(3).startswith("u_"):
+            return m.group(0)
+        values[m.group(3)] = _parse_glsl_value(m.group(2), m.group(4))
+        return m.group(1) + ";"
+
+    return _UNIFORM.sub(repl, source), values
+
+
+def _input_value(inp: Any) -> Any:
+    v = inp.getValue()
+    if isinstance(v, bool | int | float):
+        return v
+    return tuple(float(x) for x in v.asTuple())
+
+
+def generate(doc: Any, material: str, method: str = "fis") -> GeneratedShader:
+    """GLSL of ``material`` in ``doc`` with one directional light, for ``method`` "fis"|"prefilter".
+
+    ``doc`` is a MaterialX document (the data library is attached here). The material's
+    surface shader must take its ``bsdf`` from a nodegraph output (the exporter's layout).
+    """
+    import MaterialX as mx
+    import MaterialX.PyMaterialXGenGlsl as mx_glsl
+    import MaterialX.PyMaterialXGenShader as mx_gen
+
+    doc.setDataLibrary(_data_library())
+    gen = mx_glsl.GlslShaderGenerator.create()
+    ctx = mx_gen.GenContext(gen)
+    ctx.registerSourceCodeSearchPath(mx.getDefaultDataSearchPath())
+    opts = ctx.getOptions()
+    opts.hwSpecularEnvironmentMethod = {
+        "fis": mx_gen.HwSpecularEnvironmentMethod.SPECULAR_ENVIRONMENT_FIS,
+        "prefilter": mx_gen.HwSpecularEnvironmentMethod.SPECULAR_ENVIRONMENT_PREFILTER,
+    }[method]
+    opts.hwMaxActiveLightSources = 1
+    opts.hwSrgbEncodeOutput = False
+    nodedef = _data_library().getNodeDef("ND_directional_light")
+    mx_gen.HwShaderGenerator.bindLightShader(nodedef, 1, ctx)
+    node = doc.getNode(material)
+    if node is None:
+        raise KeyError(f"material {material!r} is not in the document")
+    shader = gen.generate(material, node, ctx)
+    vertex = shader.getSourceCode(mx_gen.VERTEX_STAGE)
+    if vertex.count(_MARK) != 1:
+        raise RuntimeError("the generated vertex stage has no single gl_Position line to patch")
+    vertex = vertex.replace(_MARK, "gl_Position = vec4(i_pixel, 0.0, 1.0);")
+    vertex = vertex.replace("in vec3 i_position;", "in vec3 i_position;\nin vec2 i_pixel;", 1)
+    pixel, values = _strip_uniforms(shader.getSourceCode(mx_gen.PIXEL_STAGE))
+    for graph_node in _graph_of(doc, material).getNodes():
+        for inp in graph_node.getInputs():
+            if inp.hasValueString():
+                key = f"{graph_node.getName()}_{inp.getName()}"
+                if key not in values:
+                    raise RuntimeError(f"no uniform {key} in the generated code")
+                values[key] = _input_value(inp)
+    values = {k.replace(material, "MATERIAL"): v for k, v in values.items()}
+    return GeneratedShader(material, vertex, pixel.replace(material, "MATERIAL"), values, method)
+
+
+def _graph_of(doc: Any, material: str) -> Any:
+    """The nodegraph that feeds ``material``'s surface shader's ``bsdf``."""
+    surf = doc.getNode(material).getInput("surfaceshader").getConnectedNode()
+    out = surf.getInput("bsdf").getConnectedOutput()
+    if out is None:
+        raise ValueError(f"{material}: the surface's bsdf does not come from a nodegraph")
+    return out.getParent()
+
+
+def lobes_from_document(doc: Any, material: str) -> tuple[GSLobe, ...]:
+    """The lobes of ``material`` as the document holds them (values at the file's precision).
+
+    Follows the ``add`` chain from the graph's output; ``generalized_schlick_bsdf`` and ``add``
+    are the only nodes read (anything else raises ValueError naming it).
+    """
+    out = _graph_of(doc, material).getOutputs()[0]
+    found: list[GSLobe] = []
+
+    def walk(node: Any) -> None:
+        cat = node.getCategory()
+        if cat == "add":
+            walk(node.getInput("in1").getConnectedNode())
+            walk(node.getInput("in2").getConnectedNode())
+            return
+        if cat != "generalized_schlick_bsdf":
+            raise ValueError(f"{material}: node {node.getName()} ({cat}) is not read here")
+        val = {i.getName(): _input_value(i) for i in node.getInputs() if i.hasValueString()}
+        if tuple(val.get("color82", (1.0, 1.0, 1.0))) != (1.0, 1.0, 1.0):
+            raise ValueError(f"{material}: {node.getName()} has color82 != 1")
+        rough = val.get("roughness", (0.05, 0.05))
+        if rough[0] != rough[1]:
+            raise ValueError(f"{material}: {node.getName()} is anisotropic")
+        found.append(GSLobe(tuple(val.get("color0", (1.0,) * 3)),
+                            tuple(val.get("color90", (1.0,) * 3)),
+                            float(val.get("exponent", 5.0)), float(rough[0]),
+                            bool(val.get("retroreflective", False)),
+                            float(val.get("weight", 1.0))))
+
+    walk(out.getConnectedNode())
+    return tuple(found)
+
+
+@functools.lru_cache(maxsize=16)
+def _program(vertex: str, pixel: str) -> Any:
+    """The compiled program of one (stripped) pair of stages, shared by materials."""
+    return gl_context().program(vertex_shader=vertex, fragment_shader=pixel)
+
+
+@functools.lru_cache(maxsize=1)
+def _white_environment() -> Any:
+    """A uniform white latitude-longitude map (radiance 1 in every direction)."""
+    white = np.ones((4, 8, 4), dtype="f4")
+    return gl_context().texture((8, 4), 4, white.tobytes(), dtype="f4")
+
+
+def _rotations_to(wo: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) rotations R with R wo = target (Rodrigues about wo x target), wo.z > -1."""
+    axis = np.cross(wo, target)
+    s = np.linalg.norm(axis, axis=-1)
+    c = wo @ target
+    k = np.divide(axis, s[:, None], out=np.zeros_like(axis), where=s[:, None] > 1e-12)
+    kx = np.zeros(wo.shape[:1] + (3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx -= np.transpose(kx, (0, 2, 1))
+    eye = np.broadcast_to(np.eye(3), kx.shape)
+    return eye + s[:, None, None] * kx + (1.0 - c)[:, None, None] * (kx @ kx)
+
+
+class Renderer:
+    """One compiled material: draws (wi, wo) samples and reads back float32 RGB."""
+
+    def __init__(self, shader: GeneratedShader) -> None:
+        self.ctx = gl_context()
+        self.shader = shader
+        self.prog = _program(shader.vertex, shader.pixel)
+        self.env = _white_environment()
+
+    def _set(self, name: str, value: Any) -> None:
+        if name in self.prog:
+            self.prog[name].value = value
+
+    def _bind(self) -> None:
+        """The material's values and the scene's: one white directional light, white sky."""
+        for name, value in self.shader.values.items():
+            self._set(name, value)
+        self._set("u_envRadiance", 0)
+        self._set("u_envIrradiance", 1)
+        self._set("u_envRadianceMips", 1)
+        self._set("u_viewPosition", (0.0, 0.0, 0.0))
+        self._set("u_lightData[0].type", 1)
+        self._set("u_lightData[0].direction", tuple(-LIGHT_WORLD))
+        self._set("u_lightData[0].color", (1.0, 1.0, 1.0))
+        self._set("u_lightData[0].intensity", LIGHT_INTENSITY)
+
+    def _draw(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        wi = np.asarray(wi, dtype=float).reshape(-1, 3)
+        wo = np.asarray(wo, dtype=float).reshape(-1, 3)
+        wi, wo = np.broadcast_arrays(wi, wo)
+        m = wi.shape[0]
+        rot = _rotations_to(wo, LIGHT_WORLD)
+        normal = rot[:, :, 2]
+        tangent = rot[:, :, 0]
+        position = -np.einsum("mij,mj->mi", rot, wi)
+        rows = -(-m // WIDTH)
+        idx = np.arange(m)
+        pixel = np.stack([(2.0 * (idx % WIDTH) + 1.0) / WIDTH - 1.0,
+                          (2.0 * (idx // WIDTH) + 1.0) / rows - 1.0], axis=-1)
+        attrs = np.concatenate([position, normal, tangent, pixel], axis=-1).astype("f4")
+        names = [n for n in ("i_position", "i_normal", "i_tangent", "i_pixel") if n in self.prog]
+        fmt = " ".join("3f" if n != "i_pixel" else "2f" for n in names)
+        cols = {"i_position": slice(0, 3), "i_normal": slice(3, 6), "i_tangent": slice(6, 9),
+                "i_pixel": slice(9, 11)}
+        data = np.concatenate([attrs[:, cols[n]] for n in names], axis=-1)
+        vbo = self.ctx.buffer(np.ascontiguousarray(data).tobytes())
+        vao = self.ctx.vertex_array(self.prog, [(vbo, fmt, *names)])
+        target = self.ctx.texture((WIDTH, rows), 4, dtype="f4")
+        fbo = self.ctx.framebuffer(color_attachments=[target])
+        try:
+            fbo.use()
+            self.ctx.viewport = (0, 0, WIDTH, rows)
+            fbo.clear(0.0, 0.0, 0.0, 0.0)
+            self.env.use(0)
+            self.env.use(1)
+            vao.render(mode=self.ctx.POINTS)
+            raw = np.frombuffer(fbo.read(components=4, dtype="f4"), dtype="f4")
+        finally:
+            for obj in (vao, vbo, fbo, target):
+                obj.release()
+        out = raw.reshape(rows * WIDTH, 4)[:m]
+        if not np.all(out[:, 3] == 1.0):
+            raise RuntimeError("some samples were not drawn (alpha != 1 in the target)")
+        return out[:, :3].astype(float)
+
+    def direct(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """f cos(theta_o) (M, 3) under the directional light alone (environment off)."""
+        self._bind()
+        self._set("u_numActiveLightSources", 1)
+        self._set("u_envRadianceSamples", 0)
+        self._set("u_envLightIntensity", 0.0)
+        return self._draw(wi, wo) / LIGHT_INTENSITY
+
+    def environment(self, wi: np.ndarray, samples: int = 1024) -> np.ndarray:
+        """Radiance (M, 3) towards wi under a uniform white environment (no light): the albedo.
+
+        ``samples`` is FIS's ``u_envRadianceSamples`` (ignored by the prefilter method).
+        """
+        self._bind()
+        self._set("u_numActiveLightSources", 0)
+        self._set("u_envRadianceSamples", int(samples))
+        self._set("u_envLightIntensity", 1.0)
+        wi = np.asarray(wi, dtype=float).reshape(-1, 3)
+        return self._draw(wi, np.broadcast_to(np.array([0.0, 0.0, 1.0]), wi.shape))
+
+
+def directions(theta_deg: Sequence[float] | np.ndarray, phi_deg: Sequence[float] | np.ndarray
+               ) -> np.ndarray:
+    """Unit vectors (..., 3) from polar and azimuth angles in degrees (broadcast)."""
+    t = np.radians(np.asarray(theta_deg, dtype=float))
+    p = np.radians(np.asarray(phi_deg, dtype=float))
+    t, p = np.broadcast_arrays(t, p)
+    return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1)
+
+
+def _ggx_ndf(cos_h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    a2 = alpha * alpha
+    c2 = cos_h * cos_h
+    return 1.0 / (np.pi * a2 * np.square((1.0 - c2) / a2 + c2))
+
+
+def direct_albedo_quadrature(lobes: Sequence[GSLobe], wi: np.ndarray, n_u: int = 48,
+                             n_phi: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Light directions and weights that integrate f cos over the hemisphere for each view.
+
+    For each lobe k, light directions L = reflect(-V_k, H) with H distributed as GGX's
+    D(H) cos(theta_h) (tan^2 theta_h = alpha^2 u / (1 - u), Gauss-Legendre in u, midpoints in
+    phi; V_k the view, mirrored for a retroreflective lobe). Each node of lobe k gets its grid
+    weight (summing to 1 per lobe) over sum_j p_j(L), the balance heuristic over the lobes'
+    densities p_j(L) = D_j(H_j) cos(theta_hj) / (4 V_j.H_j): sum_q w_q f(L_q) -> integral f dL
+    with an integrand that stays smooth on each lobe's grid. Nodes with V_k.H <= 0 (outside
+    the reflection map) or L below the horizon get weight 0.
+
+    Returns (wi_rep (M, Q, 3), wo (M, Q, 3), w (M, Q)) for wi (M, 3).
+    """
+    wi = np.asarray(wi, dtype=float).reshape(-1, 3)
+    alpha = np.clip(np.array([lb.alpha for lb in lobes]), 1e-8, 1.0)
+    retro = np.array([lb.retro for lb in lobes])
+    flip = np.array([-1.0, -1.0, 1.0])
+    x, wu = np.polynomial.legendre.leggauss(n_u)
+    u, wu = 0.5 * (x + 1.0), 0.5 * wu
+    phi = 2.0 * np.pi * (np.arange(n_phi) + 0.5) / n_phi
+    uu, pp = np.meshgrid(u, phi, indexing="ij")
+    wgrid = np.repeat(wu, n_phi) / n_phi                                        # (G,)
+    ls: list[np.ndarray] = []
+    ok: list[np.ndarray] = []
+    for k in range(alpha.size):
+        th = np.arctan(alpha[k] * np.sqrt(uu / (1.0 - uu))).reshape(-1)
+        h = np.stack([np.sin(th) * np.cos(pp.reshape(-1)), np.sin(th) * np.sin(pp.reshape(-1)),
+                      np.cos(th)], axis=-1)                                     # (G, 3)
+        v = wi * flip if retro[k] else wi                                       # (M, 3)
+        vh = v @ h.T                                                            # (M, G)
+        ls.append(2.0 * vh[..., None] * h[None] - v[:, None, :])                # (M, G, 3)
+        ok.append(vh > 0.0)
+    wo = np.concatenate(ls, axis=1)                                             # (M, K G, 3)
+    valid = np.concatenate(ok, axis=1) & (wo[..., 2] > 0.0)
+    dens = np.zeros(wo.shape[:2])
+    for k in range(alpha.size):
+        v = (wi * flip if retro[k] else wi)[:, None, :]
+        h = v + wo
+        h /= np.linalg.norm(h, axis=-1, keepdims=True)
+        vh = np.maximum(np.sum(v * h, axis=-1), 1e-12)
+        dens += _ggx_ndf(np.clip(h[..., 2], 0.0, 1.0), alpha[k]) * h[..., 2] / (4.0 * vh)
+    w = np.where(valid, np.tile(wgrid, alpha.size)[None, :] / np.maximum(dens, 1e-300), 0.0)
+    return np.broadcast_to(wi[:, None, :], wo.shape), wo, w

@@ -1,0 +1,186 @@
+"""The exported materials checked against MaterialX's own GLSL (tests/usd_export/glsl_harness.py).
+
+MaterialX 1.39.5's ``GlslShaderGenerator`` writes each material's shader; it is compiled in a
+headless OpenGL context (EGL, Mesa llvmpipe without a GPU), drawn for a grid of (view, light)
+directions under one directional light and read back in float32. ``usd_export.network`` (the
+float64 restatement of that GLSL the fitter measures with) must reproduce it.
+
+Measured on this grid (Mesa 22.3.6 llvmpipe, MaterialX 1.39.5): the largest relative difference
+|glsl - network| / max(|network|, 1e-3) is 2.6e-6 on the examples and 4e-6 on the synthetic lobe
+sets (retroreflective lobes, exponents 0.3-12, alpha 0.02-1, weights < 1) -- float32 rounding.
+The tolerance below is 10x that.
+
+The environment lighting of the same files (FIS, filtered importance sampling, and prefilter,
+under a uniform white sky) is measured against the albedo under the directional light, integrated
+over light directions from the same GLSL: issue-11 acceptance asks for 0.005. Where today's
+exports miss it the test is a strict xfail that records the measured gap, so a fix shows up as
+an unexpected pass (then remove the marker).
+
+Skipped, with the reason, where no OpenGL 4 context can be made (no moderngl, no libEGL/libGL,
+no Mesa driver).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.usd_export import glsl_harness as gh
+from usd_export import network
+from usd_export.network import GSLobe
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLES = tuple(p.stem for p in sorted((ROOT / "examples").glob("*.json")))
+
+#: |glsl - network| <= RTOL max(|network|, FLOOR) (10x the measured float32 difference).
+RTOL = 3e-5
+FLOOR = 1e-3
+#: Issue-11 acceptance: environment and direct-light albedo agree within this.
+ENV_TOL = 0.005
+#: Measured max |environment - direct| albedo over theta 0-85 deg and RGB with today's default
+#: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL.
+MEASURED_FIS = {"coated_gold": 0.0072, "dusty_gold": 0.0165, "pigmented_aluminium": 0.036,
+                "two_coat_chromium": 0.0149}
+MEASURED_PREFILTER = {"coated_gold": 0.074, "dusty_gold": 0.154, "lacquered_copper": 0.092,
+                      "pigmented_aluminium": 0.102, "two_coat_chromium": 0.051}
+
+#: Synthetic lobe sets: every input the exporter writes (color0, color82, color90, exponent,
+#: roughness, weight, retroreflective) over the ranges it writes, in networks of 3 and 4 lobes.
+SYNTHETIC: dict[str, tuple[GSLobe, ...]] = {
+    "synthetic_retro4": (
+        GSLobe((0.9, 0.5, 0.2), (0.3, 0.6, 1.0), 0.3, 0.02),
+        GSLobe((0.2, 0.3, 0.4), (0.0, 0.0, 0.0), 0.7, 1.0, True, 0.4),
+        GSLobe((0.0, 0.0, 0.0), (1.0, 0.8, 0.6), 12.0, 0.25, False, 0.6),
+        GSLobe((0.5, 0.5, 0.5), (0.5, 0.5, 0.5), 5.0, 0.6, True),
+    ),
+    "synthetic_sharp3": (
+        GSLobe((0.04, 0.04, 0.04), (1.0, 1.0, 1.0), 5.0, 0.03),
+        GSLobe((0.7, 0.4, 0.1), (0.95, 0.9, 0.85), 1.5, 0.12, True, 0.8),
+        GSLobe((0.1, 0.2, 0.3), (0.3, 0.2, 0.1), 2.5, 0.45, False, 0.25),
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def gl() -> Any:
+    try:
+        return gh.gl_context()
+    except gh.GLUnavailableError as exc:
+        pytest.skip(f"no headless OpenGL here: {exc}")
+
+
+@pytest.fixture(scope="module")
+def documents() -> dict[str, Any]:
+    """name -> MaterialX document holding that material: the examples' default export
+    (usd_export.convert, format mtlx) and the synthetic sets."""
+    import MaterialX as mx
+
+    import usd_export
+    from service.schema import parse_stack
+    from usd_export.materialx import to_mtlx_bytes
+
+    stacks = [parse_stack((ROOT / "examples" / f"{n}.json").read_bytes()) for n in EXAMPLES]
+    res = usd_export.convert(stacks, "mtlx")
+    assert [m.name for m in res.materials] == list(EXAMPLES)
+    out: dict[str, Any] = {}
+    doc = mx.createDocument()
+    mx.readFromXmlString(doc, res.data.decode("utf-8"))
+    out.update(dict.fromkeys(EXAMPLES, doc))
+    for name, lobes in SYNTHETIC.items():
+        sdoc = mx.createDocument()
+        mx.readFromXmlString(sdoc, to_mtlx_bytes([(name, lobes, "")]).decode("utf-8"))
+        out[name] = sdoc
+    return out
+
+
+def _grid() -> tuple[np.ndarray, np.ndarray]:
+    """(view, light) pairs: 7 x 7 polar angles 0-85 deg at 6 relative azimuths (in-plane both
+    sides, off-plane), plus 256 pseudo-random pairs up to 85 deg."""
+    th = np.array([0.0, 10.0, 25.0, 40.0, 55.0, 70.0, 85.0])
+    tv, tl, ph = np.meshgrid(th, th, [0.0, 30.0, 90.0, 150.0, 180.0, 250.0], indexing="ij")
+    rng = np.random.default_rng(11)
+    rv, rl = (np.degrees(np.arccos(rng.uniform(np.cos(np.radians(85.0)), 1.0, 256)))
+              for _ in range(2))
+    rp = rng.uniform(0.0, 360.0, 256)
+    wi = gh.directions(np.concatenate([tv.ravel(), rv]), np.zeros(tv.size + 256))
+    wo = gh.directions(np.concatenate([tl.ravel(), rl]), np.concatenate([ph.ravel(), rp]))
+    return wi, wo
+
+
+@pytest.mark.parametrize("name", EXAMPLES + tuple(SYNTHETIC))
+def test_direct_light_matches_network(gl: Any, documents: dict[str, Any], name: str) -> None:
+    doc = documents[name]
+    lobes = gh.lobes_from_document(doc, name)
+    wi, wo = _grid()
+    glsl = gh.Renderer(gh.generate(doc, name, "fis")).direct(wi, wo)
+    ref = network.evaluate(lobes, wi, wo)
+    rel = np.abs(glsl - ref) / np.maximum(np.abs(ref), FLOOR)
+    worst = np.unravel_index(np.argmax(rel), rel.shape)
+    assert rel.max() <= RTOL, (
+        f"{name}: GLSL {glsl[worst]:.6g} vs network {ref[worst]:.6g} (rel {rel.max():.2e}) at "
+        f"wi={wi[worst[0]]}, wo={wo[worst[0]]}")
+    assert ref.max() > 0.1  # the grid sees the lobes
+
+
+_THETA = np.array([0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 85.0])
+
+
+_DIRECT_ALBEDO: dict[str, np.ndarray] = {}
+
+
+def _direct_albedo(doc: Any, name: str) -> np.ndarray:
+    """Albedo (T, 3) at _THETA under the directional light, integrated over light directions
+    (glsl_harness.direct_albedo_quadrature; converged to 5e-4 against 128 x 256 nodes).
+    Computed once per material and test session."""
+    if name in _DIRECT_ALBEDO:
+        return _DIRECT_ALBEDO[name]
+    lobes = gh.lobes_from_document(doc, name)
+    wi, wo, w = gh.direct_albedo_quadrature(lobes, gh.directions(_THETA, 0.0 * _THETA))
+    f = gh.Renderer(gh.generate(doc, name, "fis")).direct(wi.reshape(-1, 3), wo.reshape(-1, 3))
+    out = _DIRECT_ALBEDO[name] = (f.reshape(wi.shape) * w[..., None]).sum(axis=1)
+    return out
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_direct_light_albedo_matches_network_albedo(gl: Any, documents: dict[str, Any],
+                                                   name: str) -> None:
+    """network.albedo (what the fit measures) is the GLSL's albedo under a light.
+
+    Measured: max 8e-4 (both quadratures are converged to ~5e-4)."""
+    doc = documents[name]
+    lobes = gh.lobes_from_document(doc, name)
+    glsl = _direct_albedo(doc, name)
+    ref = network.albedo(lobes, np.cos(np.radians(_THETA)))
+    assert np.abs(glsl - ref).max() <= 1.5e-3
+
+
+def _env_params(measured: dict[str, float]) -> list[Any]:
+    return [pytest.param(n, marks=pytest.mark.xfail(
+        strict=True, reason=f"measured {measured[n]:.3g} > {ENV_TOL} with today's export"))
+            if n in measured else n for n in EXAMPLES]
+
+
+def _check_env(doc: Any, name: str, method: str) -> None:
+    env = gh.Renderer(gh.generate(doc, name, method)).environment(
+        gh.directions(_THETA, 0.0 * _THETA), samples=1024)
+    direct = _direct_albedo(doc, name)
+    gap = np.abs(env - direct)
+    t, c = np.unravel_index(np.argmax(gap), gap.shape)
+    assert gap.max() <= ENV_TOL, (
+        f"{name} ({method}): environment albedo {env[t, c]:.4f} vs direct-light "
+        f"{direct[t, c]:.4f} at {_THETA[t]:.0f} deg, channel {c}: gap {gap.max():.4f}")
+
+
+@pytest.mark.parametrize("name", _env_params(MEASURED_FIS))
+def test_environment_fis_albedo_matches_direct(gl: Any, documents: dict[str, Any],
+                                               name: str) -> None:
+    _check_env(documents[name], name, "fis")
+
+
+@pytest.mark.parametrize("name", _env_params(MEASURED_PREFILTER))
+def test_environment_prefilter_albedo_matches_direct(gl: Any, documents: dict[str, Any],
+                                                     name: str) -> None:
+    _check_env(documents[name], name, "prefilter")

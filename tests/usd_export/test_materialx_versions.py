@@ -1,0 +1,80 @@
+"""The examples' default exports in the MaterialX releases users have (1.38.10 ... 1.39.5).
+
+Each example is exported alone (``usd_export.convert([stack], "mtlx")``, what
+``layertm convert examples/NAME.json -o NAME.mtlx`` writes) and handed to MaterialX 1.38.10,
+1.39.0, 1.39.4 and 1.39.5, each installed from the registry in its own cached venv
+(tests/usd_export/mtlx_versions.py, ``.venv/mtlx-<version>/``): the document must be read,
+validate against that release's data library, and give GLSL, OSL and MDL code for its material.
+
+Issue 11 asks for this in every release. Today's exports fail where the table below says (the
+messages as measured); those cases are strict xfails, so that the export that fixes them turns
+them into unexpected passes (then remove the entry). Timing: about 5 s with the venvs cached,
+about 30 s more on first use (four venvs of ~55 MB each, one ``pip install`` each).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.usd_export import mtlx_versions as mv
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLES = tuple(p.stem for p in sorted((ROOT / "examples").glob("*.json")))
+
+_OLD_DOC = ("1.38.10 reads the 1.39 document as 'Future document version' and does not know "
+            "'color82' (Node interface error: Input 'color82' doesn't match declaration; "
+            "no nodedef for the lobes, so no GLSL/OSL/MDL)")
+_RETRO = ("'retroreflective' exists from 1.39.5 (Node interface error: Input 'retroreflective' "
+          "doesn't match declaration; no nodedef for the lobe, so no GLSL/OSL/MDL)")
+_RETRO_EXAMPLES = ("dusty_gold", "pigmented_aluminium", "two_coat_chromium")
+#: (version, example) -> what that release says of today's default export (measured).
+KNOWN_FAILURES: dict[tuple[str, str], str] = {
+    **{("1.38.10", n): _OLD_DOC for n in EXAMPLES},
+    **{(v, n): _RETRO for v in ("1.39.0", "1.39.4") for n in _RETRO_EXAMPLES},
+}
+
+
+def _cases() -> list[Any]:
+    return [pytest.param(v, n, id=f"{v}-{n}",
+                         marks=[pytest.mark.xfail(strict=True, reason=KNOWN_FAILURES[v, n])]
+                         if (v, n) in KNOWN_FAILURES else [])
+            for v in mv.VERSIONS for n in EXAMPLES]
+
+
+@pytest.fixture(scope="module")
+def exports() -> dict[str, bytes]:
+    """example name -> its default ``.mtlx`` export (one material per document)."""
+    import usd_export
+    from service.schema import parse_stack
+
+    return {n: usd_export.convert([parse_stack((ROOT / "examples" / f"{n}.json").read_bytes())],
+                                  "mtlx").data
+            for n in EXAMPLES}
+
+
+_REPORTS: dict[str, dict[str, mv.Report]] = {}
+
+
+def _reports(version: str, exports: dict[str, bytes]) -> dict[str, mv.Report]:
+    """One probe run per release and test session (skips if the release cannot be installed)."""
+    if version not in _REPORTS:
+        try:
+            mv.venv_python(version)
+        except Exception as exc:  # pip or venv failed: no registry, no ensurepip, ...
+            err = getattr(exc, "stderr", b"") or b""
+            pytest.skip(f"cannot install materialx=={version}: {exc} {err.decode()[-300:]}")
+        _REPORTS[version] = mv.check(version, exports)
+    return _REPORTS[version]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("version", "name"), _cases())
+def test_default_export_loads_validates_and_generates(exports: dict[str, bytes], version: str,
+                                                       name: str) -> None:
+    report = _reports(version, exports)[name]
+    problems = report.failures()
+    assert not problems, f"MaterialX {version} on {name}.mtlx:\n" + "\n".join(problems)
+    assert list(report.generated) == [name]
