@@ -1,56 +1,111 @@
-"""Preview rendering: time for 256 and 512 pixel spheres, and the share spent in the BRDF.
+"""Preview rendering: CPU time of a 256 px preview at the default settings, against its parts.
 
-    python benchmarks/bench_preview.py [--spp 32] [--repeats 3]
+    .venv/bin/python benchmarks/bench_preview.py [--size 256] [--spp 64] [--repeats 3]
 
-"BRDF" is everything the model does (lobes, evaluate, sample, pdf); the rest is geometry, the
-environment lookups and the accumulation. The exported-network sphere is timed separately, as
-the extra cost of the side-by-side picture. Times are medians of process CPU time (the machine
-is shared; wall time is printed too); the BRDF share is measured by the renderer in wall time.
+Target: a whole ``layertm preview`` of a 256 px sphere at the default settings (the filtered
+render, model and exported network side by side, in the studio through the ACES view) takes
+<= 3 s of CPU, start-up and imports included (the ``cli`` row: a fresh process, as a user runs
+it). The rows, measured side by side in one run, medians of process CPU time (the machine is
+shared, so wall time would measure the neighbours):
+
+* ``cli``: ``python -m service.cli preview`` in a subprocess (its children's CPU time);
+* ``operation``: the same in-process, after the imports (network fit + renders + PNG);
+* ``render``: ``render_sphere`` of the model and the network, filtered;
+* ``one GGX lobe``: the same sphere of bare gold (alpha 0.2: one GGX lobe with its exact
+  Fresnel), model only: the floor of the filtered renderer's cost;
+* ``sampled``: the Monte Carlo reference renderer (``--spp``, 64 by default: the old default),
+  model and network, which the preview used before the filtered render.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 from service import pictures
-from tm_core import Conductor, Dielectric, Medium, Stack
+from service.operations.defaults import PREVIEW_ENV
+from service.operations.preview import preview
+from tm_core import Conductor, Dielectric, Stack
+from tm_core.presets import preset
 
-DUSTY_GOLD = Stack(
-    (
-        Dielectric(1.5, 0.1),
-        Medium(1.0, 0.755, (0.0, 0.1, 0.3), 0.9),
-        Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), 0.05),
-    ),
-    name="dusty_gold",
-)
+ROOT = Path(__file__).resolve().parent.parent
+TARGET_CPU_S = 3.0
+STACK = ROOT / "examples" / "coated_gold.json"
+GOLD = preset("gold")
+COATED_GOLD = Stack((Dielectric(1.5, 0.05), Conductor(*GOLD, 0.2)), name="coated_gold")
+BARE_GOLD = Stack((Conductor(*GOLD, 0.2),), name="gold")
+#: The studio, the intended default environment (named, whatever defaults.PREVIEW_ENV says).
+ENV = "studio"
+
+
+def cpu(fn: Callable[[], object], repeats: int) -> float:
+    """Median process CPU seconds of ``fn()``."""
+    times = []
+    for _ in range(repeats):
+        c0 = time.process_time()
+        fn()
+        times.append(time.process_time() - c0)
+    return statistics.median(times)
+
+
+def cli_cpu(size: int, repeats: int) -> float:
+    """Median CPU seconds (user + system) of a fresh ``layertm preview`` process."""
+    times = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeats):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            subprocess.run(
+                [sys.executable, "-m", "service.cli", "preview", str(STACK), "-o",
+                 os.path.join(tmp, "p.png"), "--size", str(size), "--env", ENV, "--quiet"],
+                check=True, cwd=ROOT, capture_output=True,
+            )
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            times.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return statistics.median(times)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--spp", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
-    network = pictures.exported_network(DUSTY_GOLD)
-    print(f"dusty gold, {args.spp} samples per pixel, median of {args.repeats}")
-    print(f"{'size':>5} {'pixels':>8} {'model cpu s':>12} {'BRDF share':>11} "
-          f"{'+network cpu s':>15} {'network/model':>14} {'wall s':>8}")
-    for size in (256, 512):
-        model_t, share, both_t, wall = [], [], [], []
-        for _ in range(args.repeats):
-            c0, w0 = time.process_time(), time.perf_counter()
-            img = pictures.render_sphere(DUSTY_GOLD, size=size, spp=args.spp)
-            c1 = time.process_time()
-            pictures.render_sphere(DUSTY_GOLD, size=size, spp=args.spp, network=network)
-            c2, w2 = time.process_time(), time.perf_counter()
-            model_t.append(c1 - c0)
-            both_t.append(c2 - c1)
-            share.append(img.stats.brdf_share)
-            wall.append(w2 - w0)
-        m, b = statistics.median(model_t), statistics.median(both_t)
-        print(f"{size:>5} {img.stats.pixels:>8} {m:>12.2f} {statistics.median(share):>10.0%} "
-              f"{b:>15.2f} {b / m:>13.2f}x {statistics.median(wall):>8.2f}")
+    size, reps = args.size, args.repeats
+    network = pictures.exported_network(COATED_GOLD)
+    pictures.render_sphere(COATED_GOLD, size=16, network=network)  # warm the caches
+
+    rows = [
+        ("cli (fresh process)", cli_cpu(size, reps)),
+        ("operation", cpu(lambda: preview(COATED_GOLD, size=size, env=ENV), reps)),
+        ("render (model + network)",
+         cpu(lambda: pictures.render_sphere(COATED_GOLD, size=size, env=ENV,
+                                               network=network), reps)),
+        ("one GGX lobe (bare gold, model only)",
+         cpu(lambda: pictures.render_sphere(BARE_GOLD, size=size, env=ENV), reps)),
+        (f"sampled, {args.spp} spp (model + network)",
+         cpu(lambda: pictures.render_sphere(COATED_GOLD, size=size, env=ENV,
+                                            spp=args.spp, network=network), 1)),
+    ]
+    base = rows[2][1]
+    print(f"coated gold, {size} px, env {ENV} (defaults.PREVIEW_ENV: {PREVIEW_ENV}), CPU s: "
+          f"median of {reps} (sampled: 1 run)")
+    print(f"{'what':<36} {'cpu s':>8} {'/ render':>9}")
+    for name, t in rows:
+        print(f"{name:<36} {t:>8.2f} {t / base:>8.2f}x")
+    cli = rows[0][1]
+    verdict = "met" if cli <= TARGET_CPU_S else "MISSED"
+    print(f"target: cli <= {TARGET_CPU_S:g} s CPU per {size} px preview: {cli:.2f} s {verdict}")
+    if cli > TARGET_CPU_S:
+        print("  (a miss on a loaded machine: the imports of matplotlib and NumPy alone take "
+              "about 1 s; see the operation row)")
 
 
 if __name__ == "__main__":

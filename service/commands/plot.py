@@ -8,6 +8,7 @@ import argparse
 from service.commands._common import (
     CLIError,
     add_stack_argument,
+    check_output_path,
     cli_command,
     load_stack,
     mc_progress,
@@ -38,7 +39,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p = subparsers.add_parser(
         "plot",
         help="plot in-plane BRDF slices and albedo of a stack",
-        description="In-plane BRDF slices (f cos theta_o) at theta_i = 0, 30 and 60 degrees for "
+        description="In-plane BRDF slices (f cos theta_o in 1/sr against theta_o; theta_o > 0 is "
+        "the mirror side, as in the validation report) at theta_i = 0, 30 and 60 degrees for "
         f"the model (--model, default {DEFAULT_MODEL}) and its exported lobe network, and albedo "
         "against the incidence angle; --compare overlays other analytic models and/or the "
         "Monte Carlo reference (mc, with error bars).",
@@ -68,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not str(args.output).lower().endswith(".png"):
         raise CLIError(f"-o/--output: must name a .png file, got {args.output}")
+    check_output_path(args.output)
     stack = load_stack(args.stack, model=args.model)
     with mc_progress("plot", quiet=args.quiet) as bar:
         png = plot(stack, model=args.model, compare=args.compare, max_lobes=args.max_lobes,

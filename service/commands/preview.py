@@ -1,8 +1,11 @@
-"""``layertm preview STACK.json -o PREVIEW.png [--size 512] [--light THETA,PHI] [--env uniform|sky]
-[--model tmx|tm6|belcour]``.
+"""``layertm preview STACK.json -o PREVIEW.png [--size N] [--light THETA,PHI]
+[--env studio|sky|uniform] [--spp N] [--exposure STOPS] [--model tmx|tm6|belcour] [--quiet]``.
 
-Renders a sphere with the model's BRDF (left) and with the exported lobe network (right), under a
-directional light plus an environment importance-sampled through the model's ``sample``/``pdf``.
+Renders a sphere with the model's BRDF (left) and with the exported lobe network (right): by
+default every lobe shaded with its albedo and the environment pre-filtered over its spread
+(noise-free, well under a second); ``--spp N`` renders the Monte Carlo reference instead, with N
+samples per pixel drawn through the model's ``sample``/``pdf``. Pixels go through OpenColorIO's
+ACES 2.0 SDR view (:mod:`service.look`). A progress bar appears on stderr after a second.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import sys
 from service.commands._common import (
     CLIError,
     add_stack_argument,
+    check_output_path,
     cli_command,
     direction_pair,
     load_stack,
@@ -26,25 +30,29 @@ from service.operations.defaults import (
     PREVIEW_ENV,
     PREVIEW_LIGHT,
     PREVIEW_SIZE,
-    PREVIEW_SPP,
 )
-from service.operations.preview import ENVIRONMENTS, preview
+from service.operations.preview import ENVIRONMENTS, EXPOSURE, preview
+from service.progress import ProgressBar
 
 __all__ = ["register", "run"]
 
 #: Largest ``--size`` (pixels): a bound on the memory of one picture, not a quality limit.
 MAX_SIZE = 4096
+#: Seconds before the progress bar appears (quick renders print nothing).
+PROGRESS_DELAY = 1.0
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "preview",
         help="render a preview sphere of a stack (model and exported network side by side)",
-        description="Render a sphere lit by a directional light and an environment, with the "
-        "model's BRDF on the left and the exported MaterialX lobe network on the right, so the "
-        "cost of the fit is visible. Environment light is importance-sampled through the "
-        "model's own sample/pdf with a fixed number of samples per pixel (seeded).",
-        epilog="example: layertm preview examples/dusty_gold.json -o dusty_gold.png --size 256",
+        description="Render a sphere in a studio (softboxes over a grey cyclorama; or the old "
+        "sky / uniform environments with a directional light), with the model's BRDF on the "
+        "left and the exported MaterialX lobe network on the right, so the cost of the fit is "
+        "visible. By default each lobe is shaded with its exact albedo and the environment "
+        "pre-filtered over its spread (no noise); --spp N renders the Monte Carlo reference "
+        "instead. Pixels go through OpenColorIO's ACES 2.0 SDR view transform.",
+        epilog="example: layertm preview examples/dusty_gold.json -o dusty_gold.png",
     )
     add_stack_argument(p)
     p.add_argument("-o", "--output", required=True, metavar="PREVIEW.png", help="PNG to write")
@@ -55,16 +63,22 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         type=direction_pair,
         default=PREVIEW_LIGHT,
         metavar="THETA,PHI",
-        help="directional light: THETA from the view axis, PHI counter-clockwise from the "
-        "right in the image plane, degrees (default {:g},{:g}: upper left)".format(*PREVIEW_LIGHT),
+        help="the studio's key softbox, or the directional light of sky/uniform: THETA from the "
+        "view axis, PHI counter-clockwise from the right in the image plane, degrees "
+        "(default {:g},{:g}: upper left)".format(*PREVIEW_LIGHT),
     )
-    p.add_argument("--no-light", action="store_true", help="environment light only")
+    p.add_argument("--no-light", action="store_true",
+                   help="no key softbox / directional light: environment only")
     p.add_argument("--env", choices=ENVIRONMENTS, default=PREVIEW_ENV,
-                   help="environment: uniform (white furnace) or sky (default)")
-    p.add_argument("--spp", type=positive_int, default=PREVIEW_SPP,
-                   help=f"environment samples per pixel (default {PREVIEW_SPP})")
+                   help=f"environment: studio (softboxes), sky, or uniform (white furnace) "
+                   f"(default {PREVIEW_ENV})")
+    p.add_argument("--spp", type=positive_int, default=None,
+                   help="render the Monte Carlo reference with SPP environment samples per pixel "
+                   "(slow: seconds per 16 samples at 256 px) instead of the filtered render")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED,
-                   help=f"seed of the samples (default {DEFAULT_SEED})")
+                   help=f"seed of the --spp samples (default {DEFAULT_SEED})")
+    p.add_argument("--exposure", type=float, default=EXPOSURE, metavar="STOPS",
+                   help=f"exposure before the view transform, in stops (default {EXPOSURE:g})")
     p.add_argument("--model", choices=list(ANALYTIC_MODELS), default=DEFAULT_MODEL,
                    help=f"model rendered on the left, and fitted for the network on the right "
                    f"(default {DEFAULT_MODEL})")
@@ -72,6 +86,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help=f"lobes of the exported network (default {DEFAULT_MAX_LOBES})")
     p.add_argument("--model-only", action="store_true",
                    help="render only the model's sphere, not the exported network")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=run)
 
 
@@ -83,23 +98,28 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--size: at most {MAX_SIZE}, got {args.size}")
     if not str(args.output).lower().endswith(".png"):
         raise CLIError(f"-o/--output: must name a .png file, got {args.output}")
+    check_output_path(args.output)
     stack = load_stack(args.stack, model=args.model)
-    png, img = preview(
-        stack,
-        size=args.size,
-        light=None if args.no_light else args.light,
-        env=args.env,
-        spp=args.spp,
-        seed=args.seed,
-        model=args.model,
-        network=not args.model_only,
-        max_lobes=args.max_lobes,
-    )
+    with ProgressBar("preview", enabled=not args.quiet, delay=PROGRESS_DELAY) as bar:
+        png, img = preview(
+            stack,
+            size=args.size,
+            light=None if args.no_light else args.light,
+            env=args.env,
+            spp=args.spp,
+            seed=args.seed,
+            model=args.model,
+            network=not args.model_only,
+            max_lobes=args.max_lobes,
+            exposure=args.exposure,
+            progress=bar,
+        )
     write_atomic(args.output, png)
     st = img.stats
+    how = "filtered" if st.method == "filtered" else f"x {st.samples_per_pixel} samples"
     print(
-        f"wrote {args.output}: {st.pixels} pixels x {st.samples_per_pixel} samples in "
-        f"{st.total_s:.2f} s ({100 * st.brdf_share:.0f}% in the BRDF)",
+        f"wrote {args.output}: {st.pixels} pixels {how} in {st.total_s:.2f} s "
+        f"({100 * st.brdf_share:.0f}% in the model's lobes and BRDF)",
         file=sys.stderr,
     )
     return 0

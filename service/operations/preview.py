@@ -1,10 +1,13 @@
 """The preview picture of a stack: ``layertm preview`` and ``/v1/preview``.
 
 A sphere rendered with the model's BRDF and, beside it, with the lobe network the exporter
-writes for the same model (:func:`service.pictures.preview_png`).
+writes for the same model (:func:`service.pictures.preview_png`): filtered (``spp=None``, the
+default) or the Monte Carlo reference (``spp=N``).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import tm_core
 from service import pictures
@@ -15,13 +18,15 @@ from service.operations.defaults import (
     PREVIEW_ENV,
     PREVIEW_LIGHT,
     PREVIEW_SIZE,
-    PREVIEW_SPP,
 )
 
-__all__ = ["ENVIRONMENTS", "preview"]
+__all__ = ["ENVIRONMENTS", "EXPOSURE", "preview"]
 
-#: The environments a preview can be lit by (``uniform``: a white furnace; ``sky``).
+#: The environments a preview can be lit by (``studio``: softboxes; ``sky``; ``uniform``: a
+#: white furnace).
 ENVIRONMENTS: tuple[str, ...] = pictures.ENVIRONMENTS
+#: Default exposure (stops) before the view transform.
+EXPOSURE: float = pictures.EXPOSURE
 
 
 def preview(
@@ -30,18 +35,31 @@ def preview(
     size: int = PREVIEW_SIZE,
     light: tuple[float, float] | None = PREVIEW_LIGHT,
     env: str = PREVIEW_ENV,
-    spp: int = PREVIEW_SPP,
+    spp: int | None = None,
     seed: int = DEFAULT_SEED,
     model: str = DEFAULT_MODEL,
     network: bool = True,
     max_lobes: int = DEFAULT_MAX_LOBES,
+    exposure: float = EXPOSURE,
+    progress: Callable[[float], None] | None = None,
 ) -> tuple[bytes, pictures.SphereImage]:
     """The PNG bytes and the linear images of the preview.
 
-    ``light`` is (theta, phi) in degrees or None (environment light only); with ``network``
-    the exported network of ``max_lobes`` lobes of ``model`` is rendered beside the model.
+    ``light`` is (theta, phi) in degrees of the studio's key softbox or of the directional light
+    of ``sky``/``uniform``, or None (environment only); ``spp`` None renders filtered, N the
+    Monte Carlo reference with N samples per pixel; with ``network`` the exported network of
+    ``max_lobes`` lobes of ``model`` is rendered beside the model. ``progress`` receives the
+    fraction done (the network's fit counts as a fifth of the work).
     """
-    net = pictures.exported_network(stack, max_lobes=max_lobes, model=model) if network else None
+    def report(fraction: float) -> None:
+        if progress is not None:
+            progress(0.2 + 0.8 * fraction if network else fraction)
+
+    net = None
+    if network:
+        net = pictures.exported_network(stack, max_lobes=max_lobes, model=model)
+        report(0.0)
     return pictures.preview_png(
-        stack, size=size, light=light, env=env, spp=spp, seed=seed, model=model, network=net
+        stack, size=size, light=light, env=env, spp=spp, seed=seed, model=model, network=net,
+        exposure=exposure, progress=report,
     )

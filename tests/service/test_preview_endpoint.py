@@ -55,7 +55,7 @@ def test_preview_model_only_and_environment_only(client):
         ({"size": LIMITS.max_preview_size + 1}, "size", str(LIMITS.max_preview_size)),
         ({"spp": LIMITS.max_preview_spp + 1}, "spp", str(LIMITS.max_preview_spp)),
         ({"size": 512, "spp": 64}, "spp", "max_preview_work"),
-        ({"env": "studio"}, "env", ""),
+        ({"env": "cave"}, "env", ""),
         ({"light": [95, 0]}, "light[0]", "89.9"),
     ],
 )
