@@ -19,8 +19,10 @@ Method (``docs/angular.md``):
 * composition by the adding method, order by order, and the tables of f on the ambient
   ordinates (:mod:`~tm_core.models.angular.solver`);
 * evaluation: the top surface's own reflection at the true directions (exact, so a sharp coat
-  is not smeared), plus the light that went below it, interpolated linearly in the cosines of
-  both directions between the ambient ordinates and summed as a cosine series in the azimuth.
+  is not smeared; with media on top, the first rough surface under them, attenuated by their
+  unscattered transmission), plus the light that went below it, interpolated (cubic) in the
+  cosines of both directions between the ambient ordinates and summed as a cosine series in the
+  azimuth.
 
 ``f`` is the non-delta part of the BSDF, as ``tm_core.mc.brdf`` estimates it: a smooth top's
 mirror reflection and every purely specular path are not in it; ``albedo`` includes them.
@@ -59,8 +61,9 @@ BLOCK = 4096
 
 def quadrature_for(orders: int, n_mu: int) -> Quadrature:
     """The component quadratures used with ``orders`` Fourier orders and ``n_mu`` ordinates per
-    segment: azimuthal nodes enough for the highest order, heights and HG quantiles growing with
-    the ordinates."""
+    segment: visible-normal azimuths (``orders + 8``, at least 16, on a half circle) and heights
+    (``n_mu``, at least 24) for the albedos; 2 cosines per output bin and ``2 orders`` (at least
+    64) azimuth intervals on [0, pi] for the projections."""
     n_az = max(16, orders + 8)
     return Quadrature(n_az=n_az, n_h=max(24, n_mu), n_sub=2, n_phi=max(64, 2 * orders))
 

@@ -9,16 +9,18 @@ The full matrices include the delta parts.
 
 The scattering conventions are those of the Monte Carlo reference (``tm_core.mc.kernels``):
 
-* rough dielectric (alpha >= SMOOTH_ALPHA): GGX after Walter et al. 2007; a visible normal
-  from the arrival side, reflection with weight F(x.h) G1(y), refraction with (1 - F) G1(y)
-  (uncorrelated Smith G2 in flux form), integrated by the deterministic quadrature
-  :func:`~tm_core.models.angular.grid.vndf_quadrature` and deposited by outgoing invariant;
+* rough dielectric and rough conductor (alpha >= SMOOTH_ALPHA): the single-scattering GGX BSDF
+  (Walter et al. 2007, uncorrelated Smith G2, exact Fresnel, flux form) evaluated from each
+  ordinate at ``n_sub`` Gauss-Legendre cosines per output bin and ``n_phi + 1`` azimuths on
+  [0, pi], projected on the orders (:func:`_project`); each column is then brought to the
+  albedo of the deterministic visible-normal quadrature
+  :func:`~tm_core.models.angular.grid.vndf_quadrature` (:func:`_normalise`);
 * smooth dielectric: exact Fresnel reflection and transmission on the diagonal (the shared
   invariant grid makes a smooth interface diagonal), total internal reflection included;
-* conductor: exact complex Fresnel (smooth, diagonal) or GGX single scattering (rough);
+* smooth conductor: exact complex Fresnel on the diagonal;
 * Lambertian base: order 0 only;
-* medium: the Henyey-Greenstein phase function, projected by a quadrature of HG quantiles and
-  azimuths around each ordinate; the two-stream generator of the discrete ordinates is
+* medium: the Henyey-Greenstein phase function integrated over the output bins and projected
+  on the orders the same way (:func:`_phase`); the generator of the discrete ordinates is
   exponentiated over a thin slab (optical depth per cosine <= ``THIN``) and doubled to the
   thickness (adding of two identical slabs), which keeps flux conservation exact.
 """

@@ -14,10 +14,12 @@ of f that went below the top is then, on the ambient ordinates (o: out, i: in)::
     P_m[o, i] = n_0^2 sum_(l, k) D_m[l, o] Q_m[l, k] D_m[k, i] / W_l
 
 where ``D_m`` is the top's transmission from each ambient ordinate into region 0 (a rough top:
-its deposit; a smooth top: the Fresnel transmittance on the diagonal; no top: the identity), and
-the exit through the top uses reciprocity (the flux transmitted up from bin l towards a direction
-o, per unit measure at o, is ``D[l, o] / W_l``). With a smooth or absent top the delta part of Q
-is removed: its paths are purely specular, a delta lobe of the BSDF that f does not contain.
+its transmission matrix; a smooth top: the Fresnel transmittance on the diagonal; no top: the
+identity), and the exit through the top uses reciprocity (the flux transmitted up from bin l
+towards a direction o, per unit measure at o, is ``D[l, o] / W_l``). With a smooth or absent top
+the delta part of Q is removed: its paths are purely specular, a delta lobe of the BSDF that f
+does not contain. With media on top, the direct reflection of the first rough surface under them
+is removed too: it is evaluated at the true directions.
 """
 
 from __future__ import annotations
@@ -51,10 +53,11 @@ class System:
     reflection is evaluated at the true directions (a rough top, or the first rough surface under
     media on top), ``exact_tau`` (C,) the optical depth of the media above it.
     ``below``: the components under the top.
-    ``mu_e`` (n_e,) descending ambient ordinate cosines; ``P`` (n_e, n_e, M, C) the tables of
-    f below the top, [out, in, order, channel]; ``albedo_e`` (C, n_e) what leaves the top after
-    going below it, per ambient ordinate (rough top), or the ratio of the scattered part to the
-    non-specular part (smooth or absent top, see :func:`build`); ``n_channels``.
+    ``mu_e`` (n_e,) descending cosines: the pole (1) and the ambient ordinates; ``P`` (n_e,
+    n_e, M, C) the tables of f below the top at those cosines, [out, in, order, channel];
+    ``albedo_e`` (C, n_e) what leaves the top after going below it (rough top), or the ratio of
+    the scattered part of the albedo to its non-specular part (smooth or absent top, see
+    :func:`_albedo_table`); ``n_channels``.
     """
 
     grid: Grid
