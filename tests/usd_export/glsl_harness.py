@@ -32,8 +32,9 @@ from __future__ import annotations
 import functools
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -41,15 +42,20 @@ import numpy as np
 from usd_export.network import GSLobe
 
 __all__ = [
+    "EXAMPLES",
     "LIGHT_INTENSITY",
     "LIGHT_WORLD",
+    "THETA",
     "GLUnavailableError",
     "GeneratedShader",
     "Renderer",
+    "direct_albedo",
     "direct_albedo_quadrature",
     "directions",
+    "documents",
     "generate",
     "gl_context",
+    "grid",
     "lobes_from_document",
 ]
 
@@ -57,6 +63,11 @@ __all__ = [
 LIGHT_WORLD = np.array([0.0, 0.0, 1.0])
 #: The directional light's intensity (its colour is white).
 LIGHT_INTENSITY = 2.0
+ROOT = Path(__file__).resolve().parents[2]
+#: The examples (examples/*.json), by name.
+EXAMPLES = tuple(p.stem for p in sorted((ROOT / "examples").glob("*.json")))
+#: View angles (deg) of the albedo comparisons.
+THETA = np.array([0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 85.0])
 #: Output target width in pixels (samples fill rows of this many points).
 WIDTH = 256
 _MARK = "gl_Position = u_viewProjectionMatrix * hPositionWorld;"
@@ -407,3 +418,57 @@ def direct_albedo_quadrature(lobes: Sequence[GSLobe], wi: np.ndarray, n_u: int =
         dens += _ggx_ndf(np.clip(h[..., 2], 0.0, 1.0), alpha[k]) * h[..., 2] / (4.0 * vh)
     w = np.where(valid, np.tile(wgrid, alpha.size)[None, :] / np.maximum(dens, 1e-300), 0.0)
     return np.broadcast_to(wi[:, None, :], wo.shape), wo, w
+
+
+def documents(extra: Mapping[str, Sequence[GSLobe]] | None = None) -> dict[str, Any]:
+    """name -> MaterialX document holding that material: every example's default export
+    (``usd_export.convert``, format mtlx, one document for all) and one document per ``extra``
+    lobe set (``usd_export.materialx.to_mtlx_bytes``)."""
+    import MaterialX as mx
+
+    import usd_export
+    from service.schema import parse_stack
+    from usd_export.materialx import to_mtlx_bytes
+
+    stacks = [parse_stack((ROOT / "examples" / f"{n}.json").read_bytes()) for n in EXAMPLES]
+    res = usd_export.convert(stacks, "mtlx")
+    if [m.name for m in res.materials] != list(EXAMPLES):
+        raise RuntimeError("the exported material names are not the examples' names")
+    doc = mx.createDocument()
+    mx.readFromXmlString(doc, res.data.decode("utf-8"))
+    out: dict[str, Any] = dict.fromkeys(EXAMPLES, doc)
+    for name, lobes in (extra or {}).items():
+        sdoc = mx.createDocument()
+        mx.readFromXmlString(sdoc, to_mtlx_bytes([(name, lobes, "")]).decode("utf-8"))
+        out[name] = sdoc
+    return out
+
+
+def grid() -> tuple[np.ndarray, np.ndarray]:
+    """(view, light) pairs (M, 3) each: 7 x 7 polar angles 0-85 deg at 6 relative azimuths
+    (in-plane on both sides, off-plane), plus 256 pseudo-random pairs up to 85 deg (seeded)."""
+    th = np.array([0.0, 10.0, 25.0, 40.0, 55.0, 70.0, 85.0])
+    tv, tl, ph = np.meshgrid(th, th, [0.0, 30.0, 90.0, 150.0, 180.0, 250.0], indexing="ij")
+    rng = np.random.default_rng(11)
+    rv, rl = (np.degrees(np.arccos(rng.uniform(np.cos(np.radians(85.0)), 1.0, 256)))
+              for _ in range(2))
+    rp = rng.uniform(0.0, 360.0, 256)
+    wi = directions(np.concatenate([tv.ravel(), rv]), np.zeros(tv.size + 256))
+    wo = directions(np.concatenate([tl.ravel(), rl]), np.concatenate([ph.ravel(), rp]))
+    return wi, wo
+
+
+_DIRECT_ALBEDO: dict[tuple[int, str], np.ndarray] = {}
+
+
+def direct_albedo(doc: Any, name: str) -> np.ndarray:
+    """Albedo (T, 3) at THETA under the directional light, from the generated GLSL integrated
+    over light directions (:func:`direct_albedo_quadrature`, 48 x 64 nodes per lobe: within
+    5e-4 of 128 x 256). Computed once per document and material in a process."""
+    key = (id(doc), name)
+    if key not in _DIRECT_ALBEDO:
+        lobes = lobes_from_document(doc, name)
+        wi, wo, w = direct_albedo_quadrature(lobes, directions(THETA, 0.0 * THETA))
+        f = Renderer(generate(doc, name, "fis")).direct(wi.reshape(-1, 3), wo.reshape(-1, 3))
+        _DIRECT_ALBEDO[key] = (f.reshape(wi.shape) * w[..., None]).sum(axis=1)
+    return _DIRECT_ALBEDO[key]

@@ -6,13 +6,14 @@ directions under one directional light and read back in float32. ``usd_export.ne
 float64 restatement of that GLSL the fitter measures with) must reproduce it.
 
 Measured on this grid (Mesa 22.3.6 llvmpipe, MaterialX 1.39.5): the largest relative difference
-|glsl - network| / max(|network|, 1e-3) is 2.6e-6 on the examples and 4e-6 on the synthetic lobe
-sets (retroreflective lobes, exponents 0.3-12, alpha 0.02-1, weights < 1) -- float32 rounding.
-The tolerance below is 10x that.
+|glsl - network| / max(|network|, 1e-3) is 5.0e-6, on the examples and on the synthetic lobe sets
+alike (retroreflective lobes, exponents 0.3-12, alpha 0.02-1, weights < 1; absolute up to 2e-3
+near the peak of an alpha 0.03 lobe, f cos up to 650): float32 rounding. The tolerance is 6x that.
 
 The environment lighting of the same files (FIS, filtered importance sampling, and prefilter,
 under a uniform white sky) is measured against the albedo under the directional light, integrated
-over light directions from the same GLSL: issue-11 acceptance asks for 0.005. Where today's
+over light directions from the same GLSL. The export is meant to give the same albedo within
+0.005 whichever way MaterialX lights it. Where today's
 exports miss it the test is a strict xfail that records the measured gap, so a fix shows up as
 an unexpected pass (then remove the marker).
 
@@ -22,7 +23,6 @@ no Mesa driver).
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,13 +32,12 @@ from tests.usd_export import glsl_harness as gh
 from usd_export import network
 from usd_export.network import GSLobe
 
-ROOT = Path(__file__).resolve().parents[2]
-EXAMPLES = tuple(p.stem for p in sorted((ROOT / "examples").glob("*.json")))
+EXAMPLES = gh.EXAMPLES
 
-#: |glsl - network| <= RTOL max(|network|, FLOOR) (10x the measured float32 difference).
+#: |glsl - network| <= RTOL max(|network|, FLOOR) (6x the measured float32 difference).
 RTOL = 3e-5
 FLOOR = 1e-3
-#: Issue-11 acceptance: environment and direct-light albedo agree within this.
+#: The target: environment and direct-light albedo agree within this.
 ENV_TOL = 0.005
 #: Measured max |environment - direct| albedo over theta 0-85 deg and RGB with today's default
 #: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL.
@@ -74,47 +73,14 @@ def gl() -> Any:
 
 @pytest.fixture(scope="module")
 def documents() -> dict[str, Any]:
-    """name -> MaterialX document holding that material: the examples' default export
-    (usd_export.convert, format mtlx) and the synthetic sets."""
-    import MaterialX as mx
-
-    import usd_export
-    from service.schema import parse_stack
-    from usd_export.materialx import to_mtlx_bytes
-
-    stacks = [parse_stack((ROOT / "examples" / f"{n}.json").read_bytes()) for n in EXAMPLES]
-    res = usd_export.convert(stacks, "mtlx")
-    assert [m.name for m in res.materials] == list(EXAMPLES)
-    out: dict[str, Any] = {}
-    doc = mx.createDocument()
-    mx.readFromXmlString(doc, res.data.decode("utf-8"))
-    out.update(dict.fromkeys(EXAMPLES, doc))
-    for name, lobes in SYNTHETIC.items():
-        sdoc = mx.createDocument()
-        mx.readFromXmlString(sdoc, to_mtlx_bytes([(name, lobes, "")]).decode("utf-8"))
-        out[name] = sdoc
-    return out
-
-
-def _grid() -> tuple[np.ndarray, np.ndarray]:
-    """(view, light) pairs: 7 x 7 polar angles 0-85 deg at 6 relative azimuths (in-plane both
-    sides, off-plane), plus 256 pseudo-random pairs up to 85 deg."""
-    th = np.array([0.0, 10.0, 25.0, 40.0, 55.0, 70.0, 85.0])
-    tv, tl, ph = np.meshgrid(th, th, [0.0, 30.0, 90.0, 150.0, 180.0, 250.0], indexing="ij")
-    rng = np.random.default_rng(11)
-    rv, rl = (np.degrees(np.arccos(rng.uniform(np.cos(np.radians(85.0)), 1.0, 256)))
-              for _ in range(2))
-    rp = rng.uniform(0.0, 360.0, 256)
-    wi = gh.directions(np.concatenate([tv.ravel(), rv]), np.zeros(tv.size + 256))
-    wo = gh.directions(np.concatenate([tl.ravel(), rl]), np.concatenate([ph.ravel(), rp]))
-    return wi, wo
+    return gh.documents(SYNTHETIC)
 
 
 @pytest.mark.parametrize("name", EXAMPLES + tuple(SYNTHETIC))
 def test_direct_light_matches_network(gl: Any, documents: dict[str, Any], name: str) -> None:
     doc = documents[name]
     lobes = gh.lobes_from_document(doc, name)
-    wi, wo = _grid()
+    wi, wo = gh.grid()
     glsl = gh.Renderer(gh.generate(doc, name, "fis")).direct(wi, wo)
     ref = network.evaluate(lobes, wi, wo)
     rel = np.abs(glsl - ref) / np.maximum(np.abs(ref), FLOOR)
@@ -125,25 +91,6 @@ def test_direct_light_matches_network(gl: Any, documents: dict[str, Any], name: 
     assert ref.max() > 0.1  # the grid sees the lobes
 
 
-_THETA = np.array([0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 85.0])
-
-
-_DIRECT_ALBEDO: dict[str, np.ndarray] = {}
-
-
-def _direct_albedo(doc: Any, name: str) -> np.ndarray:
-    """Albedo (T, 3) at _THETA under the directional light, integrated over light directions
-    (glsl_harness.direct_albedo_quadrature; converged to 5e-4 against 128 x 256 nodes).
-    Computed once per material and test session."""
-    if name in _DIRECT_ALBEDO:
-        return _DIRECT_ALBEDO[name]
-    lobes = gh.lobes_from_document(doc, name)
-    wi, wo, w = gh.direct_albedo_quadrature(lobes, gh.directions(_THETA, 0.0 * _THETA))
-    f = gh.Renderer(gh.generate(doc, name, "fis")).direct(wi.reshape(-1, 3), wo.reshape(-1, 3))
-    out = _DIRECT_ALBEDO[name] = (f.reshape(wi.shape) * w[..., None]).sum(axis=1)
-    return out
-
-
 @pytest.mark.parametrize("name", EXAMPLES)
 def test_direct_light_albedo_matches_network_albedo(gl: Any, documents: dict[str, Any],
                                                    name: str) -> None:
@@ -152,8 +99,8 @@ def test_direct_light_albedo_matches_network_albedo(gl: Any, documents: dict[str
     Measured: max 8e-4 (both quadratures are converged to ~5e-4)."""
     doc = documents[name]
     lobes = gh.lobes_from_document(doc, name)
-    glsl = _direct_albedo(doc, name)
-    ref = network.albedo(lobes, np.cos(np.radians(_THETA)))
+    glsl = gh.direct_albedo(doc, name)
+    ref = network.albedo(lobes, np.cos(np.radians(gh.THETA)))
     assert np.abs(glsl - ref).max() <= 1.5e-3
 
 
@@ -165,13 +112,13 @@ def _env_params(measured: dict[str, float]) -> list[Any]:
 
 def _check_env(doc: Any, name: str, method: str) -> None:
     env = gh.Renderer(gh.generate(doc, name, method)).environment(
-        gh.directions(_THETA, 0.0 * _THETA), samples=1024)
-    direct = _direct_albedo(doc, name)
+        gh.directions(gh.THETA, 0.0 * gh.THETA), samples=1024)
+    direct = gh.direct_albedo(doc, name)
     gap = np.abs(env - direct)
     t, c = np.unravel_index(np.argmax(gap), gap.shape)
     assert gap.max() <= ENV_TOL, (
         f"{name} ({method}): environment albedo {env[t, c]:.4f} vs direct-light "
-        f"{direct[t, c]:.4f} at {_THETA[t]:.0f} deg, channel {c}: gap {gap.max():.4f}")
+        f"{direct[t, c]:.4f} at {gh.THETA[t]:.0f} deg, channel {c}: gap {gap.max():.4f}")
 
 
 @pytest.mark.parametrize("name", _env_params(MEASURED_FIS))

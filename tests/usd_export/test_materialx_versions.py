@@ -6,10 +6,12 @@ Each example is exported alone (``usd_export.convert([stack], "mtlx")``, what
 (tests/usd_export/mtlx_versions.py, ``.venv/mtlx-<version>/``): the document must be read,
 validate against that release's data library, and give GLSL, OSL and MDL code for its material.
 
-Issue 11 asks for this in every release. Today's exports fail where the table below says (the
-messages as measured); those cases are strict xfails, so that the export that fixes them turns
-them into unexpected passes (then remove the entry). Timing: about 5 s with the venvs cached,
-about 30 s more on first use (four venvs of ~55 MB each, one ``pip install`` each).
+The default export is meant to pass in every one of them. Today's exports fail where
+KNOWN_FAILURES says (the messages as measured); those cases are strict xfails, so that the
+export that fixes them turns them into unexpected passes (then remove the entry).
+Timing: about 6 s CPU with the venvs cached (12 s wall on a loaded 2-core machine); the first
+run also makes the four venvs (40-55 MB each, one ``pip install`` each: about 6 s each on a
+quiet machine, 100 s for the whole test under load).
 """
 
 from __future__ import annotations
