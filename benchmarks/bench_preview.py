@@ -9,7 +9,8 @@ it). The rows, measured side by side in one run, medians of process CPU time (th
 shared, so wall time would measure the neighbours):
 
 * ``cli``: ``python -m service.cli preview`` in a subprocess (its children's CPU time);
-* ``operation``: the same in-process, after the imports (network fit + renders + PNG);
+* ``operation``: the same in-process, after the imports and with warm caches (a repeated
+  network fit is cached), so the median is the render and the PNG;
 * ``render``: ``render_sphere`` of the model and the network, filtered;
 * ``one GGX lobe``: the same sphere of bare gold (alpha 0.2: one GGX lobe with its exact
   Fresnel), model only: the floor of the filtered renderer's cost;
@@ -84,7 +85,8 @@ def main() -> None:
 
     rows = [
         ("cli (fresh process)", cli_cpu(size, reps)),
-        ("operation", cpu(lambda: preview(COATED_GOLD, size=size, env=ENV), reps)),
+        ("operation (in-process, warm)",
+         cpu(lambda: preview(COATED_GOLD, size=size, env=ENV), reps)),
         ("render (model + network)",
          cpu(lambda: pictures.render_sphere(COATED_GOLD, size=size, env=ENV,
                                                network=network), reps)),

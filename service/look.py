@@ -99,9 +99,11 @@ class Softbox:
         return c, t, np.cross(c, t)
 
 
-#: The studio's softboxes: key (replaced by ``light`` when given), fill, rim strip.
+#: The studio's softboxes: key (replaced by ``light`` when given), fill, rim strip. The key is
+#: small and bright (16 x 21 degrees, radiance 22): a sharp coat's reflection of it stands out
+#: inside a rough base's broad highlight, which spreads the same power over a wider lobe.
 STUDIO_BOXES = {
-    "key": Softbox((-0.5, 0.5, 0.7071), 0.30, 0.38, 5.0),
+    "key": Softbox((-0.5, 0.5, 0.7071), 0.14, 0.18, 22.0),
     "fill": Softbox((0.85, -0.05, 0.52), 0.35, 0.35, 1.0),
     "rim": Softbox((0.0, 0.75, -0.66), 0.65, 0.10, 3.0),
 }
