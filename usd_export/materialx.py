@@ -14,19 +14,21 @@ Per material ``N`` (docs/export.md, section 4)::
 ``weight`` is authored only when not 1 and ``retroreflective`` only when true (the input exists
 since MaterialX 1.39.5: a material without retro lobes stays readable by older consumers;
 docs/export.md, section 3). The provenance (the same JSON as the USD ``customData``) is the
-``doc`` string of the ``surfacematerial``. MaterialX is imported lazily; the data library is
-loaded once per process.
+``doc`` string of the ``surfacematerial``, written by :func:`xml_safe_json` so that the file is
+well-formed XML whatever the material name holds. MaterialX is imported lazily; the data library
+is loaded once per process.
 """
 
 from __future__ import annotations
 
 import functools
+import json
 from collections.abc import Sequence
 from typing import Any
 
 from usd_export.network import GSLobe
 
-__all__ = ["build_document", "data_library", "to_mtlx_bytes", "validate"]
+__all__ = ["build_document", "data_library", "to_mtlx_bytes", "validate", "xml_safe_json"]
 
 #: The MaterialX version written into documents (``<materialx version=...>``).
 MTLX_VERSION = "1.39"
@@ -72,6 +74,19 @@ def _add_lobes(mx: Any, graph: Any, lobes: Sequence[GSLobe]) -> Any:
     return prev
 
 
+def xml_safe_json(text: str) -> str:
+    """The same JSON value as ``text``, written so that MaterialX's writer makes well-formed XML.
+
+    The writer escapes ``&`` and ``"`` in attributes but copies ``<`` raw (a material named
+    ``a<b`` made a ``.mtlx`` that strict XML parsers reject) and writes control characters as
+    character references that XML 1.0 forbids. Re-encoded as ASCII JSON with ``<``, ``>`` and
+    ``&`` as ``\\u`` escapes, the text holds only printable ASCII that needs no XML escaping
+    beyond the writer's; a JSON reader gets the same value back.
+    """
+    out = json.dumps(json.loads(text), ensure_ascii=True, separators=(",", ":"))
+    return out.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+
+
 def build_document(materials: Sequence[tuple[str, Sequence[GSLobe], str]]) -> Any:
     """A MaterialX document with one material per ``(name, lobes, provenance_json)``.
 
@@ -90,7 +105,7 @@ def build_document(materials: Sequence[tuple[str, Sequence[GSLobe], str]]) -> An
         inp.setConnectedOutput(out)
         mat = doc.addMaterialNode(name, surf)
         if provenance:
-            mat.setDocString(provenance)
+            mat.setDocString(xml_safe_json(provenance))
     return doc
 
 
