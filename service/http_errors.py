@@ -9,6 +9,7 @@ because both come from :mod:`service.schema`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -17,7 +18,9 @@ from fastapi.responses import JSONResponse
 from service.schema import StackError, exact, load_json, problems_from_error_dicts
 
 __all__ = [
+    "NonFiniteAnswer",
     "ProblemError",
+    "check_finite",
     "error_response",
     "format_loc",
     "malformed_json_problems",
@@ -32,6 +35,24 @@ class ProblemError(Exception):
         super().__init__("; ".join(f"{loc}: {msg}" for loc, msg in problems))
         self.problems = [{"loc": loc, "msg": msg} for loc, msg in problems]
         self.status_code = status_code
+
+
+class NonFiniteAnswer(RuntimeError):
+    """A NaN or infinity in an answer: a model bug, answered as a logged 500, never as null."""
+
+
+def check_finite(data: Any, what: str) -> None:
+    """Raise :class:`NonFiniteAnswer` if ``data`` (nested lists, tuples, dicts, floats) holds a
+    NaN or an infinity: the JSON encoder would write it as null, which no client expects."""
+    stack: list[tuple[str, Any]] = [("", data)]
+    while stack:
+        at, value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend((f"{at}.{k}", v) for k, v in value.items())
+        elif isinstance(value, (list, tuple)):
+            stack.extend((f"{at}[{i}]", v) for i, v in enumerate(value))
+        elif isinstance(value, float) and not math.isfinite(value):
+            raise NonFiniteAnswer(f"{what}: {value} at {at or 'the top'}")
 
 
 def error_response(

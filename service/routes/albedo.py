@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
-from pydantic import Field
+from pydantic import BaseModel, Field
 
+from service.http_errors import check_finite
 from service.operations.albedo import albedo_json
 from service.operations.defaults import MC_MODEL
 from service.routes._common import ERROR_RESPONSES, LIMITS, Angle, core_stack, finite_json, run_cpu
@@ -33,7 +34,27 @@ class AlbedoRequest(MCFields):
         return "angles"
 
 
-@router.post("/v1/albedo", summary="Directional albedo of a stack", responses=ERROR_RESPONSES)
+RGB = tuple[float, float, float]
+
+
+class AlbedoAnswer(BaseModel):
+    """The albedo per angle; ``stderr``, ``samples`` and ``seed`` only for ``model="mc"``."""
+
+    model: str = Field(description="The model that computed the values.")
+    theta_deg: list[float] = Field(description="The incident angles, degrees, as asked.")
+    albedo: list[RGB] = Field(description="Directional albedo per angle, RGB.")
+    stderr: list[RGB] | None = Field(None, description="mc only: standard error per value.")
+    samples: int | None = Field(None, description="mc only: paths per angle.")
+    seed: int | None = Field(None, description="mc only: the seed used.")
+
+
+@router.post(
+    "/v1/albedo",
+    summary="Directional albedo of a stack",
+    responses=ERROR_RESPONSES,
+    response_model=AlbedoAnswer,
+    response_model_exclude_none=True,
+)
 async def albedo(body: AlbedoRequest, request: Request) -> JSONResponse:
     """The fraction of light reflected at each incident angle, RGB; with ``model="mc"`` the
     Monte Carlo estimate and its standard error."""
@@ -46,4 +67,5 @@ async def albedo(body: AlbedoRequest, request: Request) -> JSONResponse:
         )
     else:
         data = await run_cpu(request, albedo_json, stack, theta, body.model)
+    check_finite(data, "the albedo")
     return finite_json(data)

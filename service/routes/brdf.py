@@ -6,8 +6,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
-from pydantic import Field
+from pydantic import BaseModel, Field
 
+from service.http_errors import check_finite
 from service.operations.brdf import brdf_json
 from service.operations.defaults import MAX_THETA_DEG, MC_MODEL
 from service.routes._common import ERROR_RESPONSES, LIMITS, Angle, core_stack, finite_json, run_cpu
@@ -43,7 +44,28 @@ class BrdfRequest(MCFields):
         return "directions"
 
 
-@router.post("/v1/brdf", summary="BRDF values of a stack", responses=ERROR_RESPONSES)
+RGB = tuple[float, float, float]
+
+
+class BrdfAnswer(BaseModel):
+    """f per outgoing direction; ``stderr``, ``samples`` and ``seed`` only for ``model="mc"``."""
+
+    model: str = Field(description="The model that computed the values.")
+    theta_i_deg: float = Field(description="The incident polar angle, degrees.")
+    wo_deg: list[tuple[float, float]] = Field(description="The outgoing [theta, phi], degrees.")
+    f: list[RGB] = Field(description="BRDF (without cosines) per direction, RGB, 1/sr.")
+    stderr: list[RGB] | None = Field(None, description="mc only: standard error per value.")
+    samples: int | None = Field(None, description="mc only: paths per direction.")
+    seed: int | None = Field(None, description="mc only: the seed used.")
+
+
+@router.post(
+    "/v1/brdf",
+    summary="BRDF values of a stack",
+    responses=ERROR_RESPONSES,
+    response_model=BrdfAnswer,
+    response_model_exclude_none=True,
+)
 async def brdf(body: BrdfRequest, request: Request) -> JSONResponse:
     """f(wi, wo) without cosines, RGB, for ``wi = (sin ti, 0, cos ti)`` and each
     ``wo = (sin to cos po, sin to sin po, cos to)``; 0 at the horizon."""
@@ -57,4 +79,5 @@ async def brdf(body: BrdfRequest, request: Request) -> JSONResponse:
         )
     else:
         data = await run_cpu(request, brdf_json, stack, body.theta_i_deg, wo_deg, body.model)
+    check_finite(data, "the BRDF")
     return finite_json(data)
