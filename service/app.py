@@ -17,8 +17,9 @@ Layers of one request, outermost first:
    at once, and a full queue is answered 503 with ``Retry-After``.
 
 At start-up (lifespan) each worker imports USD and MaterialX, loads the MaterialX libraries and
-(unless ``Settings.warm_up`` is false) runs one small conversion, then starts its CPU slots
-(children of a forkserver that has imported the same), so no request pays for them.
+starts its CPU slots: children of a forkserver that has imported the same and run one small
+conversion to every format, so no request pays for them (with ``Settings.warm_up`` false the
+slots start at the first CPU-bound request instead).
 The service keeps no state between requests beyond its metrics.
 """
 
@@ -231,8 +232,9 @@ class InternalErrorMiddleware:
 
 
 def _start_worker(settings: Settings) -> dict[str, Any]:
-    """Import USD and MaterialX, load the MaterialX libraries and, if ``settings.warm_up``,
-    convert one small stack to every format; returns the worker's ``/healthz`` fields."""
+    """Import USD and MaterialX and load the MaterialX libraries; returns the worker's
+    ``/healthz`` fields. (The conversion that warms the models up runs where the work runs: in
+    the CPU slots' forkserver, :func:`service.worker_child.prepare`.)"""
     import usd_export
 
     info: dict[str, Any] = {"pid": os.getpid()}
@@ -242,10 +244,6 @@ def _start_worker(settings: Settings) -> dict[str, Any]:
 
     info["usd"] = ".".join(str(v) for v in Usd.GetVersion())
     info["materialx"] = mx.getVersionString()
-    if settings.warm_up:
-        from service.operations.convert import warm_up
-
-        warm_up()
     return info
 
 
@@ -278,7 +276,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.worker = await anyio.to_thread.run_sync(_start_worker, settings)
         cpu = app.state.cpu_pool = CpuPool.from_settings(settings)
-        await anyio.to_thread.run_sync(cpu.start)
+        if settings.warm_up:
+            await anyio.to_thread.run_sync(cpu.start)
         app.state.ready = True
         log.info("layertm worker %s ready: %s", os.getpid(), app.state.worker)
         yield

@@ -117,8 +117,9 @@ class Settings:
     cache_bytes : int
         Byte budget of tm_core's caches in each CPU slot (part of ``slot_memory_bytes``).
     warm_up : bool
-        Run one small conversion at start-up (lifespan), so that the first request does not pay
-        for the USD schema registry and the MaterialX libraries.
+        Start the CPU slots at start-up (lifespan): their forkserver imports the models, USD
+        and MaterialX and converts one small stack, so that the first request does not pay for
+        the USD schema registry and the MaterialX libraries. False: at the first request.
     limits : Limits
         The request limits (see :class:`Limits`).
     """

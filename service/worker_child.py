@@ -3,12 +3,13 @@
 This module is the forkserver's preload (``service.worker_pool.PRELOAD``): importing it imports
 the models, the exporters, USD, MaterialX and the route modules whose functions the jobs name,
 so that a child forked from the forkserver starts with all of them loaded (and shares their
-pages with its siblings). :func:`prepare` (run once in the forkserver, at import) loads the
-MaterialX libraries as well.
+pages with its siblings). :func:`prepare` (run once in the forkserver, at import) warms them up
+as well.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 from multiprocessing.connection import Connection
 from typing import Any
@@ -20,9 +21,18 @@ import usd_export
 __all__ = ["child_main", "prepare"]
 
 
+#: Scheduling niceness of a CPU slot: the event loops (health checks, admission, answers) of
+#: the workers run first when the cores are busy with computations.
+NICENESS = 10
+
+
 def prepare() -> None:
-    """Load the MaterialX libraries and the USD schema registry (what a first request pays)."""
+    """Load the MaterialX libraries and the USD schema registry and convert one small stack to
+    every format (the lazily built tables and registries a first request would pay for)."""
+    from service.operations.convert import warm_up
+
     usd_export.warm_up()
+    warm_up()
 
 
 def child_main(conn: Connection, cache_bytes: int) -> None:
@@ -36,6 +46,7 @@ def child_main(conn: Connection, cache_bytes: int) -> None:
 
     # Ctrl-C reaches the whole process group: the worker, not its children, decides what stops
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.nice(NICENESS)
     tm_core.set_cache_budget(cache_bytes)
     while True:
         try:

@@ -199,7 +199,7 @@ class CpuPool:
                 await waiter.event.wait()
         except BaseException:  # cancelled (the client went away) while waiting
             if waiter.child is not None:
-                self._release(waiter.child)
+                await self._release(waiter.child)
             else:
                 self._waiters.remove(waiter)
             raise
@@ -215,14 +215,17 @@ class CpuPool:
     def _retry_after(self) -> int:
         return max(1, round(self.queue_seconds * (1 + len(self._waiters) / self.slots)))
 
-    def _release(self, child: _Child | None) -> None:
+    async def _release(self, child: _Child | None) -> None:
+        with anyio.CancelScope(shield=True):  # also when the request is being cancelled
+            if child is None and not self._closed:
+                # killed or recycled: a fresh child takes the slot (forked off the event loop)
+                child = await anyio.to_thread.run_sync(_Child, self._ctx, self._init_args)
         if self._closed:
             if child is not None:
                 child.kill()
             self._busy -= 1
             return
-        if child is None:  # killed or recycled: a fresh child takes the slot (~10 ms)
-            child = _Child(self._ctx, self._init_args)
+        assert child is not None
         if self._waiters:
             waiter = self._waiters.popleft()
             waiter.child = child
@@ -274,8 +277,9 @@ class CpuPool:
                 keep = child
                 child.rss = outcome[0][1]
             else:
-                child.kill()
-            self._release(self._recycle(keep))
+                with anyio.CancelScope(shield=True):
+                    await anyio.to_thread.run_sync(child.kill)
+            await self._release(self._recycle(keep))
         elapsed = time.monotonic() - start
         if not outcome:
             self.stats.killed_deadline += 1

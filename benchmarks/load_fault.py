@@ -1,0 +1,408 @@
+"""Load and fault script of ``layertm serve --workers 2`` (issue 16's acceptance), loopback only.
+
+Starts its own server on a free 127.0.0.1 port, runs five bounded scenarios and stops it:
+
+1. ``cpu``: 8 concurrent worst-case valid requests (``/v1/lobes``, 64 layers with 63 distinct
+   indices, 256 angles, each stack new, so each pays the cold set-up; half of the clients hang
+   up after 0.3 s) while ``/healthz`` is probed every 50 ms and small ``/v1/lobes`` requests
+   run back to back. Targets: ``/healthz`` p99 <= 0.2 s; every small request answered (200 or
+   503) within 1 s; abandoned work killed (CPU slots free again within ~1 s).
+2. ``spread``: 8 clients, each request on a new connection: no worker above 60 % of them.
+3. ``slow``: N connections (2,000; quick: 300) sending headers a byte a second. Targets:
+   ``/healthz`` answers within 1 s throughout; the slow connections are closed by the server
+   after its read timeout (5 s); the server log stays small (< 100 kB).
+4. ``memory``: a stream of new 64-layer stacks (``/v1/lobes``): the largest resident memory of
+   a worker plus its CPU slots stays under the documented budget (``Settings``: worker + slots x
+   ``slot_memory_bytes``).
+5. ``sigterm``: a request in flight and slow clients connected, then SIGTERM: a new connection
+   is refused at once, the request in flight is answered 200, the exit code is 0, and the
+   shutdown takes far less than the graceful timeout (30 s).
+
+Run: ``.venv/bin/python benchmarks/load_fault.py [--quick] [--only cpu,spread,...]``. Every
+scenario is bounded in requests and seconds (the full run takes about two minutes, ``--quick``
+well under one); the script prints one line per figure, its target and PASS/MISS, and a JSON
+summary last. The clients share the machine with the server (2 cores here), which slows both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+HOST = "127.0.0.1"  # loopback only, by design
+GOLD = {"type": "conductor", "material": "gold", "alpha": 0.1}
+SMALL = {"stack": {"name": "g", "layers": [{"type": "dielectric", "ior": 1.5, "alpha": 0.2}, GOLD]},
+         "theta_deg": [0, 30]}  # fmt: skip
+_counter = iter(range(10**9))
+
+
+def worst_case(k: int | None = None) -> dict[str, Any]:
+    """A 64-layer stack with 63 distinct indices, new for every call (a cold set-up)."""
+    k = next(_counter) if k is None else k
+    base = 1.2 + (k % 997) * 1e-4
+    layers = [{"type": "dielectric", "ior": round(base + 0.013 * i, 6), "alpha": 0.2}
+              for i in range(63)]  # fmt: skip
+    return {"stack": {"name": f"deep{k}", "layers": [*layers, GOLD]},
+            "theta_deg": [0.35 * i for i in range(256)]}  # fmt: skip
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind((HOST, 0))
+        return int(s.getsockname()[1])
+
+
+def layertm() -> list[str]:
+    script = Path(sys.executable).with_name("layertm")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
+
+
+def pct(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    s = sorted(values)
+    return s[min(len(s) - 1, int(q * len(s)))]
+
+
+class Server:
+    def __init__(self, workers: int = 2) -> None:
+        self.port = free_port()
+        self.url = f"http://{HOST}:{self.port}"
+        self.log_path = Path(f"/tmp/layertm-load-{os.getpid()}-{self.port}.log")
+        self.log = self.log_path.open("wb")
+        self.proc = subprocess.Popen(
+            [*layertm(), "serve", "--host", HOST, "--port", str(self.port), "--workers",
+             str(workers), "--no-access-log", "--log-level", "info"],
+            stdout=self.log, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+        deadline = time.monotonic() + 90
+        pids: set[int] = set()
+        while time.monotonic() < deadline and len(pids) < workers:
+            try:
+                with httpx.Client(timeout=2) as c:
+                    body = c.get(self.url + "/healthz").json()
+                if body.get("ready"):
+                    pids.add(body["pid"])
+            except httpx.TransportError:
+                time.sleep(0.2)
+        if len(pids) < workers:
+            self.stop()
+            raise SystemExit("the server did not become ready in 90 s")
+        self.workers = sorted(pids)
+
+    def log_bytes(self) -> int:
+        self.log.flush()
+        return self.log_path.stat().st_size
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=40)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.log.close()
+        self.log_path.unlink(missing_ok=True)
+
+
+def tree_rss(pid: int) -> int:
+    """Resident bytes of ``pid`` and all its descendants (Linux /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            children.setdefault(ppid, []).append(int(entry))
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            pages = int(Path(f"/proc/{p}/statm").read_text().split()[1])
+            total += pages * os.sysconf("SC_PAGE_SIZE")
+        except OSError:
+            pass
+        todo += children.get(p, [])
+    return total
+
+
+class Prober(threading.Thread):
+    """``/healthz`` every ``every`` s on a new connection; latencies (a failure counts 10 s)."""
+
+    def __init__(self, url: str, every: float = 0.05) -> None:
+        super().__init__(daemon=True)
+        self.url, self.every = url, every
+        self.times: list[float] = []
+        self.failures = 0
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            t = time.perf_counter()
+            try:
+                httpx.get(self.url + "/healthz", timeout=5).raise_for_status()
+                self.times.append(time.perf_counter() - t)
+            except httpx.HTTPError:
+                self.failures += 1
+                self.times.append(10.0)
+            self.stop.wait(self.every)
+
+
+def report(results: dict[str, Any], name: str, value: float, target: str, ok: bool) -> None:
+    results[name] = {"value": round(value, 4), "target": target, "pass": bool(ok)}
+    print(f"  {name:<42} {value:10.3f}   target {target:<14} {'PASS' if ok else 'MISS'}",
+          flush=True)  # fmt: skip
+
+
+def scenario_cpu(srv: Server, quick: bool, results: dict[str, Any]) -> None:
+    print("cpu: 8 concurrent worst-case /v1/lobes (4 hang up after 0.3 s), probes, small requests")
+    seconds = 6.0 if quick else 15.0
+    prober = Prober(srv.url)
+    prober.start()
+    heavy_status: list[str] = []
+    small: list[tuple[float, int]] = []
+    stop = threading.Event()
+
+    def heavy(k: int) -> None:
+        hang_up = k % 2 == 0
+        while not stop.is_set():
+            try:
+                r = httpx.post(srv.url + "/v1/lobes", json=worst_case(),
+                               timeout=0.3 if hang_up else 30)  # fmt: skip
+                heavy_status.append(str(r.status_code))
+            except httpx.TimeoutException:
+                heavy_status.append("hung up")
+            except httpx.HTTPError as e:
+                heavy_status.append(type(e).__name__)
+
+    def normal() -> None:
+        with httpx.Client(timeout=10) as c:
+            while not stop.is_set():
+                t = time.perf_counter()
+                try:
+                    code = c.post(srv.url + "/v1/lobes", json=SMALL).status_code
+                except httpx.HTTPError:
+                    code = 0
+                small.append((time.perf_counter() - t, code))
+                time.sleep(0.05)
+
+    threads = [threading.Thread(target=heavy, args=(k,), daemon=True) for k in range(8)]
+    threads.append(threading.Thread(target=normal, daemon=True))
+    for t in threads:
+        t.start()
+    time.sleep(seconds)
+    stop.set()
+    for t in threads:
+        t.join(timeout=35)
+    # abandoned work must be gone: a small request right after gets a slot at once
+    time.sleep(1.0)
+    t = time.perf_counter()
+    after = httpx.post(srv.url + "/v1/lobes", json=SMALL, timeout=10).status_code
+    after_s = time.perf_counter() - t
+    prober.stop.set()
+    prober.join()
+    lat = [s for s, _ in small]
+    answered = [s for s, code in small if code in (200, 503)]
+    within = sum(1 for s, code in small if code in (200, 503) and s <= 1.0)
+    codes = {str(c): sum(1 for _, k in small if k == c) for c in {k for _, k in small}}
+    heavy_counts = {c: heavy_status.count(c) for c in set(heavy_status)}
+    print(f"  heavy answers {heavy_counts}; small answers {codes}")
+    p99 = pct(prober.times, 0.99)
+    print(f"  {len(prober.times)} health probes, {len(small)} small requests")
+    report(results, "cpu.healthz_p99_s", p99, "<= 0.2", p99 <= 0.2)
+    report(results, "cpu.healthz_max_s", max(prober.times), "(info)", True)
+    report(results, "cpu.small_answered_within_1s_frac", within / max(1, len(small)), "== 1",
+           within == len(small) and len(answered) == len(small))  # fmt: skip
+    report(results, "cpu.small_p99_s", pct(lat, 0.99), "<= 1.0", pct(lat, 0.99) <= 1.0)
+    report(results, "cpu.small_after_load_s", after_s, "< 1.0 and 200",
+           after_s < 1.0 and after == 200)  # fmt: skip
+
+
+def scenario_spread(srv: Server, quick: bool, results: dict[str, Any]) -> None:
+    print("spread: 8 clients, a new connection per /healthz")
+    n = 25 if quick else 100
+    pids: list[int] = []
+    lock = threading.Lock()
+
+    def client() -> None:
+        for _ in range(n):
+            with httpx.Client(timeout=5) as c:
+                pid = c.get(srv.url + "/healthz").json()["pid"]
+            with lock:
+                pids.append(pid)
+
+    threads = [threading.Thread(target=client) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    share = max(pids.count(p) for p in set(pids)) / len(pids)
+    report(results, "spread.max_worker_share", share, "<= 0.6", share <= 0.6)
+
+
+def scenario_slow(srv: Server, quick: bool, results: dict[str, Any]) -> None:
+    n = 300 if quick else 2000
+    print(f"slow: {n} connections sending headers a byte a second")
+    log0 = srv.log_bytes()
+    socks: list[socket.socket] = []
+    for _ in range(n):
+        try:
+            s = socket.create_connection((HOST, srv.port), timeout=2)
+            s.setblocking(False)
+            socks.append(s)
+        except OSError:
+            break
+    prober = Prober(srv.url, every=0.1)
+    prober.start()
+    header = b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow: " + b"a" * 200
+    t0 = time.monotonic()
+    closed_at: list[float] = []
+    alive = list(socks)
+    pos = 0
+    while time.monotonic() - t0 < (8 if quick else 12) and alive:
+        still = []
+        for s in alive:
+            try:
+                s.send(header[pos % len(header) : pos % len(header) + 1])
+                still.append(s)
+            except (BlockingIOError, InterruptedError):
+                still.append(s)
+            except OSError:
+                closed_at.append(time.monotonic() - t0)
+                s.close()
+        # a closed peer shows up as a reset on the next send, or as EOF on a read
+        for s in list(still):
+            try:
+                if s.recv(1) == b"":
+                    still.remove(s)
+                    closed_at.append(time.monotonic() - t0)
+                    s.close()
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                still.remove(s)
+                closed_at.append(time.monotonic() - t0)
+                s.close()
+        alive = still
+        pos += 1
+        time.sleep(1.0)
+    for s in alive:
+        s.close()
+    prober.stop.set()
+    prober.join()
+    print(f"  opened {len(socks)}; closed by the server: {len(closed_at)}, "
+          f"median after {pct(closed_at, 0.5):.1f} s")  # fmt: skip
+    report(results, "slow.connections_opened", len(socks), f"== {n}", len(socks) == n)
+    report(results, "slow.healthz_max_s", max(prober.times), "<= 1.0", max(prober.times) <= 1.0)
+    report(results, "slow.closed_by_server_frac", len(closed_at) / max(1, len(socks)), "== 1",
+           len(closed_at) == len(socks))  # fmt: skip
+    grown = srv.log_bytes() - log0
+    report(results, "slow.log_growth_bytes", grown, "< 100000", grown < 100_000)
+
+
+def scenario_memory(srv: Server, quick: bool, results: dict[str, Any]) -> None:
+    from service.settings import Settings
+
+    n = 6 if quick else 30
+    settings = Settings.from_env({})
+    worker_own = 400 * 2**20  # a worker with USD, MaterialX and its forkserver (measured ~300 MB)
+    budget = worker_own + settings.cpu_threads * settings.slot_memory_bytes
+    print(f"memory: {n} new 64-layer stacks; budget per worker {budget >> 20} MB")
+    peak = 0
+    for _ in range(n):
+        httpx.post(srv.url + "/v1/lobes", json=worst_case(), timeout=60)
+        peak = max(peak, *(tree_rss(p) for p in srv.workers))
+    report(results, "memory.worker_tree_peak_mb", peak / 2**20, f"<= {budget >> 20}",
+           peak <= budget)  # fmt: skip
+
+
+def scenario_sigterm(srv: Server, quick: bool, results: dict[str, Any]) -> None:
+    print("sigterm: a request in flight and 50 slow clients, then SIGTERM")
+    slow = []
+    for _ in range(50):
+        s = socket.create_connection((HOST, srv.port))
+        s.send(b"POST /v1/lobes HTTP/1.1\r\nHost: x\r\nContent-Length: 100\r\n\r\n{")
+        slow.append(s)
+    out: dict[str, Any] = {}
+
+    def in_flight() -> None:
+        body = {**SMALL, "theta_deg": [0.3 * i for i in range(256)]}
+        try:
+            out["status"] = httpx.post(srv.url + "/v1/convert", json={"stack": body["stack"],
+                                       "max_lobes": 32}, timeout=30).status_code  # fmt: skip
+        except httpx.HTTPError as e:
+            out["status"] = type(e).__name__
+
+    t = threading.Thread(target=in_flight)
+    t.start()
+    time.sleep(0.05)
+    t0 = time.monotonic()
+    srv.proc.send_signal(signal.SIGTERM)
+    time.sleep(0.3)
+    refused_in = float("nan")
+    t1 = time.monotonic()
+    try:
+        socket.create_connection((HOST, srv.port), timeout=2).close()
+        refused = False
+    except OSError:
+        refused, refused_in = True, time.monotonic() - t1
+    t.join()
+    code = srv.proc.wait(timeout=40)
+    took = time.monotonic() - t0
+    for s in slow:
+        s.close()
+    report(results, "sigterm.new_connection_refused", float(refused), "== 1", refused)
+    report(results, "sigterm.refusal_s", refused_in, "< 0.1", refused_in < 0.1)
+    report(results, "sigterm.in_flight_status", float(out.get("status") == 200), "== 1 (200)",
+           out.get("status") == 200)  # fmt: skip
+    report(results, "sigterm.exit_code", code, "== 0", code == 0)
+    report(results, "sigterm.shutdown_s", took, "<= 8", took <= 8)
+
+
+SCENARIOS = {"spread": scenario_spread, "cpu": scenario_cpu, "slow": scenario_slow,
+             "memory": scenario_memory, "sigterm": scenario_sigterm}  # fmt: skip
+
+
+def run(quick: bool, only: list[str]) -> dict[str, Any]:
+    results: dict[str, Any] = {}
+    srv = Server(workers=2)
+    try:
+        for name in only:
+            if name != "sigterm":
+                SCENARIOS[name](srv, quick, results)
+        if "sigterm" in only:
+            scenario_sigterm(srv, quick, results)
+    finally:
+        srv.stop()
+    return results
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer requests and connections")
+    ap.add_argument("--only", default=",".join(SCENARIOS), help="comma-separated scenarios")
+    args = ap.parse_args()
+    only = [s for s in args.only.split(",") if s]
+    unknown = set(only) - set(SCENARIOS)
+    if unknown:
+        ap.error(f"unknown scenarios: {sorted(unknown)}")
+    results = run(args.quick, only)
+    print(json.dumps(results))
+    return 0 if all(r["pass"] for r in results.values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
