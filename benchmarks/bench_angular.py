@@ -152,37 +152,35 @@ def accuracy(args: argparse.Namespace) -> None:
                 print(line)
 
 
+def _time(label: str, stack: Stack, args: argparse.Namespace, wi: np.ndarray,
+          wo: np.ndarray) -> None:
+    """Print the set-up time of a new solution of ``stack`` and its evaluation time per pair."""
+    angular.clear_cache()
+    t0 = time.process_time()
+    bsdf = angular.solve(stack, orders=args.orders, n_mu=args.n_mu)
+    t1 = time.process_time()
+    bsdf.f(wi, wo)
+    t2 = time.process_time()
+    k = sum(1 for c in stack.components() if not c.is_null)
+    print(f"{label:30s} {k:3d} {t1 - t0:8.3f} {1e6 * (t2 - t1) / len(wi):12.2f}")
+
+
 def cost(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(0)
-    n = 100_000
-    a = rng.normal(size=(n, 3))
-    b = rng.normal(size=(n, 3))
+    a = rng.normal(size=(100_000, 3))
+    b = rng.normal(size=(100_000, 3))
     a[:, 2] = np.abs(a[:, 2])
     b[:, 2] = np.abs(b[:, 2])
     print(f"orders {args.orders}, n_mu {args.n_mu}; process CPU seconds")
     print(f"{'stack':30s} {'K':>3s} {'setup s':>8s} {'eval us/dir':>12s}")
     for name, stack in stacks().items():
-        angular.clear_cache()
-        t0 = time.process_time()
-        bsdf = angular.solve(stack, orders=args.orders, n_mu=args.n_mu)
-        t1 = time.process_time()
-        bsdf.f(a, b)
-        t2 = time.process_time()
-        k = sum(1 for c in stack.components() if not c.is_null)
-        print(f"{name:30s} {k:3d} {t1 - t0:8.3f} {1e6 * (t2 - t1) / n:12.2f}")
+        _time(name, stack, args, a, b)
     for pairs in (1, 2, 4):
         layers: list = []
         for _ in range(pairs):
             layers += [Dielectric(1.5, 0.2), Medium(0.3, 0.5, (0.05, 0.1, 0.2), 0.5)]
         stack = Stack((*layers, Conductor((0.2, 0.9, 1.1), (3.0, 2.4, 2.2), 0.2)))
-        angular.clear_cache()
-        t0 = time.process_time()
-        bsdf = angular.solve(stack, orders=args.orders, n_mu=args.n_mu)
-        t1 = time.process_time()
-        bsdf.f(a, b)
-        t2 = time.process_time()
-        print(f"{f'{pairs} x (rough coat + medium)':30s} {2 * pairs + 1:3d} {t1 - t0:8.3f} "
-              f"{1e6 * (t2 - t1) / n:12.2f}")
+        _time(f"{pairs} x (rough coat + medium)", stack, args, a, b)
 
 
 def main(argv: list[str] | None = None) -> None:
