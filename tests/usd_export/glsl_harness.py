@@ -4,9 +4,11 @@ The check of ``usd_export.network`` against MaterialX itself (tests/usd_export/t
 
 * :func:`generate` runs MaterialX's ``GlslShaderGenerator`` on one material of a document, with
   one bound ``directional_light`` and the chosen specular environment method (filtered
-  importance sampling, FIS, or prefilter). The pixel stage is used exactly as generated. The
-  vertex stage is the generated one with a single line changed: ``gl_Position`` comes from an
-  extra attribute ``i_pixel`` (the output pixel of the sample) instead of the camera matrices.
+  importance sampling, FIS, or prefilter). The pixel stage's code is used as generated; the
+  initial values of the material's own uniforms are taken out of the text and set before each
+  draw (so materials of one structure share a program: :class:`GeneratedShader`). The vertex
+  stage gets ``gl_Position`` from an extra attribute ``i_pixel`` (the output pixel of the
+  sample) instead of the camera matrices, its only change.
 * :class:`Renderer` compiles both stages in an OpenGL 4 core context made without a display
   (moderngl's EGL backend; Mesa's llvmpipe on a machine with no GPU) and draws one point per
   sample into a float32 target, read back as an (M, 3) array.
@@ -90,6 +92,9 @@ def gl_context() -> Any:
         raise GLUnavailableError(f"moderngl is not installed ({exc})") from exc
     # Mesa's EGL without a display server: the surfaceless platform (no X, no GPU needed).
     os.environ.setdefault("EGL_PLATFORM", "surfaceless")
+    # llvmpipe without LLVM's optimisation passes: half the JIT time of these shaders, and the
+    # same float32 results bit for bit (measured on every material of test_glsl).
+    os.environ.setdefault("GALLIVM_PERF", "nopt")
     # (moderngl's stub types each keyword setting as a dict: pass them as a mapping)
     settings: dict[str, Any] = {"backend": "egl"}
     try:
@@ -189,8 +194,8 @@ def generate(doc: Any, material: str, method: str = "fis") -> GeneratedShader:
         raise KeyError(f"material {material!r} is not in the document")
     shader = gen.generate(material, node, ctx)
     vertex = shader.getSourceCode(mx_gen.VERTEX_STAGE)
-    if vertex.count(_MARK) != 1:
-        raise RuntimeError("the generated vertex stage has no single gl_Position line to patch")
+    if vertex.count(_MARK) != 1 or "in vec3 i_position;" not in vertex:
+        raise RuntimeError("the generated vertex stage is not the one this harness patches")
     vertex = vertex.replace(_MARK, "gl_Position = vec4(i_pixel, 0.0, 1.0);")
     vertex = vertex.replace("in vec3 i_position;", "in vec3 i_position;\nin vec2 i_pixel;", 1)
     pixel, values = _strip_uniforms(shader.getSourceCode(mx_gen.PIXEL_STAGE))
@@ -202,7 +207,8 @@ def generate(doc: Any, material: str, method: str = "fis") -> GeneratedShader:
                     raise RuntimeError(f"no uniform {key} in the generated code")
                 values[key] = _input_value(inp)
     values = {k.replace(material, "MATERIAL"): v for k, v in values.items()}
-    return GeneratedShader(material, vertex, pixel.replace(material, "MATERIAL"), values, method)
+    return GeneratedShader(material, vertex.replace(material, "MATERIAL"),
+                           pixel.replace(material, "MATERIAL"), values, method)
 
 
 def _graph_of(doc: Any, material: str) -> Any:
