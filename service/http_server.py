@@ -172,9 +172,20 @@ def bind_socket(host: str, port: int, listen: bool, backlog: int = 2048) -> sock
     return sock
 
 
+def _stop_when_orphaned(parent: int) -> None:
+    """Drain and exit (SIGTERM to itself) if the supervising parent dies (even by SIGKILL)."""
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _worker_main(opts: ServeOptions) -> None:
     """One worker process: its own listening socket, uvicorn, the application factory."""
+    import threading
+
     import uvicorn
+
+    threading.Thread(target=_stop_when_orphaned, args=(os.getppid(),), daemon=True).start()
 
     soft = raise_open_file_limit()
     GuardedH11Protocol.read_timeout = opts.read_timeout

@@ -142,20 +142,47 @@ def test_serve_converts_and_shuts_down_gracefully(server, tmp_path: Path) -> Non
 
 
 @pytest.mark.slow
-def test_serve_two_workers_share_the_port_and_stop_on_sigterm(server) -> None:
+def test_serve_two_workers_share_the_connections_and_stop_on_sigterm(server) -> None:
     srv = server("--workers", "2")
-    srv.wait_ready(timeout=30)
-    pids = set()
-    deadline = time.monotonic() + 10
-    # each new connection may land on either worker; both must come up and answer
-    while len(pids) < 2 and time.monotonic() < deadline:
+    srv.wait_ready(timeout=60)
+    pids: list[int] = []
+    deadline = time.monotonic() + 30
+    # each new connection lands on a worker chosen by the kernel (SO_REUSEPORT hash); both
+    # must come up, and none may take most of the connections (one socket shared by both
+    # gave one worker 74-100 % of them)
+    while len(pids) < 80 and time.monotonic() < deadline:
         with httpx.Client() as c:
             body = c.get(srv.url + "/healthz").json()
         if body["ready"]:
-            pids.add(body["pid"])
-    assert len(pids) == 2
+            pids.append(body["pid"])
+    assert len(set(pids)) == 2
+    assert max(pids.count(p) for p in set(pids)) / len(pids) <= 0.7  # binomial p=0.5: 3.6 sd
     srv.proc.send_signal(signal.SIGTERM)
-    assert srv.proc.wait(timeout=15) == 0
+    assert srv.proc.wait(timeout=30) == 0
+
+
+def test_serve_closes_a_connection_that_sends_its_headers_too_slowly(server) -> None:
+    srv = server("--read-timeout", "1")
+    srv.wait_ready(timeout=60)
+    with socket.create_connection(("127.0.0.1", srv.port), timeout=10) as sock:
+        t0 = time.monotonic()
+        sock.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")  # never the blank line
+        closed = b""
+        while time.monotonic() - t0 < 5:
+            try:
+                sock.sendall(b"X")  # a byte at a time keeps uvicorn's own timer off
+                sock.settimeout(0.3)
+                closed = sock.recv(100)
+                if closed == b"":
+                    break
+            except TimeoutError:
+                continue
+            except OSError:  # reset: closed as well
+                break
+        elapsed = time.monotonic() - t0
+    assert 0.9 <= elapsed < 3, elapsed
+    # and a client that sends its request in time is served, on the same server
+    assert httpx.get(srv.url + "/healthz", timeout=5).status_code == 200
 
 
 def test_serve_rejects_bad_flags() -> None:
@@ -177,3 +204,60 @@ def test_serve_reports_a_port_in_use() -> None:
         )  # fmt: skip
     assert out.returncode == 1
     assert "Address already in use" in out.stderr
+
+
+def test_an_internal_error_keeps_the_keep_alive_connection_usable() -> None:
+    """A route that fails unexpectedly answers a logged 500, and the same connection serves the
+    next request (Starlette's last-resort handler re-raised, and uvicorn closed the connection)."""
+    import threading
+
+    import uvicorn
+    from fastapi import APIRouter
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    app = create_app(Settings(warm_up=False))
+    extra = APIRouter()
+
+    @extra.get("/test/route-bug")
+    async def route_bug() -> None:
+        raise RuntimeError("forced")
+
+    app.include_router(extra)
+    port = free_port()
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="critical", lifespan="off")
+    srv = uvicorn.Server(config)
+    thread = threading.Thread(target=srv.run, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 10
+        while not srv.started and time.monotonic() < deadline:
+            time.sleep(0.02)
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=5) as c:
+            r = c.get("/test/route-bug")
+            assert r.status_code == 500 and r.json()["detail"][0]["loc"] == "server"
+            first = r.extensions["network_stream"].get_extra_info("socket").getsockname()
+            r = c.get("/healthz")
+            assert r.status_code == 200
+            again = r.extensions["network_stream"].get_extra_info("socket").getsockname()
+        assert first == again  # the same TCP connection
+    finally:
+        srv.should_exit = True
+        thread.join(timeout=10)
+
+
+@pytest.mark.slow
+def test_load_fault_script_quick_sigterm_and_slow_clients() -> None:
+    """benchmarks/load_fault.py in its quick mode: slow clients closed, the log bounded, and
+    SIGTERM refuses new connections at once, finishes the request in flight and exits 0."""
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "load_fault.py"
+    out = subprocess.run(
+        [sys.executable, str(script), "--quick", "--only", "slow,sigterm"],
+        capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    results = json.loads(out.stdout.strip().splitlines()[-1])
+    for name in ("slow.closed_by_server_frac", "slow.log_growth_bytes",
+                 "sigterm.new_connection_refused", "sigterm.in_flight_status",
+                 "sigterm.exit_code"):  # fmt: skip
+        assert results[name]["pass"], (name, results[name], out.stdout)
