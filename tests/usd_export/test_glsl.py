@@ -12,10 +12,10 @@ near the peak of an alpha 0.03 lobe, f cos up to 650): float32 rounding. The tol
 
 The environment lighting of the same files (FIS, filtered importance sampling, and prefilter,
 under a uniform white sky) is measured against the albedo under the directional light, integrated
-over light directions from the same GLSL. The export is meant to give the same albedo within
-0.005 whichever way MaterialX lights it. Where today's
-exports miss it the test is a strict xfail that records the measured gap, so a fix shows up as
-an unexpected pass (then remove the marker).
+over light directions from the same GLSL (FIS with 1024 samples: within 7e-4 of 8192). The
+export is meant to give the same albedo within 0.005 whichever way MaterialX lights it. Where
+today's exports miss it the test is a strict xfail that records the measured gap, so a fix
+shows up as an unexpected pass (then remove the marker).
 
 Skipped, with the reason, where no OpenGL 4 context can be made (no moderngl, no libEGL/libGL,
 no Mesa driver).
@@ -47,7 +47,9 @@ MEASURED_PREFILTER = {"coated_gold": 0.074, "dusty_gold": 0.154, "lacquered_copp
                       "pigmented_aluminium": 0.102, "two_coat_chromium": 0.051}
 
 #: Synthetic lobe sets: every input the exporter writes (color0, color82, color90, exponent,
-#: roughness, weight, retroreflective) over the ranges it writes, in networks of 3 and 4 lobes.
+#: roughness, weight, retroreflective), in networks of 3 and 4 lobes like the examples' (so they
+#: share the examples' compiled programs): colours rising and falling, black and grey,
+#: exponents 0.3-12, alpha 0.02-1, weights 0.25-1, retroreflective lobes of both roughnesses.
 SYNTHETIC: dict[str, tuple[GSLobe, ...]] = {
     "synthetic_retro4": (
         GSLobe((0.9, 0.5, 0.2), (0.3, 0.6, 1.0), 0.3, 0.02),
