@@ -50,10 +50,9 @@ __all__ = [
 ]
 
 #: Largest optical depth per ordinate cosine of the thin slab that is exponentiated: the
-#: generator's 1-norm times the thickness is then <= 2 THIN = 1/32, where the Taylor series of
-#: ``TAYLOR`` terms is exact to ~1e-9 of the thin slab's scattering.
+#: generator's 1-norm times the thickness is then <= 2 THIN = 1/32, where its Taylor polynomial
+#: of degree 4 is exact to ~1e-9 of the thin slab's scattering (:func:`_thin_slab`).
 THIN = 1.0 / 64.0
-TAYLOR = 4
 #: Orders of a phase function below this fraction of order 0 (largest entry) are dropped: the
 #: medium scatters nothing in them (an isotropic medium has order 0 only).
 ORDER_FLOOR = 1e-9
@@ -346,14 +345,23 @@ def _phase(g: Grid, n: float, gg: float, orders: int, quad: Quadrature):
     return out[0][:, None], out[1][:, None], mu
 
 
-def _expm_thin(x: np.ndarray) -> np.ndarray:
-    """exp(x) for a batch of matrices of 1-norm <= 2 THIN: Taylor series of ``TAYLOR`` terms by
-    Horner's rule (any polynomial in the generator keeps its conserved net flux exactly)."""
-    eye = np.eye(x.shape[-1])
-    e = eye + x / TAYLOR
-    for k in range(TAYLOR - 1, 0, -1):
-        e = eye + (x @ e) / k
-    return e
+def _thin_slab(A: np.ndarray, B: np.ndarray, d: float) -> tuple[np.ndarray, ...]:
+    """The blocks (E11, E12, E21, E22) of exp(G d), G = [[A, B], [-B, -A]], by its Taylor
+    polynomial of degree 4 (any polynomial of the generator keeps its conserved net flux
+    exactly), for ||G d|| <= 2 THIN.
+
+    In the variables u = x+ + x-, v = x+ - x- the generator is [[0, A - B], [A + B, 0]], whose
+    square is block-diagonal: with E1 = (A - B)(A + B) d^2 and E2 = (A + B)(A - B) d^2 the
+    polynomial is [[p(E1), q(E1) (A - B) d], [q(E2) (A + B) d, p(E2)]], p(E) = I + E/2 +
+    E^2/24, q(E) = I + E/6 (a quarter of the products of the full 2m x 2m series)."""
+    eye = np.eye(A.shape[-1])
+    amb, apb = (A - B) * d, (A + B) * d
+    e1, e2 = amb @ apb, apb @ amb
+    p1, p2 = eye + e1 / 2.0 + e1 @ e1 / 24.0, eye + e2 / 2.0 + e2 @ e2 / 24.0
+    q1, q2 = (eye + e1 / 6.0) @ amb, (eye + e2 / 6.0) @ apb
+    # back to x+ = (u + v) / 2, x- = (u - v) / 2
+    return ((p1 + q1 + q2 + p2) / 2.0, (p1 - q1 + q2 - p2) / 2.0,
+            (p1 + q1 - q2 - p2) / 2.0, (p1 - q1 - q2 + p2) / 2.0)
 
 
 def _slab(P_dd: np.ndarray, P_du: np.ndarray, mu: np.ndarray, ss: np.ndarray, st: np.ndarray,
@@ -365,18 +373,17 @@ def _slab(P_dd: np.ndarray, P_du: np.ndarray, mu: np.ndarray, ss: np.ndarray, st
         d/dz [x+; x-] = [[A, B], [-B, -A]] [x+; x-],  A = (-sigma_t + sigma_s P_dd) S,
                                                        B = sigma_s P_du S
 
-    exponentiated over a thin slab, converted to reflection and transmission, and doubled."""
+    exponentiated over a thin slab (:func:`_thin_slab`), converted to reflection and
+    transmission, and doubled."""
     m = mu.size
     k = max(0, int(np.ceil(np.log2(max(float(st.max()) * depth / (THIN * mu.min()), 1.0)))))
     S = (1.0 / mu)[None, None, None, :]
     sig_s = ss[None, :, None, None]
     A = (-st[None, :, None, None] * np.eye(m) + sig_s * P_dd) * S
     B = sig_s * P_du * S
-    gen = np.concatenate([np.concatenate([A, B], axis=-1),
-                          np.concatenate([-B, -A], axis=-1)], axis=-2)
-    E = _expm_thin(gen * (depth / 2.0**k))
-    R = -np.linalg.solve(E[..., m:, m:], E[..., m:, :m])
-    T = E[..., :m, :m] + E[..., :m, m:] @ R
+    E11, E12, E21, E22 = _thin_slab(A, B, depth / 2.0**k)
+    R = -np.linalg.solve(E22, E21)
+    T = E11 + E12 @ R
     for _ in range(k):  # doubling: two identical slabs
         X = np.linalg.solve(np.swapaxes(np.eye(m) - R @ R, -1, -2), np.swapaxes(T, -1, -2))
         TX = np.swapaxes(X, -1, -2)  # T (I - R R)^-1
