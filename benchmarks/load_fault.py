@@ -68,6 +68,28 @@ def layertm() -> list[str]:
     return [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
 
 
+def raw_post(port: int, path: str, body: dict[str, Any], timeout: float) -> int:
+    """POST on a new raw connection (``Connection: close``); the status, or 0 if the client gave
+    up after ``timeout`` s (it hangs up). Raw sockets keep the client's own cost small."""
+    data = json.dumps(body).encode()
+    head = (f"POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {len(data)}\r\nConnection: close\r\n\r\n").encode()  # fmt: skip
+    with socket.create_connection((HOST, port), timeout=timeout) as s:
+        s.sendall(head + data)
+        first = b""
+        try:
+            while len(first) < 12:
+                chunk = s.recv(65536)
+                if not chunk:
+                    break
+                first += chunk
+            while s.recv(1 << 20):  # the rest of the answer
+                pass
+        except TimeoutError:
+            return 0
+    return int(first[9:12]) if first.startswith(b"HTTP/1.1 ") else -1
+
+
 def pct(values: list[float], q: float) -> float:
     if not values:
         return float("nan")
@@ -150,12 +172,20 @@ class Prober(threading.Thread):
         self.stop = threading.Event()
 
     def run(self) -> None:
+        port = int(self.url.rsplit(":", 1)[1])
+        request = b"GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"
         while not self.stop.is_set():
             t = time.perf_counter()
-            try:
-                httpx.get(self.url + "/healthz", timeout=5).raise_for_status()
+            try:  # a raw socket: the client's own overhead (and GIL) stays out of the figure
+                with socket.create_connection((HOST, port), timeout=5) as s:
+                    s.sendall(request)
+                    data = b""
+                    while chunk := s.recv(4096):
+                        data += chunk
+                if not data.startswith(b"HTTP/1.1 200"):
+                    raise OSError(data[:40])
                 self.times.append(time.perf_counter() - t)
-            except httpx.HTTPError:
+            except OSError:
                 self.failures += 1
                 self.times.append(10.0)
             self.stop.wait(self.every)
@@ -180,24 +210,20 @@ def scenario_cpu(srv: Server, quick: bool, results: dict[str, Any]) -> None:
         hang_up = k % 2 == 0
         while not stop.is_set():
             try:
-                r = httpx.post(srv.url + "/v1/lobes", json=worst_case(),
-                               timeout=0.3 if hang_up else 30)  # fmt: skip
-                heavy_status.append(str(r.status_code))
-            except httpx.TimeoutException:
-                heavy_status.append("hung up")
-            except httpx.HTTPError as e:
+                code = raw_post(srv.port, "/v1/lobes", worst_case(), 0.3 if hang_up else 30)
+                heavy_status.append("hung up" if code == 0 else str(code))
+            except OSError as e:
                 heavy_status.append(type(e).__name__)
 
     def normal() -> None:
-        with httpx.Client(timeout=10) as c:
-            while not stop.is_set():
-                t = time.perf_counter()
-                try:
-                    code = c.post(srv.url + "/v1/lobes", json=SMALL).status_code
-                except httpx.HTTPError:
-                    code = 0
-                small.append((time.perf_counter() - t, code))
-                time.sleep(0.05)
+        while not stop.is_set():
+            t = time.perf_counter()
+            try:
+                code = raw_post(srv.port, "/v1/lobes", SMALL, 10)
+            except OSError:
+                code = -1
+            small.append((time.perf_counter() - t, code))
+            time.sleep(0.05)
 
     threads = [threading.Thread(target=heavy, args=(k,), daemon=True) for k in range(8)]
     threads.append(threading.Thread(target=normal, daemon=True))
