@@ -25,7 +25,7 @@ import numpy as np
 from tm_core.kernels import tables
 from tm_core.kernels.ggx import ALPHA_MIN
 from tm_core.lobes import Lobes
-from tm_core.models.common import positive_ratio, supported_components
+from tm_core.models.common import bounded_stack, positive_ratio, supported_components
 from tm_core.stack import Component, Stack
 
 __all__ = [
@@ -269,6 +269,7 @@ def stack_to_lobes(stack: Stack, cos_theta_i: np.ndarray | float) -> Lobes:
     s_ti0 + j0i (s_t0i + s_r12 + m_rr (s_r12 + s_ri0)).
     """
     mu0 = np.asarray(cos_theta_i, dtype=float)
+    stack = bounded_stack(stack)  # extreme coefficients as their finite equivalents
     comps = supported_components(stack, "belcour")
     batch, n_ch = mu0.shape, stack.n_channels
     ones_e, zeros_e, zeros_s = np.ones(batch + (n_ch,)), np.zeros(batch + (n_ch,)), np.zeros(batch)

@@ -16,15 +16,19 @@ import numpy as np
 
 from tm_core.kernels.numerics import TINY
 from tm_core.lobes import FLUXES, Lobes, TopLobe
-from tm_core.stack import Component, Stack
+from tm_core.stack import Component, Conductor, Medium, Stack
 
 __all__ = [
     "DIRECTION_BLOCK",
+    "KAPPA_CAP",
     "LOBE_EPS",
+    "SIGMA_SAFE",
+    "TAU_MAX",
     "TINY",
     "FgdFn",
     "Slot",
     "TirFn",
+    "bounded_stack",
     "lobe_asymmetry",
     "lobe_slots",
     "make_lobes",
@@ -95,6 +99,83 @@ def reciprocal(den: np.ndarray | float) -> np.ndarray | float:
 # --------------------------------------------------------------------------------------------
 # Inputs
 # --------------------------------------------------------------------------------------------
+#: Largest optical depth (sigma_s + sigma_a) * thickness a medium is given to the models: a deeper
+#: one is replaced by one of this depth with the same single-scattering albedo and g. Its diffuse
+#: transmission, at most about 1 / (1 + 0.75 (1 - g) TAU_MAX), is below 1e-6 for g < 0.99 as that
+#: of any deeper slab (only a slab of g within 1e-6 of 1, nearly unscattering, transmits more than
+#: 1e-2 at this depth). Deeper slabs overflow or cancel in the models' arithmetic: tm6 composes
+#: media through products of entries ~ tau / mu, whose differences lose all digits beyond ~1e8.
+TAU_MAX = 1e8
+#: A medium with a coefficient or a thickness above this is given to the models as the medium of
+#: thickness 1 and coefficients equal to its optical depths (the same slab: the models depend on
+#: sigma and thickness through their products only); below it the models' arithmetic (squares of
+#: sigma, products with thickness / mu) cannot overflow, and the medium is passed unchanged.
+SIGMA_SAFE = 1e100
+#: A conductor's extinction coefficient is capped at ``KAPPA_CAP * max(1, ior)``: beyond, its
+#: Fresnel reflectance differs from 1 by less than 4 n_above / KAPPA_CAP^2 <= 4e-15 (a perfect
+#: mirror either way), and the squares in the Fresnel formulas would overflow.
+KAPPA_CAP = 1e9
+
+
+def _floats(v: tuple[float, ...] | float) -> tuple[float, ...]:
+    return v if isinstance(v, tuple) else (float(v),)
+
+
+def _bounded_medium(layer: Medium) -> Medium:
+    """``layer``, or the same slab in the models' safe range (``TAU_MAX``, ``SIGMA_SAFE``)."""
+    d = layer.thickness
+    s, a = _floats(layer.sigma_s), _floats(layer.sigma_a)
+    if d <= SIGMA_SAFE and max(s) <= SIGMA_SAFE and max(a) <= SIGMA_SAFE:
+        n = max(len(s), len(a))
+        # (in Python floats, cheap; 1 + 1e-9: a capped slab's depth rounds to TAU_MAX)
+        if max((s[i % len(s)] + a[i % len(a)]) * d for i in range(n)) <= TAU_MAX * (1 + 1e-9):
+            return layer
+    ss, sa = np.broadcast_arrays(np.asarray(layer.sigma_s, dtype=float),
+                                 np.asarray(layer.sigma_a, dtype=float))
+    top = np.maximum(ss, sa)
+    if d == 0.0:  # no slab at all
+        return Medium(0.0, tuple(np.zeros(ss.shape)), 0.0, layer.g)
+    # optical depths in logarithms (sigma d may overflow), capped at TAU_MAX
+    pos = top > 0.0
+    fs = np.where(pos, ss / np.where(pos, top, 1.0), 0.0)
+    fa = np.where(pos, sa / np.where(pos, top, 1.0), 0.0)
+    with np.errstate(divide="ignore"):
+        log_t = np.log(fs + fa) + np.log(np.where(pos, top, 1.0)) + np.log(d)
+    tau = np.where(pos, np.exp(np.minimum(log_t, np.log(TAU_MAX))), 0.0)
+    share = np.where(pos, fs / np.where(pos, fs + fa, 1.0), 0.0)
+    return Medium(1.0, tuple(tau * share), tuple(tau * (1.0 - share)), layer.g)
+
+
+def bounded_stack(stack: Stack) -> Stack:
+    """The stack the analytic models compute: ``stack`` itself, unless a medium or a conductor
+    lies beyond the range where their arithmetic is finite (any finite value is valid input):
+
+    * a medium with a coefficient or its thickness above ``SIGMA_SAFE``, or an optical depth
+      above ``TAU_MAX``: the same slab as thickness 1 and coefficients equal to its optical
+      depths, capped at ``TAU_MAX`` with the single-scattering albedo kept (see ``TAU_MAX``);
+    * a conductor's k above ``KAPPA_CAP * max(1, ior)``: capped there (see ``KAPPA_CAP``).
+
+    Every stack with coefficients and thicknesses up to ``SIGMA_SAFE``, optical depths up to
+    ``TAU_MAX`` and k up to ``KAPPA_CAP`` is returned as is (the same object, so its results and
+    cache keys are unchanged). tmx, tm6 and belcour call it on their input.
+    """
+    layers = []
+    for layer in stack.layers:
+        if isinstance(layer, Medium):
+            layer = _bounded_medium(layer)
+        elif isinstance(layer, Conductor) and max(_floats(layer.k)) > KAPPA_CAP:
+            n = np.asarray(layer.ior, dtype=float)
+            k = np.asarray(layer.k, dtype=float)
+            cap = KAPPA_CAP * np.maximum(1.0, n)
+            if np.any(k > cap):
+                layer = Conductor(tuple(np.broadcast_to(n, np.broadcast_shapes(n.shape, k.shape))),
+                                  tuple(np.minimum(k, cap)), layer.alpha)
+        layers.append(layer)
+    if all(a is b for a, b in zip(layers, stack.layers, strict=True)):
+        return stack
+    return Stack(tuple(layers), ambient_ior=stack.ambient_ior, name=stack.name)
+
+
 def tables_or_default(fgd: FgdFn | None, tir: TirFn | None) -> tuple[FgdFn, TirFn]:
     """The given FGD and TIR functions, :mod:`tm_core.kernels.tables`' where ``None``."""
     if fgd is None or tir is None:

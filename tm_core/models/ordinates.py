@@ -56,6 +56,7 @@ component c lost), whose differences are the energies of the components' lobes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import NamedTuple
 
 import numpy as np
@@ -64,8 +65,8 @@ from tm_core.cache import bounded_cache
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA, sample_vndf, smith_g1
 from tm_core.kernels.hg import sample_hg
-from tm_core.models.common import DIRECTION_BLOCK, TINY, positive_ratio
-from tm_core.stack import Component, Stack
+from tm_core.models.common import DIRECTION_BLOCK, TINY, bounded_stack, positive_ratio
+from tm_core.stack import INDEX_MATCH_EPS, Component, Stack
 
 __all__ = [
     "MAX_FULL_SEGMENTS",
@@ -76,6 +77,7 @@ __all__ = [
     "curve_nodes",
     "grid",
     "partial_reflectances",
+    "region_indices",
     "specular_albedos",
     "ss_albedos",
     "ss_curve",
@@ -353,6 +355,20 @@ def _phase(gg: float, n: float, g: Grid) -> tuple[np.ndarray, np.ndarray]:
     return _deposit(g, mu.size, s, down), _deposit(g, mu.size, s, 1.0 / z.shape[1] - down)
 
 
+#: Smallest optical depth of a thin slab of a channel that shares its slices with a thicker one:
+#: a slab splits into 2^k slices set by its thickest channel, and a channel whose slices are
+#: thinner than this (its coefficients over 1e6 times smaller) would lose its attenuation to
+#: rounding (1 - x with x below the resolution of 1) and gain energy over the doublings; such
+#: channels get their own slices.
+SLICE_MIN = 1e-6
+
+
+def _doublings(tau: float) -> int:
+    """Doublings k of a slab of (largest) optical depth ``tau`` along an ordinate: the thin slab
+    of depth tau / 2^k <= ``THIN`` is exponentiated."""
+    return max(0, int(np.ceil(np.log2(max(tau / THIN, 1.0)))))
+
+
 def _expm_unit(x: np.ndarray) -> np.ndarray:
     """exp(x) for (..., n, n) matrices of 1-norm <= 1: the Taylor series to order 15 (truncation
     < 1 / 16! = 5e-14), by Paterson-Stockmeyer in powers of x^4 (7 products instead of scipy's
@@ -391,8 +407,17 @@ def _medium(sigma_s: tuple[float, ...], sigma_a: tuple[float, ...], gg: float, d
     gen[:, :m, m:] = p_rev * S
     gen[:, m:, :m] = -p_rev * S
     gen[:, m:, m:] = Sig - p_same * S
-    tau = float(np.max(st / mu)) * d  # the generator's 1-norm is <= 2 tau / d
-    k = max(0, int(np.ceil(np.log2(max(tau / THIN, 1.0)))))
+    tau_c = np.max(st / mu, axis=1) * d  # per channel; the generator's 1-norm is <= 2 tau / d
+    k = _doublings(float(np.max(tau_c)))
+    thin = (tau_c > 0.0) & (tau_c * 2.0**-k < SLICE_MIN)
+    if k > 0 and thin.any():  # channels far thinner than the thickest: each group its own slices
+        parts = [_medium(tuple(np.asarray(sigma_s)[sel]), tuple(np.asarray(sigma_a)[sel]),
+                         gg, d, n, g) for sel in (thin, ~thin)]
+        out = [np.empty((ss.shape[0],) + x.shape[1:]) for x in parts[0]]
+        for sel, part in zip((thin, ~thin), parts, strict=True):
+            for o, x in zip(out, part, strict=True):
+                o[sel] = x
+        return out[0], out[1], out[2]
     M = _expm_unit(gen * (d / 2.0**k))
     R = -np.linalg.solve(M[:, m:, m:], M[:, m:, :m])
     T = M[:, :m, :m] + M[:, :m, m:] @ R
@@ -434,21 +459,61 @@ def _through(op: _Op) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, n
     return op.T, op.Rb, op.Tb, op.T_s, op.Rb_s, op.Tb_s
 
 
-def _ops(comp: Component, g: Grid, n_ch: int, microfacet: str) -> _Op:
+def region_indices(comps: list[Component]) -> tuple[tuple[float, ...], list[tuple[float, float]]]:
+    """The grid's breakpoints and the region indices (above, below) of each component.
+
+    One definition of the regions serves the grid and every component matrix, so that the
+    ordinate counts of two components meeting at a level agree:
+
+    * a region is the part of the stack between two interfaces that are not null (a null,
+      index-matched interface, ``Component.is_null``, is dropped from the system, so the indices
+      on its two sides are one region);
+    * region indices closer than ``INDEX_MATCH_EPS`` (relative, between neighbours in ascending
+      order) share one breakpoint, the index of the topmost of those regions: a segment of the
+      Snell invariant thinner than that would hold ordinates of cosine ~0 (to rounding), and it
+      would resolve nothing the model can tell apart.
+
+    Returns the sorted distinct breakpoints and, per component, the breakpoints of its regions
+    above and below (the same for a medium; NaN below the base). For stacks whose region indices
+    are all distinct by more than ``INDEX_MATCH_EPS`` these are the components' own indices.
+    """
+    raw = [comps[0].n_above]  # index of each region, top to bottom
+    where = []  # (region above, region below) of each component
+    for c in comps:
+        top = len(raw) - 1
+        if c.kind == "interface" and not c.is_null:
+            raw.append(c.n_below)
+        where.append((top, len(raw) - 1))
+    order = sorted(range(len(raw)), key=lambda r: raw[r])
+    group = [0] * len(raw)  # groups of regions sharing a breakpoint, numbered in ascending index
+    for prev, r in pairwise(order):
+        group[r] = group[prev] + (raw[r] / raw[prev] - 1.0 >= INDEX_MATCH_EPS)
+    topmost: dict[int, int] = {}
+    for r in range(len(raw)):  # top to bottom: the first region met in a group is its topmost
+        topmost.setdefault(group[r], r)
+    rep = [topmost[group[r]] for r in range(len(raw))]
+    breaks = tuple(sorted({raw[r] for r in rep}))
+    pairs = [(raw[rep[a]], raw[rep[b]] if c.kind != "conductor" else float("nan"))
+             for c, (a, b) in zip(comps, where, strict=True)]
+    return breaks, pairs
+
+
+def _ops(comp: Component, g: Grid, n_ch: int, microfacet: str, n_a: float, n_b: float) -> _Op:
+    """The component ``comp`` on the grid, between regions of (breakpoint) indices n_a, n_b."""
     if comp.kind == "interface":
         (R, T, Rb, Tb), (R_s, T_s, Rb_s, Tb_s) = _interface(
-            float(comp.alpha), comp.n_above, comp.n_below, g, microfacet)
+            float(comp.alpha), n_a, n_b, g, microfacet)
         mats = (np.broadcast_to(x, (n_ch,) + x.shape) for x in (R, T, Rb, Tb, R_s, T_s, Rb_s, Tb_s))
-        return _Op(comp, comp.n_above, comp.n_below, *mats)
+        return _Op(comp, n_a, n_b, *mats)
     if comp.kind == "medium":
         R, T, spec = _medium(tuple(map(float, comp.sigma_s)), tuple(map(float, comp.sigma_a)),
-                             float(comp.g), float(comp.thickness), comp.n_above, g)
+                             float(comp.g), float(comp.thickness), n_a, g)
         T_s = T - spec[:, None, :] * np.eye(spec.shape[-1])
-        return _Op(comp, comp.n_above, comp.n_above, R, T, R, T, R, T_s, R, T_s, spec)
+        return _Op(comp, n_a, n_a, R, T, R, T, R, T_s, R, T_s, spec)
     if comp.kind == "conductor":
         R, R_s = _conductor(float(comp.alpha), tuple(map(float, comp.eta)),
-                            tuple(map(float, comp.kappa)), comp.n_above, g)
-        return _Op(comp, comp.n_above, float("nan"), R, None, None, None, R_s, None, None, None)
+                            tuple(map(float, comp.kappa)), n_a, g)
+        return _Op(comp, n_a, float("nan"), R, None, None, None, R_s, None, None, None)
     raise ValueError(f"layers[{comp.layer}]: a {comp.kind} base is not supported by tmx")
 
 
@@ -592,10 +657,10 @@ def _system(stack: Stack, microfacet: str, n_segment: int) -> _System:
     """The direction-independent part for a stack: grid, component matrices, shed tables."""
     comps = stack.components()
     n_ch = stack.n_channels
-    idx = {c.n_above for c in comps} | {c.n_below for c in comps if c.kind == "interface"}
-    g = grid(tuple(sorted(idx)), _per_segment(n_segment, len(idx)))
+    breaks, regions = region_indices(comps)
+    g = grid(breaks, _per_segment(n_segment, len(breaks)))
     active = [i for i, c in enumerate(comps) if not c.is_null]
-    ops = [_ops(comps[i], g, n_ch, microfacet) for i in active]
+    ops = [_ops(comps[i], g, n_ch, microfacet, *regions[i]) for i in active]
     m_lev = [g.count(op.n_a) for op in ops]
     A, B, A_T = _importance(ops, np.ones((n_ch, m_lev[0])), m_lev)
     # A medium's sheds per unit of collided beam (1 - unscattered transmission): smooth in the
@@ -696,6 +761,7 @@ def partial_reflectances(
     if not np.all(np.isfinite(mu_in)) or np.any((mu_in <= 0.0) | (mu_in > 1.0)):
         raise ValueError("cos_theta_i: must be finite and in (0, 1]")
     mu0 = mu_in.reshape(-1)
+    stack = bounded_stack(stack)  # extreme coefficients as their finite equivalents
     n_ch, n0 = stack.n_channels, stack.ambient_ior
     if top is not None:
         top = (np.broadcast_to(np.asarray(top[0], dtype=float), (mu0.size, n_ch)),

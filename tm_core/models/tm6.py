@@ -42,6 +42,7 @@ from tm_core.models.common import (
     FgdFn,
     Slot,
     TirFn,
+    bounded_stack,
     lobe_asymmetry,
     lobe_slots,
     make_lobes,
@@ -662,6 +663,7 @@ def stack_to_lobes(
     ((2, 7, 1), ('primary', 'primary', 'forward', 'backward'))
     """
     fgd, tir = tables_or_default(fgd, tir)
+    stack = bounded_stack(stack)  # extreme coefficients as their finite equivalents
     comps = supported_components(stack, "tm6")
     mu_in = np.asarray(cos_theta_i, dtype=float)
     mu0 = mu_in.reshape(-1)

@@ -39,6 +39,7 @@ from tm_core.models.common import (
     FgdFn,
     Slot,
     TirFn,
+    bounded_stack,
     make_lobes,
     positive_ratio,
     supported_components,
@@ -209,6 +210,7 @@ def stack_to_lobes(
         raise ValueError(f"microfacet: must be one of {MICROFACET}, got {microfacet!r}")
     if energies not in ("ordinates", "classes"):
         raise ValueError(f"energies: must be 'ordinates' or 'classes', got {energies!r}")
+    stack = bounded_stack(stack)  # extreme coefficients as their finite equivalents
     mu_in = np.asarray(cos_theta_i, dtype=float)
     mu0 = mu_in.reshape(-1)
     if energies == "classes":
