@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from tm_core.kernels import ggx
 from usd_export.network import GSLobe
 
 __all__ = [
@@ -374,12 +375,6 @@ def directions(theta_deg: Sequence[float] | np.ndarray, phi_deg: Sequence[float]
     return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1)
 
 
-def _ggx_ndf(cos_h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    a2 = alpha * alpha
-    c2 = cos_h * cos_h
-    return 1.0 / (np.pi * a2 * np.square((1.0 - c2) / a2 + c2))
-
-
 def direct_albedo_quadrature(lobes: Sequence[GSLobe], wi: np.ndarray, n_u: int = 48,
                              n_phi: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Light directions and weights that integrate f cos over the hemisphere for each view.
@@ -395,7 +390,8 @@ def direct_albedo_quadrature(lobes: Sequence[GSLobe], wi: np.ndarray, n_u: int =
     Returns (wi_rep (M, Q, 3), wo (M, Q, 3), w (M, Q)) for wi (M, 3).
     """
     wi = np.asarray(wi, dtype=float).reshape(-1, 3)
-    alpha = np.clip(np.array([lb.alpha for lb in lobes]), 1e-8, 1.0)
+    # (the proposal's roughness: floored like ggx.ndf, which gives its density)
+    alpha = np.clip(np.array([lb.alpha for lb in lobes]), ggx.ALPHA_MIN, 1.0)
     retro = np.array([lb.retro for lb in lobes])
     flip = np.array([-1.0, -1.0, 1.0])
     x, wu = np.polynomial.legendre.leggauss(n_u)
@@ -421,7 +417,7 @@ def direct_albedo_quadrature(lobes: Sequence[GSLobe], wi: np.ndarray, n_u: int =
         h = v + wo
         h /= np.linalg.norm(h, axis=-1, keepdims=True)
         vh = np.maximum(np.sum(v * h, axis=-1), 1e-12)
-        dens += _ggx_ndf(np.clip(h[..., 2], 0.0, 1.0), alpha[k]) * h[..., 2] / (4.0 * vh)
+        dens += ggx.ndf(h[..., 2], alpha[k]) * np.maximum(h[..., 2], 0.0) / (4.0 * vh)
     w = np.where(valid, np.tile(wgrid, alpha.size)[None, :] / np.maximum(dens, 1e-300), 0.0)
     return np.broadcast_to(wi[:, None, :], wo.shape), wo, w
 
