@@ -54,6 +54,7 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+from pydantic.json_schema import JsonDict
 from pydantic_core import PydanticCustomError
 
 import tm_core
@@ -61,11 +62,13 @@ from tm_core.presets import PRESET_WAVELENGTHS_NM, PRESETS
 
 __all__ = [
     "INDEX_RANGE",
+    "MAX_EXTENT",
     "MAX_LAYERS",
     "MAX_NAME_CHARS",
     "ConductorSpec",
     "DielectricSpec",
     "DiffuseSpec",
+    "Integer",
     "LayerSpec",
     "MediumSpec",
     "Number",
@@ -121,6 +124,19 @@ class StackError(ValueError):
 Number = Annotated[float, Strict(), Field(allow_inf_nan=False)]
 
 
+def _integral(value: Any) -> Any:
+    """8.0 -> 8: JSON has one number type, and JSON Schema's "integer" is any number with no
+    fractional part, so the published schema accepts 8.0 where an integer is asked for."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+#: An integer field: a JSON number with no fractional part (8 or 8.0); not a string, a boolean,
+#: 8.5 or infinity.
+Integer = Annotated[int, BeforeValidator(_integral), Strict()]
+
+
 def _as_triple(value: Any) -> Any:
     """Expand a number to an RGB triple; check the shape of a sequence (its items come later)."""
     if isinstance(value, bool):
@@ -156,8 +172,14 @@ def _spectral(description: str, **bounds: float) -> Any:
 
 #: Physical range of a refractive index (real part): outside it the models' arithmetic is
 #: meaningless (the fuzzer found indices such as 5e-324 that overflow the relative indices).
+#: The upper bound also bounds the extinction coefficient k (schemathesis found k = 1e308
+#: overflowing the conductor Fresnel terms).
 INDEX_RANGE = (1e-3, 1e3)
 _LO, _HI = INDEX_RANGE
+#: Upper bound of a medium's thickness and coefficients: a guard against optical depths that
+#: overflow float64 (schemathesis found thickness 3.5e307 with sigma_a 1e308); an optical depth
+#: of 1e12 is already a semi-infinite slab for every model.
+MAX_EXTENT = 1e6
 #: The rule of every refractive index, as the schema states it and the errors say it.
 _PHYSICAL = f"must be in [{_LO:g}, {_HI:g}] (a physical refractive index)"
 
@@ -166,8 +188,8 @@ _CONDUCTOR_N = (
     "number or an RGB triple. Give ior and k, or material."
 )
 _CONDUCTOR_K = (
-    "Extinction coefficient k of the absolute complex index, >= 0: a number or an RGB triple. "
-    "Give ior and k, or material."
+    f"Extinction coefficient k of the absolute complex index, in [0, {_HI:g}]: a number or an "
+    "RGB triple. Give ior and k, or material."
 )
 #: The spectral field types. The type checker sees RGB triples: it cannot read a type built by
 #: a call.
@@ -180,13 +202,15 @@ if TYPE_CHECKING:
     Albedo = RGB
 else:
     Scattering = _spectral(
-        "Scattering coefficient per unit length, >= 0: a number or an RGB triple.", ge=0.0
+        f"Scattering coefficient per unit length, in [0, {MAX_EXTENT:g}]: a number or an RGB "
+        "triple.", ge=0.0, le=MAX_EXTENT,
     )
     Absorption = _spectral(
-        "Absorption coefficient per unit length, >= 0: a number or an RGB triple.", ge=0.0
+        f"Absorption coefficient per unit length, in [0, {MAX_EXTENT:g}]: a number or an RGB "
+        "triple.", ge=0.0, le=MAX_EXTENT,
     )
     ConductorN = _spectral(_CONDUCTOR_N, ge=_LO, le=_HI)
-    ConductorK = _spectral(_CONDUCTOR_K, ge=0.0)
+    ConductorK = _spectral(_CONDUCTOR_K, ge=0.0, le=_HI)
     Albedo = _spectral("Lambertian albedo, in [0, 1]: a number or an RGB triple.", ge=0.0, le=1.0)
 
 
@@ -223,8 +247,9 @@ class MediumSpec(_Layer):
     type: Literal["medium"] = Field(description="Layer type.")
     thickness: Number = Field(
         ge=0.0,
-        description="Slab thickness, >= 0, in the length unit of 1/sigma (optical depth is "
-        "(sigma_s + sigma_a) * thickness).",
+        le=MAX_EXTENT,
+        description=f"Slab thickness, in [0, {MAX_EXTENT:g}], in the length unit of 1/sigma "
+        "(optical depth is (sigma_s + sigma_a) * thickness).",
     )
     sigma_s: Scattering
     sigma_a: Absorption = (0.0, 0.0, 0.0)
@@ -239,13 +264,27 @@ class MediumSpec(_Layer):
 PresetName = Annotated[str, Strict(), WithJsonSchema({"type": "string", "enum": sorted(PRESETS)})]
 
 
+#: The conductor's two forms as JSON Schema states them: a preset (the constants absent or null),
+#: or both constants (the preset absent or null). A null counts as absent, as in the validator,
+#: so ``{"material": null}`` alone matches neither (``required`` only asks for the key).
+_NULL: JsonDict = {"type": "null"}
+_PRESET_RULE: JsonDict = {
+    "required": ["material"],
+    "properties": {"material": {"type": "string"}, "ior": _NULL, "k": _NULL},
+}
+_CONSTANTS_RULE: JsonDict = {
+    "required": ["ior", "k"],
+    "properties": {"ior": {"not": _NULL}, "k": {"not": _NULL}, "material": _NULL},
+}
+
+
 class ConductorSpec(_Layer):
     """The opaque conductor base: ``ior`` and ``k`` (absolute), or a preset ``material``."""
 
     model_config = ConfigDict(
         extra="forbid",
         frozen=True,
-        json_schema_extra={"oneOf": [{"required": ["material"]}, {"required": ["ior", "k"]}]},
+        json_schema_extra={"oneOf": [_PRESET_RULE, _CONSTANTS_RULE]},
     )
 
     type: Literal["conductor"] = Field(description="Layer type.")
@@ -409,7 +448,9 @@ _TYPE_NAMES = {bool: "a boolean", str: "a string", int: "an integer", float: "a 
 
 #: Fields whose range is stated as an interval rather than as two one-sided bounds.
 _RANGES = {"alpha": "must be in [0, 1]", "g": "must be in (-1, 1)", "albedo": "must be in [0, 1]",
-           "ior": _PHYSICAL, "ambient_ior": _PHYSICAL}
+           "ior": _PHYSICAL, "ambient_ior": _PHYSICAL,
+           "k": f"must be in [0, {_HI:g}] (a physical extinction coefficient)",
+           **dict.fromkeys(("thickness", "sigma_s", "sigma_a"), f"must be in [0, {MAX_EXTENT:g}]")}
 
 
 def exact(bound: float) -> str:
@@ -468,7 +509,7 @@ def _message(err: Mapping[str, Any]) -> str:
         return "unknown field"
     if kind in ("int_type", "int_parsing", "int_from_float"):
         if isinstance(value, float) and not isinstance(value, bool):
-            return f"must be an integer (no decimal point), got {value!r}"  # 8.0 for 8
+            return f"must be an integer, got {value!r}"  # 8.5 or inf
         return f"must be an integer, got {_got(value)}"
     if kind in ("float_type", "float_parsing"):
         if isinstance(value, int) and not isinstance(value, bool):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
@@ -34,7 +36,8 @@ class AlbedoRequest(MCFields):
         return "angles"
 
 
-RGB = tuple[float, float, float]
+#: An RGB triple in an answer (a list of 3: schemathesis misreads nested tuple schemas).
+RGB = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 
 class AlbedoAnswer(BaseModel):

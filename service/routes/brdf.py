@@ -44,7 +44,8 @@ class BrdfRequest(MCFields):
         return "directions"
 
 
-RGB = tuple[float, float, float]
+#: An RGB triple in an answer (a list of 3: schemathesis misreads nested tuple schemas).
+RGB = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 
 class BrdfAnswer(BaseModel):
@@ -52,7 +53,9 @@ class BrdfAnswer(BaseModel):
 
     model: str = Field(description="The model that computed the values.")
     theta_i_deg: float = Field(description="The incident polar angle, degrees.")
-    wo_deg: list[tuple[float, float]] = Field(description="The outgoing [theta, phi], degrees.")
+    wo_deg: list[Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(
+        description="The outgoing [theta, phi], degrees."
+    )
     f: list[RGB] = Field(description="BRDF (without cosines) per direction, RGB, 1/sr.")
     stderr: list[RGB] | None = Field(None, description="mc only: standard error per value.")
     samples: int | None = Field(None, description="mc only: paths per direction.")

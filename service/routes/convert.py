@@ -30,7 +30,7 @@ from service.routes._common import (
     core_stack,
     run_cpu,
 )
-from service.schema import StackSpec
+from service.schema import Integer, StackSpec
 
 router = APIRouter(tags=["conversion"])
 
@@ -47,11 +47,10 @@ class ConvertRequest(RequestModel):
 
     stack: StackSpec
     format: Format = Field("usda", description="usda (USD text), usdc (USD binary) or mtlx.")
-    max_lobes: int = Field(
+    max_lobes: Integer = Field(
         DEFAULT_MAX_LOBES,
         ge=1,
         le=LIMITS.max_lobes,
-        strict=True,
         description=f"At most this many GGX lobes in the material (1 to {LIMITS.max_lobes}).",
     )
     model: Model = Field(

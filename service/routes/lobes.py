@@ -9,6 +9,7 @@ names the limit (``max_lobe_entries``) and how many angles fit.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Annotated
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
@@ -39,7 +40,8 @@ router = APIRouter(tags=["model"])
 #: every angle (256 x 4); a 64-layer stack with 187 lobes fits at 43 angles.
 MAX_LOBE_ENTRIES = 8192
 
-RGB = tuple[float, float, float]
+#: An RGB triple in an answer (a list of 3: schemathesis misreads nested tuple schemas).
+RGB = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 class LobesRequest(RequestModel):
     """A stack and the incident angles to compute its lobes at."""

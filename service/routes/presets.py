@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
@@ -10,7 +12,8 @@ from service.operations.presets import presets_json
 
 router = APIRouter(tags=["data"])
 
-RGB = tuple[float, float, float]
+#: An RGB triple in an answer (a list of 3: schemathesis misreads nested tuple schemas).
+RGB = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 
 class Preset(BaseModel):

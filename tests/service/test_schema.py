@@ -13,6 +13,7 @@ import tm_core
 from service.operations.stacks import check_model_support
 from service.schema import (
     INDEX_RANGE,
+    MAX_EXTENT,
     MAX_LAYERS,
     Problem,
     StackError,
@@ -26,6 +27,8 @@ from service.schema import (
 from tm_core.presets import PRESET_SOURCES, PRESETS
 
 PHYSICAL = "must be in [0.001, 1000] (a physical refractive index)"
+EXTINCTION = "must be in [0, 1000] (a physical extinction coefficient)"
+EXTENT = "must be in [0, 1e+06]"
 
 GOLD = {"type": "conductor", "material": "gold", "alpha": 0.05}
 DUSTY_GOLD = {
@@ -207,9 +210,12 @@ def test_diffuse_base_is_accepted_by_the_schema_but_not_by_tm6_or_belcour():
             ["layers[2].k[1]: must be finite (no NaN or infinity)"],
         ),
         # negative thickness or sigma
-        (with_layer(1, thickness=-0.1), ["layers[1].thickness: must be >= 0"]),
-        (with_layer(1, sigma_s=-1), ["layers[1].sigma_s: must be >= 0"]),
-        (with_layer(1, sigma_a=[0.0, -0.1, 0.3]), ["layers[1].sigma_a[1]: must be >= 0"]),
+        (with_layer(1, thickness=-0.1), [f"layers[1].thickness: {EXTENT}"]),
+        (with_layer(1, sigma_s=-1), [f"layers[1].sigma_s: {EXTENT}"]),
+        (with_layer(1, sigma_a=[0.0, -0.1, 0.3]), [f"layers[1].sigma_a[1]: {EXTENT}"]),
+        # optical depths that overflow float64 (thickness 3.5e307, sigma_a 1e308)
+        (with_layer(1, thickness=3.5e307), [f"layers[1].thickness: {EXTENT}"]),
+        (with_layer(1, sigma_a=[1e308, 0.1, 0.3]), [f"layers[1].sigma_a[0]: {EXTENT}"]),
         # alpha outside [0, 1]
         (with_layer(0, alpha=1.5), ["layers[0].alpha: must be in [0, 1]"]),
         (with_layer(2, alpha=-0.01), ["layers[2].alpha: must be in [0, 1]"]),
@@ -219,7 +225,8 @@ def test_diffuse_base_is_accepted_by_the_schema_but_not_by_tm6_or_belcour():
         # ior <= 0 (below the physical range)
         (with_layer(0, ior=0.0), [f"layers[0].ior: {PHYSICAL}"]),
         (with_layer(2, ior=[0.18, -0.54, 1.36]), [f"layers[2].ior[1]: {PHYSICAL}"]),
-        (with_layer(2, k=-1), ["layers[2].k: must be >= 0"]),
+        (with_layer(2, k=-1), [f"layers[2].k: {EXTINCTION}"]),
+        (with_layer(2, k=[3.42, 1.0e308, 1.86]), [f"layers[2].k[1]: {EXTINCTION}"]),
         ({**DUSTY_GOLD, "ambient_ior": 0}, [f"ambient_ior: {PHYSICAL}"]),
         # diffuse albedo
         (
@@ -271,7 +278,7 @@ def test_every_problem_is_reported_at_once():
     doc["layers"][0]["alpha"] = 3
     assert problems(doc) == [
         "layers[0].alpha: must be in [0, 1]",
-        "layers[1].thickness: must be >= 0",
+        f"layers[1].thickness: {EXTENT}",
         "layers[1].g: must be in (-1, 1)",
     ]
 
@@ -409,7 +416,7 @@ def test_json_schema_is_generated_with_descriptions():
     assert medium["g"]["exclusiveMinimum"] == -1 and medium["g"]["exclusiveMaximum"] == 1
     assert "length unit" in medium["thickness"]["description"]
     sigma = medium["sigma_s"]["anyOf"]
-    assert sigma[0] == {"type": "number", "minimum": 0.0}
+    assert sigma[0] == {"type": "number", "minimum": 0.0, "maximum": MAX_EXTENT}
     assert sigma[1]["minItems"] == sigma[1]["maxItems"] == 3
     assert defs["ConductorSpec"]["properties"]["material"]["anyOf"][0]["enum"] == sorted(PRESETS)
     # the published example is itself valid
