@@ -135,6 +135,11 @@ class Server:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
         self.log.close()
+        notable = [line for line in self.log_path.read_text(errors="replace").splitlines()
+                   if any(w in line for w in ("ERROR", "Traceback", "restarting", "WARNING"))]
+        print(f"server log: {self.log_path.stat().st_size} bytes, {len(notable)} notable lines")
+        for line in notable[:10]:
+            print("  | " + line[:160])
         self.log_path.unlink(missing_ok=True)
 
 
@@ -264,9 +269,14 @@ def scenario_spread(srv: Server, quick: bool, results: dict[str, Any]) -> None:
     lock = threading.Lock()
 
     def client() -> None:
+        request = b"GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"
         for _ in range(n):
-            with httpx.Client(timeout=5) as c:
-                pid = c.get(srv.url + "/healthz").json()["pid"]
+            with socket.create_connection((HOST, srv.port), timeout=10) as s:
+                s.sendall(request)
+                data = b""
+                while chunk := s.recv(4096):
+                    data += chunk
+            pid = json.loads(data.partition(b"\r\n\r\n")[2])["pid"]
             with lock:
                 pids.append(pid)
 

@@ -23,8 +23,9 @@ __all__ = ["LIMITS", "Limits", "Settings"]
 class Limits:
     """Hard request limits: each bounds the time or the memory one request can take.
 
-    Two are read per application, from ``Settings.limits``: ``max_body_bytes`` (by the body
-    middleware) and ``mc_seconds`` (by the Monte Carlo routes); the others shape the request
+    Three are read per application, from ``Settings.limits``: ``max_body_bytes`` (by the body
+    middleware), ``mc_seconds`` (by the Monte Carlo routes) and ``request_seconds`` (by the CPU
+    slots and the cost estimates); the others shape the request
     schema and are read from :data:`LIMITS` when the request types are defined, so a
     ``Settings(limits=...)`` does not change them. ``max_layers`` and ``max_name_chars`` are the
     stack format's own limits (:data:`service.schema.MAX_LAYERS`, ``MAX_NAME_CHARS``), enforced by
@@ -34,11 +35,12 @@ class Limits:
     lobes, stays well under a second; the Monte Carlo budget bounds ``samples x angles`` (or
     ``samples x directions``) to keep an ``mc`` request to a few seconds.
 
-    Not bounded by a limit: the first tmx (default model) call for a stack pays its per-stack
-    set-up, which grows with the number of *distinct* refractive indices (the ordinate grid);
-    measured at 256 angles: 0.7 s for 8 distinct dielectric indices, 0.8 s for 16, 1.5 s for 32,
-    4.7 s for 63, and 2.9 s for 31 distinct coats alternating with 31 distinct media. Later
-    calls for the same stack are cached (0.05 s).
+    The first tmx (default model) call for a stack pays its per-stack set-up, which grows with
+    the number of *distinct* refractive indices (the ordinate grid); measured at 256 angles:
+    0.7 s for 8 distinct dielectric indices, 0.8 s for 16, 1.5 s for 32, 4.7 s for 63, and
+    2.9 s for 31 distinct coats alternating with 31 distinct media. Later calls for the same
+    stack in the same CPU slot are cached (0.05 s). No valid request is refused for it: it is
+    within ``request_seconds``, which bounds every CPU-bound request.
     """
 
     #: Raw request body, bytes (checked before parsing, also for chunked bodies).

@@ -306,6 +306,32 @@ class CpuPool:
             return None
         return child
 
+    def metrics_text(self) -> str:
+        """The slots' gauges and counters, Prometheus text exposition (``/metrics``)."""
+        st = self.stats
+        rows = [
+            ("layertm_cpu_slots", "gauge", "CPU slots (child processes) of this worker.",
+             self.slots),
+            ("layertm_cpu_slots_busy", "gauge", "CPU slots running a job now.", self._busy),
+            ("layertm_cpu_queue", "gauge", "Requests waiting for a CPU slot now.",
+             len(self._waiters)),
+            ("layertm_cpu_jobs_total", "counter", "Jobs started in a CPU slot.", st.jobs),
+            ("layertm_cpu_killed_deadline_total", "counter",
+             "Jobs killed at request_seconds.", st.killed_deadline),
+            ("layertm_cpu_killed_disconnect_total", "counter",
+             "Jobs killed because their client went away.", st.killed_disconnect),
+            ("layertm_cpu_refused_total", "counter", "Requests refused (503): queue full or "
+             "wait over queue_seconds.", st.refused_full + st.refused_wait),
+            ("layertm_cpu_recycled_memory_total", "counter",
+             "CPU slot processes replaced for their memory budget.", st.recycled_memory),
+            ("layertm_cpu_slot_max_rss_bytes", "gauge",
+             "Largest resident memory a CPU slot reported after a job.", st.max_child_rss),
+        ]  # fmt: skip
+        out = []
+        for name, kind, text, value in rows:
+            out += [f"# HELP {name} {text}", f"# TYPE {name} {kind}", f"{name} {value}"]
+        return "\n".join(out) + "\n"
+
     def child_pids(self) -> list[int]:
         return [c.process.pid for c in self._free if c.process.pid is not None]
 

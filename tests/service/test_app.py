@@ -603,6 +603,7 @@ def test_cpu_work_does_not_block_the_event_loop() -> None:
 def test_a_job_whose_client_goes_away_is_killed_at_once() -> None:
     app = fault_app()
     cpu = pool_of(app)
+    cpu.start()  # not part of the timing
 
     async def main() -> tuple[float, list[dict]]:
         t0 = time.perf_counter()
@@ -612,6 +613,8 @@ def test_a_job_whose_client_goes_away_is_killed_at_once() -> None:
     elapsed, _ = anyio.run(main)
     assert elapsed < 1.5  # the job would sleep 30 s
     assert cpu.stats.killed_disconnect == 1 and cpu.stats.jobs == 1
+    text = TestClient(app).get("/metrics").text
+    assert "layertm_cpu_killed_disconnect_total 1" in text and "layertm_cpu_slots_busy 0" in text
     # the slot has a fresh child, which works
     with TestClient(app) as c:
         assert c.post("/test/sleep?s=0").status_code == 200
@@ -619,6 +622,7 @@ def test_a_job_whose_client_goes_away_is_killed_at_once() -> None:
 
 def test_a_job_past_its_deadline_is_killed_and_answered_503() -> None:
     app = fault_app(limits=dataclasses.replace(LIMITS, request_seconds=0.5))
+    pool_of(app).start()  # not part of the timing
     with TestClient(app) as c:
         t0 = time.perf_counter()
         r = c.post("/test/sleep?s=30")
