@@ -86,8 +86,11 @@ def cli_command(handler: Handler) -> Handler:
     Catches :class:`CLIError`, :class:`StackError`, ``ValueError`` raised by the models
     (out-of-domain input they detect), ``ArithmeticError`` from a schema-valid but numerically
     absurd stack (e.g. an index of 5e-324; the HTTP service answers 422 for the same), and
-    ``ImportError`` of a model not installed. A closed stdout (``BrokenPipeError``, e.g. piped
-    into ``head``) ends the command with 0. Anything else is a bug and keeps its traceback.
+    ``ImportError`` of a model not installed, and ``OSError`` from the file system (disk full,
+    an output folder removed meanwhile: the output was checked writable first, see
+    :func:`check_output_path`). A closed stdout (``BrokenPipeError``, e.g. piped into ``head``)
+    passes through to :func:`service.cli.main`, which ends with 0. Anything else is a bug and
+    keeps its traceback.
     """
 
     @functools.wraps(handler)
@@ -107,7 +110,10 @@ def cli_command(handler: Handler) -> Handler:
         except ImportError as e:
             return _error(f"model {getattr(args, 'model', '')!r} is not available: {e}")
         except BrokenPipeError:
-            return 0
+            raise  # service.cli.main ends quietly (and keeps the exit at 0)
+        except OSError as e:  # the file system refused (disk full, a folder gone meanwhile)
+            where = f"{e.filename}: " if e.filename else ""
+            return _error(f"{where}{e.strerror or e}")
 
     return wrapped
 

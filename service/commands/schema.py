@@ -11,6 +11,19 @@ from service.operations.stack_schema import stack_schema
 
 __all__ = ["register"]
 
+#: Largest ``--indent``: a readable bound (a huge indent would build a huge string).
+MAX_INDENT = 16
+
+
+def _indent(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= value <= MAX_INDENT:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_INDENT}], got {value}")
+    return value
+
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
@@ -18,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="print the JSON Schema of a stack file",
         description="Print the JSON Schema of the stack format, generated from service.schema.",
     )
-    p.add_argument("--indent", type=int, default=2, help="indentation (default 2; 0 = compact)")
+    p.add_argument("--indent", type=_indent, default=2, metavar="N",
+                   help=f"indentation, 0 to {MAX_INDENT} (default 2; 0 = compact)")
     p.set_defaults(handler=run)
 
 

@@ -34,18 +34,40 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+def _int_in(text: str, low: int, high: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"must be in [{low}, {high}], got {value}")
+    return value
+
+
 def _port(text: str) -> int:
-    port = int(text)
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"must be in [0, 65535], got {port}")
-    return port
+    return _int_in(text, 0, 65535)
 
 
 def _workers(text: str) -> int:
-    n = int(text)
-    if not 1 <= n <= 64:
-        raise argparse.ArgumentTypeError(f"must be in [1, 64], got {n}")
-    return n
+    return _int_in(text, 1, 64)
+
+
+def _seconds(text: str) -> int:
+    return _int_in(text, 0, 86_400)
+
+
+def _connections(text: str) -> int:
+    return _int_in(text, 1, 1_000_000)
+
+
+def _timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not 0 < value <= 86_400:  # also refuses NaN
+        raise argparse.ArgumentTypeError(f"must be in (0, 86400] seconds, got {text}")
+    return value
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -81,14 +103,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     p.add_argument(
         "--graceful-timeout",
-        type=int,
+        type=_seconds,
         default=30,
         metavar="SECONDS",
-        help="on SIGTERM, wait at most this long for requests in flight (default 30)",
+        help="on SIGTERM, wait at most this long for requests in flight (0 to 86400, "
+        "default 30)",
     )
     p.add_argument(
         "--read-timeout",
-        type=float,
+        type=_timeout,
         default=5.0,
         metavar="SECONDS",
         help="close a connection that has not sent a complete request (headers and body) this "
@@ -96,7 +119,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     p.add_argument(
         "--max-connections",
-        type=int,
+        type=_connections,
         default=1024,
         metavar="N",
         help="open connections per worker; past it the one waiting longest for its request is "

@@ -115,6 +115,7 @@ def _file_name(name: str, taken: set[str]) -> str:
 def run(args: argparse.Namespace) -> int:
     from service import report
 
+    out = check_output_dir(args.out)  # before reading anything: a bad --out fails at once
     paths = [Path(p) for p in args.stacks] or default_suite()
     if not paths:
         raise CLIError("no stack files given and no examples/validation/*.json found")
@@ -137,7 +138,6 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError("\n".join(problems))
     models = args.models or report.DEFAULT_MODELS
     brdf_samples = args.brdf_samples or min(DEFAULT_BRDF_SAMPLES, max(args.samples // 5, 1))
-    out = check_output_dir(args.out)
     command = "layertm validate " + " ".join(
         [*(str(p) for p in args.stacks), "--out", str(out), "--samples", str(args.samples),
          "--brdf-samples", str(brdf_samples), "--seed", str(args.seed),

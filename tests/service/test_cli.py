@@ -330,3 +330,174 @@ def test_check_output_dir_allows_a_new_folder_but_not_a_file(tmp_path):
         check_output_dir(tmp_path / "file")
     with pytest.raises(CLIError, match="is not a folder"):
         check_output_dir(tmp_path / "file" / "sub")
+
+
+# --------------------------------------------------------------------------- hostile inputs
+
+_BAD_FILES = {
+    "trailing.json": '{"layers": [{"type": "conductor", "material": "gold", "alpha": 0.1},]}',
+    "truncated.json": '{"layers": [{"type": "conductor", "ior": ',
+    "empty.json": "",
+    "types.json": '{"layers": "gold"}',
+    "range.json": '{"layers": [{"type": "conductor", "material": "gold", "alpha": 5}]}',
+    "preset.json": '{"layers": [{"type": "conductor", "material": "unobtainium", "alpha": 0.1}]}',
+    "inf.json": '{"layers": [{"type": "conductor", "ior": 1e400, "k": 3, "alpha": 0.1}]}',
+    "ok.json": '{"layers": [{"type": "conductor", "material": "gold", "alpha": 0.1}]}',
+}
+_WRITES = {  # sub-command -> (its output option and a file name, cheap options)
+    "preview": (["-o", "{out}.png"], ["--size", "8"]),
+    "plot": (["-o", "{out}.png"], []),
+    "convert": (["-o", "{out}.usda"], []),
+    "validate": (["--out", "{out}"], ["--samples", "10"]),
+}
+_READERS = {
+    "lobes": [], "albedo": [], "brdf": ["--theta-i", "30", "--wo", "40,180"],
+    **{cmd: [*out, *extra] for cmd, (out, extra) in _WRITES.items()},
+}
+_FILE_CASES = [
+    ("missing.json", "no such file"), ("dir", "is a directory"),
+    ("trailing.json", "invalid JSON at line 1, column"), ("truncated.json", "invalid JSON"),
+    ("empty.json", "invalid JSON"), ("types.json", "layers:"),
+    ("range.json", "layers[0].alpha"), ("preset.json", "unobtainium"),
+    ("inf.json", "layers[0].ior"),
+]
+_OPTION_CASES = [
+    (["lobes", "{ok}", "--theta", "95"], "--theta"),
+    (["lobes", "{ok}", "--theta", "abc"], "--theta"),
+    (["lobes", "{ok}", "--theta", "nan"], "--theta"),
+    (["lobes", "{ok}", "--model", "nope"], "--model"),
+    (["albedo", "{ok}", "--model", "mc", "--samples", "0"], "--samples"),
+    (["albedo", "{ok}", "--model", "mc", "--seed", "x"], "--seed"),
+    (["brdf", "{ok}", "--theta-i", "30", "--wo", "40"], "--wo"),
+    (["brdf", "{ok}", "--theta-i", "30", "--wo", "90,0"], "--wo"),
+    (["brdf", "{ok}", "--theta-i", "30", "--wo", "40,inf"], "--wo"),
+    (["brdf", "{ok}", "--wo", "40,0"], "--theta-i"),
+    (["preview", "{ok}", "-o", "{tmp}/x.png", "--size", "0"], "--size"),
+    (["preview", "{ok}", "-o", "{tmp}/x.png", "--size", "100000"], "--size"),
+    (["preview", "{ok}", "-o", "{tmp}/x.jpg"], "-o/--output"),
+    (["preview", "{ok}", "-o", "{tmp}/x.png", "--light", "95,0"], "--light"),
+    (["preview", "{ok}", "-o", "{tmp}/x.png", "--env", "moon"], "--env"),
+    (["plot", "{ok}", "-o", "{tmp}/x.png", "--compare", "nope"], "--compare"),
+    (["convert", "{ok}", "-o", "{tmp}/x.obj"], "unknown format"),
+    (["convert", "{ok}", "-o", "{tmp}/x.usda", "--balance", "nan"], "--balance"),
+    (["convert", "{ok}", "-o", "{tmp}/x.usda", "--model", "mc"], "--model"),
+    (["validate", "{ok}", "--out", "{tmp}/v", "--models", "nope"], "--models"),
+    (["validate", "{ok}", "--out", "{tmp}/ok.json"], "exists and is not a directory"),
+    (["schema", "--indent", "100000000"], "--indent"),
+    (["serve", "--port", "abc"], "--port"),
+    (["serve", "--port", "70000"], "--port"),
+    (["serve", "--workers", "0"], "--workers"),
+    (["serve", "--graceful-timeout", "-5"], "--graceful-timeout"),
+    (["serve", "--read-timeout", "nan"], "--read-timeout"),
+    (["serve", "--max-connections", "0"], "--max-connections"),
+    (["nosuchcommand"], "invalid choice"),
+    ([], "COMMAND"),
+    (["lobes"], "STACK.json"),
+]
+
+
+def _hostile_dir(tmp_path: Path) -> dict[str, str]:
+    for name, text in _BAD_FILES.items():
+        (tmp_path / name).write_text(text)
+    (tmp_path / "dir").mkdir()
+    (tmp_path / "afile").write_text("")
+    return {"tmp": str(tmp_path), "ok": str(tmp_path / "ok.json")}
+
+
+def _one_line_error(capsys, argv: list[str], names: str) -> None:
+    code = main(argv)
+    out, err = capsys.readouterr()
+    assert code == 2, (argv, err)
+    assert "Traceback" not in err and out == ""
+    lines = err.splitlines()
+    assert len(lines) == 1 and names in lines[0], (argv, err)
+
+
+@pytest.mark.parametrize("command", sorted(_READERS))
+@pytest.mark.parametrize(("stack", "names"), _FILE_CASES)
+def test_every_command_refuses_a_bad_stack_file_in_one_line(command, stack, names, tmp_path,
+                                                            capsys):
+    where = _hostile_dir(tmp_path)
+    options = [a.format(out=f"{where['tmp']}/out") for a in _READERS[command]]
+    _one_line_error(capsys, [command, f"{where['tmp']}/{stack}", *options], names)
+    assert not (tmp_path / "out").exists() and not list(tmp_path.glob("out.*"))
+
+
+@pytest.mark.parametrize(("argv", "names"), _OPTION_CASES)
+def test_every_bad_option_is_one_line_naming_it(argv, names, tmp_path, capsys):
+    where = _hostile_dir(tmp_path)
+    _one_line_error(capsys, [a.format(**where) for a in argv], names)
+
+
+@pytest.mark.parametrize("command", sorted(_WRITES))
+@pytest.mark.parametrize(("target", "names"), [
+    ("{tmp}/no/dir/out", "folder {tmp}/no/dir does not exist"),
+    ("{tmp}/afile/out", "{tmp}/afile is not a folder"),
+    ("/proc/layertm-out", "cannot write in /proc"),
+])
+def test_every_writing_command_checks_its_output_before_working(command, target, names,
+                                                                 tmp_path, capsys, monkeypatch):
+    if target.startswith("/proc") and not Path("/proc/self").exists():
+        pytest.skip("no /proc on this platform")
+    where = _hostile_dir(tmp_path)
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the output must be checked before any work")
+
+    monkeypatch.setattr("service.commands._common.load_spec", no_work)
+    monkeypatch.setattr("service.commands.validate.load_spec", no_work)
+    out, extra = _WRITES[command]
+    target = target.format(**where)
+    argv = [command, where["ok"], *[a.format(out=target) for a in out], *extra]
+    if command == "validate" and "no/dir" in target:
+        pytest.skip("validate --out creates a missing folder and its parents")
+    _one_line_error(capsys, argv, names.format(**where))
+
+
+def test_a_full_disk_is_one_line_not_a_traceback(tmp_path, capsys, monkeypatch):
+    import errno
+
+    import usd_export
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(usd_export, "write_atomic", full)
+    _one_line_error(capsys, ["convert", DUSTY, "-o", str(tmp_path / "x.usda"), "--model", "tm6"],
+                    "No space left on device")
+
+
+def _layertm(*argv: str, **kwargs):
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    return subprocess.Popen([sys.executable, "-m", "service.cli", *argv], cwd=root,
+                            stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_a_long_run_is_one_line_and_exit_130():
+    import signal
+    import subprocess
+    import time
+
+    proc = _layertm("albedo", DUSTY, "--model", "mc", "--samples", "100000000",
+                    stdout=subprocess.DEVNULL)
+    time.sleep(3.0)  # imports done, Monte Carlo running
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "Traceback" not in err and err.rstrip().endswith("layertm: interrupted")
+
+
+@pytest.mark.slow
+def test_a_reader_that_closes_stdout_ends_the_command_quietly():
+    import subprocess
+
+    thetas = [str(t) for t in range(90)]
+    proc = _layertm("lobes", DUSTY, "--model", "tm6", "--theta", *thetas, stdout=subprocess.PIPE)
+    assert proc.stdout is not None
+    proc.stdout.close()  # as `| head -c1` does once it has its byte
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0 and err == ""
