@@ -12,7 +12,8 @@
 * Property: over stacks drawn in the ranges the service's schema accepts (any finite thickness
   and coefficient >= 0, indices in [1e-3, 1e3], alpha in [0, 1], g in (-1, 1), k >= 0), energies
   and albedos are finite and in [0, 1 + 1e-5] and roughnesses in [ALPHA_MIN, 1] for tmx, tm6 and
-  belcour. (1e-5: the ordinate solver's doubling of slabs ~1e8 deep keeps energy to ~2e-6.)
+  belcour. (1e-5: tmx's ordinate solution of a lossless slab at the depth cap
+  ``common.TAU_MAX`` gains up to ~1e-5 through rounding.)
 """
 
 from __future__ import annotations

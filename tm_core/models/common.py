@@ -101,11 +101,13 @@ def reciprocal(den: np.ndarray | float) -> np.ndarray | float:
 # --------------------------------------------------------------------------------------------
 #: Largest optical depth (sigma_s + sigma_a) * thickness a medium is given to the models: a deeper
 #: one is replaced by one of this depth with the same single-scattering albedo and g. Its diffuse
-#: transmission, at most about 1 / (1 + 0.75 (1 - g) TAU_MAX), is below 1e-6 for g < 0.99 as that
-#: of any deeper slab (only a slab of g within 1e-6 of 1, nearly unscattering, transmits more than
-#: 1e-2 at this depth). Deeper slabs overflow or cancel in the models' arithmetic: tm6 composes
-#: media through products of entries ~ tau / mu, whose differences lose all digits beyond ~1e8.
-TAU_MAX = 1e8
+#: transmission, about 1 / (1 + 0.75 (1 - g) TAU_MAX), is below 1.4e-5 for g < 0.9 and 1.4e-4
+#: for g < 0.99, as that of any deeper slab (only a nearly unscattering slab, g within 1e-4 of 1,
+#: transmits more). Deeper slabs overflow or cancel in the models' arithmetic (tm6 composes media
+#: through products of entries ~ tau / mu, whose differences lose all digits beyond ~1e8), and
+#: tmx's ordinate solution of a lossless slab gains energy ~1e-11 tau through rounding (1e-3 at
+#: a depth of 1e8, 9e-6 at this one).
+TAU_MAX = 1e6
 #: A medium with a coefficient or a thickness above this is given to the models as the medium of
 #: thickness 1 and coefficients equal to its optical depths (the same slab: the models depend on
 #: sigma and thickness through their products only); below it the models' arithmetic (squares of
