@@ -197,8 +197,9 @@ def test_lobes_are_the_models_lobes(client: TestClient) -> None:
     first = r.json()[0]
     assert first["theta_deg"] == 0
     lob = tm_core.lobes(parse_stack(DUSTY_GOLD), 1.0, model="tmx")
-    assert len(first["lobes"]) == lob.n_lobes
-    np.testing.assert_allclose([e["weight"] for e in first["lobes"]], lob.energy)
+    carrying = lob.energy[np.any(lob.energy != 0, axis=-1)]  # zero-weight lobes are left out
+    assert len(first["lobes"]) == len(carrying)
+    np.testing.assert_allclose([e["weight"] for e in first["lobes"]], carrying)
 
 
 @pytest.mark.parametrize("model", ["tmx", "tm6", "belcour"])
