@@ -11,9 +11,10 @@
   doubling; conductors with k up to 1.8e308 overflowed the Fresnel squares.
 * Property: over stacks drawn in the ranges the service's schema accepts (any finite thickness
   and coefficient >= 0, indices in [1e-3, 1e3], alpha in [0, 1], g in (-1, 1), k >= 0), energies
-  and albedos are finite and in [0, 1 + 1e-5] and roughnesses in [ALPHA_MIN, 1] for tmx, tm6 and
-  belcour. (1e-5: tmx's ordinate solution of a lossless slab at the depth cap
-  ``common.TAU_MAX`` gains up to ~1e-5 through rounding.)
+  and albedos are finite and in [0, 1 + 3e-5] and roughnesses in [ALPHA_MIN, 1] for tmx, tm6 and
+  belcour. (3e-5: tmx's ordinate solution of a lossless slab at the depth cap
+  ``common.TAU_MAX`` gains up to ~1e-11 TAU_MAX through rounding: at most 1.06e-5 over 700
+  stacks of a wider sweep.)
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ GOLD = Conductor(*PRESETS["gold"])
 TITANIUM = Conductor(*PRESETS["titanium"])
 MU = np.cos(np.radians([0.0, 30.0, 60.0, 80.0, 89.0, 89.9]))
 #: Energy above 1 that rounding may leave (see the module docstring).
-ENERGY_SLACK = 1e-5
+ENERGY_SLACK = 3e-5
 BIG = np.finfo(float).max
 
 
