@@ -2,8 +2,8 @@
 
 The answer lists every lobe at every angle, so its size is angles x lobes x ~140 bytes, and a
 64-layer stack has ~190 lobes: 256 angles made a 6.4 MB answer to a 7 kB request. The route
-refuses an answer of more than :data:`MAX_LOBE_ENTRIES` (angles x lobes, ~1 MB) with a 422 that
-names the limit (``max_lobe_entries``) and how many angles fit.
+refuses an answer of more than :data:`MAX_LOBE_ENTRIES` lobes over all angles (~1 MB) with a 422
+that names the limit (``max_lobe_entries``) and how many angles fit.
 """
 
 from __future__ import annotations
@@ -76,14 +76,15 @@ def bounded_lobes_json(
 ) -> list[dict[str, object]]:
     """:func:`service.operations.lobes.lobes_json`, refused (422) past ``MAX_LOBE_ENTRIES``."""
     out = lobes_json(stack, theta_deg, model)
-    n_lobes = len(out[0]["lobes"]) if out else 0
-    entries = len(out) * n_lobes
+    per_angle = [len(angle["lobes"]) for angle in out]  # zero-weight lobes may be left out
+    entries = sum(per_angle)
     if entries > MAX_LOBE_ENTRIES:
-        fit = max(MAX_LOBE_ENTRIES // max(n_lobes, 1), 1)
+        fit = max(MAX_LOBE_ENTRIES // max(per_angle), 1)
         raise ProblemError([(
             "theta_deg",
-            f"angles x lobes = {len(out)} x {n_lobes} = {entries} is over the answer limit "
-            f"{MAX_LOBE_ENTRIES} (limit max_lobe_entries): ask for at most {fit} angles",
+            f"{len(out)} angles with up to {max(per_angle)} lobes each = {entries} lobes is over "
+            f"the answer limit {MAX_LOBE_ENTRIES} (limit max_lobe_entries): ask for at most "
+            f"{fit} angles",
         )])  # fmt: skip
     check_finite(out, "the lobes")
     return out
