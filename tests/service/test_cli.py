@@ -69,13 +69,18 @@ def test_lobes_json_shape_and_values(capsys, dusty):
     assert set(data) == {"theta_deg", "lobes", "albedo"}
     assert data["theta_deg"] == 30 and isinstance(data["theta_deg"], int)
     ref = tm_core.lobes(dusty, np.array([math.cos(math.radians(30))]))
-    assert len(data["lobes"]) == ref.n_lobes
-    for j, lobe in enumerate(data["lobes"]):
+    # Only the lobes with energy are listed (dusty gold has zero-weight lobes at 30 deg).
+    listed = [j for j in range(ref.n_lobes) if np.any(ref.energy[0, j] != 0)]
+    assert 0 < len(listed) < ref.n_lobes
+    assert len(data["lobes"]) == len(listed)
+    for j, lobe in zip(listed, data["lobes"], strict=True):
         assert set(lobe) == {"weight", "alpha", "retro", "flux", "component"}
         assert lobe["flux"] in ("primary", "forward", "backward")
         assert isinstance(lobe["retro"], bool) and isinstance(lobe["component"], int)
+        assert lobe["component"] == int(ref.component[j]) and lobe["flux"] == str(ref.flux[j])
         np.testing.assert_allclose(lobe["weight"], ref.energy[0, j], rtol=1e-12)
         assert lobe["alpha"] == pytest.approx(float(ref.alpha[0, j]), rel=1e-12)
+        assert any(w != 0 for w in lobe["weight"])
     np.testing.assert_allclose(
         data["albedo"], tm_core.albedo(dusty, math.cos(math.radians(30))), rtol=1e-12
     )
@@ -286,6 +291,7 @@ def test_progress_bar_redraws_one_line_on_a_terminal():
 def test_jsonable_and_table_helpers():
     assert jsonable({"a": np.array([1.0, np.nan]), "b": np.int64(3), "c": np.bool_(True)}) == {
         "a": [1.0, None], "b": 3, "c": True}
+    assert jsonable(np.array([np.inf, -np.inf, np.nan])) == [None, None, None]
     table = format_table(["x", "name"], [[1.5, "a"], [10.25, "bb"]])
     assert table.splitlines() == ["      x  name", "-------  ----", " 1.5000  a", "10.2500  bb"]
 

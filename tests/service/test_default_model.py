@@ -132,8 +132,9 @@ def test_cli_albedo_brdf_lobes_default_to_tmx_and_model_tm6_gives_tm6(capsys):
         np.testing.assert_allclose(b["f"], tm_core.brdf(stack, wi, wo_v, model=model), rtol=1e-12)
         lob = _cli_json(capsys, "lobes", str(DUSTY), "--theta", *theta, *argv)
         ref = tm_core.lobes(stack, mu, model=model)
-        for i, item in enumerate(lob):
-            np.testing.assert_allclose([x["weight"] for x in item["lobes"]], ref.energy[i],
+        for i, item in enumerate(lob):  # the lobes of zero weight are not listed
+            listed = ref.energy[i][np.any(ref.energy[i] != 0, axis=1)]
+            np.testing.assert_allclose([x["weight"] for x in item["lobes"]], listed,
                                        rtol=1e-12, atol=1e-15)
         albedo[model], f[model] = np.array(a["albedo"]), np.array(b["f"])
     assert np.abs(albedo["tmx"] - albedo["tm6"]).max() > 1e-3
