@@ -22,12 +22,14 @@ view, or the view itself for a retro-reflection lobe). The fast preview shades l
     L_j = albedo_j(mu_i) * Lbar(R_j, alpha_j)
 
 where albedo_j is the lobe's exact directional albedo and Lbar the environment averaged over the
-lobe's reflected-direction spread, taken as a Gaussian of angular width ``sigma = sqrt(2) alpha``
-about R_j (its core; GGX's long tail is dropped). For these environments Lbar is closed form:
+lobe's reflected-direction spread about R_j, GGX's heavy-tailed profile written as a mixture of
+three Gaussians (:data:`LOBE_MIXTURE`); the lobe's own shape change with the view (its stretch
+and its cut at the horizon) is left out. For these environments each Gaussian is closed form:
 a rectangle of uniform radiance blurred by a Gaussian is a product of two erf differences in the
 box's angular coordinates, the cyclorama's linear term shrinks by the kernel's mean cosine
-``exp(-sigma^2)`` and its step widens to ``sqrt(s^2 + sigma^2)``; ``sky`` depends on y alone and
-is blurred by a 1-D quadrature; ``uniform`` is constant, so a furnace stays exact. An alpha of 0
+``exp(-sigma^2)`` and its step widens to ``sqrt(s^2 + sigma^2)``; ``sky`` depends on y alone, so
+its blur is a table over (R_y, sigma) made once by quadrature; ``uniform`` is constant, so a
+furnace stays exact. An alpha of 0
 (a smooth coat) gives the environment's own radiance in the mirror direction: the softboxes'
 sharp reflections.
 
@@ -51,15 +53,18 @@ import numpy as np
 
 __all__ = [
     "ENVIRONMENTS",
+    "LOBE_MIXTURE",
     "OCIO_CONFIG",
     "OCIO_DISPLAY",
     "OCIO_VIEW",
+    "SIGMA_MAX",
     "STUDIO_BOXES",
     "Softbox",
     "display_encode",
     "environment_radiance",
     "erf",
     "filtered_radiance",
+    "lobe_radiance",
     "lobe_sigma",
     "srgb_encode",
     "view_name",
@@ -135,13 +140,64 @@ def erf(x: np.ndarray) -> np.ndarray:
     return np.sign(x) * (1.0 - poly * np.exp(-x * x))
 
 
+#: A GGX lobe's spread of reflected directions about its centre, p(theta) = b^2 / (pi (b^2 +
+#: theta^2)^2) with b = 2 alpha (the small-angle form of D(h) / 4 with n = v = r), as a mixture of
+#: three Gaussians: weights and widths in units of alpha, fitted to its radial mass fraction
+#: theta^2 / (b^2 + theta^2) on theta / b in [0, 12] (largest error 0.004), the weights rescaled
+#: to sum to 1. Its long tail (the glow of a rough lobe round a bright light) is the third one.
+LOBE_MIXTURE = ((0.3879, 1.0202), (0.4649, 2.1152), (0.1472, 5.5616))
+#: Widest Gaussian used (radians): a plane Gaussian of width sqrt(2) has the solid angle of the
+#: whole sphere, so wider ones stand for a uniform average and are clamped to it.
+SIGMA_MAX = float(np.sqrt(2.0))
+
+
 def lobe_sigma(alpha: np.ndarray | float) -> np.ndarray:
-    """Angular width (radians) of the Gaussian standing in for a GGX lobe of roughness alpha."""
-    return np.sqrt(2.0) * np.asarray(alpha, dtype=float)
+    """Angular widths (K, ...) radians of the :data:`LOBE_MIXTURE` Gaussians for roughness alpha,
+    clamped to :data:`SIGMA_MAX`."""
+    a = np.asarray(alpha, dtype=float)
+    return np.stack([np.minimum(k * a, SIGMA_MAX) for _, k in LOBE_MIXTURE])
+
+
+def lobe_radiance(
+    env: str,
+    w: np.ndarray,
+    alpha: np.ndarray | float,
+    *,
+    light: tuple[float, float] | None = None,
+    scale: float = 1.0,
+) -> np.ndarray:
+    """Environment radiance (..., 3) averaged over a GGX lobe of roughness ``alpha`` (...) about
+    world directions ``w`` (..., 3): :func:`filtered_radiance` over the :data:`LOBE_MIXTURE`
+    Gaussians (alpha 0: the radiance in ``w`` itself, a mirror)."""
+    sig = lobe_sigma(alpha)
+    total = np.zeros(np.shape(w)[:-1] + (3,))
+    for (weight, _), s in zip(LOBE_MIXTURE, sig, strict=True):
+        total += weight * filtered_radiance(env, w, s, light=light, scale=scale)
+    return total
+
+
+@cache
+def _box_mass_table(n: int = 65) -> tuple[np.ndarray, np.ndarray]:
+    """Solid angle caught by a unit plane Gaussian of width sigma in the box's (u, v) angles:
+    the integral of N(u) N(v) cos(v) over u in [-pi, pi], v in [-pi/2, pi/2], on a sigma grid."""
+    sig = np.linspace(0.0, SIGMA_MAX, n)
+    v = np.linspace(-np.pi / 2, np.pi / 2, 2001)
+    dv = v[1] - v[0]
+    mass = np.ones(n)
+    for i, sg in enumerate(sig[1:], start=1):
+        s = np.sqrt(sg * sg + _EDGE * _EDGE)
+        pv = np.exp(-0.5 * (v / s) ** 2) / (np.sqrt(2 * np.pi) * s)
+        mass[i] = float(np.sum(pv * np.cos(v)) * dv) * float(erf(np.pi / (np.sqrt(2.0) * s)))
+    mass /= mass[0] if mass[0] > 0 else 1.0
+    return sig, mass
 
 
 def _box_response(box: Softbox, w: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """The box's radiance blurred by a Gaussian of width sigma (N,) about directions w (N, 3)."""
+    """The box's radiance blurred by a Gaussian of width sigma (N,) about directions w (N, 3).
+
+    The Gaussian lives in the box's angles (u, v), where a solid angle is cos(v) du dv; it is
+    divided by the solid angle it covers (:func:`_box_mass_table`), so that the blur moves the
+    box's power about without losing any."""
     c, t, b = box.frame()
     x, y, z = w @ t, w @ b, w @ c
     u = np.arctan2(x, z)  # azimuth about the box's centre, in the box's horizontal plane
@@ -149,7 +205,8 @@ def _box_response(box: Softbox, w: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     s = np.sqrt(2.0) * np.sqrt(sigma * sigma + _EDGE * _EDGE)
     mu_ = 0.5 * (erf((u + box.half_width) / s) - erf((u - box.half_width) / s))
     mv = 0.5 * (erf((v + box.half_height) / s) - erf((v - box.half_height) / s))
-    return box.radiance * mu_ * mv
+    grid, mass = _box_mass_table()
+    return box.radiance * mu_ * mv / np.interp(sigma, grid, mass)
 
 
 def _cyclorama(w: np.ndarray, sigma: np.ndarray) -> np.ndarray:

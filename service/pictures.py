@@ -6,7 +6,7 @@ it (the environments and the display transform: :mod:`service.look`):
 
 * **filtered** (the default, ``spp=None``): every lobe of the mixture is shaded with its exact
   directional albedo times the environment pre-filtered over the lobe's spread about its centre
-  direction (the "split sum" of real-time look development, :func:`service.look.filtered_radiance`).
+  direction (the "split sum" of real-time look development, :func:`service.look.lobe_radiance`).
   No noise, one environment look-up per lobe and pixel. A smooth top interface (alpha 0) is a
   lobe of width 0: the mirror reflection of the environment with the interface's Fresnel (its
   FGD), which f cannot show.
@@ -267,18 +267,26 @@ class _Scene(NamedTuple):
         return wl, np.maximum(wl[:, 2], 0.0)[:, None]
 
     def filtered(self, parts: LobeParts, tick: Callable[[], None]) -> np.ndarray:
-        """Environment light of a lobe mixture: sum of albedo_j times the filtered radiance."""
+        """Environment light of a lobe mixture: sum of albedo_j times the filtered radiance.
+
+        Lobe j is looked up in its centre direction (the mirror of the view, or the view for a
+        retro lobe) bent towards the normal by 1 - s(alpha), s = 1 - alpha^1.5: a rough lobe cut
+        by the horizon has its mass nearer the normal (the "dominant direction" of split-sum
+        shading, Lagarde and de Rousiers 2014; this s was chosen against the ``--spp``
+        reference in the studio: image means within 9 % of it for alpha 0.05 to 0.5)."""
         view = np.array([0.0, 0.0, 1.0])
+        normal = self.frame[:, 2]
         out = np.zeros(parts.albedo.shape[:1] + (3,))
         for j in range(parts.albedo.shape[1]):
             alb = parts.albedo[:, j, :]
             live = np.flatnonzero(alb.max(axis=-1) > 0)
             if live.size:
-                w = np.broadcast_to(view, (live.size, 3)) if parts.retro[j] else self.mirror[live]
-                rad = look.filtered_radiance(
-                    self.env, w, look.lobe_sigma(parts.alpha[live, j]), light=self.light,
-                    scale=self.env_scale,
-                )
+                a = parts.alpha[live, j]
+                r = np.broadcast_to(view, (live.size, 3)) if parts.retro[j] else self.mirror[live]
+                s = (1.0 - np.power(np.clip(a, 0.0, 1.0), 1.5))[:, None]
+                w = normal[live] + s * (r - normal[live])
+                w /= np.linalg.norm(w, axis=-1, keepdims=True)
+                rad = look.lobe_radiance(self.env, w, a, light=self.light, scale=self.env_scale)
                 out[live] += alb[live] * rad
             tick()
         return out

@@ -128,6 +128,18 @@ def test_filtered_and_sampled_renders_agree_in_the_sky():
     np.testing.assert_allclose(m_fast, m_ref, rtol=0.05)
 
 
+@pytest.mark.slow
+def test_filtered_and_sampled_renders_agree_in_the_studio():
+    # small bright softboxes: the split sum's approximations (the lobe's shape change with the
+    # view and its cut at the horizon) show here; the image means stay within 8 % (measured:
+    # 4 % for this stack, 9 % for gold at alpha 0.5, 1 % at 0.05)
+    stack = Stack((Dielectric(1.5, 0.05), Conductor(*GOLD, 0.2)), name="coated")
+    ref = pictures.render_sphere(stack, size=16, env="studio", spp=1024, seed=2)
+    fast = pictures.render_sphere(stack, size=16, env="studio")
+    np.testing.assert_allclose(fast.model[fast.mask].mean(0), ref.model[ref.mask].mean(0),
+                               rtol=0.08)
+
+
 def test_environment_and_light_conventions():
     up = np.array([0.0, 1.0, 0.0])
     down = -up
@@ -146,14 +158,16 @@ def test_environment_and_light_conventions():
 
 
 def test_filtered_softbox_keeps_its_power_and_widens():
-    # a Gaussian blur of a box conserves its integral: sum over a fine grid of directions
+    # a blur moves the box's power about without losing any: its integral over the sphere
+    # (solid angle cos(v) du dv on a fine grid of the box's angles) is the same at every width
     box = look.Softbox((0.0, 0.0, 1.0), 0.2, 0.1, 1.0)
-    u, v = np.meshgrid(np.linspace(-1.2, 1.2, 241), np.linspace(-1.2, 1.2, 241))
+    u, v = np.meshgrid(np.linspace(-np.pi, np.pi, 721), np.linspace(-np.pi / 2, np.pi / 2, 361))
     w = np.stack([np.cos(v) * np.sin(u), np.sin(v), np.cos(v) * np.cos(u)], axis=-1)
     sharp = look._box_response(box, w, np.zeros(u.shape))
-    blurred = look._box_response(box, w, np.full(u.shape, 0.15))
-    assert blurred.sum() == pytest.approx(sharp.sum(), rel=1e-3)
-    assert blurred.max() < sharp.max()
+    for sigma in (0.15, 0.6, look.SIGMA_MAX):
+        blurred = look._box_response(box, w, np.full(u.shape, sigma))
+        assert (blurred * np.cos(v)).sum() == pytest.approx((sharp * np.cos(v)).sum(), rel=5e-3)
+        assert blurred.max() < sharp.max()
 
 
 def display_mean(stack: Stack) -> np.ndarray:
