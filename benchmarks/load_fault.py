@@ -19,8 +19,8 @@ Starts its own server on a free 127.0.0.1 port, runs five bounded scenarios and 
    shutdown takes far less than the graceful timeout (30 s).
 
 Run: ``.venv/bin/python benchmarks/load_fault.py [--quick] [--only cpu,spread,...]``. Every
-scenario is bounded in requests and seconds (the full run takes about two minutes, ``--quick``
-well under one); the script prints one line per figure, its target and PASS/MISS, and a JSON
+scenario is bounded in requests and seconds (the full run takes a few minutes, ``--quick`` about
+one); the script prints one line per figure, its target and PASS/MISS, and a JSON
 summary last. The clients share the machine with the server (2 cores here), which slows both.
 """
 
@@ -352,15 +352,33 @@ def scenario_slow(srv: Server, quick: bool, results: dict[str, Any]) -> None:
 def scenario_memory(srv: Server, quick: bool, results: dict[str, Any]) -> None:
     from service.settings import Settings
 
-    n = 6 if quick else 30
+    n = 4 if quick else 16
     settings = Settings.from_env({})
     worker_own = 400 * 2**20  # a worker with USD, MaterialX and its forkserver (measured ~300 MB)
     budget = worker_own + settings.cpu_threads * settings.slot_memory_bytes
-    print(f"memory: {n} new 64-layer stacks; budget per worker {budget >> 20} MB")
+    print(f"memory: {n} new 64-layer stacks, 4 clients; budget per worker {budget >> 20} MB")
     peak = 0
-    for _ in range(n):
-        httpx.post(srv.url + "/v1/lobes", json=worst_case(), timeout=60)
-        peak = max(peak, *(tree_rss(p) for p in srv.workers))
+    codes: list[int] = []
+    todo = iter(range(n))
+    lock = threading.Lock()
+
+    def client() -> None:
+        nonlocal peak
+        while True:
+            with lock:
+                if next(todo, None) is None:
+                    return
+            codes.append(raw_post(srv.port, "/v1/lobes", worst_case(), 60))
+            rss = max(tree_rss(p) for p in srv.workers)
+            with lock:
+                peak = max(peak, rss)
+
+    threads = [threading.Thread(target=client) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    print(f"  answers {sorted(codes)}")
     report(results, "memory.worker_tree_peak_mb", peak / 2**20, f"<= {budget >> 20}",
            peak <= budget)  # fmt: skip
 
@@ -426,7 +444,12 @@ def run(quick: bool, only: list[str]) -> dict[str, Any]:
     return results
 
 
+def _interrupted(signum: int, _frame: Any) -> None:
+    raise SystemExit(f"stopped by signal {signum}")  # so that the server is stopped too
+
+
 def main() -> int:
+    signal.signal(signal.SIGTERM, _interrupted)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer requests and connections")
     ap.add_argument("--only", default=",".join(SCENARIOS), help="comma-separated scenarios")

@@ -104,14 +104,19 @@ class GuardedH11Protocol(H11Protocol):
             self._read_timer = None
         self.waiting.pop(self, None)
 
+    def _reading(self) -> bool:
+        """Whether the client has yet to send (all of) its request: not DONE, nor MUST_CLOSE
+        (a complete request with ``Connection: close``)."""
+        return self.conn.their_state in (h11.IDLE, h11.SEND_BODY)
+
     def _expire(self) -> None:
         self._disarm()
-        if self.conn.their_state is not h11.DONE and not self.transport.is_closing():
+        if self._reading() and not self.transport.is_closing():
             self.transport.close()
 
     def data_received(self, data: bytes) -> None:
         super().data_received(data)
-        if self.conn.their_state is h11.DONE:
+        if not self._reading():
             self._disarm()
 
     def on_response_complete(self) -> None:
