@@ -38,7 +38,7 @@ MAX_LIST = 4
 SMALL_INT_FIELDS = {"samples": 64}
 
 FUZZ = settings(
-    max_examples=120,
+    max_examples=60,  # (was 120) tests/service/test_openapi.py's schemathesis run adds its own
     deadline=None,
     derandomize=True,  # deterministic: the same examples on every run
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
@@ -205,12 +205,16 @@ def body_schema(path: str) -> dict[str, Any]:
     return op["requestBody"]["content"]["application/json"]["schema"]
 
 
-ALLOWED = {200, 400, 413, 415, 422}
+#: The documented statuses of a POST (503: no CPU slot, or the computation passed its deadline,
+#: which a fuzzed 64-layer preview can on a loaded machine; it must say when to retry).
+ALLOWED = {200, 400, 413, 415, 422, 503}
 
 
 def check(response: Any) -> None:
     assert response.status_code != 500, response.text
     assert response.status_code in ALLOWED, (response.status_code, response.text)
+    if response.status_code == 503:
+        assert int(response.headers["retry-after"]) > 0
     if response.status_code != 200:
         body = response.json()
         assert isinstance(body["detail"], list) and body["detail"]
