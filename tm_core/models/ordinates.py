@@ -16,7 +16,9 @@ n^2 mu dmu dphi = s ds dphi is invariant), so with one set of s-bins shared by e
 smooth interface is a *diagonal* matrix (Fresnel on the diagonal, total internal reflection where
 s >= n_below) and nothing is smeared. A region of index n uses the bins with s < n; the bins are
 Gauss-Legendre in the region cosine mu on each segment between consecutive indices of the stack
-(so each segment is resolved in the region where it is most grazing). Every matrix holds the
+(so each segment is resolved in the region where it is most grazing; regions joined by a null
+interface, and indices closer than INDEX_MATCH_EPS, share one breakpoint: :func:`region_indices`,
+the one definition the grid and every component matrix use). Every matrix holds the
 fraction of the flux of an input bin that leaves in each output bin (the azimuthal mean, Fourier
 order 0, is all the energy needs), so column sums are directional albedos and energy
 conservation is exact when the component conserves it.
