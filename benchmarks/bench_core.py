@@ -19,13 +19,18 @@ Peak memory is the ``tracemalloc`` peak of one call on 1e5 directions, and the g
 process's maximum resident set (``ru_maxrss``) over the run.
 
 Targets, on 1e5 directions of the 3-component stack: lobes within 30x and brdf within
-15x of the single-lobe time; peak memory below 500 MB. ``--strict`` exits 1 if one is missed.
+15x of the single-lobe time; peak memory below 500 MB. Each target is printed with its measured
+value and met / MISSED; a miss is followed by one line saying what dominates the cost, measured
+in the same run (a ``cProfile`` of one call: the functions with the most own time, and for brdf
+the split between the lobes and their evaluation). ``--strict`` exits 1 if one is missed.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import os
+import pstats
 import resource
 import statistics
 import sys
@@ -132,6 +137,38 @@ def peak_mb(stack: Stack, n: int, model: str) -> dict[str, float]:
     return out
 
 
+def hot_spots(fn: Callable[[], object], top: int = 3) -> str:
+    """What one call of ``fn`` spends its time in: the ``top`` functions by own time, each with
+    its share of the call (cProfile; its overhead inflates small Python functions a little)."""
+    prof = cProfile.Profile()
+    prof.enable()
+    fn()
+    prof.disable()
+    stats = pstats.Stats(prof)
+    rows = stats.stats  # type: ignore[attr-defined]  # pstats keeps its table untyped
+    total = sum(r[2] for r in rows.values()) or 1.0
+    hot = sorted(rows.items(), key=lambda kv: kv[1][2], reverse=True)[:top]
+    parts = []
+    for (path, _line, name), r in hot:
+        module = os.path.splitext(os.path.basename(path))[0] if path != "~" else "numpy"
+        parts.append(f"{module}.{name.strip('<>')} {100 * r[2] / total:.0f}%")
+    return ", ".join(parts)
+
+
+def why_missed(name: str, stack: Stack, model: str, t: dict[str, float]) -> str:
+    """One line on what dominates a missed target's cost, measured now."""
+    if name == "lobes":
+        mu = directions(100_000, seed=100_000)[0][:, 2].copy()
+        return (f"{model} lobe mixture on 1e5 directions, own time: "
+                + hot_spots(lambda: tm_core.lobes(stack, mu, model=model)))
+    if name == "brdf":
+        share = 100 * t["lobes"] / t["brdf"]
+        what = "the lobes dominate" if share >= 50 else "evaluating the mixture dominates"
+        return (f"brdf = lobes ({share:.0f}% of it, {t['lobes'] / t['one lobe']:.1f}x alone) + "
+                f"evaluating the mixture ({t['evaluate'] / t['one lobe']:.1f}x): {what}")
+    return "tracemalloc peak of the largest call (see the table above)"
+
+
 def maxrss_mb() -> float:
     # ru_maxrss is in KiB on Linux (bytes on macOS).
     scale = 1.0 if sys.platform == "darwin" else 1024.0
@@ -190,17 +227,20 @@ def main(argv: list[str] | None = None) -> int:
     label = "3-comp dusty gold"
     t = results[(label, 100_000)]
     checks = [
-        (f"lobes within {TARGET_LOBES:g}x", t["lobes"] / t["one lobe"], TARGET_LOBES),
-        (f"brdf within {TARGET_BRDF:g}x", t["brdf"] / t["one lobe"], TARGET_BRDF),
-        (f"peak memory < {TARGET_MB:g} MB", max(peaks[label].values()) * 2**20 / 1e6, TARGET_MB),
+        ("lobes", f"lobes within {TARGET_LOBES:g}x", t["lobes"] / t["one lobe"], TARGET_LOBES),
+        ("brdf", f"brdf within {TARGET_BRDF:g}x", t["brdf"] / t["one lobe"], TARGET_BRDF),
+        ("memory", f"peak memory < {TARGET_MB:g} MB",
+         max(peaks[label].values()) * 2**20 / 1e6, TARGET_MB),
     ]
     print()
-    print(f"targets ({label}, 1e5 directions):")
+    print(f"targets ({label}, 1e5 directions; measured value, then met or MISSED):")
     missed = 0
-    for name, value, limit in checks:
+    for key, name, value, limit in checks:
         ok = value < limit
         missed += not ok
         print(f"  {name:<24} {value:8.1f}  {'met' if ok else 'MISSED'}")
+        if not ok:
+            print(f"    why: {why_missed(key, STACKS[label], args.model, t)}")
     return 1 if (missed and args.strict) else 0
 
 

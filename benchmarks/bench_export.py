@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
+from typing import Any
 
 import tm_core
 import usd_export
@@ -93,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cpu:
         CLOCK = time.process_time
     usd_export.warm_up()
-    results = {}
+    results: dict[tuple[str, str], dict[str, Any]] = {}
     for label, stack in STACKS.items():
         n_comp = len(stack.components())
         n_lobes = tm_core.lobes(stack, 1.0).n_lobes
@@ -131,9 +133,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{label:<13} {fmt:<5} {cells} {tot:8.1f} {r['convert_ms']:9.1f}")
     r = results[("3-component", "usda")]
     fit_share = r["stages_ms"]["model"] + r["stages_ms"]["fit"] + r["stages_ms"]["measure"]
-    print(f"\n3-component usda convert(): {r['convert_ms']:.1f} ms (target < 100); "
-          f"model + fit + measure {fit_share:.1f} ms = {100 * fit_share / r['total_ms']:.0f} % "
-          f"(target <= 50 %)")
+    share = 100 * fit_share / r["total_ms"]
+    print("\ntargets (3-component usda; measured value, then met or MISSED):")
+    ok = r["convert_ms"] < 100
+    print(f"  convert() < 100 ms                {r['convert_ms']:7.1f} ms  "
+          f"{'met' if ok else 'MISSED'}")
+    if not ok:
+        ranked = sorted(stages, key=lambda k: r["stages_ms"][k], reverse=True)
+        print("    why: " + ", ".join(
+            f"{k} {r['stages_ms'][k]:.1f} ms ({100 * r['stages_ms'][k] / r['total_ms']:.0f}%)"
+            for k in ranked[:3]) + f" of the staged {r['total_ms']:.1f} ms dominate"
+            + ("; the machine is loaded (load average "
+               f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)" if not args.cpu else ""))
+    ok = share <= 50
+    print(f"  model + fit + measure <= 50 %     {share:7.0f} %   {'met' if ok else 'MISSED'}"
+          f"  ({fit_share:.1f} ms)")
+    if not ok:
+        print(f"    why: fit {r['stages_ms']['fit']:.1f} ms, model {r['stages_ms']['model']:.1f} "
+              f"ms, measure {r['stages_ms']['measure']:.1f} ms against build + serialise "
+              f"{r['stages_ms']['build'] + r['stages_ms']['serialise']:.1f} ms")
     return 0
 
 
