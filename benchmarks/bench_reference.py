@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
 import numpy as np
@@ -115,10 +116,21 @@ def main(argv: list[str] | None = None) -> int:
             t6, t6b, v6 = bench_tm6(stack, mu)
             print(f"  tm6: {1e3 * t6:.3f} ms per call, {1e6 * t6b:.1f} us per direction in a "
                   f"batch of 1024  albedo {np.array2string(v6, precision=4)}")
+            ratio = r["seconds"] / t6b
             print(f"  ratio mc / tm6 time: {r['seconds'] / t6:,.0f} (one call, wall), "
-                  f"{r['seconds'] / t6b:,.0f} (batched tm6, wall)  (target >= 1e4)")
+                  f"{ratio:,.0f} (batched tm6, wall)  target >= 1e4: "
+                  f"{'met' if ratio >= 1e4 else 'MISSED'}")
+            if ratio < 1e4:
+                print(f"    why: mc needed only {r['n']:,} walks for "
+                      f"{100 * args.target:g}% ({r['seconds']:.3f} s) against "
+                      f"{1e6 * t6b:.1f} us per tm6 direction")
+    events = tot_e / tot_cpu
     print(f"\nsteady state over the three stacks: {tot_w / tot_cpu:,.0f} walks/s, "
-          f"{tot_e / tot_cpu:,.0f} scattering events/s per CPU second (target >= 1e6, one core)")
+          f"{events:,.0f} scattering events/s per CPU second  target >= 1e6 (one core): "
+          f"{'met' if events >= 1e6 else 'MISSED'}")
+    if events < 1e6:
+        print(f"    why: {1e9 / events:.0f} ns of CPU per event ({tot_e / tot_w:.1f} events per "
+              f"walk); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 
 

@@ -4,7 +4,8 @@ Usage: ``python benchmarks/bench_tables.py [--n 200] [--seed 0] [--corners] [--n
 each region it draws n random points (uniform in the stated ranges), compares the table lookup
 with the independent reference quadrature (``scripts.quadrature.reference_integrals``) and prints
 the max, the 99th percentile and the mean absolute error, and where the max occurs. Then it times
-the lookups on 1e5 points.
+the lookups on 1e5 points. No targets: the figures are for information (the accuracy the tables
+must keep is asserted by tests/tm_core/test_tables.py).
 """
 
 from __future__ import annotations

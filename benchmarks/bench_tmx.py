@@ -281,6 +281,11 @@ def _report_targets(args: argparse.Namespace, verdicts: dict, say: Say) -> None:
             say(f"  {mode:8s} n={n:<7d} total {v['ratio_total']:6.2f}  "
                 f"{'met' if v['met_total'] else 'MISSED':6s}  each: "
                 f"{v['ratio_min']:.2f}..{v['ratio_max']:.2f} {each}")
+            if not (v["met_total"] and v["met_each"]):
+                say(f"    why: tmx over {TARGET:g}x of tm6 on "
+                    + ", ".join(v["stacks_over_target"][:4])
+                    + (" ..." if over > 4 else "")
+                    + f" (slowest {v['ratio_max']:.2f}x; see the per-stack table above)")
     say(f"  results of every in-process timed call equal to the warm-up call's (energy, alpha): "
         f"{'yes' if not MISMATCHES else 'NO: ' + ', '.join(MISMATCHES)}")
 
