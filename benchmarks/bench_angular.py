@@ -19,8 +19,8 @@ judged against that estimate too.
 
 ``cost``: set-up time of a new stack (the solution's cache cleared) and the evaluation time per
 direction on 1e5 random direction pairs, process CPU time, per stack with its component count
-K; then the same for 1, 2 and 4 repetitions of a rough coat (n 1.5, alpha 0.2) over an absorbing
-medium, over a rough conductor (K = 3, 5, 9: the growth in layers).
+K; then the same for 1, 2 and 4 repetitions of a rough coat (alpha 0.2, index 1.5 and 1.3 in
+turn) over an absorbing medium, over a rough conductor (K = 3, 5, 9: the growth in layers).
 """
 
 from __future__ import annotations
@@ -177,8 +177,9 @@ def cost(args: argparse.Namespace) -> None:
         _time(name, stack, args, a, b)
     for pairs in (1, 2, 4):
         layers: list = []
-        for _ in range(pairs):
-            layers += [Dielectric(1.5, 0.2), Medium(0.3, 0.5, (0.05, 0.1, 0.2), 0.5)]
+        for j in range(pairs):  # alternate indices: an index-matched coat would be no coat
+            layers += [Dielectric(1.5 if j % 2 == 0 else 1.3, 0.2),
+                       Medium(0.3, 0.5, (0.05, 0.1, 0.2), 0.5)]
         stack = Stack((*layers, Conductor((0.2, 0.9, 1.1), (3.0, 2.4, 2.2), 0.2)))
         _time(f"{pairs} x (rough coat + medium)", stack, args, a, b)
 
