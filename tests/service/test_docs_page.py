@@ -41,29 +41,35 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def server() -> Iterator[str]:
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     port = _free_port()
     env = {"PATH": "/usr/bin:/bin", "LAYERTM_CPU_THREADS": "1"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "--factory", "service.app:create_app",
-         "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )  # fmt: skip
+    log = tmp_path_factory.mktemp("docs_server") / "server.log"
+    with log.open("wb") as sink:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "--factory", "service.app:create_app",
+             "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
+            cwd=ROOT, env=env, stdout=sink, stderr=subprocess.STDOUT,
+        )  # fmt: skip
     url = f"http://127.0.0.1:{port}"
     try:
-        for _ in range(300):
+        for _ in range(600):
             try:
                 with urllib.request.urlopen(url + "/healthz", timeout=1) as r:
                     if r.status == 200:
                         break
             except OSError:
+                if proc.poll() is not None:
+                    break
                 time.sleep(0.1)
         else:
-            pytest.fail("the server did not start: " + proc.stderr.read().decode()[-2000:])  # type: ignore[union-attr]
+            pytest.fail("the server did not answer within 60 s: " + log.read_text()[-2000:])
+        if proc.poll() is not None:
+            pytest.fail("the server exited: " + log.read_text()[-2000:])
         yield url
     finally:
         proc.terminate()
-        proc.wait(timeout=20)
+        proc.wait(timeout=30)
 
 
 def test_docs_and_its_assets_are_served_locally(server: str) -> None:
