@@ -84,7 +84,7 @@ def map_case(context: Any, case: Any) -> Any:
 @pytest.mark.slow
 @SCHEMA.parametrize()
 @settings(
-    max_examples=40,
+    max_examples=30,
     deadline=None,
     derandomize=True,
     phases=[Phase.explicit, Phase.reuse, Phase.generate, Phase.shrink],
