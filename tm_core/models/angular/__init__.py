@@ -53,17 +53,18 @@ __all__ = [
 
 #: Default number of azimuthal Fourier orders (m = 0 .. ORDERS - 1).
 DEFAULT_ORDERS = 40
-#: Default number of ordinates per segment of the Snell invariant.
+#: Default number of ordinates on the first segment of the Snell invariant (the directions that
+#: reach the ambient; the other segments get a quarter, at least 8: ``grid.segment_counts``).
 DEFAULT_N_MU = 64
 #: Directions evaluated per block (bounded temporaries of (block, M, C)).
 BLOCK = 4096
 
 
 def quadrature_for(orders: int, n_mu: int) -> Quadrature:
-    """The component quadratures used with ``orders`` Fourier orders and ``n_mu`` ordinates per
-    segment: visible-normal azimuths (``orders + 8``, at least 16, on a half circle) and heights
-    (``n_mu``, at least 24) for the albedos; 2 cosines per output bin and ``2 orders`` (at least
-    64) azimuth intervals on [0, pi] for the projections."""
+    """The component quadratures used with ``orders`` Fourier orders and ``n_mu`` ordinates on
+    the first segment: visible-normal azimuths (``orders + 8``, at least 16, on a half circle)
+    and heights (``n_mu``, at least 24) for the albedos; 2 cosines per output bin and
+    ``2 orders`` (at least 64) azimuth intervals on [0, pi] for the projections."""
     n_az = max(16, orders + 8)
     return Quadrature(n_az=n_az, n_h=max(24, n_mu), n_sub=2, n_phi=max(64, 2 * orders))
 
@@ -106,7 +107,8 @@ def _cubic_weights(x: np.ndarray, nodes_desc: np.ndarray) -> tuple[np.ndarray, n
 class AngularBSDF:
     """The angular solution of one stack at one resolution (made by :func:`solve`).
 
-    ``orders``: Fourier orders M; ``n_mu``: ordinates per segment of the Snell invariant;
+    ``orders``: Fourier orders M; ``n_mu``: ordinates on the first segment of the Snell
+    invariant (``grid.segment_counts``); ``quadrature``: the component quadratures;
     ``system``: the tables (:class:`~tm_core.models.angular.solver.System`).
     """
 
@@ -211,7 +213,8 @@ def solve(stack: Stack, *, orders: int | None = None, n_mu: int | None = None) -
     orders : int, optional
         Azimuthal Fourier orders M (m = 0 .. M - 1), default ``DEFAULT_ORDERS``.
     n_mu : int, optional
-        Ordinates per segment of the Snell invariant, default ``DEFAULT_N_MU``.
+        Ordinates on the first segment of the Snell invariant (a quarter, at least 8, on the
+        others), default ``DEFAULT_N_MU``.
     """
     m = DEFAULT_ORDERS if orders is None else int(orders)
     n = DEFAULT_N_MU if n_mu is None else int(n_mu)

@@ -60,9 +60,9 @@ ORDER_FLOOR = 1e-9
 
 @dataclass(frozen=True)
 class Quadrature:
-    """Sizes of the per-component quadratures: VNDF azimuths (on a half circle) and heights;
-    for the phase function, Gauss-Legendre cosines per output bin and azimuth intervals on
-    [0, pi]."""
+    """Sizes of the per-component quadratures: visible-normal azimuths (on a half circle) and
+    heights (the albedos of rough surfaces); Gauss-Legendre cosines per output bin and azimuth
+    intervals on [0, pi] (the projections of rough surfaces and phase functions)."""
 
     n_az: int
     n_h: int

@@ -1,4 +1,4 @@
-"""The ordinates of the angular solution and the projection of sampled directions onto them.
+"""The ordinates of the angular solution, their bins, and the visible-normal quadrature.
 
 Ordinates
 ---------
@@ -7,10 +7,9 @@ One set of ordinates is shared by every region of a stack: nodes of the Snell in
 with ``s < n``. The nodes are Gauss-Legendre in the region cosine on each segment
 ``[b_(j-1), b_j]`` of ``s`` between consecutive distinct indices of the stack (``b_0 = 0``), in
 the region of index ``b_j``, so that each segment is resolved where it is most grazing
-(:func:`segment_counts` per segment). Node ``k``
-carries the weight ``W_k`` of the measure ``s ds = n^2 mu dmu`` (the etendue per radian of
-azimuth, the same in every region), and a bin ``[e_k, e_(k+1))`` of ``s`` with exactly that
-measure.
+(:func:`segment_counts` per segment). Node ``k`` carries the weight ``W_k`` of the measure
+``s ds = n^2 mu dmu`` (the etendue per radian of azimuth, the same in every region), and a bin
+``[e_k, e_(k+1))`` of ``s`` with exactly that measure.
 
 Fourier projection
 ------------------
@@ -61,8 +60,8 @@ class Grid:
 
 def segment_counts(n_mu: int, n_segments: int) -> tuple[int, ...]:
     """Ordinates per segment: ``n_mu`` on the first one (the directions that reach the ambient
-    when it has the smallest index), half as many (at least 4) on the others, which hold light
-    that only scattering brings out."""
+    when it has the smallest index), a quarter as many (at least 8) on the others, which hold
+    light that only scattering brings out."""
     return (n_mu,) + (max(8, n_mu // 4),) * (n_segments - 1)
 
 
