@@ -103,6 +103,22 @@ def test_reciprocity_and_energy():
         np.testing.assert_allclose(e, bsdf.albedo(np.cos(np.radians(th))), rtol=0.01)
 
 
+def test_smooth_top_energy():
+    """Under a smooth coat: the hemispherical integral of f cos plus the specular albedo (the
+    delta paths f leaves out) is the albedo (measured: 2e-4; asserted to 5e-3)."""
+    from tm_core.models.angular.solver import delta_reflectance
+
+    stack = Stack((Dielectric(1.5), Medium(1.0, 1.0, 0.1, 0.5), Conductor(0.2, 3.4, 0.2)))
+    bsdf = angular.solve(stack, orders=16, n_mu=16)
+    w, dw = _hemisphere(96, 128)
+    comps = tuple(c for c in stack.components() if not c.is_null)
+    for mu in (1.0, 0.5, 0.2):
+        wi = np.array([np.sqrt(1 - mu * mu), 0.0, mu])
+        spec = delta_reflectance(comps, np.array([np.sqrt(1 - mu * mu)]), 1)[:, 0]
+        e = np.sum(bsdf.f(wi, w) * (w[:, 2] * dw)[:, None], axis=0)
+        np.testing.assert_allclose(spec + e, bsdf.albedo(mu), rtol=5e-3)
+
+
 def test_batch_shapes_and_horizon():
     bsdf = angular.solve(Stack((Dielectric(1.5, 0.2), Conductor(0.3, 3.0, 0.2))), orders=8,
                          n_mu=8)
