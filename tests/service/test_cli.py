@@ -122,7 +122,7 @@ def test_albedo_mc_json_has_standard_errors_and_is_reproducible(capsys, dusty):
     assert albedo.shape == stderr.shape == (2, 3)
     assert np.all(stderr > 0) and np.all(stderr < 0.05)
     est = mc.albedo(dusty, np.cos(np.radians([0, 60])), n_samples=2000, seed=7)
-    np.testing.assert_array_equal(albedo, est.value)
+    np.testing.assert_allclose(albedo, est.value, rtol=1e-12)  # JSON may round to 13 digits
     assert run_json(capsys, *argv) == data  # same seed, same numbers
 
 
@@ -172,8 +172,8 @@ def test_brdf_mc_json(capsys, dusty):
     assert np.array(data["f"]).shape == np.array(data["stderr"]).shape == (2, 3)
     wi, wo = directions(30, [(40, 180), (60, 0)])
     est = mc.brdf(dusty, np.broadcast_to(wi, wo.shape), wo, n_samples=1000, seed=5)
-    np.testing.assert_array_equal(data["f"], est.value)
-    np.testing.assert_array_equal(data["stderr"], est.stderr)
+    np.testing.assert_allclose(data["f"], est.value, rtol=1e-12)  # JSON may round to 13 digits
+    np.testing.assert_allclose(data["stderr"], est.stderr, rtol=1e-12)
 
 
 def test_brdf_table(capsys):
