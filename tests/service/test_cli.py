@@ -507,3 +507,14 @@ def test_a_reader_that_closes_stdout_ends_the_command_quietly():
     proc.stdout.close()  # as `| head -c1` does once it has its byte
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0 and err == ""
+
+
+def test_an_unreadable_stack_file_is_one_line(tmp_path, capsys, monkeypatch):
+    stack = tmp_path / "locked.json"
+    stack.write_text(_BAD_FILES["ok.json"])
+
+    def denied(self):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "read_bytes", denied)  # chmod 000 does not stop root
+    _one_line_error(capsys, ["lobes", str(stack)], f"{stack}: cannot read: Permission denied")
