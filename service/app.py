@@ -16,10 +16,10 @@ Layers of one request, outermost first:
    requests) while it runs, a request past its deadline or whose client went away is stopped
    at once, and a full queue is answered 503 with ``Retry-After``.
 
-At start-up (lifespan) each worker imports USD and MaterialX, loads the MaterialX libraries and
-starts its CPU slots: children of a forkserver that has imported the same and run one small
-conversion to every format, so no request pays for them (with ``Settings.warm_up`` false the
-slots start at the first CPU-bound request instead).
+At start-up (lifespan) each worker starts its CPU slots: children of a forkserver that has
+imported the models, USD and MaterialX, loaded the MaterialX libraries and run one small
+conversion to every format, so no request pays for them; the worker process itself never imports
+USD or MaterialX. ``/healthz`` reports their versions, asked of a slot at start-up.
 The service keeps no state between requests beyond its metrics.
 """
 
@@ -31,7 +31,6 @@ import logging
 import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
 import anyio.to_thread
 from fastapi import FastAPI, Request
@@ -44,12 +43,15 @@ from service.http_errors import ProblemError, error_response, problems_from_erro
 from service.metrics import Metrics, MetricsMiddleware
 from service.routes import ROUTERS
 from service.settings import Settings
+from service.worker_child import library_versions
 from service.worker_pool import CpuPool, InternalError
 
 __all__ = ["ApiKeyMiddleware", "BodyLimitMiddleware", "InternalErrorMiddleware", "create_app"]
 
 log = logging.getLogger("layertm.service")
 
+#: Longest start-up of the CPU slots (their forkserver imports USD and MaterialX), seconds.
+STARTUP_SECONDS = 120.0
 #: Paths answered without the API key (load balancers and orchestrators probe them).
 PUBLIC_PATHS = frozenset({"/healthz"})
 
@@ -231,22 +233,6 @@ class InternalErrorMiddleware:
             await _send_error(send, 500, "server", "internal error")
 
 
-def _start_worker(settings: Settings) -> dict[str, Any]:
-    """Import USD and MaterialX and load the MaterialX libraries; returns the worker's
-    ``/healthz`` fields. (The conversion that warms the models up runs where the work runs: in
-    the CPU slots' forkserver, :func:`service.worker_child.prepare`.)"""
-    import usd_export
-
-    info: dict[str, Any] = {"pid": os.getpid()}
-    usd_export.warm_up()
-    import MaterialX as mx
-    from pxr import Usd
-
-    info["usd"] = ".".join(str(v) for v in Usd.GetVersion())
-    info["materialx"] = mx.getVersionString()
-    return info
-
-
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -274,10 +260,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        app.state.worker = await anyio.to_thread.run_sync(_start_worker, settings)
         cpu = app.state.cpu_pool = CpuPool.from_settings(settings)
         if settings.warm_up:
             await anyio.to_thread.run_sync(cpu.start)
+        # USD and MaterialX live in the CPU slots (the worker itself never imports them)
+        versions = await cpu.run(library_versions, (), STARTUP_SECONDS)
+        app.state.worker = {"pid": os.getpid(), **versions}
         app.state.ready = True
         log.info("layertm worker %s ready: %s", os.getpid(), app.state.worker)
         yield

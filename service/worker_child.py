@@ -1,10 +1,10 @@
 """The child side of :mod:`service.worker_pool`: the loop one CPU slot's process runs.
 
-This module is the forkserver's preload (``service.worker_pool.PRELOAD``): importing it imports
-the models, the exporters, USD, MaterialX and the route modules whose functions the jobs name,
-so that a child forked from the forkserver starts with all of them loaded (and shares their
-pages with its siblings). :func:`prepare` (run once in the forkserver, at import) warms them up
-as well.
+The forkserver's preload (``service.worker_pool.PRELOAD``, :mod:`service.worker_preload`)
+imports this module and runs :func:`prepare`: the models, the exporters, USD, MaterialX and the
+route modules whose functions the jobs name are loaded and warmed up once, so that a child forked
+from the forkserver starts with all of them (and shares their pages with its siblings). The
+worker process imports this module too (for :func:`child_main`), without :func:`prepare`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import service.routes  # noqa: F401  (preload: the route modules and everything 
 import tm_core
 import usd_export
 
-__all__ = ["child_main", "prepare"]
+__all__ = ["child_main", "library_versions", "prepare"]
 
 
 #: Scheduling niceness of a CPU slot: the event loops (health checks, admission, answers) of
@@ -33,6 +33,17 @@ def prepare() -> None:
 
     usd_export.warm_up()
     warm_up()
+
+
+def library_versions() -> dict[str, str]:
+    """``{"usd": "0.26.3", "materialx": "1.39.4"}``: what the CPU slots run (for ``/healthz``)."""
+    import MaterialX as mx
+    from pxr import Usd
+
+    return {
+        "usd": ".".join(str(v) for v in Usd.GetVersion()),
+        "materialx": mx.getVersionString(),
+    }
 
 
 def child_main(conn: Connection, cache_bytes: int) -> None:
@@ -59,6 +70,3 @@ def child_main(conn: Connection, cache_bytes: int) -> None:
             conn.send((None, -1))
             continue
         conn.send((result, rss_bytes()))
-
-
-prepare()

@@ -41,7 +41,7 @@ __all__ = ["PRELOAD", "CpuPool", "InternalError", "JobKilled", "Overloaded", "Po
 log = logging.getLogger("layertm.service")
 
 #: Modules the forkserver imports once, so that every child starts with them loaded.
-PRELOAD = ["service.worker_child"]
+PRELOAD = ["service.worker_preload"]
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
 

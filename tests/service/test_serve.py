@@ -183,14 +183,16 @@ def test_serve_closes_a_connection_that_sends_its_headers_too_slowly(server) -> 
     assert 0.9 <= elapsed < 3, elapsed
     # and a client that sends its request in time is served, on the same server
     assert httpx.get(srv.url + "/healthz", timeout=5).status_code == 200
-    # also when the answer takes longer than the read timeout (a cold 64-layer stack with 63
-    # distinct indices: seconds), with "Connection: close" (h11 state MUST_CLOSE, not DONE)
-    layers = [{"type": "dielectric", "ior": 1.2 + 0.013 * i, "alpha": 0.2} for i in range(63)]
+    # also when the answer takes longer than the read timeout (a cold stack with 40 distinct
+    # indices: ~2 s), with "Connection: close" (h11 state MUST_CLOSE, not DONE)
+    layers = [{"type": "dielectric", "ior": 1.2 + 0.013 * i, "alpha": 0.2} for i in range(40)]
     deep = {"name": "deep", "layers": [*layers, STACK["layers"][-1]]}
     t0 = time.monotonic()
     r = httpx.post(srv.url + "/v1/lobes", json={"stack": deep, "theta_deg": [0, 30]},
                    headers={"Connection": "close"}, timeout=30)  # fmt: skip
-    assert r.status_code == 200, (r.status_code, time.monotonic() - t0)
+    took = time.monotonic() - t0
+    assert r.status_code == 200, (r.status_code, took)
+    assert took > 1.0  # otherwise this part proves nothing on this machine
 
 
 def test_serve_rejects_bad_flags() -> None:
