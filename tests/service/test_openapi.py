@@ -182,3 +182,31 @@ def test_xml_safe_json_keeps_the_value() -> None:
     safe = xml_safe_json(text)
     assert json.loads(safe) == json.loads(text)
     assert not set(safe) & set("<>&") and safe.isascii() and safe.isprintable()
+
+
+def test_malformed_json_over_http_has_the_cli_message(client: TestClient) -> None:
+    import service.app
+
+    if "malformed_json_problems" not in vars(service.app):
+        pytest.skip("service/app.py does not yet answer through malformed_json_problems (asked)")
+    body = b'{"stack": {"layers": [{"type": "conductor", "material": "gold"},]}, "theta_deg": [0]}'
+    r = client.post("/v1/lobes", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 400
+    assert r.json()["detail"] == [{"loc": "body", "msg": "malformed JSON: invalid JSON at line 1, "
+                                   "column 64: trailing comma before the end of the array (JSON "
+                                   "allows none)"}]
+
+
+def test_with_an_api_key_the_docs_are_public_and_the_api_is_not() -> None:
+    import service.app
+    from service.routes.docs import DOCS_PUBLIC_PATHS
+
+    if not DOCS_PUBLIC_PATHS <= service.app.PUBLIC_PATHS:
+        pytest.skip("service/app.py does not yet let DOCS_PUBLIC_PATHS through (asked)")
+    app = create_app(Settings(warm_up=False, api_key="k"))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        for path in sorted(DOCS_PUBLIC_PATHS):
+            assert c.get(path).status_code == 200, path
+        assert c.get("/v1/presets").status_code == 401
+        assert c.get("/metrics").status_code == 401
+        assert c.get("/v1/presets", headers={"Authorization": "Bearer k"}).status_code == 200
