@@ -210,3 +210,14 @@ def test_with_an_api_key_the_docs_are_public_and_the_api_is_not() -> None:
         assert c.get("/v1/presets").status_code == 401
         assert c.get("/metrics").status_code == 401
         assert c.get("/v1/presets", headers={"Authorization": "Bearer k"}).status_code == 200
+
+
+def test_malformed_json_problems_decode_the_body_again() -> None:
+    from service.http_errors import malformed_json_problems
+
+    err = {"type": "json_invalid", "loc": ("body", 14), "ctx": {"error": "Expecting value"}}
+    assert malformed_json_problems([err], '{"stack": {},\n}') == [
+        {"loc": "body", "msg": "malformed JSON: invalid JSON at line 1, column 13: trailing "
+         "comma before the end of the object (JSON allows none)"}
+    ]
+    assert malformed_json_problems([{"type": "missing", "loc": ("body", "stack")}], "{}") is None
