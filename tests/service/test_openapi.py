@@ -36,7 +36,11 @@ schemathesis = pytest.importorskip("schemathesis", reason="schemathesis is not i
 from schemathesis.generation.modes import GenerationMode  # noqa: E402  (after the skip)
 
 APP = create_app(Settings(warm_up=False, limits=replace(LIMITS, mc_seconds=20.0)))
-SCHEMA = schemathesis.openapi.from_asgi("/openapi.json", APP)
+# the document as the app builds it (what GET /openapi.json answers), loaded without a request so
+# that collecting this module starts no CPU slots; the calls go to APP in-process (ASGI)
+SCHEMA = schemathesis.openapi.from_dict(APP.openapi())
+SCHEMA.app = APP
+SCHEMA.location = "/openapi.json"
 
 GOLD = {"type": "conductor", "material": "gold"}
 #: Sizes of the cheap valid bodies (see the module docstring).
