@@ -260,7 +260,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        cpu = app.state.cpu_pool = CpuPool.from_settings(settings)
+        cpu = getattr(app.state, "cpu_pool", None)  # made before start-up (a test), or now
+        if cpu is None:
+            cpu = app.state.cpu_pool = CpuPool.from_settings(settings)
         if settings.warm_up:
             await anyio.to_thread.run_sync(cpu.start)
         # USD and MaterialX live in the CPU slots (the worker itself never imports them)

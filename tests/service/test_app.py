@@ -744,3 +744,18 @@ def test_same_json_as_the_cli(client: TestClient, tmp_path, capsys, argv, path, 
     r = client.post(path, json={"stack": DUSTY_GOLD, **body})
     assert r.status_code == 200, r.text
     assert r.json() == cli_json
+
+
+def test_a_slot_over_its_memory_budget_is_replaced() -> None:
+    """Worker memory stays bounded: a CPU slot whose process is over ``slot_memory_bytes`` after
+    a job is replaced by a fresh one (here a budget below any process's size: every job)."""
+    app = fault_app(slot_memory_bytes=1)
+    cpu = pool_of(app)
+    cpu.start()
+    before = set(cpu.child_pids())
+    with TestClient(app) as c:
+        assert c.post("/test/sleep?s=0").status_code == 200
+        assert c.post("/test/sleep?s=0").status_code == 200
+    assert cpu.stats.recycled_memory == cpu.stats.jobs == 3  # with the start-up versions job
+    assert cpu.stats.max_child_rss > 50 * 2**20  # the slot's real size was measured
+    assert not before & set(cpu.child_pids())
