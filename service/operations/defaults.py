@@ -24,7 +24,6 @@ __all__ = [
     "PREVIEW_ENV",
     "PREVIEW_LIGHT",
     "PREVIEW_SIZE",
-    "PREVIEW_SPP",
 ]
 
 #: The name of the Monte Carlo reference (``tm_core.mc``), offered beside the analytic models.
@@ -46,11 +45,11 @@ PLOT_SAMPLES = 20_000
 #: Largest polar angle accepted, in degrees: the models need cos(theta) > 0.
 MAX_THETA_DEG = 89.9
 
-#: Side of the preview sphere in pixels (``layertm preview``).
-PREVIEW_SIZE = 512
-#: Environment samples per pixel of the preview (``layertm preview``).
-PREVIEW_SPP = 64
+#: Side of the preview sphere in pixels (``layertm preview``): 256 px renders in about 2 s of CPU
+#: in a new process (benchmarks/bench_preview.py).
+PREVIEW_SIZE = 256
 #: Direction (theta, phi) in degrees of the preview's directional light: upper left.
 PREVIEW_LIGHT = (45.0, 135.0)
-#: Environment of the preview.
-PREVIEW_ENV = "sky"
+#: Environment of the preview: the procedural studio (softboxes over a grey backdrop) seen through
+#: OpenColorIO's ACES view (service/look.py).
+PREVIEW_ENV = "studio"

@@ -221,7 +221,7 @@ def test_http_preview_defaults_to_tmx(client):
     assert default.status_code == 200, default.text
     stack = parse_stack(COATED)
     expected, _ = pictures.preview_png(
-        stack, size=16, spp=1, light=(45.0, 135.0), env="sky", seed=0, model="tmx",
+        stack, size=16, spp=1, light=(45.0, 135.0), env=_common.PREVIEW_ENV, seed=0, model="tmx",
         network=pictures.exported_network(stack, max_lobes=8, model="tmx"),
     )
     assert default.content == expected
