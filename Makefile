@@ -24,7 +24,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
+# scripts/system_deps.sh installs the Debian packages of the GLSL and /docs tests when it can
+# (root and apt-get); elsewhere those tests are skipped and say why.
 test: lint
+	bash scripts/system_deps.sh
 	$(BIN)/python -m pytest -q
 
 test-fast: $(STAMP)
