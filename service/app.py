@@ -39,9 +39,15 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.http_errors import ProblemError, error_response, problems_from_errors
+from service.http_errors import (
+    ProblemError,
+    error_response,
+    malformed_json_problems,
+    problems_from_errors,
+)
 from service.metrics import Metrics, MetricsMiddleware
 from service.routes import ROUTERS
+from service.routes.docs import DOCS_PUBLIC_PATHS
 from service.settings import Settings
 from service.worker_child import library_versions
 from service.worker_pool import CpuPool, InternalError
@@ -52,8 +58,10 @@ log = logging.getLogger("layertm.service")
 
 #: Longest start-up of the CPU slots (their forkserver imports USD and MaterialX), seconds.
 STARTUP_SECONDS = 120.0
-#: Paths answered without the API key (load balancers and orchestrators probe them).
-PUBLIC_PATHS = frozenset({"/healthz"})
+#: Paths that need no API key: the health probe, and the docs page with its assets and the OpenAPI
+#: document (the API's description is no secret, and a docs page that cannot read it shows
+#: nothing); every /v1 route and /metrics need the key.
+PUBLIC_PATHS = frozenset({"/healthz"}) | DOCS_PUBLIC_PATHS
 
 
 async def _send_error(
@@ -164,11 +172,10 @@ class BodyLimitMiddleware:
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
     errors = list(exc.errors())
-    for err in errors:
-        if err.get("type") == "json_invalid":
-            pos = err.get("loc", ("body", "?"))[-1]
-            why = (err.get("ctx") or {}).get("error", "invalid JSON")
-            return error_response(400, [{"loc": "body", "msg": f"malformed JSON: {why} at {pos}"}])
+    # Not JSON at all: the CLI's message (line and column, a trailing comma named).
+    malformed = malformed_json_problems(errors, exc.body)
+    if malformed is not None:
+        return error_response(400, malformed)
     if not _is_json(request):
         return error_response(
             415,
@@ -261,7 +268,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         cpu = getattr(app.state, "cpu_pool", None)  # made before start-up (a test), or now
-        if cpu is None:
+        if cpu is None or cpu.closed:  # a new pool for each start-up of the application
             cpu = app.state.cpu_pool = CpuPool.from_settings(settings)
         if settings.warm_up:
             await anyio.to_thread.run_sync(cpu.start)
@@ -282,7 +289,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description=(
             "Every body is JSON; every error answer is `{\"detail\": [{\"loc\", \"msg\"}]}` "
             "with one entry per problem. With `LAYERTM_API_KEY` set on the server, send "
-            "`Authorization: Bearer <key>` (not needed for `/healthz`)."
+            "`Authorization: Bearer <key>` (not needed for `/healthz`, `/docs` and "
+            "`/openapi.json`)."
         ),
         lifespan=lifespan,
         # the interactive docs are served by service.routes.docs (local assets, no CDN)

@@ -20,6 +20,9 @@ problems_from_validation_error(exc), problems_from_error_dicts(errors) -> list[P
 The schema accepts a diffuse base for the Monte Carlo reference; whether a model can evaluate a
 stack is checked by :func:`service.operations.stacks.check_model_support`.
 
+(Over 600 lines: the one schema of every layer type, its messages and the JSON decoding both
+front ends share are kept together, so that the published schema and the validator cannot drift.)
+
 Every problem names the field with a path (``layers[1].g``, ``layers[0].sigma_a[2]``) and the
 rule it breaks in our words, never pydantic's "Input should be ...".
 

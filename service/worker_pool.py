@@ -335,6 +335,11 @@ class CpuPool:
     def child_pids(self) -> list[int]:
         return [c.process.pid for c in self._free if c.process.pid is not None]
 
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`: the pool takes no more jobs."""
+        return self._closed
+
     def close(self) -> None:
         """Kill the idle children; busy ones are killed when their job ends."""
         self._closed = True

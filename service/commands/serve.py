@@ -78,7 +78,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
             "Serve the HTTP API (POST /v1/convert, /v1/lobes, /v1/albedo, /v1/brdf, "
             "/v1/preview; GET "
             "/v1/presets, /healthz, /metrics; docs at /docs). Binds to loopback unless --host "
-            "says otherwise. Set LAYERTM_API_KEY to require 'Authorization: Bearer <key>'."
+            "says otherwise. Set LAYERTM_API_KEY to require 'Authorization: Bearer <key>' on "
+            "/v1/* and /metrics (/healthz, /docs and /openapi.json need no key)."
         ),
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")

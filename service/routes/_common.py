@@ -21,7 +21,7 @@ from service.http_errors import ProblemError
 from service.operations.defaults import ANALYTIC_MODELS, DEFAULT_MODEL, MAX_THETA_DEG, MODELS
 from service.operations.encoding import jsonable
 from service.operations.stacks import stack_for_model
-from service.schema import Number, StackError, StackSpec
+from service.schema import Integer, Number, StackError, StackSpec
 from service.settings import LIMITS
 from service.worker_pool import CpuPool, InternalError, JobKilled, Overloaded
 
@@ -30,6 +30,7 @@ __all__ = [
     "ERROR_RESPONSES",
     "LIMITS",
     "MODEL_DESCRIPTION",
+    "SEED_MAX",
     "Angle",
     "ErrorBody",
     "MCTimeLimit",
@@ -74,7 +75,11 @@ else:
     Model = Literal[ANALYTIC_MODELS]
     ModelOrMC = Literal[MODELS]
 #: A random seed in a request: an unsigned 32-bit integer.
-Seed = Annotated[int, Field(ge=0, le=2**32 - 1, strict=True)]
+Seed = Integer
+#: Largest seed (the Monte Carlo and preview seeds are 32-bit). The bounds go in each field's
+#: ``Field(ge=0, le=SEED_MAX)``: in an ``Annotated`` alias over :data:`Integer` pydantic leaves
+#: them out of the JSON Schema (it would publish ``"ge"`` instead of ``"minimum"``).
+SEED_MAX = 2**32 - 1
 #: OpenAPI text of a ``model`` field: the choices and the default.
 MODEL_DESCRIPTION = (
     f"Analytic model: {DEFAULT_MODEL} (default), "

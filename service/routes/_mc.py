@@ -27,11 +27,13 @@ from service.routes._common import (
     DEFAULT_MODEL,
     LIMITS,
     MODEL_DESCRIPTION,
+    SEED_MAX,
     MCTimeLimit,
     ModelOrMC,
     RequestModel,
     Seed,
 )
+from service.schema import Integer
 
 __all__ = ["Deadline", "MCFields", "mc_albedo_json", "mc_brdf_json"]
 
@@ -43,15 +45,15 @@ class MCFields(RequestModel):
         DEFAULT_MODEL,
         description=MODEL_DESCRIPTION + " Or mc: the Monte Carlo reference, with stderr.",
     )
-    samples: int = Field(
+    # At least 2 paths: the standard error of 1 is undefined.
+    samples: Integer = Field(
         DEFAULT_SAMPLES,
-        ge=1,
+        ge=2,
         le=LIMITS.max_mc_samples,
-        strict=True,
-        description=f"mc only: random-walk paths per angle or direction (1 to "
+        description=f"mc only: random-walk paths per angle or direction (2 to "
         f"{LIMITS.max_mc_samples}; samples x count <= {LIMITS.max_mc_work}).",
     )
-    seed: Seed = Field(DEFAULT_SEED, description="mc only: random seed.")
+    seed: Seed = Field(DEFAULT_SEED, ge=0, le=SEED_MAX, description="mc only: random seed.")
 
     def _mc_count(self) -> int:
         """The number of angles or directions the request asks for (set by each request)."""

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Literal
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
-from pydantic import Field, model_validator
+from pydantic import Field, StrictBool, model_validator
 from pydantic_core import PydanticCustomError
 
 import tm_core
@@ -26,6 +26,7 @@ from service.routes._common import (
     ERROR_RESPONSES,
     LIMITS,
     MODEL_DESCRIPTION,
+    SEED_MAX,
     Angle,
     Model,
     RequestModel,
@@ -35,7 +36,7 @@ from service.routes._common import (
     estimate_seconds,
     run_cpu,
 )
-from service.schema import Number, StackSpec
+from service.schema import Integer, Number, StackSpec
 
 router = APIRouter(tags=["pictures"])
 
@@ -57,12 +58,12 @@ class PreviewRequest(RequestModel):
     """A stack and how to light and sample its preview sphere."""
 
     stack: StackSpec
-    size: int = Field(
-        SIZE, ge=8, le=LIMITS.max_preview_size, strict=True,
+    size: Integer = Field(
+        SIZE, ge=8, le=LIMITS.max_preview_size,
         description=f"Sphere side in pixels (8 to {LIMITS.max_preview_size}).",
     )  # fmt: skip
-    spp: int = Field(
-        SPP, ge=1, le=LIMITS.max_preview_spp, strict=True,
+    spp: Integer = Field(
+        SPP, ge=1, le=LIMITS.max_preview_spp,
         description=f"Environment samples per pixel (1 to {LIMITS.max_preview_spp}; size^2 x spp "
         f"<= {LIMITS.max_preview_work}).",
     )  # fmt: skip
@@ -72,17 +73,17 @@ class PreviewRequest(RequestModel):
         "counter-clockwise from the right of the image), or null for environment light only.",
     )
     env: Environment = Field(PREVIEW_ENV, description="Environment: uniform or sky.")
-    seed: Seed = Field(DEFAULT_SEED, description="Seed of the samples.")
+    seed: Seed = Field(DEFAULT_SEED, ge=0, le=SEED_MAX, description="Seed of the samples.")
     model: Model = Field(
         DEFAULT_MODEL,
         description="Model rendered on the left and fitted for the network on the right. "
         + MODEL_DESCRIPTION,
     )
-    network: bool = Field(
+    network: StrictBool = Field(
         True, description="Also render the exported MaterialX lobe network, on the right."
     )
-    max_lobes: int = Field(
-        DEFAULT_MAX_LOBES, ge=1, le=LIMITS.max_lobes, strict=True,
+    max_lobes: Integer = Field(
+        DEFAULT_MAX_LOBES, ge=1, le=LIMITS.max_lobes,
         description="Lobes of the exported network.",
     )  # fmt: skip
 

@@ -228,8 +228,8 @@ def test_albedo_mc_is_seeded_and_has_stderr(client: TestClient) -> None:
     assert np.shape(body["albedo"]) == np.shape(body["stderr"]) == (2, 3)
     assert np.all(np.asarray(body["stderr"]) > 0)
     est = mc.albedo(parse_stack(COATED_GOLD), np.cos(np.radians([0, 60])), n_samples=2000, seed=7)
-    np.testing.assert_array_equal(body["albedo"], est.value)
-    np.testing.assert_array_equal(body["stderr"], est.stderr)
+    np.testing.assert_allclose(body["albedo"], est.value, rtol=1e-12)  # JSON: 13 digits
+    np.testing.assert_allclose(body["stderr"], est.stderr, rtol=1e-12)
     c = client.post("/v1/albedo", json={**req, "seed": 8}).json()
     assert c["albedo"] != body["albedo"]
 
@@ -457,7 +457,9 @@ def test_api_key() -> None:
     for scheme in ("Bearer", "bearer"):
         assert c.get("/v1/presets", headers={"Authorization": f"{scheme} {key}"}).status_code == 200
     assert c.get("/metrics").status_code == 401
-    assert c.get("/openapi.json").status_code == 401
+    # the API's description and its docs page are public (a documented choice: README, API key)
+    assert c.get("/openapi.json").status_code == 200
+    assert c.get("/docs").status_code == 200
 
 
 def test_api_key_from_environment(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -292,6 +292,10 @@ def test_jsonable_and_table_helpers():
     assert jsonable({"a": np.array([1.0, np.nan]), "b": np.int64(3), "c": np.bool_(True)}) == {
         "a": [1.0, None], "b": 3, "c": True}
     assert jsonable(np.array([np.inf, -np.inf, np.nan])) == [None, None, None]
+    # 13 significant digits: the arithmetic's last-digit noise goes, the value stays.
+    assert jsonable([0.09999999999999987, 1 / 3, 1e-300, -2.5e7]) == [
+        0.1, 0.3333333333333, 1e-300, -2.5e7]
+    assert json.dumps(jsonable({"x": np.float64(0.1) * 3})) == '{"x": 0.3}'
     table = format_table(["x", "name"], [[1.5, "a"], [10.25, "bb"]])
     assert table.splitlines() == ["      x  name", "-------  ----", " 1.5000  a", "10.2500  bb"]
 

@@ -65,11 +65,13 @@ def _cheap(path: str, body: dict[str, Any]) -> dict[str, Any]:
     for key in ("theta_deg", "wo_deg"):
         if isinstance(body.get(key), list):
             body[key] = body[key][: CHEAP["angles"]]
+    # integer fields may come as 8 or 8.0 (JSON Schema's integer)
     for key in ("samples", "size", "spp"):
-        if isinstance(body.get(key), int) and not isinstance(body.get(key), bool):
+        if isinstance(body.get(key), int | float) and not isinstance(body.get(key), bool):
             body[key] = min(body[key], CHEAP[key])
-    if path == "/v1/preview" and isinstance(body.get("max_lobes"), int):
-        body["max_lobes"] = min(body["max_lobes"], 4)
+    lobes = body.get("max_lobes")
+    if path == "/v1/preview" and isinstance(lobes, int | float) and not isinstance(lobes, bool):
+        body["max_lobes"] = min(lobes, 4)
     return body
 
 
@@ -100,13 +102,8 @@ def test_the_service_conforms_to_its_openapi_document(case: Any) -> None:
     case.call_and_validate()  # every check schemathesis has
 
 
-#: Operations whose fields still break the checks, with why (the fix is asked for in the file
-#: named; remove the entry when it lands).
-_WHY = (
-    "waits for service.schema.Integer / StrictBool in routes/_common.py (seed), routes/_mc.py "
-    "(samples >= 2) and routes/preview.py (size, spp, max_lobes, network)"
-)
-PENDING = dict.fromkeys(("/v1/albedo", "/v1/brdf", "/v1/preview"), _WHY)
+#: Operations the fuzzer skips, with why (none: every operation is checked).
+PENDING: dict[str, str] = {}
 
 
 # ---------------------------------------------------------------- what the fuzzer found, pinned
