@@ -1,4 +1,4 @@
-"""Cost of ``model="tmx"`` against ``model="tm6"`` (issue 7: within 2x of tm6 on the same batch).
+"""Cost of ``model="tmx"`` against ``model="tm6"`` (target: within 2x of tm6 on the same batch).
 
 Run: ``.venv/bin/python benchmarks/bench_tmx.py [--repeat N] [--json PATH|-] [--strict]``
 
@@ -36,7 +36,7 @@ pays beyond start-up.
 
 Peak memory is the ``tracemalloc`` peak of one call on 1e5 directions: tm6, tmx warm and tmx cold.
 
-Target (issue 7): tmx within 2x of tm6 on the same batch. A verdict is printed per batch size and
+Target: tmx within 2x of tm6 on the same batch. A verdict is printed per batch size and
 case for the summed times ("total") and for every stack ("each"); ``--strict`` exits 1 if a total
 is missed. ``--json PATH`` writes a summary (``-``: to stdout, the tables then go to stderr).
 """

@@ -1,4 +1,4 @@
-"""Load and fault script of ``layertm serve --workers 2`` (issue 16's acceptance), loopback only.
+"""Load and fault script of ``layertm serve --workers 2`` (the service's robustness targets).
 
 Starts its own server on a free 127.0.0.1 port, runs five bounded scenarios and stops it:
 

@@ -243,7 +243,7 @@ def estimate_seconds(
 ) -> float:
     """A conservative estimate of one request's CPU time on one core, seconds.
 
-    Calibrated on the measurements of issue 16 and ``benchmarks/load_fault.py`` (2-core
+    Calibrated on ``benchmarks/load_fault.py``'s measurements of cold 64-layer requests (2-core
     machine): the per-stack set-up grows with the number of distinct layer indices ``d``
     (0.7 s at 8, 1.5 s at 32, 4.7 s at 63: ``0.6 + (d / 30)^2``) and with the layers; a
     preview costs about 6e-7 s per pixel x (samples + 2) x layer (a 64-layer, 512-pixel,

@@ -426,7 +426,7 @@ def test_fgd_tends_to_a_perfect_mirror():
                                tables.fgd(mu, 0.2, 0.8, table_grid.KAPPA_MAX), atol=1e-6)
 
 
-# --- fast paths (helper "perf"): value equality with the general path --------------------------
+# --- fast paths: value equality with the general path --------------------------
 
 
 @pytest.mark.parametrize("seed", range(6))

@@ -333,7 +333,7 @@ EDGE = [
         ),
         ambient_ior=0.5,
     ),
-    # (helper "default") a top index beyond the tables' range [0.03, 4]: the top lobe integrates
+    # a top index beyond the tables' range [0.03, 4]: the top lobe integrates
     # from the clamped table (0.36 at eta 752), so the ordinates must take the same top r
     # (the mixture's albedo was 1.46 at 89.9 deg)
     Stack(
