@@ -27,30 +27,20 @@ from functools import lru_cache
 
 import numpy as np
 
+from tm_core.models import ordinates
+
 __all__ = ["Grid", "make_grid", "segment_counts", "vndf_quadrature"]
 
 
 @dataclass(frozen=True, eq=False)
-class Grid:
-    """Ordinates shared by the regions of a stack (see the module docstring).
+class Grid(ordinates.Grid):
+    """Ordinates shared by the regions of a stack (see the module docstring): the ordinates'
+    grid (``breaks``, ``s``, ``edges``, ``count``, ``mu``) with the nodes' weights.
 
-    ``breaks``: the sorted distinct region indices; ``s`` (N,) ascending invariants of the
-    nodes; ``weight`` (N,) their weights in ``s ds``; ``edges`` (N + 1,) the bin edges.
+    ``weight`` (N,) the nodes' weights in ``s ds``.
     """
 
-    breaks: tuple[float, ...]
-    s: np.ndarray
     weight: np.ndarray
-    edges: np.ndarray
-
-    def count(self, n: float) -> int:
-        """Number of nodes inside a region of index ``n`` (those with s < n)."""
-        return int(np.searchsorted(self.s, n))
-
-    def mu(self, n: float) -> np.ndarray:
-        """Cosines (count(n),) of the nodes in a region of index ``n`` (descending)."""
-        m = self.count(n)
-        return np.sqrt(np.maximum(1.0 - np.square(self.s[:m] / n), 0.0))
 
     def bins(self, n: float, s: np.ndarray) -> np.ndarray:
         """Bin index (< count(n)) of each invariant ``s`` in a region of index ``n``."""
@@ -83,7 +73,7 @@ def make_grid(breaks: tuple[float, ...], n_mu: int) -> Grid:
         edges[-1] = b
         e_all.append(edges)
         lo = b
-    return Grid(breaks, np.concatenate(s_all), np.concatenate(w_all), np.concatenate(e_all))
+    return Grid(breaks, np.concatenate(s_all), np.concatenate(e_all), np.concatenate(w_all))
 
 
 @lru_cache(maxsize=16)
