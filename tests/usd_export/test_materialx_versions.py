@@ -80,3 +80,55 @@ def test_default_export_loads_validates_and_generates(exports: dict[str, bytes],
     problems = report.failures()
     assert not problems, f"MaterialX {version} on {name}.mtlx:\n" + "\n".join(problems)
     assert list(report.generated) == [name]
+
+
+# -- usd_export.versions: the option's values and the features (fast, the installed MaterialX) --
+
+def test_supports_follows_the_oldest_release_of_each_feature() -> None:
+    from usd_export import versions as vs
+
+    assert vs.DEFAULT_MATERIALX in vs.MATERIALX_VERSIONS
+    assert not vs.supports("1.38", "color82") and vs.supports("1.39", "color82")
+    assert not vs.supports("1.39", "retroreflective") and vs.supports("1.39.5", "retroreflective")
+    assert not any(vs.supports(vs.DEFAULT_MATERIALX, f) for f in vs.FEATURES)
+    assert [vs.document_version(v) for v in vs.MATERIALX_VERSIONS] == ["1.38", "1.39", "1.39"]
+
+
+@pytest.mark.parametrize("bad", ["1.39.4", "1.40", "", None, 1.39])
+def test_an_unknown_materialx_value_is_refused_naming_the_option(bad: object) -> None:
+    from usd_export import versions as vs
+
+    with pytest.raises(ValueError, match=r"materialx: must be one of 1\.38, 1\.39, 1\.39\.5"):
+        vs.check_materialx(bad)
+    with pytest.raises(ValueError, match="materialx"):
+        vs.supports(bad, "color82")  # type: ignore[arg-type]  # the bad value is the point
+
+
+def test_unknown_feature_is_refused() -> None:
+    from usd_export import versions as vs
+
+    with pytest.raises(ValueError, match="feature: must be one of"):
+        vs.supports("1.39", "colour82")
+
+
+_FEATURE_INPUTS = {  # feature -> (node definition, input) that carries it
+    "color82": ("ND_generalized_schlick_bsdf", "color82"),
+    "thinfilm": ("ND_dielectric_bsdf", "thinfilm_thickness"),
+    "oren_nayar_energy_compensation": ("ND_oren_nayar_diffuse_bsdf", "energy_compensation"),
+    "sheen_mode": ("ND_sheen_bsdf", "mode"),
+    "surface_thin_walled": ("ND_surface", "thin_walled"),
+    "open_pbr_surface": ("ND_open_pbr_surface_surfaceshader", "base_color"),
+    "retroreflective": ("ND_generalized_schlick_bsdf", "retroreflective"),
+}
+
+
+def test_every_feature_is_declared_by_the_installed_materialx() -> None:
+    """The pinned MaterialX (1.39.5) declares every feature (the older releases: the slow test)."""
+    from usd_export import versions as vs
+    from usd_export.materialx import data_library
+
+    assert set(_FEATURE_INPUTS) == set(vs.FEATURES)
+    lib = data_library()
+    for nodedef, inp in _FEATURE_INPUTS.values():
+        nd = lib.getNodeDef(nodedef)
+        assert nd is not None and nd.getActiveInput(inp) is not None, (nodedef, inp)
