@@ -50,8 +50,10 @@ from pydantic import (
     BaseModel,
     BeforeValidator,
     ConfigDict,
+    Discriminator,
     Field,
     Strict,
+    Tag,
     ValidationError,
     WithJsonSchema,
     field_validator,
@@ -78,6 +80,7 @@ __all__ = [
     "Problem",
     "StackError",
     "StackSpec",
+    "TextureRef",
     "exact",
     "load_json",
     "parse_spec",
@@ -140,11 +143,49 @@ def _integral(value: Any) -> Any:
 Integer = Annotated[int, BeforeValidator(_integral), Strict()]
 
 
+class TextureRef(BaseModel):
+    """A layer field read from an image: value = offset + scale * texel (``layertm bake``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, title="TextureRef")
+
+    texture: Annotated[str, Strict()] = Field(
+        min_length=1, max_length=4096,
+        description="Image file, relative to the stack file: OpenEXR (.exr, half or float) or "
+        "8/16-bit PNG (.png, texels scaled to [0, 1]).",
+    )
+    channel: Annotated[str, Strict()] | None = Field(
+        None, min_length=1, max_length=256,
+        description="Channel name (an EXR channel such as R or Y; R, G, B, A or Y for a PNG); "
+        "default: the image's only channel.",
+    )
+    scale: Number = Field(1.0, description="value = offset + scale * texel")
+    offset: Number = Field(0.0, description="value = offset + scale * texel")
+
+
+#: JSON Schema of a texture reference, inlined where a field type writes its own schema.
+_TEXTURE_SCHEMA: dict[str, Any] = TextureRef.model_json_schema()
+
+#: The two forms of a numeric layer field: a number, or a texture reference (a JSON object).
+_FORMS = ("number", "texture")
+
+
+def _is_texture(value: Any) -> bool:
+    """A texture reference: a JSON object with a ``texture`` key (or one already built)."""
+    return isinstance(value, TextureRef) or (isinstance(value, dict) and "texture" in value)
+
+
+def _form(value: Any) -> str:
+    """``"texture"`` for a texture reference, else ``"number"`` (whose rules then name the
+    problem: ``{"r": 1}`` is "must be a number, got an object")."""
+    return "texture" if _is_texture(value) else "number"
+
+
 def _as_triple(value: Any) -> Any:
-    """Expand a number to an RGB triple; check the shape of a sequence (its items come later)."""
+    """Expand a number (or one texture reference) to an RGB triple; check the shape of a
+    sequence (its items come later)."""
     if isinstance(value, bool):
         raise PydanticCustomError("spectral_type", "must be a number or an RGB triple [r, g, b]")
-    if isinstance(value, (int, float)):
+    if isinstance(value, (int, float)) or _is_texture(value):
         return (value, value, value)
     if isinstance(value, (list, tuple)):
         if len(value) != 3:
@@ -163,13 +204,20 @@ _JSON_BOUNDS = {"ge": "minimum", "gt": "exclusiveMinimum", "le": "maximum",
 
 
 def _spectral(description: str, **bounds: float) -> Any:
-    """A spectral value: a number or an RGB triple, each channel a finite number within bounds."""
-    item = Annotated[float, Strict(), Field(allow_inf_nan=False, **bounds)]
+    """A spectral value: a number or an RGB triple, each channel a finite number within bounds
+    or a texture reference; one texture reference stands for the three channels."""
+    item = Annotated[
+        Annotated[float, Strict(), Field(allow_inf_nan=False, **bounds), Tag("number")]
+        | Annotated[TextureRef, Tag("texture")],
+        Discriminator(_form),
+    ]
     num_schema: dict[str, Any] = {"type": "number"}
     num_schema.update((json_key, bounds[key]) for key, json_key in _JSON_BOUNDS.items()
                       if key in bounds)
-    array = {"type": "array", "items": num_schema, "minItems": 3, "maxItems": 3}
-    schema = {"description": description, "anyOf": [num_schema, array]}
+    texture = _TEXTURE_SCHEMA
+    array = {"type": "array", "items": {"anyOf": [num_schema, texture]}, "minItems": 3,
+             "maxItems": 3}
+    schema = {"description": description, "anyOf": [num_schema, texture, array]}
     return Annotated[tuple[item, item, item], BeforeValidator(_as_triple), WithJsonSchema(schema)]
 
 
@@ -197,7 +245,7 @@ _CONDUCTOR_K = (
 #: The spectral field types. The type checker sees RGB triples: it cannot read a type built by
 #: a call.
 if TYPE_CHECKING:
-    RGB = tuple[float, float, float]
+    RGB = tuple[float | TextureRef, float | TextureRef, float | TextureRef]
     Scattering = RGB
     Absorption = RGB
     ConductorN = RGB
@@ -218,12 +266,27 @@ else:
 
 
 Alpha = Annotated[
-    Number,
-    Field(
-        ge=0.0,
-        le=1.0,
-        description="GGX roughness alpha (not perceptual roughness), in [0, 1]; 0 is smooth.",
-    ),
+    Annotated[Number, Field(ge=0.0, le=1.0), Tag("number")]
+    | Annotated[TextureRef, Tag("texture")],
+    Discriminator(_form),
+    Field(description="GGX roughness alpha (not perceptual roughness), in [0, 1]; 0 is smooth."),
+]
+#: The other textured scalar fields (bounds on the number; a texture's texels are checked
+#: against the same bounds when it is read).
+DielectricIOR = Annotated[
+    Annotated[Number, Field(ge=_LO, le=_HI), Tag("number")]
+    | Annotated[TextureRef, Tag("texture")],
+    Discriminator(_form),
+]
+Thickness = Annotated[
+    Annotated[Number, Field(ge=0.0, le=MAX_EXTENT), Tag("number")]
+    | Annotated[TextureRef, Tag("texture")],
+    Discriminator(_form),
+]
+Asymmetry = Annotated[
+    Annotated[Number, Field(gt=-1.0, lt=1.0), Tag("number")]
+    | Annotated[TextureRef, Tag("texture")],
+    Discriminator(_form),
 ]
 
 
@@ -235,9 +298,7 @@ class DielectricSpec(_Layer):
     """A rough (GGX) dielectric interface; ``ior`` is the index of the material below it."""
 
     type: Literal["dielectric"] = Field(description="Layer type.")
-    ior: Number = Field(
-        ge=_LO,
-        le=_HI,
+    ior: DielectricIOR = Field(
         description="Absolute (real) refractive index of the material below the interface, in "
         f"[{_LO:g}, {_HI:g}].",
     )
@@ -248,18 +309,14 @@ class MediumSpec(_Layer):
     """A homogeneous slab with Henyey-Greenstein scattering, index-matched to the layer above."""
 
     type: Literal["medium"] = Field(description="Layer type.")
-    thickness: Number = Field(
-        ge=0.0,
-        le=MAX_EXTENT,
+    thickness: Thickness = Field(
         description=f"Slab thickness, in [0, {MAX_EXTENT:g}], in the length unit of 1/sigma "
         "(optical depth is (sigma_s + sigma_a) * thickness).",
     )
     sigma_s: Scattering
     sigma_a: Absorption = (0.0, 0.0, 0.0)
-    g: Number = Field(
+    g: Asymmetry = Field(
         0.0,
-        gt=-1.0,
-        lt=1.0,
         description="Henyey-Greenstein asymmetry, in (-1, 1): > 0 forward, < 0 backward.",
     )
 
@@ -324,8 +381,9 @@ class ConductorSpec(_Layer):
             )
         return self
 
-    def constants(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """The absolute (n, k) RGB triples, from the preset if one is named."""
+    def constants(self) -> tuple[tuple[float | TextureRef, ...], tuple[float | TextureRef, ...]]:
+        """The absolute (n, k) RGB triples, from the preset if one is named (a channel may be a
+        texture reference)."""
         if self.material is not None:
             return PRESETS[self.material]
         if self.ior is None or self.k is None:  # excluded by _ior_k_or_material
@@ -419,26 +477,76 @@ class StackSpec(BaseModel):
             raise _rule(problems)
         return self
 
-    def to_core(self) -> tm_core.Stack:
-        """The ``tm_core.Stack`` of this spec; spectral values always have three channels."""
+    def textures(self) -> list[tuple[str, TextureRef]]:
+        """Every texture reference with the path of the field it sets, in document order.
+
+        A spectral field whose three channels read the same reference (``"sigma_a": {...}``)
+        is one entry at the field's path (``layers[1].sigma_a``); a channel of its own is
+        ``layers[1].sigma_a[2]``.
+        """
+        out: list[tuple[str, TextureRef]] = []
+        for i, layer in enumerate(self.layers):
+            for name in type(layer).model_fields:
+                value = getattr(layer, name)
+                at = f"layers[{i}].{name}"
+                if isinstance(value, TextureRef):
+                    out.append((at, value))
+                elif isinstance(value, tuple):
+                    refs = [(c, v) for c, v in enumerate(value) if isinstance(v, TextureRef)]
+                    if len(refs) == 3 and len(set(value)) == 1:
+                        out.append((at, value[0]))
+                    else:
+                        out.extend((f"{at}[{c}]", v) for c, v in refs)
+        return out
+
+    def to_core(self, values: Mapping[str, float] | None = None) -> tm_core.Stack:
+        """The ``tm_core.Stack`` of this spec; spectral values always have three channels.
+
+        ``values`` gives a number for each texture reference, keyed by the paths of
+        :meth:`textures` (the bake builds the stack of one texel this way).
+
+        Raises
+        ------
+        StackError
+            A texture reference without a value in ``values``: only ``layertm bake`` reads
+            textured stacks (one problem per reference, naming its field).
+        """
+        given = dict(values or {})
+        missing = [at for at, _ in self.textures() if at not in given]
+        if missing:
+            why = "a texture reference: only 'layertm bake' reads textured stacks"
+            more = f" ({len(missing) - 1} more in this stack)" if len(missing) > 1 else ""
+            raise StackError([Problem(missing[0], why + more)])
+
+        def num(value: float | TextureRef, at: str) -> float:
+            return given[at] if isinstance(value, TextureRef) else value
+
+        def rgb(value: Sequence[float | TextureRef], at: str) -> tuple[float, ...]:
+            if isinstance(value[0], TextureRef) and at in given:
+                return (given[at],) * 3
+            return tuple(num(v, f"{at}[{c}]") for c, v in enumerate(value))
+
         layers: list[tm_core.stack.Layer] = []
-        for layer in self.layers:
+        for i, layer in enumerate(self.layers):
+            at = f"layers[{i}]"
             if isinstance(layer, DielectricSpec):
-                layers.append(tm_core.Dielectric(ior=layer.ior, alpha=layer.alpha))
+                layers.append(tm_core.Dielectric(ior=num(layer.ior, f"{at}.ior"),
+                                                 alpha=num(layer.alpha, f"{at}.alpha")))
             elif isinstance(layer, MediumSpec):
                 layers.append(
                     tm_core.Medium(
-                        thickness=layer.thickness,
-                        sigma_s=tuple(layer.sigma_s),
-                        sigma_a=tuple(layer.sigma_a),
-                        g=layer.g,
+                        thickness=num(layer.thickness, f"{at}.thickness"),
+                        sigma_s=rgb(layer.sigma_s, f"{at}.sigma_s"),
+                        sigma_a=rgb(layer.sigma_a, f"{at}.sigma_a"),
+                        g=num(layer.g, f"{at}.g"),
                     )
                 )
             elif isinstance(layer, ConductorSpec):
                 n, k = layer.constants()
-                layers.append(tm_core.Conductor(ior=tuple(n), k=tuple(k), alpha=layer.alpha))
+                layers.append(tm_core.Conductor(ior=rgb(n, f"{at}.ior"), k=rgb(k, f"{at}.k"),
+                                                alpha=num(layer.alpha, f"{at}.alpha")))
             else:
-                layers.append(tm_core.Diffuse(albedo=tuple(layer.albedo)))
+                layers.append(tm_core.Diffuse(albedo=rgb(layer.albedo, f"{at}.albedo")))
         return tm_core.Stack(layers=tuple(layers), ambient_ior=self.ambient_ior, name=self.name)
 
 
@@ -469,19 +577,31 @@ def _got(value: Any) -> str:
     return _TYPE_NAMES.get(type(value), type(value).__name__)
 
 
-def _path(loc: Sequence[str | int]) -> str:
-    """('layers', 1, 'medium', 'g') -> 'layers[1].g' (the union tag after an index is dropped)."""
-    out = ""
+def _untagged(loc: Sequence[str | int]) -> list[str | int]:
+    """``loc`` without pydantic's union tags: the layer type after ``layers[i]`` and the form
+    (``number`` / ``texture``) of a numeric field (a texture reference's own ``texture`` field,
+    which follows the form tag, stays)."""
+    out: list[str | int] = []
     for i, part in enumerate(loc):
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif (
+        if (
             i >= 2
             and isinstance(loc[i - 1], int)
             and loc[i - 2] == "layers"
             and part in LAYER_TYPES
         ):
             continue
+        if part in _FORMS and i >= 1 and loc[i - 1] not in _FORMS and loc[i - 1] != "layers":
+            continue
+        out.append(part)
+    return out
+
+
+def _path(loc: Sequence[str | int]) -> str:
+    """('layers', 1, 'medium', 'g') -> 'layers[1].g' (union tags dropped: :func:`_untagged`)."""
+    out = ""
+    for part in _untagged(loc):
+        if isinstance(part, int):
+            out += f"[{part}]"
         else:
             out += f".{part}" if out else str(part)
     return out
@@ -496,7 +616,7 @@ def _join(base: str, rel: str) -> str:
 
 
 def _field_name(loc: Sequence[str | int]) -> str | None:
-    names = [p for p in loc if isinstance(p, str)]
+    names = [p for p in _untagged(loc) if isinstance(p, str)]
     return names[-1] if names else None
 
 
@@ -530,6 +650,8 @@ def _message(err: Mapping[str, Any]) -> str:
         return f"must be {op} {exact(next(iter(ctx.values())))}"
     if kind in ("string_type", "string_sub_type"):
         return f"must be a string, got {_got(value)}"
+    if kind == "string_too_short":
+        return "must not be empty"
     if kind == "string_too_long":
         return f"must be at most {ctx.get('max_length')} characters"
     if kind == "list_type":
@@ -576,19 +698,22 @@ def problems_from_error_dicts(errors: Iterable[Mapping[str, Any]]) -> list[Probl
 
 
 def _merge_channels(problems: list[Problem]) -> list[Problem]:
-    """Report ``x[0]``, ``x[1]``, ``x[2]`` with one shared message once, as ``x``."""
+    """Report ``x[0]``, ``x[1]``, ``x[2]`` with one shared message once, as ``x`` (and
+    ``x[0].scale`` ... once as ``x.scale``: one texture reference stands for three channels)."""
     out: list[Problem] = []
     i = 0
     while i < len(problems):
         p = problems[i]
         trio = problems[i : i + 3]
+        head, sep, tail = p.loc.partition("[0]")
         if (
-            p.loc.endswith("[0]")
+            sep
+            and "[" not in tail
             and len(trio) == 3
-            and [q.loc for q in trio] == [p.loc[:-3] + f"[{c}]" for c in range(3)]
+            and [q.loc for q in trio] == [f"{head}[{c}]{tail}" for c in range(3)]
             and len({q.msg for q in trio}) == 1
         ):
-            out.append(Problem(p.loc[:-3], p.msg))
+            out.append(Problem(head + tail, p.msg))
             i += 3
         else:
             out.append(p)
@@ -667,5 +792,7 @@ def parse_stack(data: bytes | str | Mapping[str, Any]) -> tm_core.Stack:
     spec = parse_spec(data)
     try:
         return spec.to_core()
+    except StackError:
+        raise
     except ValueError as e:  # the core's own checks; the schema should have caught everything
         raise StackError([Problem("", str(e))]) from None

@@ -18,6 +18,7 @@ from service.schema import (
     Problem,
     StackError,
     StackSpec,
+    TextureRef,
     exact,
     load_json,
     parse_spec,
@@ -407,17 +408,22 @@ def test_json_schema_is_generated_with_descriptions():
     assert set(schema["properties"]) == {"name", "ambient_ior", "layers"}
     assert schema["properties"]["layers"]["maxItems"] == MAX_LAYERS
     defs = schema["$defs"]
-    assert set(defs) == {"DielectricSpec", "MediumSpec", "ConductorSpec", "DiffuseSpec"}
+    assert set(defs) == {"DielectricSpec", "MediumSpec", "ConductorSpec", "DiffuseSpec",
+                         "TextureRef"}
     for name, model in defs.items():
         assert model["additionalProperties"] is False, name
         for prop, sub in model["properties"].items():
             assert sub.get("description"), f"{name}.{prop} has no description"
     medium = defs["MediumSpec"]["properties"]
-    assert medium["g"]["exclusiveMinimum"] == -1 and medium["g"]["exclusiveMaximum"] == 1
+    g_number, g_texture = medium["g"]["oneOf"]  # a number, or a texture reference
+    assert g_number["exclusiveMinimum"] == -1 and g_number["exclusiveMaximum"] == 1
+    assert g_texture == {"$ref": "#/$defs/TextureRef"}
     assert "length unit" in medium["thickness"]["description"]
     sigma = medium["sigma_s"]["anyOf"]
     assert sigma[0] == {"type": "number", "minimum": 0.0, "maximum": MAX_EXTENT}
-    assert sigma[1]["minItems"] == sigma[1]["maxItems"] == 3
+    assert sigma[1] == TextureRef.model_json_schema()  # inlined: one reference, three channels
+    assert sigma[2]["minItems"] == sigma[2]["maxItems"] == 3
+    assert sigma[2]["items"]["anyOf"] == sigma[:2]
     assert defs["ConductorSpec"]["properties"]["material"]["anyOf"][0]["enum"] == sorted(PRESETS)
     # the published example is itself valid
     for example in schema["examples"]:
@@ -445,12 +451,64 @@ def test_the_published_schema_states_the_index_range():
     # what the validator accepts is what the schema says (an OpenAPI fuzzer relies on it)
     defs = StackSpec.model_json_schema()["$defs"]
     lo, hi = INDEX_RANGE
-    assert defs["DielectricSpec"]["properties"]["ior"] | {"minimum": lo, "maximum": hi} == (
-        defs["DielectricSpec"]["properties"]["ior"]
-    )
+    dielectric_n = defs["DielectricSpec"]["properties"]["ior"]["oneOf"][0]
+    assert dielectric_n | {"minimum": lo, "maximum": hi} == dielectric_n
     assert StackSpec.model_json_schema()["properties"]["ambient_ior"]["minimum"] == lo
     [conductor_n, _null] = defs["ConductorSpec"]["properties"]["ior"]["anyOf"]
-    number, triple = conductor_n["anyOf"]
-    assert (number["minimum"], number["maximum"]) == (triple["items"]["minimum"], hi) == (lo, hi)
+    number, _texture, triple = conductor_n["anyOf"]
+    item = triple["items"]["anyOf"][0]
+    assert (number["minimum"], number["maximum"]) == (item["minimum"], hi) == (lo, hi)
     for value in (lo, hi):
         parse_stack(with_layer(0, ior=value))
+
+
+# --------------------------------------------------------------------------- texture references
+
+THICKNESS_MAP = {"texture": "dust.exr", "channel": "R", "scale": 2.0, "offset": 0.1}
+
+
+def test_a_numeric_field_may_be_a_texture_reference_listed_with_its_path():
+    doc = with_layer(1, thickness=THICKNESS_MAP, sigma_a=[0.0, {"texture": "a.png"}, 0.3],
+                     sigma_s={"texture": "s.exr"})
+    doc["layers"][0]["alpha"] = {"texture": "coat.png", "channel": "G"}
+    spec = parse_spec(doc)
+    assert [(at, ref.texture) for at, ref in spec.textures()] == [
+        ("layers[0].alpha", "coat.png"), ("layers[1].thickness", "dust.exr"),
+        ("layers[1].sigma_s", "s.exr"), ("layers[1].sigma_a[1]", "a.png")]
+    ref = spec.textures()[1][1]
+    assert (ref.channel, ref.scale, ref.offset) == ("R", 2.0, 0.1)
+    values = {"layers[0].alpha": 0.2, "layers[1].thickness": 3.0, "layers[1].sigma_s": 0.5,
+              "layers[1].sigma_a[1]": 0.25}
+    coat, medium, _ = spec.to_core(values).layers
+    assert coat == tm_core.Dielectric(ior=1.5, alpha=0.2)
+    assert (medium.thickness, medium.sigma_s, medium.sigma_a) == (3.0, (0.5,) * 3,
+                                                                   (0.0, 0.25, 0.3))
+
+
+def test_other_commands_refuse_a_textured_stack_in_one_line_naming_the_field():
+    doc = with_layer(1, thickness=THICKNESS_MAP, g={"texture": "g.exr"})
+    assert problems(doc) == ["layers[1].thickness: a texture reference: only 'layertm bake' "
+                             "reads textured stacks (1 more in this stack)"]
+
+
+@pytest.mark.parametrize(
+    ("ref", "expected"),
+    [
+        ({"texture": ""}, "layers[1].{f}.texture: must not be empty"),
+        ({"texture": 3}, "layers[1].{f}.texture: must be a string, got an integer"),
+        ({"texture": "a.exr", "scale": "2"}, "layers[1].{f}.scale: must be a number, got a string"),
+        ({"texture": "a.exr", "gain": 1}, "layers[1].{f}.gain: unknown field"),
+        ({"texture": "a.exr", "offset": float("nan")},
+         "layers[1].{f}.offset: must be finite (no NaN or infinity)"),
+    ],
+)
+@pytest.mark.parametrize("field", ["thickness", "sigma_s"])
+def test_a_bad_texture_reference_is_named_by_its_path(ref, expected, field):
+    # a spectral field's one reference stands for its three channels: one message, not three
+    assert problems(with_layer(1, **{field: ref})) == [expected.format(f=field)]
+
+
+def test_an_object_that_is_no_texture_reference_keeps_the_number_messages():
+    assert problems(with_layer(1, thickness={"r": 1})) == [
+        "layers[1].thickness: must be a number, got an object"]
+    assert problems(with_layer(1, g=1.5)) == ["layers[1].g: must be in (-1, 1)"]
