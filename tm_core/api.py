@@ -13,8 +13,15 @@ point uses when ``model`` is not given, here and in the layers above (``usd_expo
 ``layertm`` CLI, the HTTP service); pass ``model="tm6"`` for the faithful six-flux model of the
 paper, ``"belcour"`` for the baseline.
 
+``brdf`` and ``albedo`` also take the names of :data:`REFERENCE_MODELS`: ``"angular"``, the
+noise-free angular solution of :mod:`tm_core.models.angular` at its default resolution (f and
+the albedo evaluated directly, no lobe mixture; its set-up is 0.1-5 s per new stack,
+docs/angular.md). ``lobes``, ``sample`` and ``pdf`` refuse them (ValueError naming ``model``).
+
 >>> list(MODELS)
 ['tmx', 'tm6', 'belcour']
+>>> REFERENCE_MODELS
+('angular',)
 >>> from tm_core.models import tm6
 >>> MODELS["tm6"] is tm6.stack_to_lobes
 True
@@ -33,10 +40,12 @@ from tm_core.stack import Stack
 
 if TYPE_CHECKING:  # bsdf (and the kernels) are imported on first use: import tm_core stays light
     from tm_core.bsdf import LobeSample
+    from tm_core.models.angular import AngularBSDF
 
 __all__ = [
     "DEFAULT_MODEL",
     "MODELS",
+    "REFERENCE_MODELS",
     "LobeModel",
     "ModelRegistry",
     "albedo",
@@ -49,6 +58,8 @@ __all__ = [
 
 #: An analytic model: ``(stack, cos_theta_i (...)) -> Lobes`` with batch shape ``(...)``.
 LobeModel: TypeAlias = Callable[[Stack, np.ndarray], Lobes]
+#: A progress callback: receives the fraction done, 0 to 1.
+Progress: TypeAlias = Callable[[float], None]
 
 
 class ModelRegistry(Mapping[str, LobeModel]):
@@ -131,38 +142,78 @@ MODELS = ModelRegistry({"tmx": _tmx, "tm6": _tm6, "belcour": _belcour})
 #: reference (``scripts/accuracy_study.py``). The one place the default is set: usd_export, the
 #: CLI and the HTTP service take theirs from here.
 DEFAULT_MODEL = "tmx"
+#: Models that evaluate f and the albedo directly, without a lobe mixture, for :func:`brdf` and
+#: :func:`albedo` only: ``angular`` (:func:`tm_core.models.angular.solve` at its default
+#: resolution; the same transport problem as ``tm_core.mc``, without its noise).
+REFERENCE_MODELS: tuple[str, ...] = ("angular",)
+
+
+def _reference_refused(name: str) -> ValueError:
+    return ValueError(
+        f"model: {name!r} evaluates brdf and albedo only (it is not a lobe mixture): use one"
+        f" of {sorted(MODELS)} for lobes, sample and pdf"
+    )
 
 
 def resolve_model(model: str | LobeModel) -> LobeModel:
     """The :data:`LobeModel` named by ``model`` (a key of :data:`MODELS`), or ``model`` itself.
 
-    Raises ValueError for an unknown name, TypeError for anything neither a name nor callable.
+    Raises ValueError for an unknown name or a name of :data:`REFERENCE_MODELS` (no lobes),
+    TypeError for anything neither a name nor callable.
     """
     if isinstance(model, str):
+        if model in REFERENCE_MODELS:
+            raise _reference_refused(model)
         if model not in MODELS:
-            raise ValueError(f"model: must be one of {sorted(MODELS)}, got {model!r}")
+            raise ValueError(
+                f"model: must be one of {sorted(MODELS)} (or, for brdf and albedo,"
+                f" {', '.join(REFERENCE_MODELS)}), got {model!r}"
+            )
         return MODELS[model]
     if callable(model):
         return model
     raise TypeError(f"model: must be a name of MODELS or a LobeModel, got {type(model).__name__}")
 
 
+def _checked_cos(cos_theta_i: np.ndarray | float) -> np.ndarray:
+    mu = np.asarray(cos_theta_i, dtype=float)
+    if not np.all(np.isfinite(mu)) or np.any((mu <= 0) | (mu > 1)):
+        raise ValueError("cos_theta_i: must be finite and in (0, 1]")
+    return mu
+
+
+def _angular(stack: Stack, progress: Progress | None) -> AngularBSDF:
+    """The angular solution of ``stack`` at its default resolution (cached by the solver)."""
+    from tm_core.models import angular
+
+    return angular.solve(stack, progress=progress)
+
+
 def lobes(
     stack: Stack, cos_theta_i: np.ndarray | float, model: str | LobeModel = DEFAULT_MODEL
 ) -> Lobes:
     """The GGX lobe mixture of ``stack`` for incident cosines ``cos_theta_i`` (...), in (0, 1]."""
-    mu = np.asarray(cos_theta_i, dtype=float)
-    if not np.all(np.isfinite(mu)) or np.any((mu <= 0) | (mu > 1)):
-        raise ValueError("cos_theta_i: must be finite and in (0, 1]")
+    mu = _checked_cos(cos_theta_i)
     return resolve_model(model)(stack, mu)
 
 
 def albedo(
-    stack: Stack, cos_theta_i: np.ndarray | float, model: str | LobeModel = DEFAULT_MODEL
+    stack: Stack,
+    cos_theta_i: np.ndarray | float,
+    model: str | LobeModel = DEFAULT_MODEL,
+    *,
+    progress: Progress | None = None,
 ) -> np.ndarray:
-    """Directional albedo (..., C): the integral of f cos(theta_o) over the upper hemisphere."""
+    """Directional albedo (..., C): the integral of f cos(theta_o) over the upper hemisphere
+    (for ``"angular"``: everything that leaves the top, delta reflections included).
+
+    ``progress`` receives the fraction done of a reference model's set-up (a progress bar; the
+    lobe models, whose set-up takes milliseconds, do not call it).
+    """
     from tm_core import bsdf
 
+    if isinstance(model, str) and model in REFERENCE_MODELS:
+        return _angular(stack, progress).albedo(_checked_cos(cos_theta_i))
     return bsdf.albedo(lobes(stack, cos_theta_i, model))
 
 
@@ -174,12 +225,24 @@ def _cos(wi: np.ndarray) -> np.ndarray:
 
 
 def brdf(
-    stack: Stack, wi: np.ndarray, wo: np.ndarray, model: str | LobeModel = DEFAULT_MODEL
+    stack: Stack,
+    wi: np.ndarray,
+    wo: np.ndarray,
+    model: str | LobeModel = DEFAULT_MODEL,
+    *,
+    progress: Progress | None = None,
 ) -> np.ndarray:
-    """f(wi, wo) without cosines, (..., C); 0 where either direction is below the horizon."""
+    """f(wi, wo) without cosines, (..., C); 0 where either direction is below the horizon.
+
+    For ``"angular"``: the non-delta part of f (a smooth top's mirror reflection is not in it,
+    as in ``tm_core.mc.brdf``); ``wi`` and ``wo`` broadcast against each other. ``progress``:
+    as in :func:`albedo`.
+    """
     from tm_core import bsdf
 
     wi = np.asarray(wi, dtype=float)
+    if isinstance(model, str) and model in REFERENCE_MODELS:
+        return _angular(stack, progress).f(wi, np.asarray(wo, dtype=float))
     return bsdf.evaluate(lobes(stack, _cos(wi), model), wi, np.asarray(wo, dtype=float))
 
 

@@ -1,4 +1,5 @@
-"""``layertm albedo STACK.json --theta 0 30 60 75 [--model tmx|tm6|belcour|mc] [--json]``.
+"""``layertm albedo STACK.json --theta 0 30 60 75 [--model tmx|tm6|belcour|angular|mc]
+[--json]``.
 
 JSON: the document of :func:`service.operations.albedo.albedo_json`: ``{"model": "tmx",
 "theta_deg": [...], "albedo": [[r, g, b], ...]}``; for ``--model mc`` also ``"stderr"`` (same
@@ -33,8 +34,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "albedo",
         help="directional albedo of a stack per channel",
         description="Directional albedo (hemispherical reflectance for light incident at theta) "
-        f"per channel, from an analytic model ({DEFAULT_MODEL}, the default, tm6 or belcour) or "
-        "the Monte Carlo reference (mc).",
+        f"per channel, from an analytic model ({DEFAULT_MODEL}, the default, tm6 or belcour), "
+        "the noise-free angular solution (angular: a few seconds per new stack) or the Monte "
+        "Carlo reference (mc).",
     )
     add_stack_argument(p)
     p.add_argument(
@@ -53,7 +55,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 @cli_command
 def run(args: argparse.Namespace) -> int:
     stack = load_stack(args.stack, model=args.model)
-    with mc_progress("mc albedo", args.quiet) as bar:
+    with mc_progress(f"{args.model} albedo", args.quiet) as bar:  # mc's walks, angular's set-up
         data = albedo_json(stack, args.theta, args.model, args.samples, args.seed, progress=bar)
     if args.json:
         write_json(data)

@@ -1,8 +1,10 @@
-"""``layertm brdf STACK.json --theta-i 30 --wo 40,180 60,0 [--model tmx|tm6|belcour|mc]
-[--json]``.
+"""``layertm brdf STACK.json --theta-i 30 --wo 40,180 60,0
+[--model tmx|tm6|belcour|angular|mc] [--json]``.
 
 wi = (sin ti, 0, cos ti) and wo = (sin to cos po, sin to sin po, cos to): phi 180 is the mirror
-side, phi 0 the retro-reflection side. f is the BRDF without cosines.
+side, phi 0 the retro-reflection side. f is the BRDF without cosines; ``angular`` (the
+noise-free angular solution, seconds to set up per stack, with a progress bar) and ``mc`` leave
+out a smooth top's mirror reflection (a delta).
 
 JSON: the document of :func:`service.operations.brdf.brdf_json`: ``{"model": "tmx",
 "theta_i_deg": 30, "wo_deg": [[40, 180], [60, 0]], "f": [[r, g, b], ...]}``; for ``--model mc``
@@ -37,7 +39,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "brdf",
         help="BRDF values f(wi, wo) of a stack per channel",
         description="BRDF f(wi, wo) (no cosine factor) per channel. wi lies in the xz plane at "
-        "theta_i; each wo is THETA,PHI in degrees (phi 180: mirror side, phi 0: retro side).",
+        "theta_i; each wo is THETA,PHI in degrees (phi 180: mirror side, phi 0: retro side). "
+        "--model angular is the noise-free reference solution (a few seconds per new stack); "
+        "angular and mc leave out a smooth top's mirror reflection (a delta).",
     )
     add_stack_argument(p)
     p.add_argument(
@@ -59,7 +63,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 @cli_command
 def run(args: argparse.Namespace) -> int:
     stack = load_stack(args.stack, model=args.model)
-    with mc_progress("mc brdf", args.quiet) as bar:
+    with mc_progress(f"{args.model} brdf", args.quiet) as bar:  # mc's walks, angular's set-up
         data = brdf_json(
             stack, args.theta_i, args.wo, args.model, args.samples, args.seed, progress=bar
         )

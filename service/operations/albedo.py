@@ -1,6 +1,7 @@
 """Directional albedo of a stack: ``layertm albedo --json`` and ``/v1/albedo``.
 
-``{"model": "tmx", "theta_deg": [...], "albedo": [[r, g, b], ...]}``; for the Monte Carlo
+``{"model": "tmx", "theta_deg": [...], "albedo": [[r, g, b], ...]}`` (``model`` any of
+``service.operations.defaults.MODELS``, ``angular`` included); for the Monte Carlo
 reference (``model="mc"``) also ``"stderr"`` (one standard error per value), ``"samples"`` and
 ``"seed"``.
 """
@@ -29,9 +30,10 @@ def albedo_json(
 ) -> dict[str, Any]:
     """The albedo document for incident angles ``theta_deg`` (degrees).
 
-    ``samples``, ``seed`` and ``progress`` serve the Monte Carlo reference only: ``progress``
-    receives the fraction of walks done (the CLI draws a progress bar with it, the HTTP service
-    stops a run at its deadline by raising from it).
+    ``samples`` and ``seed`` serve the Monte Carlo reference only. ``progress`` receives the
+    fraction done of the Monte Carlo walks, or of the set-up of a reference model (``angular``:
+    seconds per new stack); the CLI draws a progress bar with it, the HTTP service stops a
+    Monte Carlo run at its deadline by raising from it.
     """
     mu = np.cos(np.radians(theta_deg))
     out: dict[str, Any] = {"model": model, "theta_deg": [number(t) for t in theta_deg]}
@@ -44,5 +46,6 @@ def albedo_json(
         out["samples"] = samples
         out["seed"] = seed
     else:
-        out["albedo"] = np.asarray(tm_core.albedo(stack, mu, model=model)).tolist()
+        values = tm_core.albedo(stack, mu, model=model, progress=progress)
+        out["albedo"] = np.asarray(values).tolist()
     return out

@@ -1,7 +1,8 @@
 """BRDF values of a stack: ``layertm brdf --json`` and ``/v1/brdf``.
 
 wi = (sin ti, 0, cos ti) and wo = (sin to cos po, sin to sin po, cos to): phi = 180 is the
-mirror side of wi, phi = 0 the retro-reflection side; f is the BRDF without cosines.
+mirror side of wi, phi = 0 the retro-reflection side; f is the BRDF without cosines (for
+``model="angular"``, like ``mc``, without a smooth top's mirror reflection, a delta).
 
 ``{"model": "tmx", "theta_i_deg": 30, "wo_deg": [[40, 180], [60, 0]], "f": [[r, g, b], ...]}``;
 for the Monte Carlo reference (``model="mc"``) also ``"stderr"``, ``"samples"`` and ``"seed"``.
@@ -48,8 +49,8 @@ def brdf_json(
 ) -> dict[str, Any]:
     """The BRDF document for one incident angle and outgoing ``(theta, phi)`` pairs (degrees).
 
-    ``samples``, ``seed`` and ``progress`` serve the Monte Carlo reference only (see
-    :func:`service.operations.albedo.albedo_json`).
+    ``samples`` and ``seed`` serve the Monte Carlo reference only; ``progress`` the Monte Carlo
+    walks and a reference model's set-up (see :func:`service.operations.albedo.albedo_json`).
     """
     wi, wo = directions(theta_i_deg, wo_deg)
     wi_b = np.broadcast_to(wi, wo.shape).copy()
@@ -67,5 +68,6 @@ def brdf_json(
         out["samples"] = samples
         out["seed"] = seed
     else:
-        out["f"] = np.asarray(tm_core.brdf(stack, wi_b, wo, model=model)).tolist()
+        values = tm_core.brdf(stack, wi_b, wo, model=model, progress=progress)
+        out["f"] = np.asarray(values).tolist()
     return out

@@ -1,7 +1,8 @@
 """Model names and the defaults shared by the CLI and the HTTP service, each defined once.
 
-The analytic model names come from the registry ``tm_core.api.MODELS`` and the default model
-from ``tm_core.api.DEFAULT_MODEL``; the default number of exported lobes from
+The analytic model names come from the registry ``tm_core.api.MODELS``, the reference models
+(brdf and albedo only) from ``tm_core.api.REFERENCE_MODELS``, the default model from
+``tm_core.api.DEFAULT_MODEL``; the default number of exported lobes from
 ``usd_export.DEFAULT_MAX_LOBES``. Nothing here is a copy kept in sync by hand.
 """
 
@@ -24,6 +25,7 @@ __all__ = [
     "PREVIEW_ENV",
     "PREVIEW_LIGHT",
     "PREVIEW_SIZE",
+    "REFERENCE_MODELS",
 ]
 
 #: The name of the Monte Carlo reference (``tm_core.mc``), offered beside the analytic models.
@@ -33,8 +35,13 @@ ANALYTIC_MODELS: tuple[str, ...] = (
     DEFAULT_MODEL,
     *(m for m in tm_core.MODELS if m != DEFAULT_MODEL),
 )
-#: Every model an operation accepts: the analytic ones, then the Monte Carlo reference.
-MODELS: tuple[str, ...] = (*ANALYTIC_MODELS, MC_MODEL)
+#: The models that evaluate brdf and albedo only, with no lobe mixture (``angular``, the
+#: noise-free angular solution): ``tm_core.api.REFERENCE_MODELS``. lobes, convert, preview and
+#: the exporter refuse them.
+REFERENCE_MODELS: tuple[str, ...] = tm_core.api.REFERENCE_MODELS
+#: Every model brdf and albedo accept: the analytic ones, the reference ones, then the Monte
+#: Carlo reference.
+MODELS: tuple[str, ...] = (*ANALYTIC_MODELS, *REFERENCE_MODELS, MC_MODEL)
 
 #: Monte Carlo walks per incident angle (albedo) or per direction pair (brdf).
 DEFAULT_SAMPLES = 100_000

@@ -13,10 +13,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator
+from pydantic_core import PydanticCustomError
 
 import tm_core
 from service.http_errors import ProblemError, check_finite
+from service.operations.defaults import ANALYTIC_MODELS, REFERENCE_MODELS
 from service.operations.lobes import lobes_json
 from service.routes._common import (
     DEFAULT_MODEL,
@@ -54,6 +56,18 @@ class LobesRequest(RequestModel):
         f"<= {MAX_LOBE_ENTRIES}, limit max_lobe_entries).",
     )
     model: Model = Field(DEFAULT_MODEL, description=MODEL_DESCRIPTION)
+
+    @field_validator("model", mode="before")
+    @classmethod
+    def _lobe_model(cls, value: object) -> object:
+        """A reference model (angular) has no lobes: say so, rather than "not one of"."""
+        if isinstance(value, str) and value in REFERENCE_MODELS:
+            msg = (f"{value} evaluates brdf and albedo only (it is not a lobe mixture): use one"
+                   f" of {', '.join(ANALYTIC_MODELS)} for lobes")
+            raise PydanticCustomError(
+                "layertm_rule", "{summary}", {"summary": msg, "problems": [("", msg)]}
+            )
+        return value
 
 class Lobe(BaseModel):
     """One GGX lobe at one incident angle."""

@@ -150,3 +150,85 @@ def test_against_stored_monte_carlo():
         a = bsdf.albedo(np.array(ref["albedo_mu"]))
         assert np.all(np.abs(a - np.array(ref["albedo"]))
                       <= 4 * np.array(ref["albedo_err"]) + 2e-3), name
+
+
+# ------------------------------------------------------------------ model "angular" (tm_core.api)
+#: A stack whose angular set-up takes ~0.1 s at the default resolution (isotropic: order 0 only).
+CHEAP = Stack((Medium(1.0, 0.8, 0.0, 0.0), Diffuse(0.5)), name="cheap")
+
+
+def test_api_model_angular_is_the_default_solution():
+    import tm_core
+
+    mu = np.array([1.0, 0.6, 0.2])
+    ref = angular.solve(CHEAP)
+    assert (ref.orders, ref.n_mu) == (angular.DEFAULT_ORDERS, angular.DEFAULT_N_MU)
+    np.testing.assert_array_equal(tm_core.albedo(CHEAP, mu, model="angular"), ref.albedo(mu))
+    wi, wo = _dir(np.array([0.0, 30.0, 60.0])), _dir(np.array([45.0, 10.0, 80.0]), 120.0)
+    f = tm_core.brdf(CHEAP, wi, wo, model="angular")
+    np.testing.assert_array_equal(f, ref.f(wi, wo))
+    assert f.shape == (3, 1) and np.all(f > 0)
+    # a bare rough conductor: f is its microfacet BRDF, through the API as well
+    gold = Stack((Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), 0.25),))
+    f = tm_core.brdf(gold, wi, wo, model="angular")
+    np.testing.assert_allclose(f, mck.conductor_eval(wi, wo, gold.layers[0].ior, gold.layers[0].k,
+                                                     0.25)[0], rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("entry", ["lobes", "pdf", "sample"])
+def test_api_model_angular_has_no_lobes(entry):
+    import tm_core
+
+    wi = _dir(30.0)
+    args = {"lobes": (np.array([0.5]),), "pdf": (wi, _dir(40.0, 180.0)),
+            "sample": (wi, np.array([0.5, 0.5, 0.5]))}[entry]
+    with pytest.raises(ValueError, match=r"^model: 'angular' evaluates brdf and albedo only"):
+        getattr(tm_core, entry)(CHEAP, *args, model="angular")
+    with pytest.raises(ValueError, match=r"model: must be one of .*angular.*got 'angularx'"):
+        tm_core.albedo(CHEAP, 0.5, model="angularx")
+
+
+def test_api_model_angular_bad_cosines_name_the_field():
+    import tm_core
+
+    with pytest.raises(ValueError, match="cos_theta_i"):
+        tm_core.albedo(CHEAP, np.array([0.5, 0.0]), model="angular")
+
+
+def test_solutions_live_under_the_byte_budget_and_report_progress():
+    import tm_core
+
+    stack = Stack((Medium(0.7, 0.5, 0.1, 0.0), Diffuse(0.3)))
+    angular.clear_cache()
+    seen: list[float] = []
+    first = tm_core.albedo(stack, 0.5, model="angular", progress=seen.append)
+    assert seen and seen[-1] == 1.0 and seen == sorted(seen)
+    held = angular._solve.cache_info()
+    assert held.currsize == 1 and held.nbytes > 0
+    seen.clear()
+    tm_core.albedo(stack, 0.5, model="angular", progress=seen.append)
+    assert seen == []  # cached: no set-up, no progress
+    old = tm_core.cache_info().budget
+    try:
+        tm_core.set_cache_budget(0)
+        assert angular._solve.cache_info().currsize == 0  # dropped with the budget
+        np.testing.assert_array_equal(tm_core.albedo(stack, 0.5, model="angular"), first)
+        assert angular._solve.cache_info().currsize == 0
+    finally:
+        tm_core.set_cache_budget(old)
+
+
+def test_setup_estimate_follows_the_ordinates():
+    gold = Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), 0.2)
+    assert angular.setup_seconds(Stack((Conductor(0.2, 3.0, 0.0),))) < 0.05  # nothing to build
+    coat = angular.setup_seconds(Stack((Dielectric(1.5, 0.2), gold)))
+    assert 1.0 < coat < 5.0  # measured 1.65 s (docs/angular.md § Cost)
+    # same layers, more distinct indices: more ordinates per region, a steeper cost
+    def coats(*iors):
+        return angular.setup_seconds(Stack(tuple(Dielectric(n, 0.2) for n in iors) + (gold,)))
+
+    assert coat < coats(1.5, 1.3, 1.5, 1.3) < coats(1.5, 1.3, 1.6, 1.4)
+    many = Stack(tuple(Dielectric(1.3 + 0.01 * j, 0.2) for j in range(63)) + (gold,))
+    assert angular.setup_seconds(many) > 1000  # hours: the service refuses it
+    assert angular.setup_seconds(Stack((Dielectric(1.5, 0.2), gold)), orders=80) == \
+        pytest.approx(2 * coat)

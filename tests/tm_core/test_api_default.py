@@ -92,7 +92,8 @@ def test_a_callable_is_a_model():
 
 
 def test_unknown_model_names_the_known_ones():
-    known = r"model: must be one of \['belcour', 'tm6', 'tmx'\], got 'x'"
+    known = (r"model: must be one of \['belcour', 'tm6', 'tmx'\]"
+             r" \(or, for brdf and albedo, angular\), got 'x'")
     with pytest.raises(ValueError, match=known):
         tm_core.lobes(STACK, 0.5, model="x")
     with pytest.raises(TypeError, match="model: must be a name"):

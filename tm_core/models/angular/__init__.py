@@ -30,15 +30,18 @@ mirror reflection and every purely specular path are not in it; ``albedo`` inclu
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from contextvars import ContextVar
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
+from tm_core.cache import bounded_cache
 from tm_core.kernels.fresnel import fresnel_conductor
 from tm_core.kernels.ggx import GRAZING_COS, SMOOTH_ALPHA
 from tm_core.mc import kernels as mck
 from tm_core.models.angular.components import Quadrature, microfacet_albedo
+from tm_core.models.angular.grid import make_grid
 from tm_core.models.angular.solver import System, build, delta_reflectance
 from tm_core.stack import Stack
 
@@ -48,6 +51,7 @@ __all__ = [
     "AngularBSDF",
     "clear_cache",
     "quadrature_for",
+    "setup_seconds",
     "solve",
 ]
 
@@ -197,14 +201,22 @@ class AngularBSDF:
         return np.moveaxis(res, 0, -1).reshape(mu.shape + (sy.n_channels,))
 
 
-@lru_cache(maxsize=32)
+#: The progress callback of the :func:`solve` call in progress in this context (not a cache key).
+_PROGRESS: ContextVar[Callable[[float], None] | None] = ContextVar("angular_progress",
+                                                                  default=None)
+
+
+@bounded_cache(maxsize=32)
 def _solve(stack: Stack, orders: int, n_mu: int) -> AngularBSDF:
     quad = quadrature_for(orders, n_mu)
-    return AngularBSDF(stack, orders, n_mu, quad, build(stack, orders, n_mu, quad))
+    system = build(stack, orders, n_mu, quad, progress=_PROGRESS.get())
+    return AngularBSDF(stack, orders, n_mu, quad, system)
 
 
-def solve(stack: Stack, *, orders: int | None = None, n_mu: int | None = None) -> AngularBSDF:
-    """The angular solution of ``stack`` (cached per stack and resolution).
+def solve(stack: Stack, *, orders: int | None = None, n_mu: int | None = None,
+          progress: Callable[[float], None] | None = None) -> AngularBSDF:
+    """The angular solution of ``stack`` (cached per stack and resolution, under tm_core's byte
+    budget: :func:`tm_core.set_cache_budget`).
 
     Parameters
     ----------
@@ -215,6 +227,9 @@ def solve(stack: Stack, *, orders: int | None = None, n_mu: int | None = None) -
     n_mu : int, optional
         Ordinates on the first segment of the Snell invariant (a quarter, at least 8, on the
         others), default ``DEFAULT_N_MU``.
+    progress : callable, optional
+        Receives the fraction (0 to 1) of the set-up done, after each component, when the
+        solution is not cached (a progress bar; an exception raised from it stops the set-up).
     """
     m = DEFAULT_ORDERS if orders is None else int(orders)
     n = DEFAULT_N_MU if n_mu is None else int(n_mu)
@@ -222,7 +237,45 @@ def solve(stack: Stack, *, orders: int | None = None, n_mu: int | None = None) -
         raise ValueError(f"orders: must be >= 1, got {orders!r}")
     if n < 2:
         raise ValueError(f"n_mu: must be >= 2, got {n_mu!r}")
-    return _solve(stack, m, n)
+    token = _PROGRESS.set(progress)
+    try:
+        return _solve(stack, m, n)
+    finally:
+        _PROGRESS.reset(token)
+
+
+def setup_seconds(stack: Stack, *, orders: int | None = None, n_mu: int | None = None) -> float:
+    """A conservative estimate of the CPU seconds (one core) of :func:`solve`'s set-up for a new
+    ``stack``, from the ordinates each component works on (``docs/angular.md`` § Cost).
+
+    With ``N`` the ordinates of a component's region (the larger of the two for an interface)
+    and ``M`` the orders: a rough interface ``1.3 (N / 80)^1.6``, a rough conductor
+    ``0.7 (N / 64)^1.8``, a scattering medium ``0.22 c (N / 64)^3 (1 + log2(1 + tau) / 10)``
+    (``c`` its distinct channels, ``tau`` its largest optical depth), each component's adding
+    ``0.02 (N / 64)^3``, all times ``M / 40``; smooth surfaces and a Lambertian base cost
+    nothing. Calibrated on the blocks' CPU times at ``N`` = 64 ... 320 (2-core machine, one
+    BLAS thread; the law is above every measured stack, by up to 1.5x).
+    """
+    m = DEFAULT_ORDERS if orders is None else int(orders)
+    n = DEFAULT_N_MU if n_mu is None else int(n_mu)
+    comps = [c for c in stack.components() if not c.is_null]
+    idx = {stack.ambient_ior} | {c.n_below for c in comps if c.kind == "interface"}
+    g = make_grid(tuple(sorted(idx)), n)
+    seconds = 0.0
+    for c in comps:
+        size = float(max(g.count(c.n_above), g.count(c.n_below)))
+        if c.kind == "medium":
+            ss = np.asarray(c.sigma_s, dtype=float)
+            if np.any(ss > 0):
+                st = ss + np.asarray(c.sigma_a, dtype=float)
+                channels = len({(a, b) for a, b in zip(ss.tolist(), st.tolist(), strict=True)})
+                tau = float(np.max(st)) * c.thickness
+                seconds += 0.22 * channels * (size / 64) ** 3 * (1 + np.log2(1 + tau) / 10)
+        elif c.kind != "diffuse" and c.alpha >= SMOOTH_ALPHA:
+            seconds += (0.7 * (size / 64) ** 1.8 if c.kind == "conductor"
+                        else 1.3 * (size / 80) ** 1.6)
+        seconds += 0.02 * (size / 64) ** 3
+    return seconds * m / 40
 
 
 def clear_cache() -> None:

@@ -23,10 +23,10 @@ column sums of ``M_0`` are the component's directional albedos.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
+from tm_core.cache import bounded_cache
 from tm_core.models import ordinates
 
 __all__ = ["Grid", "make_grid", "segment_counts", "vndf_quadrature"]
@@ -55,7 +55,7 @@ def segment_counts(n_mu: int, n_segments: int) -> tuple[int, ...]:
     return (n_mu,) + (max(8, n_mu // 4),) * (n_segments - 1)
 
 
-@lru_cache(maxsize=32)
+@bounded_cache(maxsize=32)
 def make_grid(breaks: tuple[float, ...], n_mu: int) -> Grid:
     """Ordinates for the sorted distinct indices ``breaks``: :func:`segment_counts` of them per
     segment."""
@@ -76,7 +76,7 @@ def make_grid(breaks: tuple[float, ...], n_mu: int) -> Grid:
     return Grid(breaks, np.concatenate(s_all), np.concatenate(e_all), np.concatenate(w_all))
 
 
-@lru_cache(maxsize=16)
+@bounded_cache(maxsize=16)
 def vndf_quadrature(n_az: int, n_h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A deterministic quadrature of the VNDF sampler's uniforms: (u1, u2, weight), flat.
 

@@ -24,6 +24,7 @@ is removed too: it is evaluated at the true directions.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -155,8 +156,12 @@ def _exact_surface(top: Component | None, below: tuple[Component, ...],
     return None, tau, -1
 
 
-def build(stack: Stack, orders: int, n_mu: int, quad: Quadrature) -> System:
-    """The direction-independent solution of ``stack`` (see the module docstring)."""
+def build(stack: Stack, orders: int, n_mu: int, quad: Quadrature,
+          progress: Callable[[float], None] | None = None) -> System:
+    """The direction-independent solution of ``stack`` (see the module docstring).
+
+    ``progress`` receives the fraction of the components' blocks built (0 to 1), after each.
+    """
     comps = tuple(c for c in stack.components() if not c.is_null)
     n_ch, n0 = stack.n_channels, stack.ambient_ior
     idx = {n0} | {c.n_below for c in comps if c.kind == "interface"}
@@ -174,13 +179,20 @@ def build(stack: Stack, orders: int, n_mu: int, quad: Quadrature) -> System:
         P = np.zeros((n_e + 1, n_e + 1, orders, n_ch))
         return System(g, n0, top, top_rough, exact, tau, below, np.concatenate([[1.0], mu_e]),
                       P, np.zeros((n_ch, n_e + 1)), n_ch)
-    blocks = [block(c, g, n_ch, orders, quad) for c in below]
+    n_blocks = len(below) + (top is not None)
+    blocks = []
+    for c in below:
+        blocks.append(block(c, g, n_ch, orders, quad))
+        if progress is not None:
+            progress(len(blocks) / n_blocks)
     R_B, r_B = blocks[-1].R, blocks[-1].r
     for b in reversed(blocks[:-1]):
         R_B, r_B = _add(b, R_B, r_B)
     R_B = np.broadcast_to(R_B, (orders, n_ch) + R_B.shape[-2:])
     r_B = np.broadcast_to(r_B, (n_ch, R_B.shape[-1]))
     top_blk = block(top, g, n_ch, orders, quad) if top is not None else None
+    if progress is not None:
+        progress(1.0)
     if top_blk is not None:
         assert top_blk.Rb is not None and top_blk.rb is not None
         Q = _solve_loop(R_B, np.broadcast_to(top_blk.Rb, R_B.shape), R_B)
