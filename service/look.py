@@ -7,9 +7,10 @@ World frame: +y up, +z towards the camera, +x to the right of the image.
 
 * ``studio`` (the default): a photographic studio built from closed-form pieces, no image file.
   A grey cyclorama, ``A + B y + C erf(y / (sqrt 2 s))`` (a floor a little darker than the walls,
-  a soft horizon, walls brightening upwards), lit by three rectangular softboxes of uniform
-  radiance: a key light (upper left, or where ``light`` puts it), a dim fill (right) and a strip
-  light above and behind the sphere (a rim on its top edge). See :data:`STUDIO_BOXES`.
+  a soft horizon at scene mid-grey 0.18, walls brightening upwards), lit by three rectangular
+  softboxes of uniform radiance: a key light (upper left, or where ``light`` puts it), a dim fill
+  (right) and a strip light above and behind the sphere (a rim on its top edge). See
+  :data:`STUDIO_BOXES`.
 * ``sky``: a bright horizon blending into a blue zenith, a dim warm ground (the old default).
 * ``uniform``: the same radiance everywhere (the white furnace).
 
@@ -36,10 +37,22 @@ sharp reflections.
 Display
 -------
 Scene-linear Rec.709 radiance, scaled by ``2**exposure``, goes through OpenColorIO's built-in
-ACES studio config (``ocio://studio-config-latest``), view "ACES 2.0 - SDR 100 nits (Rec.709)"
-on the "sRGB - Display": a filmic tone curve that rolls highlights off instead of clipping them.
-Without the ``opencolorio`` package the picture falls back to a clamped sRGB encoding (and says
-so in its caption).
+ACES 1.3 studio config (:data:`OCIO_CONFIG`), view "ACES 1.0 - SDR Video" on the "sRGB -
+Display": a filmic tone curve (scene 0.18 to display 0.356) that rolls highlights off up to
+about scene 16 instead of clipping them at 1. ACES 2.0's SDR view ("ACES 2.0 - SDR 100 nits
+(Rec.709)", the newer config's default) was the default before: its path to white takes the
+colour out of every bright tone, so gold could not be both bright and saturated (measured on
+the Johnson and Christy gold, :data:`REFERENCE_GOLD_F0`: ACES 2.0 keeps 85 % of its CIE 1976
+u'v' saturation up to display L* 54, ACES 1.0 up to L* 70, a clamped sRGB encoding up to L* 90;
+benchmarks/look_gold.py, docs/previews.md). Without the ``opencolorio`` package the picture
+falls back to a clamped sRGB encoding (and says so in its caption).
+
+Measuring the look
+------------------
+:func:`display_luv` gives CIE 1976 L*, the u'v' saturation s_uv and the hue h_uv of displayed
+sRGB values: s_uv and h_uv depend on chromaticity only, so a colour and a darker or brighter copy
+of it measure alike, and a view transform's loss of colour is their drop. The tests compare a
+gold sphere's highlight with :data:`REFERENCE_GOLD_F0` this way.
 """
 
 from __future__ import annotations
@@ -47,20 +60,28 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cache
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 __all__ = [
+    "ACES_1_VIEW",
+    "ACES_2_VIEW",
     "ENVIRONMENTS",
     "LOBE_MIXTURE",
     "OCIO_CONFIG",
     "OCIO_DISPLAY",
     "OCIO_VIEW",
+    "REFERENCE_GOLD_F0",
     "SIGMA_MAX",
     "STUDIO_BOXES",
+    "STUDIO_CYCLORAMA",
+    "VIEW",
+    "Cyclorama",
+    "OcioView",
     "Softbox",
     "display_encode",
+    "display_luv",
     "environment_radiance",
     "erf",
     "filtered_radiance",
@@ -71,15 +92,55 @@ __all__ = [
 ]
 
 ENVIRONMENTS = ("studio", "sky", "uniform")
-OCIO_CONFIG = "ocio://studio-config-latest"
 OCIO_DISPLAY = "sRGB - Display"
-OCIO_VIEW = "ACES 2.0 - SDR 100 nits (Rec.709)"
 OCIO_SOURCE = "Linear Rec.709 (sRGB)"
 
-#: Cyclorama: radiance ``A + B y + C erf(y / (sqrt 2 S))``: 0.015 at the floor's nadir, 0.045
-#: just below the horizon, 0.075 just above it, 0.105 at the zenith. A dark studio: metals read
-#: by their reflections of the softboxes, and ACES keeps the chroma of the darker tones.
-_CYC_A, _CYC_B, _CYC_C, _CYC_S = 0.06, 0.03, 0.015, 0.03
+
+class OcioView(NamedTuple):
+    """A view of one of OpenColorIO's built-in configs on its "sRGB - Display"; ``caption`` is
+    how a picture's caption names it."""
+
+    config: str
+    view: str
+    caption: str
+
+
+#: The preview's view: ACES 1.0 SDR of the built-in ACES 1.3 studio config, named by its version
+#: (not "-latest", which is now the ACES 2.0 config): the same picture from OpenColorIO >= 2.4.
+ACES_1_VIEW = OcioView("ocio://studio-config-v2.2.0_aces-v1.3_ocio-v2.4", "ACES 1.0 - SDR Video",
+                       "ACES 1.0 SDR (OCIO)")
+#: ACES 2.0 SDR of the ACES 2.1 studio config (OpenColorIO >= 2.6): the default before, kept for
+#: comparison (benchmarks/look_gold.py).
+ACES_2_VIEW = OcioView("ocio://studio-config-v5.0.0_aces-v2.1_ocio-v2.6",
+                       "ACES 2.0 - SDR 100 nits (Rec.709)", "ACES 2.0 SDR (OCIO)")
+VIEW = ACES_1_VIEW
+OCIO_CONFIG, OCIO_VIEW = VIEW.config, VIEW.view
+
+#: Normal-incidence reflectance of gold in linear Rec.709: the Johnson and Christy (1972) n, k
+#: (refractiveindex.info main/Au/nk/Johnson, the ``gold`` preset's source, interpolated linearly
+#: in wavelength) turned into F0(lambda) = |(N - 1) / (N + 1)|^2, integrated with the CIE 1931
+#: 2-degree observer under D65 (1 nm steps, 360-780 nm) and taken to Rec.709 primaries (the
+#: derivation: docs/previews.md). Red is above 1: the Rec.709 red weight is negative in the
+#: blue-green, where gold reflects little. The reference the look's tests hold a gold sphere to;
+#: the 3-band preset's F0 (0.942, 0.704, 0.403) has 84 % of its u'v' saturation.
+REFERENCE_GOLD_F0 = (1.0376, 0.7284, 0.3646)
+
+
+class Cyclorama(NamedTuple):
+    """The studio's backdrop: radiance ``a + b y + c erf(y / (sqrt 2 s))`` in the world
+    direction of height y; ``s`` (radians) is the horizon's softness."""
+
+    a: float
+    b: float
+    c: float
+    s: float
+
+
+#: 0.045 at the floor's nadir, 0.135 just below the horizon, 0.225 just above it (the horizon at
+#: scene mid-grey 0.18), 0.315 at the zenith. A metal shows what it reflects: in the darker studio
+#: used before (a third of these levels) a gold sphere's body sat at display L* 20-35, brown.
+#: Read at each render (a script may set another).
+STUDIO_CYCLORAMA = Cyclorama(0.18, 0.09, 0.045, 0.03)
 #: Edge softness (radians) of the softboxes, so that a mirror shows an anti-aliased edge.
 _EDGE = 0.01
 
@@ -211,8 +272,9 @@ def _box_response(box: Softbox, w: np.ndarray, sigma: np.ndarray) -> np.ndarray:
 
 def _cyclorama(w: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     y = w[..., 1]
-    s = np.sqrt(2.0 * (_CYC_S**2 + sigma * sigma))
-    return _CYC_A + _CYC_B * np.exp(-sigma * sigma) * y + _CYC_C * erf(y / s)
+    cyc = STUDIO_CYCLORAMA
+    s = np.sqrt(2.0 * (cyc.s**2 + sigma * sigma))
+    return cyc.a + cyc.b * np.exp(-sigma * sigma) * y + cyc.c * erf(y / s)
 
 
 def _sky(y: np.ndarray) -> np.ndarray:
@@ -305,30 +367,59 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
 
 
 @cache
-def _ocio_processor() -> Any | None:
-    """OpenColorIO's CPU processor for the view transform, or None without the package."""
+def _ocio_processor(view: OcioView = VIEW) -> Any | None:
+    """OpenColorIO's CPU processor for ``view``, or None without the package."""
     try:
         # optional at run time (a clamped sRGB fallback), so the checker may not find it either
         import PyOpenColorIO as ocio  # type: ignore[import-not-found, unused-ignore]
     except ImportError:
         return None
-    config = ocio.Config.CreateFromFile(OCIO_CONFIG)
-    transform = ocio.DisplayViewTransform(src=OCIO_SOURCE, display=OCIO_DISPLAY, view=OCIO_VIEW)
+    config = ocio.Config.CreateFromFile(view.config)
+    transform = ocio.DisplayViewTransform(src=OCIO_SOURCE, display=OCIO_DISPLAY, view=view.view)
     return config.getProcessor(transform).getDefaultCPUProcessor()
 
 
-def view_name() -> str:
+def view_name(view: OcioView | None = VIEW) -> str:
     """The view transform :func:`display_encode` applies, as a caption names it."""
-    return "ACES 2.0 SDR (OCIO)" if _ocio_processor() is not None else "sRGB, clamped"
+    if view is None or _ocio_processor(view) is None:
+        return "sRGB, clamped"
+    return view.caption
 
 
-def display_encode(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+def display_encode(
+    linear: np.ndarray, exposure: float = 0.0, view: OcioView | None = VIEW
+) -> np.ndarray:
     """Display values in [0, 1] (..., 3) of scene-linear Rec.709 ``linear`` times 2**exposure,
-    through the ACES 2.0 SDR view of OpenColorIO's studio config (clamped sRGB without OCIO)."""
+    through ``view`` (default: ACES 1.0 SDR of OpenColorIO's ACES 1.3 studio config); ``None``,
+    or no OpenColorIO: the clamped sRGB encoding."""
     x = np.asarray(linear, dtype=float) * 2.0**exposure
-    proc = _ocio_processor()
+    proc = None if view is None else _ocio_processor(view)
     if proc is None:
         return srgb_encode(x)
     buf = np.ascontiguousarray(np.maximum(x, 0.0).reshape(-1, 3), dtype=np.float32)
     proc.applyRGB(buf)
     return np.clip(buf.reshape(x.shape).astype(float), 0.0, 1.0)
+
+
+#: sRGB (Rec.709 primaries, D65) linear RGB to CIE XYZ (IEC 61966-2-1).
+_XYZ_FROM_RGB = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722],
+                          [0.0193, 0.1192, 0.9505]])
+#: u', v' of the D65 white.
+_UV_WHITE = (0.1978, 0.4683)
+
+
+def display_luv(display: np.ndarray) -> np.ndarray:
+    """CIE 1976 (L*, s_uv, h_uv) (..., 3) of sRGB-encoded display values (..., 3) in [0, 1].
+
+    L* is the lightness (0-100); s_uv = 13 |(u', v') - (u'_n, v'_n)| the saturation and h_uv the
+    hue angle (degrees, [0, 360)) about the D65 white: both depend on the chromaticity alone
+    (CIE 15:2004, 8.2.2), so a view's loss of colour at any brightness shows as a drop of s_uv.
+    """
+    v = np.clip(np.asarray(display, dtype=float), 0.0, 1.0)
+    lin = np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+    x, y, z = np.moveaxis(lin @ _XYZ_FROM_RGB.T, -1, 0)
+    den = np.maximum(x + 15.0 * y + 3.0 * z, 1e-12)
+    du, dv = 4.0 * x / den - _UV_WHITE[0], 9.0 * y / den - _UV_WHITE[1]
+    lightness = np.where(y > (6 / 29) ** 3, 116.0 * np.cbrt(y) - 16.0, y * (29 / 3) ** 3)
+    hue = np.degrees(np.arctan2(dv, du)) % 360.0
+    return np.stack([lightness, 13.0 * np.hypot(du, dv), hue], axis=-1)
