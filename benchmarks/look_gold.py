@@ -1,6 +1,6 @@
 """Does gold read as gold in the preview? Which part of the look decides it, measured.
 
-    .venv/bin/python benchmarks/look_gold.py [--size 128]
+    .venv/bin/python benchmarks/look_gold.py [--size 128] [--pictures docs/images]
 
 Everything is measured side by side in one run (no timing: the numbers are colours and do not
 depend on the machine's load). Colours are CIE 1976 L* u'v' of the displayed sRGB values
@@ -19,6 +19,9 @@ Christy gold integrated over the visible spectrum (:data:`service.look.REFERENCE
    0.98: a conductor reflects at most 1) to measure how much the 3-band preset's paler colour
    costs. Columns: display mean (0-255), the sphere's mean L*, and its highlight (the brightest
    quarter of its pixels): median L*, s_uv over the reference's, hue minus the reference's.
+
+``--pictures docs/images`` also writes the README's before/after pair (gold_before.png: the old
+studio through ACES 2.0; gold_after.png: the default look), bare gold and coated_gold.
 
 Targets (tests/service/test_look.py asserts them for the default look): the highlight at
 >= 0.70 of the reference's saturation, within 6 degrees of its hue, the sphere's mean L* >= 40.
@@ -118,10 +121,34 @@ def sphere_table(size: int) -> list[str]:
     return misses
 
 
+def pictures_pair(folder: Path, size: int) -> None:
+    """gold_before.png (old studio, ACES 2.0) and gold_after.png (the default look): bare gold
+    and examples/coated_gold.json side by side, model only, ``size`` px each, no caption."""
+    from PIL import Image
+
+    gold = Stack((Conductor(*preset("gold"), 0.2),), name="gold")
+    spec = StackSpec.model_validate(load_json((ROOT / "examples/coated_gold.json").read_text()))
+    new_cyc = look.STUDIO_CYCLORAMA
+    for name, cyc, view in (("gold_before", OLD_CYCLORAMA, look.ACES_2_VIEW),
+                            ("gold_after", new_cyc, look.VIEW)):
+        look.STUDIO_CYCLORAMA = cyc
+        tiles = [look.display_encode(pictures.render_sphere(st, size=size).model,
+                                     pictures.EXPOSURE, view)
+                 for st in (gold, stacks.stack_for_model(spec, "tmx"))]
+        look.STUDIO_CYCLORAMA = new_cyc
+        rgb = np.round(np.concatenate(tiles, axis=1) * 255).astype(np.uint8)
+        Image.fromarray(rgb).save(folder / f"{name}.png", optimize=True)
+        print(f"wrote {folder / name}.png")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=128, help="sphere side in pixels")
+    parser.add_argument("--pictures", type=Path, metavar="FOLDER",
+                        help="also write gold_before.png and gold_after.png (256 px spheres)")
     args = parser.parse_args()
+    if args.pictures is not None:
+        pictures_pair(args.pictures, 256)
     ramp_table()
     misses = sphere_table(args.size)
     print(f"\ntargets for the default look (new studio, {look.view_name()}): highlight s/ref >= "

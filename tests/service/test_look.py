@@ -62,7 +62,7 @@ def gold_look(stack: Stack, view: look.OcioView | None = look.VIEW) -> tuple[flo
 @needs_ocio
 @pytest.mark.parametrize("make", [bare_gold, coated_gold], ids=["gold", "coated_gold"])
 def test_gold_reads_as_gold(make):
-    # measured (64 px): gold 0.74 / +4 deg / L* 46; coated_gold 1.08 / -2 deg / L* 42. The 3-band
+    # measured (64 px): gold 0.73 / +4 deg / L* 45.5; coated_gold 1.08 / -2 deg / L* 42. The 3-band
     # preset alone has 84 % of the reference's saturation (next test), so 0.70 leaves the view
     # and the studio 14 % of it to lose
     sat, dh, mean_l = gold_look(make())
@@ -76,12 +76,11 @@ def test_the_old_look_made_gold_bronze(monkeypatch):
     # the same measure fails the previous default, ACES 2.0 in the darker studio: measured
     # highlight 0.64 of the reference's saturation, the sphere's mean L* 33 (display mean
     # (89, 77, 59)); each change alone is not enough either
+    assert gold_look(bare_gold(), look.ACES_2_VIEW)[0] < 0.70  # ACES 2.0, new studio: 0.57
     monkeypatch.setattr(look, "STUDIO_CYCLORAMA", OLD_CYCLORAMA)
     sat, _, mean_l = gold_look(bare_gold(), look.ACES_2_VIEW)
     assert sat < 0.70 and mean_l < 40.0
     assert gold_look(bare_gold())[2] < 40.0  # ACES 1.0, darker studio: L* 35
-    monkeypatch.setattr(look, "STUDIO_CYCLORAMA", look.Cyclorama(0.18, 0.09, 0.045, 0.03))
-    assert gold_look(bare_gold(), look.ACES_2_VIEW)[0] < 0.70  # ACES 2.0, new studio: 0.57
 
 
 def test_preset_gold_is_paler_than_the_reference():
