@@ -68,6 +68,9 @@ OVERSHOOT_WEIGHT = 10.0
 BALANCE_ROUNDS = 4
 #: Candidate node weights, as multiples of the target's peak energy (capped at 1).
 WEIGHT_FACTORS = np.array([1.0, 1.25, 1.6, 2.2, 3.2, 5.0, 10.0, 1e9])
+#: Schlick exponent of every lobe in the topology-constrained fit (``fit_targets(fixed=True)``):
+#: the classic Schlick curve.
+FIXED_EXPONENT = 5.0
 #: Significant digits of exported parameters (deterministic, float32-safe).
 SIG_DIGITS = 6
 #: The default largest number of exported lobes per material, the one definition (``convert``,
@@ -327,7 +330,9 @@ def _weights(targets: Sequence[LobeTarget]) -> np.ndarray:
 
 
 def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA_DEG,
-                balance: float | None = None) -> list[tuple[GSLobe, np.ndarray]]:
+                balance: float | None = None, under: network.Leaf | None = None,
+                offset: np.ndarray | None = None, fixed: bool = False
+                ) -> list[tuple[GSLobe, np.ndarray]]:
     """Fit every target; returns (exported lobe, its rendered albedo (M, C)) per target.
 
     Energy model of a lobe with node weight w and colours c = a / w (a: "effective" colours):
@@ -345,6 +350,14 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     With ``balance`` (the weight lam of the per-lobe terms) and more than one target, the
     colours are finally re-solved jointly so that the lobes' sum follows the summed targets
     (:func:`_balance`).
+
+    ``under``: the neutral node every lobe is layered under (the coat); the lobes' albedos are
+    then those that reach the viewer through it, ``network.vndf_quadrature(..., under=)``.
+    ``offset`` (M, C): added to the summed targets of the joint balance (the model's coat lobe
+    minus the exported coat's albedo, so the sum makes up for the coat's difference).
+    ``fixed``: node weight 1 and exponent ``FIXED_EXPONENT`` for every lobe, colours by least
+    squares from c = 0 (and the joint balance): no grid choice, so the colours vary smoothly
+    with smoothly varying targets (the topology-constrained fit of the bake).
     """
     if not targets:
         return []
@@ -352,30 +365,37 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     m, kn = mu.size, len(targets)
     joint = balance is not None and kn > 1
     alphas = np.array([round_sig(representative_alpha(t, theta_deg)) for t in targets])
-    x, w, _ = network.vndf_quadrature(np.tile(mu, kn), np.repeat(alphas, m))   # (K*M, Q)
+    retro = np.repeat(np.array([t.retro for t in targets], dtype=bool), m)
+    x, w, _ = network.vndf_quadrature(np.tile(mu, kn), np.repeat(alphas, m), under=under,
+                                      retro=retro)                              # (K*M, Q)
     ess = network.ess_analytic(mu[None, :], alphas[:, None])                   # (K, M)
     k = (1.0 - ess) / ess
     omega = np.full(m, 1.0 / m)
     e = np.stack([t.energy for t in targets])                                  # (K, M, C)
-    wsel, p = _weight_and_exponent(_histograms(x, w), k, e, round_sig(_weights(targets)), omega)
+    if fixed:
+        wsel, p = np.ones(kn), np.full(kn, FIXED_EXPONENT)
+    else:
+        wsel, p = _weight_and_exponent(_histograms(x, w), k, e, round_sig(_weights(targets)),
+                                       omega)
     mom_p = _exact_moments(x, w, np.repeat(p, m)).reshape(kn, m, 5)
     ksel = k / wsel[:, None]
     up = wsel[:, None]
-    if joint:
+    if joint or fixed:
         # the joint balance below re-solves every colour: plain least squares is a start
         a_eff, b_eff, _, _ = _solve_colors(mom_p, ksel, e, omega, iters=6, upper=up)
     else:
         a_eff, b_eff = _lone_colors(mom_p, ksel, e, up)
     c0 = round_sig(np.clip(a_eff / up, 0.0, 1.0))
     c90 = round_sig(np.clip(b_eff / up, 0.0, 1.0))
-    flat = np.all(np.abs(c90 - c0) <= 1e-5, axis=-1)
+    flat = np.all(np.abs(c90 - c0) <= 1e-5, axis=-1) & (not fixed)
     c90 = np.where(flat[:, None], c0, c90)
     p = np.where(flat, 5.0, p)
     mom_f = np.where(flat[:, None, None],
                      _exact_moments(x, w, np.array(5.0)).reshape(kn, m, 5) if flat.any()
                      else mom_p, mom_p)
-    if balance is not None and joint:
-        c0, c90 = _balance(mom_f, k, wsel, c0, c90, e, np.full(kn, float(balance)))
+    if balance is not None and (joint or offset is not None):
+        c0, c90 = _balance(mom_f, k, wsel, c0, c90, e, np.full(kn, float(balance)), offset,
+                           rounds=1 if fixed else BALANCE_ROUNDS)
     energy = wsel[:, None, None] * network.energy_from_moments(mom_f, k, c0[:, None, :],
                                                                c90[:, None, :])
     out = []
@@ -455,7 +475,8 @@ def _lone_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, upper: np.ndarra
 
 
 def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90: np.ndarray,
-             e: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             e: np.ndarray, lam: np.ndarray, offset: np.ndarray | None = None,
+             rounds: int = BALANCE_ROUNDS) -> tuple[np.ndarray, np.ndarray]:
     """Re-solve all lobes' colours together so that their *sum* follows the model's albedo.
 
     Minimises, per channel, sum_m (sum_j E_j - sum_j e_j)^2 + sum_j lam_j sum_m (E_j - e_j)^2 over
@@ -469,11 +490,13 @@ def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90
 
     mom : (K, M, 5); k : (K, M) = (1 - Ess) / Ess; wt : (K,) node weights; c0, c90 : (K, C)
     start; e : (K, M, C) targets;
-    lam : (K,) weights of the per-lobe terms.
+    lam : (K,) weights of the per-lobe terms; offset : (M, C) or None, added to the summed
+    targets; rounds : the number of rounds (1: plain least squares, which varies smoothly with
+    the targets; the best-of-rounds choice of more rounds may not).
     Returns c0, c90 (K, C), rounded to 6 significant digits.
     """
     kn, m = k.shape
-    etot = e.sum(0)                                                          # (M, C)
+    etot = e.sum(0) + (0.0 if offset is None else offset)                    # (M, C)
     sq = np.sqrt(np.asarray(lam, dtype=float))[:, None, None]                # (K, 1, 1)
     m0, m1, m2, m3, m4 = (mom[..., i, None] for i in range(5))               # (K, M, 1)
     kk, w = k[..., None], wt[:, None, None]
@@ -545,7 +568,7 @@ def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90
     a, b = np.clip(c0, 0.0, 1.0), np.clip(c90, 0.0, 1.0)
     out0, out9, out_err = a, b, np.full(e.shape[-1], np.inf)
     omega = np.ones((e.shape[-1], m))
-    for _ in range(BALANCE_ROUNDS):
+    for _ in range(rounds):
         sw = np.sqrt(omega)
         a, b = solve(a, b)
         r_tot = np.abs(parts(a, b)[0].sum(0) - etot).T                       # (C, M)

@@ -35,7 +35,7 @@ from usd_export.fit import (
     theta_weights,
 )
 
-__all__ = ["ALIKE_LOG_ALPHA", "NEGLIGIBLE", "ZERO", "merge_targets"]
+__all__ = ["ALIKE_LOG_ALPHA", "NEGLIGIBLE", "ZERO", "merge_targets", "topology_groups"]
 
 #: A lobe whose energy never exceeds this (any channel, any angle) is merged into a neighbour
 #: with the same retro flag.
@@ -125,3 +125,52 @@ def merge_targets(targets: Sequence[LobeTarget], max_lobes: int = DEFAULT_MAX_LO
         assert pair is not None  # >= 2 groups, finite positive costs (fit_lobes checks)
         merge(pair)
     return groups
+
+
+#: Roughness centres of the topology-constrained groups (:func:`topology_groups`): n groups of
+#: one retro flag sit log-uniformly on this range.
+TOPOLOGY_ALPHA_RANGE = (0.03, 1.0)
+
+
+def topology_groups(targets: Sequence[LobeTarget], retro: Sequence[bool],
+                    theta_deg: np.ndarray = FIT_THETA_DEG) -> list[LobeTarget]:
+    """Exactly ``len(retro)`` groups, the i-th with retro flag ``retro[i]``, by a soft split.
+
+    For the topology-constrained fit. The groups of one retro flag have fixed roughness centres,
+    log-uniform on ``TOPOLOGY_ALPHA_RANGE``; each target's energy is split between them with
+    Gaussian weights in the distance of its representative log-roughness to each centre
+    (width: half the centres' spacing, at least 0.35), normalised. A target whose flag has no
+    group goes to the groups of the other flag. The weights are smooth functions of the targets'
+    values and nothing else is chosen, so neighbouring stacks get neighbouring groups (no merge
+    decision to flip). Each group's roughness curve is the energy-weighted mean of its shares'.
+    """
+    if not targets:
+        raise ValueError("topology: the stack has no lobes to fit")
+    like = targets[0]
+    la = np.log([representative_alpha(t, theta_deg) for t in targets])
+    share = np.zeros((len(retro), len(targets)))
+    for flag in (False, True):
+        slots = [i for i, r in enumerate(retro) if r == flag]
+        if not slots:
+            continue
+        lo, hi = (float(np.log(v)) for v in TOPOLOGY_ALPHA_RANGE)
+        centres = np.linspace(lo, hi, len(slots)) if len(slots) > 1 else np.array([0.5 * (lo + hi)])
+        width = max(0.5 * (hi - lo) / max(len(slots) - 1, 1), 0.35)
+        mine = [j for j, t in enumerate(targets)
+                if t.retro == flag or not any(r == t.retro for r in retro)]
+        q = -0.5 * ((la[mine][None, :] - centres[:, None]) / width) ** 2
+        g = np.exp(q - q.max(0, keepdims=True))
+        share[np.ix_(slots, mine)] = g / g.sum(0, keepdims=True)
+    out = []
+    for i, flag in enumerate(retro):
+        energy = np.sum([share[i, j] * t.energy for j, t in enumerate(targets)], axis=0)
+        ew = np.array([share[i, j] * t.energy.mean(-1) for j, t in enumerate(targets)])
+        tot = ew.sum(0)
+        alphas = np.array([t.alpha for t in targets])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            alpha = np.where(tot > 0, (ew * alphas).sum(0) / np.where(tot > 0, tot, 1.0),
+                             np.exp(np.log(alphas).mean(0)))
+        members = tuple(sorted(m for j, t in enumerate(targets) if share[i, j] > 1e-3
+                               for m in t.members))
+        out.append(LobeTarget(np.zeros_like(like.energy) + energy, alpha, flag, members))
+    return out

@@ -31,19 +31,34 @@ MaterialX's GLSL source. Below: a deterministic quadrature of one lobe's reflect
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import ClassVar, NamedTuple, TypeAlias
 
 import numpy as np
 
+from tm_core.kernels.fresnel import fresnel_dielectric
+
 __all__ = [
     "EPS",
+    "Add",
+    "DielectricBsdf",
     "GSLobe",
+    "Input",
+    "Layer",
+    "Leaf",
+    "Network",
+    "Node",
+    "OrenNayarBsdf",
+    "Value",
     "albedo",
     "compensation",
     "energy_from_moments",
     "ess_analytic",
     "evaluate",
+    "ior_to_f0",
+    "leaf_albedos",
+    "leaf_directions",
     "schlick",
     "schlick_moments",
     "vndf_quadrature",
@@ -70,21 +85,47 @@ _ESS_COEFFS = np.array(
 )
 
 
+#: A MaterialX input's value as written: float, colour / vector (tuple), boolean or string.
+Value: TypeAlias = float | tuple[float, ...] | bool | str
+#: (MaterialX input name, MaterialX type, value) of one input a node writes.
+Input: TypeAlias = tuple[str, str, Value]
+
+
+def _color3(c: tuple[float, ...]) -> tuple[float, float, float]:
+    """A colour of 1 or 3 channels as MaterialX ``color3`` (one channel becomes grey)."""
+    v = tuple(float(x) for x in c)
+    if len(v) == 1:
+        return (v[0], v[0], v[0])
+    if len(v) != 3:
+        raise ValueError(f"colour: need 1 or 3 channels, got {len(v)}")
+    return (v[0], v[1], v[2])
+
+
+def _weight_input(weight: float) -> tuple[Input, ...]:
+    """``weight``, always written (so that a node's input names never depend on its values)."""
+    return (("weight", "float", float(weight)),)
+
+
 @dataclass(frozen=True, slots=True)
 class GSLobe:
-    """One exported ``generalized_schlick_bsdf`` lobe (color82 = 1).
+    """One exported ``generalized_schlick_bsdf`` lobe (a leaf of the network).
 
     color0, color90 : tuple of C float   Schlick curve at V.H = 1 and V.H = 0, in [0, 1] (C = 3
                                          in the files; the fitter works with the model's C)
     exponent : float                     Schlick exponent, > 0
     alpha : float                        GGX roughness (isotropic, MaterialX ``roughness = (a, a)``)
-    retro : bool                         ``retroreflective``
+    retro : bool                         ``retroreflective`` (MaterialX >= 1.39.5 only)
     weight : float                       the node's ``weight``, in (0, 1]. It scales the response
                                          but not the compensation's F, so weight w with colours
                                          c / w keeps the linear energy and raises the
                                          compensation term: a dim rough lobe written as a
                                          "bright lobe at low weight" keeps its energy flat in mu
+
+    ``color82`` is never written: its default (1, 1, 1) switches the F82 term off in 1.39, and
+    MaterialX 1.38 has no such input, so both read the same curve.
     """
+
+    category: ClassVar[str] = "generalized_schlick_bsdf"
 
     color0: tuple[float, ...]
     color90: tuple[float, ...]
@@ -92,6 +133,16 @@ class GSLobe:
     alpha: float
     retro: bool = False
     weight: float = 1.0
+
+    def inputs(self) -> tuple[Input, ...]:
+        """The inputs written: weight, color0, color90, exponent, roughness, [retroreflective]."""
+        out = _weight_input(self.weight) + (
+            ("color0", "color3", _color3(self.color0)),
+            ("color90", "color3", _color3(self.color90)),
+            ("exponent", "float", float(self.exponent)),
+            ("roughness", "vector2", (float(self.alpha), float(self.alpha))),
+        )
+        return out + ((("retroreflective", "boolean", True),) if self.retro else ())
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -102,6 +153,136 @@ class GSLobe:
             "retroreflective": self.retro,
             "weight": self.weight,
         }
+
+
+@dataclass(frozen=True, slots=True)
+class DielectricBsdf:
+    """``dielectric_bsdf`` in reflection (``scatter_mode`` R): a neutral dielectric interface.
+
+    ior : float      index of refraction (exact dielectric Fresnel, F0 = ((n-1)/(n+1))^2, F90 = 1)
+    alpha : float    GGX roughness (isotropic)
+    weight : float   the node's weight
+
+    ``tint`` is left at its default (1, 1, 1): the interface reflects neutrally; what a coloured
+    coat absorbs tints what is under it (:class:`Layer`), not its reflection.
+    """
+
+    category: ClassVar[str] = "dielectric_bsdf"
+
+    ior: float
+    alpha: float
+    weight: float = 1.0
+
+    def inputs(self) -> tuple[Input, ...]:
+        """The inputs written: weight, ior, roughness, scatter_mode = "R"."""
+        return _weight_input(self.weight) + (
+            ("ior", "float", float(self.ior)),
+            ("roughness", "vector2", (float(self.alpha), float(self.alpha))),
+            ("scatter_mode", "string", "R"),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class OrenNayarBsdf:
+    """``oren_nayar_diffuse_bsdf`` (without energy compensation, the 1.38 form).
+
+    color : tuple of C float   albedo colour, in [0, 1]
+    roughness : float          Oren-Nayar sigma (MaterialX ``roughness``), >= 0
+    weight : float             the node's weight
+    """
+
+    category: ClassVar[str] = "oren_nayar_diffuse_bsdf"
+
+    color: tuple[float, ...]
+    roughness: float
+    weight: float = 1.0
+
+    def inputs(self) -> tuple[Input, ...]:
+        """The inputs written: weight, color, roughness."""
+        return _weight_input(self.weight) + (
+            ("color", "color3", _color3(self.color)),
+            ("roughness", "float", float(self.roughness)),
+        )
+
+
+#: A leaf of the network: one pbrlib BSDF node.
+Leaf: TypeAlias = GSLobe | DielectricBsdf | OrenNayarBsdf
+
+
+@dataclass(frozen=True, slots=True)
+class Layer:
+    """``layer`` (ND_layer_bsdf): ``top`` over ``base``; the base's response is scaled by the
+    top's throughput (1 minus its directional albedo as MaterialX estimates it)."""
+
+    category: ClassVar[str] = "layer"
+
+    top: Node
+    base: Node
+
+
+@dataclass(frozen=True, slots=True)
+class Add:
+    """``add`` (ND_add_bsdf) of two or more parts, written as a chain of two-input nodes."""
+
+    category: ClassVar[str] = "add"
+
+    parts: tuple[Node, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.parts) < 2:
+            raise ValueError(f"Add: needs at least two parts, got {len(self.parts)}")
+
+
+#: A node of the network: a leaf BSDF or a combinator.
+Node: TypeAlias = GSLobe | DielectricBsdf | OrenNayarBsdf | Layer | Add
+
+
+def _leaves(node: Node) -> Iterator[Leaf]:
+    if isinstance(node, Layer):
+        yield from _leaves(node.top)
+        yield from _leaves(node.base)
+    elif isinstance(node, Add):
+        for part in node.parts:
+            yield from _leaves(part)
+    else:
+        yield node
+
+
+def _shape(node: Node) -> tuple[object, ...]:
+    if isinstance(node, Layer):
+        return ("layer", _shape(node.top), _shape(node.base))
+    if isinstance(node, Add):
+        return ("add",) + tuple(_shape(p) for p in node.parts)
+    return (node.category,) + tuple(name for name, _, _ in node.inputs())
+
+
+@dataclass(frozen=True, slots=True)
+class Network:
+    """One exported material: the tree of BSDF nodes under its ``surface``.
+
+    root : Node   a leaf, :class:`Layer` or :class:`Add`
+    """
+
+    root: Node
+
+    @property
+    def leaves(self) -> tuple[Leaf, ...]:
+        """The leaf nodes, depth first (a layer's top before its base), the order written."""
+        return tuple(_leaves(self.root))
+
+    @property
+    def topology(self) -> tuple[object, ...]:
+        """Hashable shape of the tree: nested tuples of node categories and, for leaves, the
+        names of the inputs written (values left out). Equal for two networks iff they write
+        the same tree of categories with the same input names."""
+        return _shape(self.root)
+
+    @classmethod
+    def sum_of(cls, lobes: Sequence[Leaf]) -> Network:
+        """The network of a plain sum of leaves (one leaf alone, else one :class:`Add`)."""
+        if not lobes:
+            raise ValueError("lobes: need at least one lobe")
+        return cls(lobes[0] if len(lobes) == 1 else Add(tuple(lobes)))
 
 
 def _params(lobes: Sequence[GSLobe]) -> tuple[np.ndarray, ...]:
@@ -118,7 +299,19 @@ def _params(lobes: Sequence[GSLobe]) -> tuple[np.ndarray, ...]:
     return c0, c90, p, a, r, wt
 
 
-def ess_analytic(cos_v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+def _ess_ab(cos_v: np.ndarray | float, alpha: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """The split-sum terms A, B of ``mx_ggx_dir_albedo_analytic`` (albedo = F0 A + F90 B)."""
+    x = np.clip(np.asarray(cos_v, dtype=float), EPS, 1.0)
+    y = np.clip(np.asarray(alpha, dtype=float), EPS, 1.0)
+    x, y = np.broadcast_arrays(x, y)
+    terms = np.stack([np.ones_like(x), x, y, x * y, x * x, y * y, x * x * y, x * y * y,
+                      x * x * y * y], axis=-1)
+    r = terms @ _ESS_COEFFS
+    ab = np.clip(r[..., :2] / r[..., 2:], 0.0, 1.0)
+    return ab[..., 0], ab[..., 1]
+
+
+def ess_analytic(cos_v: np.ndarray | float, alpha: np.ndarray | float) -> np.ndarray:
     """MaterialX's fitted GGX directional albedo, F0 = F90 = 1 (``mx_ggx_dir_albedo_analytic``).
 
     Parameters
@@ -130,17 +323,12 @@ def ess_analytic(cos_v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     -------
     (...) ndarray   A + B of the split-sum fit, each clipped to [0, 1] as in GLSL.
     """
-    x = np.clip(np.asarray(cos_v, dtype=float), EPS, 1.0)
-    y = np.clip(np.asarray(alpha, dtype=float), EPS, 1.0)
-    x, y = np.broadcast_arrays(x, y)
-    terms = np.stack([np.ones_like(x), x, y, x * y, x * x, y * y, x * x * y, x * y * y,
-                      x * x * y * y], axis=-1)
-    r = terms @ _ESS_COEFFS
-    ab = np.clip(r[..., :2] / r[..., 2:], 0.0, 1.0)
-    return ab[..., 0] + ab[..., 1]
+    a, b = _ess_ab(cos_v, alpha)
+    return a + b
 
 
-def compensation(cos_v: np.ndarray, alpha: np.ndarray, fresnel: np.ndarray) -> np.ndarray:
+def compensation(cos_v: np.ndarray | float, alpha: np.ndarray | float, fresnel: np.ndarray
+                 ) -> np.ndarray:
     """MaterialX's energy compensation ``1 + F (1 - Ess) / Ess`` (``mx_ggx_energy_compensation``).
 
     Parameters
@@ -167,18 +355,18 @@ def schlick(x: np.ndarray, color0: np.ndarray, color90: np.ndarray, exponent: np
     return color0 + (color90 - color0) * s
 
 
-def _lambda_terms(cos_t: np.ndarray, a2: np.ndarray) -> np.ndarray:
+def _lambda_terms(cos_t: np.ndarray, a2: np.ndarray | float) -> np.ndarray:
     return np.sqrt(a2 + (1.0 - a2) * np.square(cos_t))
 
 
-def _g2(cos_l: np.ndarray, cos_v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+def _g2(cos_l: np.ndarray, cos_v: np.ndarray, alpha: np.ndarray | float) -> np.ndarray:
     """Height-correlated Smith G2 of ``mx_ggx_smith_G2`` (cosines already clamped)."""
     a2 = np.square(alpha)
     den = _lambda_terms(cos_l, a2) * cos_v + _lambda_terms(cos_v, a2) * cos_l
     return 2.0 * cos_l * cos_v / den
 
 
-def _ndf(cos_h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+def _ndf(cos_h: np.ndarray, alpha: np.ndarray | float) -> np.ndarray:
     """``mx_ggx_NDF`` for isotropic alpha: 1 / (pi a^2 (|h_t|^2 / a^2 + h_z^2)^2)."""
     a2 = np.square(alpha)
     c2 = np.square(cos_h)
@@ -186,8 +374,145 @@ def _ndf(cos_h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     return 1.0 / (np.pi * a2 * np.square(denom))
 
 
-def evaluate(lobes: Sequence[GSLobe], wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-    """f cos(theta_o) of the exported network (sum of all lobes), as MaterialX GLSL renders it.
+def evaluate(net: Network | Sequence[GSLobe], wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+    """f cos(theta_o) of the exported network, as MaterialX GLSL renders it under a direct light.
+
+    Parameters
+    ----------
+    net : Network, or a sequence of GSLobe (their sum)
+    wi : (..., 3) unit vectors   direction to the viewer (MaterialX V), local frame, z = normal
+    wo : (..., 3) unit vectors   direction to the light (MaterialX L); broadcasts with ``wi``
+
+    Returns
+    -------
+    (..., C) ndarray   0 where either direction is below the horizon; C the largest channel
+    count of the leaves.
+    """
+    if not isinstance(net, Network):
+        return _evaluate_sum(net, wi, wo)
+    wi = np.asarray(wi, dtype=float)
+    wo = np.asarray(wo, dtype=float)
+    resp, _ = _direct(net.root, _Dirs.of(wi, wo), None, [0])
+    up = ((wi[..., 2] > 0) & (wo[..., 2] > 0))[..., None]
+    return np.where(up, resp, 0.0)
+
+
+class _Dirs:
+    """V, L and their products, shared by the leaves of one evaluation (CLOSURE_TYPE_REFLECTION).
+
+    ``flip`` gives the retroreflective variant (V replaced by reflect(-V, N)), cached.
+    """
+
+    def __init__(self, v: np.ndarray, l: np.ndarray) -> None:  # noqa: E741  (GLSL's L)
+        self.v, self.l = v, l
+        h = v + l
+        n = np.linalg.norm(h, axis=-1, keepdims=True)
+        self.h = np.divide(h, n, out=np.zeros_like(h), where=n > 0)
+        self.cos_v = np.clip(v[..., 2], EPS, 1.0)
+        self.cos_l = np.clip(l[..., 2], EPS, 1.0)
+        self.cos_vh = np.clip(np.sum(v * self.h, axis=-1), EPS, 1.0)
+        self.cos_h = self.h[..., 2]
+        self.cos_lv = np.clip(np.sum(l * v, axis=-1), EPS, 1.0)
+        self._flipped: _Dirs | None = None
+
+    @classmethod
+    def of(cls, wi: np.ndarray, wo: np.ndarray) -> _Dirs:
+        wi, wo = np.broadcast_arrays(wi, wo)
+        return cls(wi, wo)
+
+    def flipped(self) -> _Dirs:
+        if self._flipped is None:
+            self._flipped = _Dirs(self.v * np.array([-1.0, -1.0, 1.0]), self.l)
+        return self._flipped
+
+
+def _microfacet(d: _Dirs, alpha: float) -> np.ndarray:
+    """D G2 / (4 N.V) of ``mx_ggx_NDF`` and ``mx_ggx_smith_G2`` (alpha clamped like GLSL)."""
+    a = float(np.clip(alpha, EPS, 1.0))
+    return _ndf(d.cos_h, a) * _g2(d.cos_l, d.cos_v, a) / (4.0 * d.cos_v)
+
+
+def _gs_direct(lb: GSLobe, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
+    """``mx_generalized_schlick_bsdf``: response (..., C) and throughput (..., 1)."""
+    d = d.flipped() if lb.retro else d
+    c0 = np.maximum(np.asarray(lb.color0, dtype=float), 0.0)
+    c90 = np.maximum(np.asarray(lb.color90, dtype=float), 0.0)
+    a = float(np.clip(lb.alpha, EPS, 1.0))
+    f = schlick(d.cos_vh, c0, c90, np.asarray(lb.exponent, dtype=float))
+    comp = compensation(d.cos_v, a, f)
+    resp = (lb.weight * _microfacet(d, a))[..., None] * f * comp
+    ea, eb = _ess_ab(d.cos_v, a)
+    dir_albedo = (c0 * ea[..., None] + c90 * eb[..., None]) * comp
+    # The GLSL averages the three channels (dot with 1/3); a grey lobe's one channel is that.
+    return resp, 1.0 - lb.weight * dir_albedo.mean(axis=-1, keepdims=True)
+
+
+def ior_to_f0(ior: float) -> float:
+    """``mx_ior_to_f0``: ((n - 1) / (n + 1))^2, the normal-incidence reflectance of index n."""
+    return float(((ior - 1.0) / (ior + 1.0)) ** 2)
+
+
+def _dielectric_direct(lb: DielectricBsdf, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
+    """``mx_dielectric_bsdf`` in reflection: response and throughput, (..., 1) each (neutral)."""
+    a = float(np.clip(lb.alpha, EPS, 1.0))
+    f = fresnel_dielectric(d.cos_vh, np.asarray(lb.ior, dtype=float))[..., None]
+    comp = compensation(d.cos_v, a, f)
+    resp = (lb.weight * _microfacet(d, a))[..., None] * f * comp
+    ea, eb = _ess_ab(d.cos_v, a)
+    dir_albedo = (ior_to_f0(lb.ior) * ea + eb)[..., None] * comp
+    return resp, 1.0 - lb.weight * dir_albedo
+
+
+def _oren_nayar_direct(lb: OrenNayarBsdf, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
+    """``mx_oren_nayar_diffuse_bsdf`` (energy_compensation false): response; throughput 0."""
+    s = d.cos_lv - d.cos_l * d.cos_v
+    stinv = np.where(s > 0.0, s / np.maximum(d.cos_l, d.cos_v), 0.0)
+    sigma2 = float(lb.roughness) ** 2
+    a = 1.0 - 0.5 * (sigma2 / (sigma2 + 0.33))
+    b = 0.45 * sigma2 / (sigma2 + 0.09)
+    color = np.asarray(lb.color, dtype=float)
+    resp = ((a + b * stinv) * lb.weight * d.cos_l / np.pi)[..., None] * color
+    return resp, np.zeros(resp.shape[:-1] + (1,))
+
+
+def _leaf_direct(leaf: Leaf, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
+    if leaf.weight < EPS:  # the GLSL returns the initial BSDF: no response, throughput 1
+        z = np.zeros(d.cos_v.shape + (1,))
+        return z, z + 1.0
+    if isinstance(leaf, GSLobe):
+        return _gs_direct(leaf, d)
+    if isinstance(leaf, DielectricBsdf):
+        return _dielectric_direct(leaf, d)
+    return _oren_nayar_direct(leaf, d)
+
+
+def _direct(node: Node, d: _Dirs, only: int | None, counter: list[int]
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Response and throughput of ``node`` (``mx_layer_bsdf``, ``mx_add_bsdf`` and the leaves).
+
+    ``only``: keep the response of that leaf alone (depth-first index; ``counter`` counts the
+    leaves visited), the others still give their throughputs (for per-leaf albedos).
+    """
+    if isinstance(node, Layer):
+        rt, tt = _direct(node.top, d, only, counter)
+        rb, tb = _direct(node.base, d, only, counter)
+        return rt + rb * tt, tt * tb
+    if isinstance(node, Add):
+        resp, thr = _direct(node.parts[0], d, only, counter)
+        for part in node.parts[1:]:
+            r, t = _direct(part, d, only, counter)
+            resp, thr = resp + r, np.maximum(thr + t - 1.0, 0.0)
+        return resp, thr
+    index = counter[0]
+    counter[0] += 1
+    resp, thr = _leaf_direct(node, d)
+    if only is not None and index != only:
+        resp = np.zeros_like(resp)
+    return resp, thr
+
+
+def _evaluate_sum(lobes: Sequence[GSLobe], wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+    """f cos(theta_o) of a sum of lobes, as MaterialX GLSL renders it (all lobes at once).
 
     Parameters
     ----------
@@ -246,7 +571,8 @@ def _cap_point(mu: np.ndarray, sin_v: np.ndarray, vx: np.ndarray, vz: np.ndarray
 
 
 def vndf_quadrature(cos_v: np.ndarray, alpha: np.ndarray | float, n_phi: int = 16,
-                    n_t: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    n_t: int = 16, under: Leaf | None = None, retro: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Deterministic quadrature nodes for integrals of a GGX lobe over reflected directions.
 
     For a view direction V = (sqrt(1 - mu^2), 0, mu), maps a grid of the VNDF construction's
@@ -264,11 +590,19 @@ def vndf_quadrature(cos_v: np.ndarray, alpha: np.ndarray | float, n_phi: int = 1
     Accuracy (default 16 x 16 nodes, against 256 x 256): better than 1e-3 absolute on albedos
     for alpha in [1e-4, 1] up to 85 deg incidence, 2e-3 up to 89 deg (the horizon kink).
 
+    With ``under`` (a neutral leaf, e.g. the coat's :class:`DielectricBsdf`), each weight is
+    also multiplied by that leaf's throughput at the node's (V, L) (its channel mean), so the
+    integrals are those of a lobe under ``Layer(under, lobe)`` as MaterialX evaluates it; the
+    throughput depends on L (through V.H in the compensation), not on the lobe's colours.
+    ``retro`` (M,) bool marks rows of a retroreflective lobe (its L mirrored for the throughput).
+
     Parameters
     ----------
     cos_v : (M,) array   N.V, in (0, 1]
     alpha : float or (M,) array   GGX roughness
     n_phi, n_t : int   azimuths on [0, pi] and polar nodes (Q = n_phi * n_t nodes)
+    under : Leaf or None   the node layered above the lobe
+    retro : (M,) bool array or None
 
     Returns
     -------
@@ -276,6 +610,42 @@ def vndf_quadrature(cos_v: np.ndarray, alpha: np.ndarray | float, n_phi: int = 1
     w : (M, Q) weights (G2 height-correlated as in MaterialX)
     cos_l : (M, Q) N.L of the reflected direction
     """
+    cap = _vndf_cap(cos_v, alpha, n_phi, n_t)
+    mu, a, lz = cap.mu, cap.a, cap.lz
+    x = np.clip(cap.vdh, EPS, 1.0)
+    cos_l = np.clip(lz, EPS, 1.0)
+    a2 = a * a
+    lam_v = 0.5 * (np.sqrt(1.0 + a2 * (1.0 - mu * mu) / (mu * mu)) - 1.0)
+    lam_l = 0.5 * (np.sqrt(1.0 + a2 * (1.0 - cos_l * cos_l) / (cos_l * cos_l)) - 1.0)
+    # MaterialX's G2 is exactly the height-correlated form 1 / (1 + Lambda_V + Lambda_L).
+    w = np.where(lz > 0, cap.w * (1.0 + lam_v) / (1.0 + lam_v + lam_l), 0.0)
+    if under is not None:
+        sin_v = np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
+        v = np.stack([sin_v, np.zeros_like(sin_v), mu], axis=-1)            # (M, 1, 1, 3)
+        wo = 2.0 * cap.vdh[..., None] * cap.h - v
+        if retro is not None:
+            flip = np.where(np.asarray(retro, dtype=bool).reshape(-1)[:, None, None, None],
+                            -1.0, 1.0)
+            wo = wo * np.concatenate([flip, flip, np.ones_like(flip)], axis=-1)
+        _, thr = _leaf_direct(under, _Dirs.of(v, wo))
+        w = w * thr.mean(axis=-1)
+    m = mu.shape[0]
+    return x.reshape(m, -1), w.reshape(m, -1), cos_l.reshape(m, -1)
+
+
+class _Cap(NamedTuple):
+    """Nodes of the VNDF cap (:func:`vndf_quadrature`), each (M, P, T) or broadcasting to it."""
+
+    mu: np.ndarray       # N.V (M, 1, 1)
+    a: np.ndarray        # alpha (M, 1, 1)
+    h: np.ndarray        # microfacet normals (M, P, T, 3)
+    vdh: np.ndarray      # V.H
+    lz: np.ndarray       # N.L of L = reflect(V, H) (may be <= 0 on no node but at the rim)
+    w: np.ndarray        # cap measure (sums to 1 over the cap, both halves)
+
+
+def _vndf_cap(cos_v: np.ndarray, alpha: np.ndarray | float, n_phi: int, n_t: int) -> _Cap:
+    """The cap grid of :func:`vndf_quadrature` for views V = (sqrt(1 - mu^2), 0, mu)."""
     mu = np.clip(np.asarray(cos_v, dtype=float), EPS, 1.0).reshape(-1)[:, None, None]
     a = np.clip(np.broadcast_to(np.asarray(alpha, dtype=float).reshape(-1), (mu.shape[0],)),
                 EPS, 1.0)[:, None, None]
@@ -309,18 +679,15 @@ def vndf_quadrature(cos_v: np.ndarray, alpha: np.ndarray | float, n_phi: int = 1
     dt = np.concatenate([np.broadcast_to(t_split * wt, t_split.shape[:2] + (tau.size,)),
                          (t_top - t_split) * wt], axis=-1)
     vdh, lz = _cap_point(mu, sin_v, vx, vz, a, t, phi)
+    st = np.sin(t)
+    h = np.stack([(st * np.cos(phi) + vx) * a, st * np.sin(phi) * a,
+                  np.maximum(np.cos(t) + vz, 0.0) + 0.0 * t], axis=-1)
+    hn = np.linalg.norm(h, axis=-1, keepdims=True)
+    h = h / np.where(hn > 0, hn, 1.0)
     # Cap measure: uniform in z over a (1 + V'.z) long interval, 2 pi in azimuth (P midpoints
     # on [0, pi] each stand for 2 pi / (2 P)... doubled by symmetry: weight 1 / P per azimuth).
     w = dt * np.sin(t) / (1.0 + vz) / n_phi
-    x = np.clip(vdh, EPS, 1.0)
-    cos_l = np.clip(lz, EPS, 1.0)
-    a2 = a * a
-    lam_v = 0.5 * (np.sqrt(1.0 + a2 * (1.0 - mu * mu) / (mu * mu)) - 1.0)
-    lam_l = 0.5 * (np.sqrt(1.0 + a2 * (1.0 - cos_l * cos_l) / (cos_l * cos_l)) - 1.0)
-    # MaterialX's G2 is exactly the height-correlated form 1 / (1 + Lambda_V + Lambda_L).
-    w = np.where(lz > 0, w * (1.0 + lam_v) / (1.0 + lam_v + lam_l), 0.0)
-    m = mu.shape[0]
-    return x.reshape(m, -1), w.reshape(m, -1), cos_l.reshape(m, -1)
+    return _Cap(mu, a, h, vdh, lz, w)
 
 
 def schlick_moments(x: np.ndarray, w: np.ndarray, exponent: np.ndarray | float) -> np.ndarray:
@@ -348,9 +715,76 @@ def schlick_moments(x: np.ndarray, w: np.ndarray, exponent: np.ndarray | float) 
                      (w * s * t).sum(-1), (w * s * s).sum(-1)], axis=-1)
 
 
-def albedo(lobes: Sequence[GSLobe], cos_theta: np.ndarray, n_phi: int = 16, n_t: int = 16
-           ) -> np.ndarray:
+def albedo(net: Network | Sequence[GSLobe], cos_theta: np.ndarray, n_phi: int = 16,
+           n_t: int = 16) -> np.ndarray:
     """Directional albedo (..., C) of the network at view cosines ``cos_theta`` (...), in (0, 1].
+
+    The integral over light directions of :func:`evaluate` (MaterialX's direct-light path). Each
+    leaf's response, scaled by the throughputs above it, is integrated on nodes adapted to that
+    leaf (:func:`leaf_directions`); the sum over leaves is the albedo. A sequence of GSLobe
+    (their sum) takes a faster path with the same nodes (:func:`vndf_quadrature`).
+    """
+    if not isinstance(net, Network):
+        return _albedo_sum(net, cos_theta, n_phi, n_t)
+    return leaf_albedos(net, cos_theta, n_phi, n_t).sum(axis=0)
+
+
+def leaf_albedos(net: Network, cos_theta: np.ndarray, n_phi: int = 16, n_t: int = 16
+                 ) -> np.ndarray:
+    """Albedo of each leaf as it reaches the viewer (under the layers above it), (K, ..., C)."""
+    mu = np.clip(np.asarray(cos_theta, dtype=float), EPS, 1.0)
+    flat = mu.reshape(-1)
+    wi = np.stack([np.sqrt(1.0 - flat * flat), np.zeros_like(flat), flat], axis=-1)[:, None, :]
+    out = []
+    for k, leaf in enumerate(net.leaves):
+        wo, dw = leaf_directions(leaf, flat, n_phi, n_t)
+        resp, _ = _direct(net.root, _Dirs.of(wi, wo), k, [0])
+        out.append(np.einsum("mqc,mq->mc", resp, dw))
+    c = max(o.shape[-1] for o in out)
+    return np.stack([np.broadcast_to(o, o.shape[:-1] + (c,)) for o in out]).reshape(
+        (len(out),) + mu.shape + (c,))
+
+
+def leaf_directions(leaf: Leaf, cos_v: np.ndarray, n_phi: int = 16, n_t: int = 16
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Light directions (M, Q, 3) and solid-angle weights (M, Q) adapted to one leaf's lobe.
+
+    For views V = (sqrt(1 - mu^2), 0, mu): microfacet leaves use the VNDF cap of
+    :func:`vndf_quadrature` (weights: cap measure / VNDF reflection density D G1(V) / (4 N.V));
+    a retroreflective lobe the same nodes mirrored; diffuse leaves a cosine-graded grid
+    (u = cos^2 theta_l by Gauss-Legendre, azimuth midpoints). Azimuths cover [0, pi] with doubled
+    weights: every node of the network is isotropic, so the integrands are symmetric about the
+    plane of incidence. Directions below the horizon have weight 0.
+    """
+    mu = np.clip(np.asarray(cos_v, dtype=float), EPS, 1.0).reshape(-1)
+    if isinstance(leaf, OrenNayarBsdf):
+        u, wu = _gauss01(n_t)
+        ph = np.pi * (np.arange(n_phi) + 0.5) / n_phi
+        cl = np.sqrt(u)[None, :]
+        sl = np.sqrt(1.0 - u)[None, :]
+        wo = np.stack([sl * np.cos(ph)[:, None], sl * np.sin(ph)[:, None],
+                       np.broadcast_to(cl, (n_phi, n_t))], axis=-1).reshape(-1, 3)
+        dw = np.broadcast_to((2.0 * np.pi / n_phi) * wu / (2.0 * cl), (n_phi, n_t)).reshape(-1)
+        return (np.broadcast_to(wo, (mu.size,) + wo.shape),
+                np.broadcast_to(dw, (mu.size, dw.size)))
+    cap = _vndf_cap(mu, leaf.alpha, n_phi, n_t)
+    sin_v = np.sqrt(np.maximum(1.0 - cap.mu * cap.mu, 0.0))
+    v = np.stack([sin_v, np.zeros_like(sin_v), cap.mu], axis=-1)         # (M, 1, 1, 3)
+    wo = 2.0 * cap.vdh[..., None] * cap.h - v
+    a2 = cap.a * cap.a
+    lam_v = 0.5 * (np.sqrt(1.0 + a2 * (1.0 - cap.mu ** 2) / cap.mu ** 2) - 1.0)
+    pdf = _ndf(cap.h[..., 2], cap.a) / (1.0 + lam_v) / (4.0 * cap.mu)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dw = np.where((cap.lz > 0) & (pdf > 0), cap.w / pdf, 0.0)
+    if isinstance(leaf, GSLobe) and leaf.retro:
+        wo = wo * np.array([-1.0, -1.0, 1.0])
+    m = mu.size
+    return wo.reshape(m, -1, 3), dw.reshape(m, -1)
+
+
+def _albedo_sum(lobes: Sequence[GSLobe], cos_theta: np.ndarray, n_phi: int = 16, n_t: int = 16
+                ) -> np.ndarray:
+    """Directional albedo (..., C) of a sum of lobes at view cosines ``cos_theta`` (...).
 
     Integrates each lobe (compensation included) with its own VNDF quadrature and sums them,
     all lobes in one vectorised pass; a retroreflective lobe has the same albedo as its mirror

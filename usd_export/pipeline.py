@@ -17,20 +17,31 @@ and measures the result with the NumPy evaluator of the exported network
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 import tm_core
 from tm_core.api import DEFAULT_MODEL
+from tm_core.kernels.ggx import ALPHA_MIN
 from tm_core.lobes import Lobes
-from usd_export import network
-from usd_export.fit import DEFAULT_MAX_LOBES, FIT_THETA_DEG, LobeTarget, fit_targets, round_sig
-from usd_export.merge import merge_targets
-from usd_export.network import GSLobe
+from usd_export import network, versions
+from usd_export.fit import (
+    DEFAULT_MAX_LOBES,
+    FIT_THETA_DEG,
+    FIXED_EXPONENT,
+    LobeTarget,
+    fit_targets,
+    round_sig,
+)
+from usd_export.merge import merge_targets, topology_groups
+from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Leaf, Network
+from usd_export.versions import DEFAULT_MATERIALX
 
 __all__ = ["BRDF_THETA_I_DEG", "FitErrors", "MaterialFit", "brdf_grid", "fit_lobes", "fit_stack",
            "lobe_targets"]
@@ -81,9 +92,9 @@ class FitErrors:
 
 @dataclass(frozen=True)
 class MaterialFit:
-    """The exported lobes of one stack and how well they reproduce the model.
+    """The exported network of one stack and how well it reproduces the model.
 
-    lobes : tuple of GSLobe (RGB colours)
+    network : Network   the tree of BSDF nodes written for the material (RGB colours)
     errors : FitErrors
     theta_deg : (M,) fit angles; albedo_model, albedo_export : (M, C) directional albedos
     lobe_albedo : (K, M, C) directional albedo of each exported lobe
@@ -92,7 +103,7 @@ class MaterialFit:
     model : str
     """
 
-    lobes: tuple[GSLobe, ...]
+    network: Network
     errors: FitErrors
     theta_deg: np.ndarray
     albedo_model: np.ndarray
@@ -103,8 +114,20 @@ class MaterialFit:
     model: str
 
     @property
+    def lobes(self) -> tuple[Leaf, ...]:
+        """The leaf BSDF nodes of ``network``, in the order written (depth first)."""
+        return self.network.leaves
+
+    @property
+    def topology(self) -> tuple[object, ...]:
+        """Hashable shape of ``network`` (``Network.topology``): equal for two fits iff they
+        write the same tree of node categories with the same input names (values may differ).
+        ``fit_stack(..., topology=fit.topology)`` fits another stack into the same tree."""
+        return self.network.topology
+
+    @property
     def retro(self) -> bool:
-        return any(lb.retro for lb in self.lobes)
+        return any(isinstance(lb, GSLobe) and lb.retro for lb in self.lobes)
 
 
 def _per_lobe_albedo(lobes: Lobes) -> np.ndarray:
@@ -173,7 +196,7 @@ def brdf_grid(n_theta_h: int = 32, n_phi: int = 24) -> tuple[np.ndarray, np.ndar
     return wi, wo, weight
 
 
-def _brdf_errors(stack: tm_core.Stack, exported: Sequence[GSLobe], model: str, channels: int
+def _brdf_errors(stack: tm_core.Stack, exported: Network, model: str, channels: int
                  ) -> tuple[float, float]:
     """Relative L2 and L1 norms of exported minus model f cos(theta_o) on :func:`brdf_grid`."""
     from tm_core import bsdf
@@ -235,41 +258,131 @@ def _require_finite(lobes: Lobes) -> None:
                 "exported")
 
 
-def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE
-              ) -> tuple[list[GSLobe], np.ndarray, list[tuple[int, ...]], float]:
-    """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)).
+class _Plan(NamedTuple):
+    """What the fit builds for one stack before any colour is chosen."""
 
-    ``max_lobes`` >= 1 is assumed (``fit_stack`` checks it). Returns the exported lobes (RGB
-    colours), the albedo of each (K, M, C), the model lobe indices behind each and the largest
-    error of one lobe against its own target.
+    coat: DielectricBsdf | None        # the top interface, layered over the rest
+    targets: list[LobeTarget]          # the model lobes to fit as GS lobes (under the coat)
+    coat_energy: np.ndarray | None     # the model's coat lobe (M, C)
+    coat_albedo: np.ndarray | None     # the exported coat's albedo (M, 1)
+
+
+def _plan(lobes: Lobes, max_lobes: int, materialx: str) -> _Plan:
+    """The coat (a dielectric top interface, when at least two nodes are allowed) and the
+    targets; without ``retroreflective`` in ``materialx`` every target is a forward lobe."""
+    targets = lobe_targets(lobes)
+    if not versions.supports(materialx, "retroreflective"):
+        targets = [dataclasses.replace(t, retro=False) for t in targets]
+    top = lobes.top
+    if top is None or max_lobes < 2 or np.any(np.asarray(top.kappa) != 0):
+        return _Plan(None, targets, None, None)
+    ior = float(round_sig(float(np.mean(top.eta))))
+    coat = DielectricBsdf(ior, float(round_sig(max(float(top.alpha), ALPHA_MIN))))
+    mu = np.cos(np.radians(FIT_THETA_DEG))
+    return _Plan(coat, targets[1:], targets[0].energy, network.albedo(Network(coat), mu))
+
+
+def _base_groups(plan: _Plan, max_lobes: int, topology: tuple[object, ...] | None
+                 ) -> list[LobeTarget]:
+    """The groups fitted under the coat: merged to the budget, or the ones ``topology`` needs."""
+    budget = max_lobes - (plan.coat is not None)
+    if topology is None:
+        return merge_targets(plan.targets, budget)
+    return topology_groups(plan.targets, _base_shape(plan, topology))
+
+
+def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE,
+              materialx: str = DEFAULT_MATERIALX, topology: tuple[object, ...] | None = None
+              ) -> tuple[Network, np.ndarray, list[tuple[int, ...]], float]:
+    """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)) into a network.
+
+    ``max_lobes`` >= 1 is assumed (``fit_stack`` checks it). Returns the network (RGB colours),
+    the albedo of each leaf as it reaches the viewer (K, M, C), the model lobe indices behind
+    each leaf and the largest error of one leaf against its own model lobe (group).
 
     Raises
     ------
-    ValueError          a channel count other than 1 or 3.
+    ValueError          a channel count other than 1 or 3; a ``topology`` the stack cannot take.
     FloatingPointError  the model returned a non-finite energy or roughness.
     """
     if lobes.n_channels not in (1, 3):
         raise ValueError(f"stack: export needs 1 or 3 spectral channels, got {lobes.n_channels}")
     _require_finite(lobes)
-    groups = merge_targets(lobe_targets(lobes), max_lobes)
-    fitted = fit_targets(groups, balance=balance)
-    exported = [GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro,
-                       lb.weight) for lb, _ in fitted]
-    per = (np.stack([e for _, e in fitted]) if fitted
-           else np.zeros((0, FIT_THETA_DEG.size, lobes.n_channels)))
-    own = float(max((np.abs(e - g.energy).max() for (_, e), g in zip(fitted, groups,
-                                                                      strict=True)), default=0.0))
-    return exported, per, [g.members for g in groups], own
+    plan = _plan(lobes, max_lobes, materialx)
+    if topology is not None and (topology[0] == "layer") != (plan.coat is not None):
+        raise ValueError("topology: the stack's top interface "
+                         + ("is not a dielectric coat" if plan.coat is None else "is a coat")
+                         + ", unlike the stack the topology came from")
+    groups = _base_groups(plan, max_lobes, topology)
+    mu = np.cos(np.radians(FIT_THETA_DEG))
+    offset = None
+    leaves: list[Leaf] = []
+    per: list[np.ndarray] = []
+    members: list[tuple[int, ...]] = []
+    own = 0.0
+    if plan.coat is not None and plan.coat_energy is not None and plan.coat_albedo is not None:
+        coat_albedo = plan.coat_albedo
+        offset = plan.coat_energy - coat_albedo
+        leaves.append(plan.coat)
+        per.append(np.broadcast_to(coat_albedo, plan.coat_energy.shape))
+        members.append((0,))
+        own = float(np.abs(offset).max())
+        if not groups:  # a coat over black: keep a black base so the layer has two inputs
+            groups = [LobeTarget(np.zeros_like(plan.coat_energy), np.ones(mu.size), False, ())]
+    fitted = fit_targets(groups, balance=balance, under=plan.coat, offset=offset,
+                         fixed=topology is not None)
+    for (lb, e), g in zip(fitted, groups, strict=True):
+        leaves.append(GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro,
+                             lb.weight))
+        per.append(e)
+        members.append(g.members)
+        own = max(own, float(np.abs(e - g.energy).max()) if e.size else 0.0)
+    if not leaves:  # a black stack: one black lobe keeps the network valid
+        leaves = [GSLobe((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), FIXED_EXPONENT, 1.0, False)]
+        per = [np.zeros((mu.size, lobes.n_channels))]
+        members = [()]
+    if plan.coat is not None:
+        base = leaves[1:]
+        net = Network(Layer(leaves[0], base[0] if len(base) == 1 else Add(tuple(base))))
+    else:
+        net = Network.sum_of(leaves)
+    return net, np.stack(per), members, own
+
+
+def _base_shape(plan: _Plan, topology: tuple[object, ...]) -> tuple[bool, ...]:
+    """The retro flags of the GS leaves ``topology`` asks for under (or without) the coat."""
+    base = topology[2] if topology[0] == "layer" else topology
+    parts = base[1:] if isinstance(base, tuple) and base and base[0] == "add" else (base,)
+    flags = []
+    for part in parts:
+        if not (isinstance(part, tuple) and part and part[0] == GSLobe.category):
+            raise ValueError(f"topology: not a network this exporter writes: {part!r}")
+        flags.append("retroreflective" in part)
+    return tuple(flags)
 
 
 def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: str = DEFAULT_MODEL,
               timings: dict[str, float] | None = None,
               clock: Callable[[], float] = time.perf_counter,
-              balance: float | None = BALANCE) -> MaterialFit:
+              balance: float | None = BALANCE, *, materialx: str = DEFAULT_MATERIALX,
+              topology: tuple[object, ...] | None = None) -> MaterialFit:
     """Fit ``stack`` (module docstring) and measure the errors.
 
     ``model``: the ``tm_core`` model whose lobes are fitted (default ``tm_core.api.DEFAULT_MODEL``,
     tmx); the errors are measured against that model and ``MaterialFit.model`` records it.
+
+    ``materialx`` (``usd_export.versions``): the oldest MaterialX that must read the network.
+    Without ``retroreflective`` (the default "1.38"), back-scattered light is fitted by forward
+    lobes.
+
+    ``topology`` (a ``MaterialFit.topology``): fit into exactly that tree of nodes (only the
+    values change; ``max_lobes`` is then ignored). The model's lobes are assigned to the tree's
+    lobes by their order in the model (which depends on the stack's layer structure, not on its
+    values), every lobe keeps node weight 1 and Schlick exponent 5, and the colours are least
+    squares from a fixed start: values vary smoothly with the stack's parameters, with no merge
+    decision or grid choice that could flip between neighbouring stacks (the bake's
+    interpolation). ValueError if the stack's structure does not fit the tree (a coat
+    expected and missing, or the reverse).
 
     ``timings``, if given, receives the seconds spent in "model" (the model's lobes and
     albedo), "fit" (targets, merging, fitting) and "measure" (the BRDF error grid), added to
@@ -282,17 +395,20 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     ------
     ValueError
         ``max_lobes`` not an integer >= 1 (the one check of it on the way to the fitter),
-        ``balance`` negative or not finite, a channel count other than 1 or 3, or a stack the
-        model rejects.
+        ``balance`` negative or not finite, ``materialx`` unknown, a ``topology`` the stack does
+        not fit, a channel count other than 1 or 3, or a stack the model rejects.
     FloatingPointError
         The model returned a non-finite energy or roughness (:func:`fit_lobes`).
     """
+    versions.check_materialx(materialx)
     if balance is not None and not (np.isfinite(balance) and balance >= 0):
         raise ValueError(f"balance: must be a number >= 0 or None, got {balance!r}")
     if balance == 0:
         balance = None
     if isinstance(max_lobes, bool) or int(max_lobes) != max_lobes or max_lobes < 1:
         raise ValueError(f"max_lobes: must be an integer >= 1, got {max_lobes!r}")
+    if topology is not None and not (isinstance(topology, tuple) and topology):
+        raise ValueError(f"topology: must be a MaterialFit.topology, got {topology!r}")
     from tm_core import bsdf
 
     lap = _Clock(timings, clock)
@@ -300,16 +416,14 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     lobes = tm_core.lobes(stack, mu, model=model)
     albedo_model = np.asarray(bsdf.albedo(lobes), dtype=float)          # (M, C)
     lap.lap("model")
-    exported, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance)
+    net, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance, materialx, topology)
     lap.lap("fit")
-    if not exported:  # a black stack: one black lobe keeps the network valid
-        exported = [GSLobe((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 5.0, 1.0, False)]
-        per_lobe = np.zeros((1,) + albedo_model.shape)
-        members = [()]
+    if topology is not None and net.topology != topology:
+        raise ValueError("topology: the stack does not fit the given tree of nodes")
     albedo_export = per_lobe.sum(axis=0)
     diff = albedo_export - albedo_model
     i_max = int(np.argmax(np.abs(diff).max(axis=-1)))
-    l2, l1 = _brdf_errors(stack, exported, model, lobes.n_channels)
+    l2, l1 = _brdf_errors(stack, net, model, lobes.n_channels)
     lap.lap("measure")
     errors = FitErrors(
         albedo_rms=float(round_sig(np.sqrt(np.mean(diff**2)), 4)),
@@ -319,5 +433,6 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
         brdf_rel_l1=float(round_sig(l1, 4)),
         lobe_max=float(round_sig(own, 4)),
     )
-    return MaterialFit(tuple(exported), errors, FIT_THETA_DEG.copy(), albedo_model, albedo_export,
-                       per_lobe, tuple(tuple(g) for g in members), lobes.n_lobes, model)
+    return MaterialFit(net, errors, FIT_THETA_DEG.copy(), albedo_model,
+                       albedo_export, per_lobe, tuple(tuple(g) for g in members), lobes.n_lobes,
+                       model)

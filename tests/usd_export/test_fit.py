@@ -102,3 +102,50 @@ def test_joint_balance_makes_the_sum_follow_the_total_albedo():
         assert (a.alpha, a.exponent, a.weight, a.retro) == (b.alpha, b.exponent, b.weight, b.retro)
     # and the energies returned are the evaluator's albedo of the written lobes
     np.testing.assert_allclose(together, nw.albedo([lb for lb, _ in joint], MU), atol=1e-12)
+
+
+# --- the layered network and the topology-constrained fit ----------------------------------
+
+def _coated(coat_alpha: float = 0.05, thickness: float = 0.3):
+    import tm_core
+
+    return tm_core.Stack([tm_core.Dielectric(1.5, coat_alpha),
+                          tm_core.Medium(thickness, (0.4, 0.3, 0.2), (0.2, 0.3, 0.5), 0.3),
+                          tm_core.Conductor((0.18, 0.54, 1.33), (3.4, 2.23, 1.87), 0.3)])
+
+
+def test_a_coated_stack_exports_a_neutral_dielectric_coat_layered_over_the_rest():
+    from usd_export import fit_stack
+
+    f = fit_stack(_coated())
+    root = f.network.root
+    assert isinstance(root, nw.Layer) and root.top == nw.DielectricBsdf(1.5, 0.05)
+    assert f.topology[0] == "layer" and f.groups[0] == (0,)
+    # the coat's reflection (its own albedo) is equal in every channel
+    coat = f.lobe_albedo[0]
+    np.testing.assert_allclose(coat, np.broadcast_to(coat[:, :1], coat.shape), atol=1e-12)
+    # what each leaf contributes under the layer adds up to the network's albedo
+    np.testing.assert_allclose(f.albedo_export, nw.albedo(f.network, MU), atol=2e-3)
+
+
+def test_topology_fit_writes_the_given_tree_and_varies_smoothly():
+    from usd_export import fit_stack
+
+    ref = fit_stack(_coated())
+    thick = [0.2, 0.21, 0.22, 0.23, 0.24]
+    fits = [fit_stack(_coated(thickness=t), topology=ref.topology) for t in thick]
+    assert all(f.topology == ref.topology for f in fits)
+    # every input value of every leaf, along the sweep: second differences small next to the
+    # first ones (no jump between neighbouring stacks)
+    vals = np.array([[float(x) for lf in f.network.leaves for _, _, v in lf.inputs()
+                      if not isinstance(v, (bool, str))
+                      for x in (v if isinstance(v, tuple) else (v,))] for f in fits])
+    d1, d2 = np.diff(vals, axis=0), np.diff(vals, n=2, axis=0)
+    assert np.abs(d2).max() <= 0.2 * np.abs(d1).max() + 1e-6
+    again = fit_stack(_coated(thickness=0.22), topology=ref.topology)
+    assert again.network == fits[2].network   # deterministic
+    with pytest.raises(ValueError, match="topology"):
+        import tm_core
+
+        bare = tm_core.Stack([tm_core.Conductor((0.18, 0.54, 1.33), (3.4, 2.23, 1.87), 0.3)])
+        fit_stack(bare, topology=ref.topology)

@@ -124,3 +124,73 @@ def test_ess_coefficients_are_the_installed_materialx_ones():
     assert "return 1.0 + Fss * (1.0 - Ess) / Ess;" in src
     assert "mix(fd.F0, fd.F90, pow(1.0 - x, fd.exponent)) - a * x * mx_pow6(1.0 - x)" in src
     assert "(vec3(1.0) - fd.F82)" in src   # so the F82 term vanishes for color82 = 1
+
+
+# --- the node tree --------------------------------------------------------------------------
+
+_COAT = nw.DielectricBsdf(1.5, 0.3)
+_BASE = nw.Add((GSLobe((0.5,), (1.0,), 5.0, 0.2), nw.OrenNayarBsdf((0.3, 0.2, 0.1), 0.5)))
+
+
+def test_topology_depends_on_categories_and_input_names_only():
+    a = nw.Network(nw.Layer(_COAT, _BASE))
+    b = nw.Network(nw.Layer(nw.DielectricBsdf(1.3, 0.01, 0.5), nw.Add((
+        GSLobe((0.1, 0.2, 0.3), (0.9, 0.8, 0.7), 2.0, 0.7, weight=0.4),
+        nw.OrenNayarBsdf((0.0,), 0.0)))))
+    assert a.topology == b.topology and hash(a.topology) == hash(b.topology)
+    retro = nw.Network(nw.Layer(_COAT, nw.Add((GSLobe((0.5,), (1.0,), 5.0, 0.2, True),
+                                               nw.OrenNayarBsdf((0.3,), 0.5)))))
+    swapped = nw.Network(nw.Layer(_COAT, nw.Add(tuple(reversed(_BASE.parts)))))
+    assert len({a.topology, retro.topology, swapped.topology,
+                nw.Network(_BASE).topology}) == 4
+    assert [lf.category for lf in a.leaves] == ["dielectric_bsdf", "generalized_schlick_bsdf",
+                                                "oren_nayar_diffuse_bsdf"]
+
+
+def test_leaf_inputs_are_materialx_names_types_and_values():
+    gs = {n: (t, v) for n, t, v in GSLobe((0.5,), (1.0,), 5.0, 0.2, weight=0.3).inputs()}
+    assert gs == {"weight": ("float", 0.3), "color0": ("color3", (0.5, 0.5, 0.5)),
+                  "color90": ("color3", (1.0, 1.0, 1.0)), "exponent": ("float", 5.0),
+                  "roughness": ("vector2", (0.2, 0.2))}
+    assert ("retroreflective", "boolean", True) in GSLobe((0.5,), (1.0,), 5.0, 0.2, True).inputs()
+    assert ("scatter_mode", "string", "R") in _COAT.inputs()
+
+
+def test_sum_network_evaluates_like_the_lobes():
+    lobes = [GSLobe((0.5, 0.4, 0.3), (1.0, 1.0, 1.0), 5.0, 0.3),
+             GSLobe((0.1, 0.2, 0.3), (0.2, 0.3, 0.4), 2.0, 0.6, True, 0.7)]
+    rng = np.random.default_rng(3)
+    wo = rng.normal(size=(64, 3))
+    wo[:, 2] = np.abs(wo[:, 2])
+    wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+    wi = np.array([0.6, 0.0, 0.8])
+    net = nw.Network.sum_of(lobes)
+    np.testing.assert_allclose(nw.evaluate(net, wi, wo), nw.evaluate(lobes, wi, wo), atol=1e-14)
+    mu = np.array([1.0, 0.5, 0.1])
+    np.testing.assert_allclose(nw.albedo(net, mu), nw.albedo(lobes, mu), atol=1e-7)
+
+
+@pytest.mark.parametrize("mu", [1.0, 0.6, 0.2])
+def test_layered_albedo_is_the_integral_of_evaluate(mu):
+    # the leaf-adapted quadrature of albedo() against brute force over the hemisphere, within
+    # the quadrature's documented 1e-3 (measured 5e-4 at mu 0.2, 16 x 16 nodes)
+    net = nw.Network(nw.Layer(_COAT, _BASE))
+    wi = np.array([np.sqrt(1 - mu * mu), 0.0, mu])
+    wo, dw = _hemisphere(400)
+    brute = np.einsum("ijc,ij->c", nw.evaluate(net, wi, wo), dw)
+    np.testing.assert_allclose(nw.albedo(net, mu), brute, atol=1e-3)
+
+
+def test_layer_scales_the_base_by_the_tops_throughput():
+    # mx_layer_bsdf: top + base * (1 - E_top). A smooth n = 1.5 coat reflects F0 = 0.04 at
+    # normal incidence (the integral of its response); MaterialX's throughput takes E_top from
+    # its rational fit, 0.0426 there (the fit's error at alpha -> 0), neutral in the channels
+    wi = np.array([0.0, 0.0, 1.0])
+    wo = np.array([[0.3, 0.1, np.sqrt(0.9)]])
+    smooth = nw.DielectricBsdf(1.5, 1e-4)
+    layered = nw.evaluate(nw.Network(nw.Layer(smooth, _BASE)), wi, wo)
+    base = nw.evaluate(nw.Network(_BASE), wi, wo)
+    thr = layered / base
+    np.testing.assert_allclose(thr, np.broadcast_to(thr[..., :1], thr.shape), rtol=1e-6)
+    assert 1 - 0.044 < thr[0, 0] < 1 - 0.040
+    assert nw.albedo(nw.Network(smooth), 1.0)[0] == pytest.approx(0.04, abs=1e-3)
