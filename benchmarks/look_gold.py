@@ -20,8 +20,9 @@ Christy gold integrated over the visible spectrum (:data:`service.look.REFERENCE
    costs. Columns: display mean (0-255), the sphere's mean L*, and its highlight (the brightest
    quarter of its pixels): median L*, s_uv over the reference's, hue minus the reference's.
 
-``--pictures docs/images`` also writes the README's before/after pair (gold_before.png: the old
-studio through ACES 2.0; gold_after.png: the default look), bare gold and coated_gold.
+``--pictures docs/images`` also writes the README's pictures of the look (:func:`readme_pictures`):
+the gold before/after pair (the old studio through ACES 2.0; the default look), the four-stack
+strip, and the preview and plot of examples/coated_gold.json.
 
 Targets (tests/service/test_look.py asserts them for the default look): the highlight at
 >= 0.70 of the reference's saturation, within 6 degrees of its hue, the sphere's mean L* >= 40.
@@ -37,7 +38,7 @@ import numpy as np
 from service import look, pictures
 from service.operations import stacks
 from service.schema import StackSpec, load_json
-from tm_core import Conductor, Stack
+from tm_core import Conductor, Dielectric, Stack
 from tm_core.presets import preset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -121,34 +122,73 @@ def sphere_table(size: int) -> list[str]:
     return misses
 
 
-def pictures_pair(folder: Path, size: int) -> None:
-    """gold_before.png (old studio, ACES 2.0) and gold_after.png (the default look): bare gold
-    and examples/coated_gold.json side by side, model only, ``size`` px each, no caption."""
-    from PIL import Image
+def readme_pictures(folder: Path) -> None:
+    """The README's pictures of the look, from the current code (model spheres 256 px):
 
-    gold = Stack((Conductor(*preset("gold"), 0.2),), name="gold")
+    * gold_before.png (old studio, ACES 2.0) and gold_after.png (the default look): bare gold and
+      examples/coated_gold.json side by side, model only, no caption;
+    * looks_after.png: gold at alpha 0.2, a coat at 0.05 over it, the same coat over gold at 0.5,
+      a smooth coat over gold at 0.3, 128 px each with a label (looks_before.png, the sky at 64
+      samples per pixel through a clamped sRGB encoding, was made by the renderer before the
+      filtered one, which no longer exists: it is kept as it is);
+    * preview_coated_gold.png and plot_coated_gold.png: ``layertm preview`` and ``layertm plot
+      --compare tm6,belcour`` of examples/coated_gold.json, with the exported network.
+    """
+    import io
+
+    from PIL import Image, ImageDraw
+
+    from service.lobe_plot import plot_figure
+
+    gold_stack = preset("gold")
+    gold = Stack((Conductor(*gold_stack, 0.2),), name="gold")
     spec = StackSpec.model_validate(load_json((ROOT / "examples/coated_gold.json").read_text()))
+    coated = stacks.stack_for_model(spec, "tmx")
+
+    def save(rgb: np.ndarray | Image.Image, name: str) -> None:
+        im = rgb if isinstance(rgb, Image.Image) else Image.fromarray(
+            np.round(np.clip(rgb, 0.0, 1.0) * 255).astype(np.uint8))
+        im.save(folder / name, optimize=True)
+        print(f"wrote {folder / name}")
+
     new_cyc = look.STUDIO_CYCLORAMA
-    for name, cyc, view in (("gold_before", OLD_CYCLORAMA, look.ACES_2_VIEW),
-                            ("gold_after", new_cyc, look.VIEW)):
+    for name, cyc, view in (("gold_before.png", OLD_CYCLORAMA, look.ACES_2_VIEW),
+                            ("gold_after.png", new_cyc, look.VIEW)):
         look.STUDIO_CYCLORAMA = cyc
-        tiles = [look.display_encode(pictures.render_sphere(st, size=size).model,
-                                     pictures.EXPOSURE, view)
-                 for st in (gold, stacks.stack_for_model(spec, "tmx"))]
+        tiles = [look.display_encode(pictures.render_sphere(st, size=256).model,
+                                     pictures.EXPOSURE, view) for st in (gold, coated)]
         look.STUDIO_CYCLORAMA = new_cyc
-        rgb = np.round(np.concatenate(tiles, axis=1) * 255).astype(np.uint8)
-        Image.fromarray(rgb).save(folder / f"{name}.png", optimize=True)
-        print(f"wrote {folder / name}.png")
+        save(np.concatenate(tiles, axis=1), name)
+
+    four = [("gold, alpha 0.2", gold),
+            ("coat 0.05 / gold 0.2", Stack((Dielectric(1.5, 0.05), Conductor(*gold_stack, 0.2)))),
+            ("coat 0.05 / gold 0.5", Stack((Dielectric(1.5, 0.05), Conductor(*gold_stack, 0.5)))),
+            ("smooth coat / gold 0.3", Stack((Dielectric(1.5, 0.0), Conductor(*gold_stack, 0.3))))]
+    side = 128
+    strip = Image.new("RGB", (side * len(four), side + 16), (0, 0, 0))
+    draw = ImageDraw.Draw(strip)
+    for i, (label, st) in enumerate(four):
+        disp = look.display_encode(pictures.render_sphere(st, size=side).model, pictures.EXPOSURE)
+        strip.paste(Image.fromarray(np.round(disp * 255).astype(np.uint8)), (i * side, 0))
+        draw.text((i * side + 4, side + 2), label, fill=(255, 255, 255))
+    save(strip, "looks_after.png")
+
+    net = pictures.exported_network(coated)
+    png, _ = pictures.preview_png(coated, size=256, network=net)
+    save(Image.open(io.BytesIO(png)).convert("RGB"), "preview_coated_gold.png")
+    fig = plot_figure(coated, network=net, compare=("tm6", "belcour"))
+    fig.savefig(folder / "plot_coated_gold.png", dpi=70, metadata={"Software": None})
+    print(f"wrote {folder / 'plot_coated_gold.png'}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=128, help="sphere side in pixels")
     parser.add_argument("--pictures", type=Path, metavar="FOLDER",
-                        help="also write gold_before.png and gold_after.png (256 px spheres)")
+                        help="also write the README's pictures of the look into FOLDER")
     args = parser.parse_args()
     if args.pictures is not None:
-        pictures_pair(args.pictures, 256)
+        readme_pictures(args.pictures)
     ramp_table()
     misses = sphere_table(args.size)
     print(f"\ntargets for the default look (new studio, {look.view_name()}): highlight s/ref >= "
