@@ -86,15 +86,12 @@ def ramp_table() -> None:
 def sphere_row(label: str, lin: np.ndarray, mask: np.ndarray, view: look.OcioView | None,
                ref: np.ndarray) -> tuple[float, float, float]:
     disp = look.display_encode(lin, pictures.EXPOSURE, view)[mask]
-    luv = look.display_luv(disp)
-    top = luv[:, 0] >= np.percentile(luv[:, 0], 75)
-    mean_l = float(look.display_luv(disp.mean(axis=0))[0])
-    sat = float(np.median(luv[top, 1]) / ref[1])
-    dh = float(np.median(luv[top, 2]) - ref[2])
+    c = look.sphere_colour(disp)
+    sat, dh = c.highlight_saturation / ref[1], c.highlight_hue - ref[2]
     rgb = np.round(disp.mean(axis=0) * 255).astype(int)
-    print(f"   {label:44s} ({rgb[0]:3d}, {rgb[1]:3d}, {rgb[2]:3d})  {mean_l:5.1f}  "
-          f"{np.median(luv[top, 0]):5.1f}  {sat:5.2f}  {dh:+5.1f}")
-    return sat, dh, mean_l
+    print(f"   {label:44s} ({rgb[0]:3d}, {rgb[1]:3d}, {rgb[2]:3d})  {c.mean_lightness:5.1f}  "
+          f"{c.highlight_lightness:5.1f}  {sat:5.2f}  {dh:+5.1f}")
+    return sat, dh, c.mean_lightness
 
 
 def sphere_table(size: int) -> list[str]:

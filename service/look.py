@@ -51,8 +51,9 @@ Measuring the look
 ------------------
 :func:`display_luv` gives CIE 1976 L*, the u'v' saturation s_uv and the hue h_uv of displayed
 sRGB values: s_uv and h_uv depend on chromaticity only, so a colour and a darker or brighter copy
-of it measure alike, and a view transform's loss of colour is their drop. The tests compare a
-gold sphere's highlight with :data:`REFERENCE_GOLD_F0` this way.
+of it measure alike, and a view transform's loss of colour is their drop. :func:`sphere_colour`
+measures a sphere's brightness and its highlight's colour that way; the tests hold a gold
+sphere's highlight to :data:`REFERENCE_GOLD_F0`.
 """
 
 from __future__ import annotations
@@ -80,6 +81,7 @@ __all__ = [
     "Cyclorama",
     "OcioView",
     "Softbox",
+    "SphereColour",
     "display_encode",
     "display_luv",
     "environment_radiance",
@@ -87,6 +89,7 @@ __all__ = [
     "filtered_radiance",
     "lobe_radiance",
     "lobe_sigma",
+    "sphere_colour",
     "srgb_encode",
     "view_name",
 ]
@@ -423,3 +426,23 @@ def display_luv(display: np.ndarray) -> np.ndarray:
     lightness = np.where(y > (6 / 29) ** 3, 116.0 * np.cbrt(y) - 16.0, y * (29 / 3) ** 3)
     hue = np.degrees(np.arctan2(dv, du)) % 360.0
     return np.stack([lightness, 13.0 * np.hypot(du, dv), hue], axis=-1)
+
+
+class SphereColour(NamedTuple):
+    """How a sphere's displayed pixels measure (:func:`sphere_colour`): the L* of their mean
+    colour, and of the highlight (the brightest quarter of the pixels by L*) the median L*,
+    saturation s_uv and hue h_uv (degrees)."""
+
+    mean_lightness: float
+    highlight_lightness: float
+    highlight_saturation: float
+    highlight_hue: float
+
+
+def sphere_colour(display: np.ndarray) -> SphereColour:
+    """:class:`SphereColour` of the display values (P, 3) of a sphere's P pixels."""
+    luv = display_luv(display)
+    top = luv[:, 0] >= np.percentile(luv[:, 0], 75)
+    hl = np.median(luv[top], axis=0)
+    return SphereColour(float(display_luv(np.mean(display, axis=0))[0]), float(hl[0]),
+                        float(hl[1]), float(hl[2]))

@@ -47,16 +47,11 @@ def coated_gold() -> Stack:
 
 def gold_look(stack: Stack, view: look.OcioView | None = look.VIEW) -> tuple[float, float, float]:
     """(highlight saturation / the reference's, highlight hue - the reference's in degrees,
-    the sphere's mean L*) of the default preview's sphere; the highlight is the brightest quarter
-    of the sphere's pixels (its median)."""
+    the sphere's mean L*) of the default preview's sphere (look.sphere_colour)."""
     img = pictures.render_sphere(stack, size=64)
-    disp = look.display_encode(img.model, pictures.EXPOSURE, view)[img.mask]
-    luv = look.display_luv(disp)
-    top = luv[:, 0] >= np.percentile(luv[:, 0], 75)
+    c = look.sphere_colour(look.display_encode(img.model, pictures.EXPOSURE, view)[img.mask])
     ref = reference_luv()
-    mean_l = float(look.display_luv(disp.mean(axis=0))[0])
-    return (float(np.median(luv[top, 1]) / ref[1]), float(np.median(luv[top, 2]) - ref[2]),
-            mean_l)
+    return c.highlight_saturation / ref[1], c.highlight_hue - ref[2], c.mean_lightness
 
 
 @needs_ocio
