@@ -273,7 +273,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if settings.warm_up:
             await anyio.to_thread.run_sync(cpu.start)
         # USD and MaterialX live in the CPU slots (the worker itself never imports them)
-        versions = await cpu.run(library_versions, (), STARTUP_SECONDS)
+        versions = await cpu.run(library_versions, (), STARTUP_SECONDS, quick=True)
         app.state.worker = {"pid": os.getpid(), **versions}
         app.state.ready = True
         log.info("layertm worker %s ready: %s", os.getpid(), app.state.worker)

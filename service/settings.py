@@ -79,6 +79,10 @@ DEFAULT_CPU_THREADS = 2
 DEFAULT_SLOT_MEMORY_BYTES = 768 * 2**20
 #: Byte budget of tm_core's caches in each CPU slot (``tm_core.set_cache_budget``).
 DEFAULT_CACHE_BYTES = 256 * 2**20
+#: Estimated CPU seconds up to which a job may run in the quick slot: a small stack's lobes,
+#: albedo, BRDF or conversion (0.05-0.2 s) is quick, a 16-layer stack of 8 distinct indices
+#: (~0.5 s) is not.
+DEFAULT_QUICK_SECONDS = 0.5
 
 
 def _int_env(environ: Mapping[str, str], name: str, default: int, lo: int, hi: int) -> int:
@@ -118,6 +122,11 @@ class Settings:
         plus ``cpu_threads x slot_memory_bytes``.
     cache_bytes : int
         Byte budget of tm_core's caches in each CPU slot (part of ``slot_memory_bytes``).
+    quick_seconds : float
+        A job estimated to take at most this many CPU seconds (``service.cost``) is *quick*:
+        with two slots or more, one slot runs quick jobs only, at the worker's own priority,
+        so that small requests are answered while worst-case ones hold the other slots
+        (``service.worker_pool``). 0: no quick slot.
     warm_up : bool
         Start the CPU slots at start-up (lifespan): their forkserver imports the models, USD
         and MaterialX and converts one small stack, so that the first request does not pay for
@@ -134,6 +143,7 @@ class Settings:
     queue_seconds: float = 0.5
     slot_memory_bytes: int = DEFAULT_SLOT_MEMORY_BYTES
     cache_bytes: int = DEFAULT_CACHE_BYTES
+    quick_seconds: float = DEFAULT_QUICK_SECONDS
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> Settings:

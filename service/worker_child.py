@@ -21,9 +21,14 @@ import usd_export
 __all__ = ["child_main", "library_versions", "prepare"]
 
 
-#: Scheduling niceness of a CPU slot: the event loops (health checks, admission, answers) of
-#: the workers run first when the cores are busy with computations.
+#: Scheduling niceness of a general CPU slot: the event loops (health checks, admission,
+#: answers) of the workers and the quick slots run first when the cores are busy with
+#: computations.
 NICENESS = 10
+#: Niceness of the quick slot (``service.worker_pool``): the workers' own, so that a small
+#: request's job is not starved by the worst-case jobs of the general slots (nor by the other
+#: work of a shared machine more than the worker itself is).
+QUICK_NICENESS = 0
 
 
 def prepare() -> None:
@@ -46,8 +51,10 @@ def library_versions() -> dict[str, str]:
     }
 
 
-def child_main(conn: Connection, cache_bytes: int) -> None:
+def child_main(conn: Connection, cache_bytes: int, niceness: int = NICENESS) -> None:
     """Run jobs ``(fn, args)`` from ``conn`` until it closes; answer ``(fn(*args), rss)``.
+
+    The process first lowers its priority by ``niceness`` (``os.nice``).
 
     ``fn`` must not raise: the routes' job wrapper (``service.routes._common``) turns every
     exception into a value. Anything that escapes anyway is answered as ``(None, -1)`` and the
@@ -57,7 +64,8 @@ def child_main(conn: Connection, cache_bytes: int) -> None:
 
     # Ctrl-C reaches the whole process group: the worker, not its children, decides what stops
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.nice(NICENESS)
+    if niceness:
+        os.nice(niceness)
     tm_core.set_cache_budget(cache_bytes)
     while True:
         try:

@@ -16,6 +16,15 @@ Admission control: at most ``slots`` jobs run at once; at most ``queue_max`` wai
 each for at most ``queue_seconds``; beyond either, :class:`Overloaded` (the routes answer 503
 with ``Retry-After``), so that a queue never grows without bound and a request waits at most
 ``queue_seconds`` before it starts or is refused.
+
+The quick slot: with two slots or more, one of them only takes *quick* jobs (the caller says
+which: the routes mark a job quick when its estimated cost, ``service.cost``, is under
+``Settings.quick_seconds``) and runs at the workers' own priority, while the other slots run at
+a lower one (``worker_child.NICENESS``). Without it, worst-case requests held every slot and a
+small request either waited its ``queue_seconds`` and was refused, or got a slot and shared the
+cores with three worst-case jobs and the machine's other work (a 0.05 s request took 2.6 s at
+load average 7-10). With it a small request starts at once unless other small requests hold
+the quick slot, and takes the CPU from the worst-case jobs rather than the other way round.
 """
 
 from __future__ import annotations
@@ -79,6 +88,7 @@ class PoolStats:
     refused_full: int = 0
     refused_wait: int = 0
     max_child_rss: int = 0
+    quick_jobs: int = 0
 
 
 def rss_bytes(pid: int | None = None) -> int:
@@ -91,17 +101,21 @@ def rss_bytes(pid: int | None = None) -> int:
 
 
 class _Child:
-    """One CPU slot: a child process and the pipe to it."""
+    """One CPU slot: a child process and the pipe to it; ``quick`` for the quick slot."""
 
-    def __init__(self, ctx: Any, init_args: tuple[Any, ...]) -> None:
+    def __init__(self, ctx: Any, init_args: tuple[Any, ...], quick: bool) -> None:
         parent, child = ctx.Pipe(duplex=True)
-        from service.worker_child import child_main
+        from service.worker_child import NICENESS, QUICK_NICENESS, child_main
 
-        self.process = ctx.Process(target=child_main, args=(child, *init_args), daemon=True)
+        niceness = QUICK_NICENESS if quick else NICENESS
+        self.process = ctx.Process(
+            target=child_main, args=(child, *init_args, niceness), daemon=True
+        )
         self.process.start()
         child.close()
         self.conn: multiprocessing.connection.Connection = parent
         self.rss = 0
+        self.quick = quick
 
     def kill(self) -> None:
         if self.process.is_alive():
@@ -125,6 +139,8 @@ class CpuPool:
         A child whose resident memory is over this after a job is replaced by a fresh one.
     cache_bytes : int
         Byte budget of tm_core's caches in each child (``tm_core.set_cache_budget``).
+    quick_slot : bool
+        Keep one of the slots (if there are two or more) for quick jobs (``run(quick=True)``).
     """
 
     def __init__(
@@ -134,8 +150,10 @@ class CpuPool:
         queue_seconds: float,
         memory_bytes: int,
         cache_bytes: int,
+        quick_slot: bool = True,
     ) -> None:
         self.slots = slots
+        self.quick_slots = 1 if quick_slot and slots >= 2 else 0
         self.queue_max = queue_max
         self.queue_seconds = queue_seconds
         self.memory_bytes = memory_bytes
@@ -143,7 +161,8 @@ class CpuPool:
         self._ctx = multiprocessing.get_context("forkserver")
         self._ctx.set_forkserver_preload(PRELOAD)
         self._init_args = (cache_bytes,)
-        self._free: list[_Child] = []
+        self._free: list[_Child] = []  # idle children of the general slots
+        self._free_quick: list[_Child] = []  # the quick slot's child, when idle
         self._busy = 0
         self._waiters: collections.deque[_Waiter] = collections.deque()
         self._closed = False
@@ -159,6 +178,7 @@ class CpuPool:
             queue_seconds=settings.queue_seconds,
             memory_bytes=settings.slot_memory_bytes,
             cache_bytes=settings.cache_bytes,
+            quick_slot=settings.quick_seconds > 0,
         )
 
     def start(self) -> None:
@@ -166,7 +186,11 @@ class CpuPool:
         with self._start_lock:
             if self._started:
                 return
-            self._free.extend(_Child(self._ctx, self._init_args) for _ in range(self.slots))
+            general = self.slots - self.quick_slots
+            self._free.extend(_Child(self._ctx, self._init_args, False) for _ in range(general))
+            self._free_quick.extend(
+                _Child(self._ctx, self._init_args, True) for _ in range(self.quick_slots)
+            )
             self._started = True
 
     @property
@@ -177,14 +201,25 @@ class CpuPool:
     def running(self) -> int:
         return self._busy
 
-    async def _acquire(self) -> _Child:
+    def _take(self, quick: bool) -> _Child | None:
+        """An idle child this job may use now: the quick slot's for a quick job, else a general
+        one unless others wait (they came first; an idle quick child is never owed to them
+        unless they are quick, and then it would have been handed over)."""
+        if quick and self._free_quick:
+            return self._free_quick.pop()
+        if self._free and not self._waiters:
+            return self._free.pop()
+        return None
+
+    async def _acquire(self, quick: bool) -> _Child:
         if self._closed:
             raise Overloaded("the worker is shutting down", 1)
         if not self._started:  # used without the application's lifespan
             await anyio.to_thread.run_sync(self.start)
-        if self._free and not self._waiters:
+        child = self._take(quick)
+        if child is not None:
             self._busy += 1
-            return self._free.pop()
+            return child
         if len(self._waiters) >= self.queue_max:
             self.stats.refused_full += 1
             raise Overloaded(
@@ -192,14 +227,14 @@ class CpuPool:
                 "(limit queue_max)",
                 self._retry_after(),
             )
-        waiter = _Waiter()
+        waiter = _Waiter(quick)
         self._waiters.append(waiter)
         try:
             with anyio.move_on_after(self.queue_seconds):
                 await waiter.event.wait()
         except BaseException:  # cancelled (the client went away) while waiting
             if waiter.child is not None:
-                await self._release(waiter.child)
+                await self._release(waiter.child, waiter.child.quick)
             else:
                 self._waiters.remove(waiter)
             raise
@@ -215,24 +250,27 @@ class CpuPool:
     def _retry_after(self) -> int:
         return max(1, round(self.queue_seconds * (1 + len(self._waiters) / self.slots)))
 
-    async def _release(self, child: _Child | None) -> None:
+    async def _release(self, child: _Child | None, quick: bool) -> None:
+        """Give a slot back after a job: ``child``, or a fresh child (of the quick slot if
+        ``quick``) when the job's child was killed or recycled."""
         with anyio.CancelScope(shield=True):  # also when the request is being cancelled
             if child is None and not self._closed:
                 # killed or recycled: a fresh child takes the slot (forked off the event loop)
-                child = await anyio.to_thread.run_sync(_Child, self._ctx, self._init_args)
+                child = await anyio.to_thread.run_sync(_Child, self._ctx, self._init_args, quick)
         if self._closed:
             if child is not None:
                 child.kill()
             self._busy -= 1
             return
         assert child is not None
-        if self._waiters:
-            waiter = self._waiters.popleft()
-            waiter.child = child
-            waiter.event.set()
-            return
+        for waiter in self._waiters:  # the first waiter that may use this slot
+            if waiter.quick or not child.quick:
+                self._waiters.remove(waiter)
+                waiter.child = child
+                waiter.event.set()
+                return
         self._busy -= 1
-        self._free.append(child)
+        (self._free_quick if child.quick else self._free).append(child)
 
     async def run(
         self,
@@ -240,17 +278,21 @@ class CpuPool:
         args: tuple[Any, ...],
         deadline_seconds: float,
         cancel_when: Callable[[], Awaitable[None]] | None = None,
+        quick: bool = False,
     ) -> Any:
         """``fn(*args)`` in a child; its result.
 
+        ``quick``: the job is known to be short (estimated under ``Settings.quick_seconds``),
+        so it may also run in the quick slot.
         Raises :class:`Overloaded` if it cannot start, :class:`JobKilled` if the deadline passes
         (the child is killed and replaced). If ``cancel_when()`` returns first (the client went
         away), the child is killed and replaced too, and the caller's task is cancelled by the
         caller (``run`` returns ``None``).
         """
-        child = await self._acquire()
+        child = await self._acquire(quick)
         start = time.monotonic()
         self.stats.jobs += 1
+        self.stats.quick_jobs += child.quick
         outcome: list[Any] = []
         keep: _Child | None = None
         try:
@@ -279,7 +321,7 @@ class CpuPool:
             else:
                 with anyio.CancelScope(shield=True):
                     await anyio.to_thread.run_sync(child.kill)
-            await self._release(self._recycle(keep))
+            await self._release(self._recycle(keep), child.quick)
         elapsed = time.monotonic() - start
         if not outcome:
             self.stats.killed_deadline += 1
@@ -312,10 +354,14 @@ class CpuPool:
         rows = [
             ("layertm_cpu_slots", "gauge", "CPU slots (child processes) of this worker.",
              self.slots),
+            ("layertm_cpu_quick_slots", "gauge", "CPU slots that only take quick jobs.",
+             self.quick_slots),
             ("layertm_cpu_slots_busy", "gauge", "CPU slots running a job now.", self._busy),
             ("layertm_cpu_queue", "gauge", "Requests waiting for a CPU slot now.",
              len(self._waiters)),
             ("layertm_cpu_jobs_total", "counter", "Jobs started in a CPU slot.", st.jobs),
+            ("layertm_cpu_quick_slot_jobs_total", "counter", "Jobs run in the quick slot.",
+             st.quick_jobs),
             ("layertm_cpu_killed_deadline_total", "counter",
              "Jobs killed at request_seconds.", st.killed_deadline),
             ("layertm_cpu_killed_disconnect_total", "counter",
@@ -333,7 +379,9 @@ class CpuPool:
         return "\n".join(out) + "\n"
 
     def child_pids(self) -> list[int]:
-        return [c.process.pid for c in self._free if c.process.pid is not None]
+        """Process ids of the idle children."""
+        idle = self._free + self._free_quick
+        return [c.process.pid for c in idle if c.process.pid is not None]
 
     @property
     def closed(self) -> bool:
@@ -343,17 +391,21 @@ class CpuPool:
     def close(self) -> None:
         """Kill the idle children; busy ones are killed when their job ends."""
         self._closed = True
-        for child in self._free:
+        for child in self._free + self._free_quick:
             child.kill()
         self._free.clear()
+        self._free_quick.clear()
 
 
 class _Waiter:
-    __slots__ = ("child", "event")
+    """A job waiting for a slot (a quick job may also take the quick slot's child)."""
 
-    def __init__(self) -> None:
+    __slots__ = ("child", "event", "quick")
+
+    def __init__(self, quick: bool) -> None:
         self.event = anyio.Event()
         self.child: _Child | None = None
+        self.quick = quick
 
 
 _CANCELLED = object()

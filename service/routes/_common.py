@@ -6,6 +6,7 @@ CLI stands on too, so both front ends offer the same models and print the same J
 
 from __future__ import annotations
 
+import inspect
 import logging
 import traceback
 from collections.abc import Callable
@@ -17,8 +18,15 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 import tm_core
+from service import cost
 from service.http_errors import ProblemError
-from service.operations.defaults import ANALYTIC_MODELS, DEFAULT_MODEL, MAX_THETA_DEG, MODELS
+from service.operations.defaults import (
+    ANALYTIC_MODELS,
+    DEFAULT_MODEL,
+    MAX_THETA_DEG,
+    MC_MODEL,
+    MODELS,
+)
 from service.operations.encoding import jsonable
 from service.operations.stacks import stack_for_model
 from service.schema import Integer, Number, StackError, StackSpec
@@ -43,6 +51,7 @@ __all__ = [
     "core_stack",
     "estimate_seconds",
     "finite_json",
+    "job_work",
     "pool",
     "run_cpu",
     "stack_problems",
@@ -199,7 +208,10 @@ async def _disconnected(request: Request) -> None:
 async def run_cpu(request: Request, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     """Run CPU-bound ``fn(*args, **kwargs)`` in one of the worker's CPU slots, a child process.
 
-    ``fn`` and its arguments must be picklable (module-level functions, plain data). At most
+    ``fn`` and its arguments must be picklable (module-level functions, plain data). First the
+    job's cost is estimated from its named arguments (:func:`job_work`, :mod:`service.cost`):
+    over ``Limits.request_seconds`` it is refused at once (422 naming the limit and what drives
+    the cost); at most ``Settings.quick_seconds`` it may also run in the quick slot. At most
     ``Settings.cpu_threads`` jobs run at once per worker; up to ``queue_max`` wait, each at
     most ``queue_seconds``; beyond that the answer is 503 with ``Retry-After``. A job still
     running after ``Limits.request_seconds`` is killed (503); a job whose client goes away is
@@ -212,11 +224,19 @@ async def run_cpu(request: Request, fn: Callable[..., T], *args: Any, **kwargs: 
     logged with its traceback and answered 500.
     """
     cpu = pool(request)
-    limits = request.app.state.settings.limits
+    settings = request.app.state.settings
+    limits = settings.limits
+    work = job_work(fn, args, kwargs)
+    quick = False
+    if work is not None:
+        est = cost.estimate(work)
+        check_estimate(request, est.seconds, est.what, est.loc)
+        quick = est.seconds <= settings.quick_seconds
     try:
         out = await cpu.run(
-            _job, (fn, args, kwargs), limits.request_seconds, lambda: _disconnected(request)
-        )
+            _job, (fn, args, kwargs), limits.request_seconds, lambda: _disconnected(request),
+            quick=quick,
+        )  # fmt: skip
     except Overloaded as e:
         raise Unavailable("server", f"busy: {e}; retry later", e.retry_after) from None
     except JobKilled as e:
@@ -238,24 +258,55 @@ async def run_cpu(request: Request, fn: Callable[..., T], *args: Any, **kwargs: 
     return cast(T, out[1])
 
 
-def estimate_seconds(
-    stack: tm_core.Stack, *, pixels: int = 0, spp: int = 0, lobes: int = 0
-) -> float:
-    """A conservative estimate of one request's CPU time on one core, seconds.
+def job_work(
+    fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]
+) -> cost.Work | None:
+    """What a job computes, read from its arguments by name (None without a ``stack``).
 
-    Calibrated on ``benchmarks/load_fault.py``'s measurements of cold 64-layer requests (2-core
-    machine): the per-stack set-up grows with the number of distinct layer indices ``d``
-    (0.7 s at 8, 1.5 s at 32, 4.7 s at 63: ``0.6 + (d / 30)^2``) and with the layers; a
-    preview costs about 6e-7 s per pixel x (samples + 2) x layer (a 64-layer, 512-pixel,
-    16-sample preview took 162 s) and its network fit about 1.2 ms per lobe x layer.
+    The names are the operations' parameters, which are the request fields: ``stack``,
+    ``model``, ``theta_deg`` (angles), ``wo_deg`` (directions), ``fmt`` (a conversion),
+    ``size``, ``spp`` and ``network`` (a preview), ``samples`` with ``seconds`` (a Monte Carlo
+    run, which stops itself at that deadline).
     """
-    layers = len(stack.layers)
-    distinct = len({getattr(layer, "ior", None) for layer in stack.layers} - {None})
-    seconds = 0.6 + (distinct / 30) ** 2 + 0.05 * layers
-    if pixels:
-        seconds += 6e-7 * pixels * (spp + 2) * layers
-    seconds += 1.2e-3 * lobes * layers
-    return seconds
+    try:
+        bound = inspect.signature(fn).bind(*args, **kwargs)
+    except (TypeError, ValueError):
+        return None
+    bound.apply_defaults()
+    a = bound.arguments
+    stack = a.get("stack")
+    if not isinstance(stack, tm_core.Stack):
+        return None
+    angles = len(a.get("theta_deg") or ())
+    directions = len(a.get("wo_deg") or ())
+    if "samples" in a and "seconds" in a:  # a Monte Carlo run with its own deadline
+        paths = int(a["samples"]) * max(1, angles + directions)
+        return cost.Work(stack, MC_MODEL, mc_paths=paths, mc_seconds=float(a["seconds"]))
+    size = int(a.get("size") or 0)
+    return cost.Work(
+        stack,
+        str(a.get("model", DEFAULT_MODEL)),
+        angles=angles,
+        directions=directions,
+        convert="fmt" in a,
+        pixels=size * size,
+        spp=int(a.get("spp") or 0),
+        network=bool(a.get("network")) and size > 0,
+    )
+
+
+def estimate_seconds(
+    stack: tm_core.Stack,
+    *,
+    pixels: int = 0,
+    spp: int = 0,
+    lobes: int = 0,
+    model: str = DEFAULT_MODEL,
+) -> float:
+    """The estimated CPU seconds of a preview of ``stack`` (:func:`service.cost.estimate`):
+    ``pixels`` x ``spp`` samples, with its lobe network if ``lobes``."""
+    work = cost.Work(stack, model, pixels=pixels, spp=spp, network=lobes > 0)
+    return cost.estimate(work).seconds
 
 
 def check_estimate(request: Request, seconds: float, what: str, loc: str = "stack") -> None:
@@ -269,9 +320,9 @@ def check_estimate(request: Request, seconds: float, what: str, loc: str = "stac
             [
                 (
                     loc,
-                    f"{what} would take about {seconds:.0f} s, over the {limit:g} s a request may "
-                    "compute (limit request_seconds): ask for a smaller stack, fewer pixels or "
-                    "samples",
+                    f"{what} would take about {seconds:.0f} s of CPU, over the {limit:g} s a "
+                    "request may compute (limit request_seconds): ask for a smaller stack, "
+                    "fewer angles, directions, pixels or samples",
                 )
             ]
         )
@@ -281,4 +332,3 @@ def finite_json(body: Any) -> JSONResponse:
     """The JSON answer, converted exactly like the CLI's ``--json`` output (``jsonable``:
     NumPy to plain numbers, a non-finite value to null), so HTTP and CLI print the same JSON."""
     return JSONResponse(jsonable(body))
-

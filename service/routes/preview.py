@@ -3,8 +3,9 @@
 The picture is the CLI's ``layertm preview``: both come from the operation
 :func:`service.operations.preview.preview`. Size, samples per pixel and their product are capped
 (``Limits.max_preview_*``), and the cost estimated from the stack as well
-(:func:`service.routes._common.estimate_seconds`: layers x pixels x samples) must fit in
-``Limits.request_seconds``, else 422 before any work. The defaults are smaller than the CLI's for
+(:mod:`service.cost`, by :func:`service.routes._common.run_cpu`: the model's set-up, the
+network's fit, pixels x samples x components) must fit in ``Limits.request_seconds``, else 422
+before any work. The defaults are smaller than the CLI's for
 the same reason (:data:`SIZE`, :data:`SPP`).
 """
 
@@ -31,9 +32,7 @@ from service.routes._common import (
     Model,
     RequestModel,
     Seed,
-    check_estimate,
     core_stack,
-    estimate_seconds,
     run_cpu,
 )
 from service.schema import Integer, Number, StackSpec
@@ -101,18 +100,22 @@ class PreviewRequest(RequestModel):
         return self
 
 
-def _render(stack: tm_core.Stack, body: PreviewRequest) -> bytes:
+def _render(
+    stack: tm_core.Stack,
+    size: int,
+    light: tuple[float, float] | None,
+    env: str,
+    spp: int,
+    seed: int,
+    model: str,
+    network: bool,
+    max_lobes: int,
+) -> bytes:
+    """The PNG (a CPU job: its cost is estimated from these argument names, see ``run_cpu``)."""
     png, _ = render_preview(
-        stack,
-        size=body.size,
-        light=None if body.light is None else (float(body.light[0]), float(body.light[1])),
-        env=body.env,
-        spp=body.spp,
-        seed=body.seed,
-        model=body.model,
-        network=body.network,
-        max_lobes=body.max_lobes,
-    )
+        stack, size=size, light=light, env=env, spp=spp, seed=seed, model=model,
+        network=network, max_lobes=max_lobes,
+    )  # fmt: skip
     return png
 
 
@@ -132,13 +135,9 @@ async def preview(body: PreviewRequest, request: Request) -> Response:
     """The stack on a sphere under a directional light and an environment, rendered with the
     model (left) and the exported lobe network (right), as `layertm preview` draws it."""
     stack = core_stack(body.stack, body.model)
-    pixels = body.size * body.size
-    lobes = body.max_lobes if body.network else 0
-    check_estimate(
-        request,
-        estimate_seconds(stack, pixels=pixels, spp=body.spp, lobes=lobes),
-        f"a {len(stack.layers)}-layer preview of {body.size}^2 pixels x {body.spp} samples",
-        "spp",
-    )
-    png = await run_cpu(request, _render, stack, body)
+    light = None if body.light is None else (float(body.light[0]), float(body.light[1]))
+    png = await run_cpu(
+        request, _render, stack, size=body.size, light=light, env=body.env, spp=body.spp,
+        seed=body.seed, model=body.model, network=body.network, max_lobes=body.max_lobes,
+    )  # fmt: skip
     return Response(png, media_type="image/png")
