@@ -56,14 +56,15 @@ def _one(stack: Stack, fmt: str) -> dict[str, float]:
                              clock=CLOCK)
     res_name = usd_export.unique_names([stack.name])[0]
     prov = usd_export.provenance(stack, fit)
-    normal = usd_export.normal_albedo(fit)
+    spec = usd_export.MaterialSpec(res_name, fit.network, prov, usd_export.preview_params(
+        fit.lobes, usd_export.normal_albedo(fit)))
     t0 = CLOCK()
     if fmt == "mtlx":
-        materialx.to_mtlx_bytes([(res_name, fit.lobes, json.dumps(prov))])
+        materialx.to_mtlx_bytes([spec])
         t["build"] = 0.0
         t["serialise"] = CLOCK() - t0
         return t
-    _, layer = usd.build_stage([usd.MaterialSpec(res_name, fit.lobes, normal, prov)])
+    _, layer = usd.build_stage([spec])
     t1 = CLOCK()
     t["build"] = t1 - t0
     if fmt == "usda":

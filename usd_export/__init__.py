@@ -2,10 +2,17 @@
 
 Entry points
 ------------
-convert(stacks, fmt, *, max_lobes=DEFAULT_MAX_LOBES, sphere=True, names=None, model=...)
-    -> ConvertResult. Fit each stack's lobes to MaterialX ``generalized_schlick_bsdf`` nodes and
-    serialise them as one ``.usda`` / ``.usdc`` material library or one ``.mtlx`` document
-    (bytes, deterministic). The conventions of the files: docs/export.md.
+convert(stacks, fmt, *, max_lobes=DEFAULT_MAX_LOBES, sphere=True, names=None, model=...,
+        materialx=DEFAULT_MATERIALX) -> ConvertResult
+    Fit each stack to a network of MaterialX BSDF nodes (``usd_export.network``) and serialise
+    them as one ``.usda`` / ``.usdc`` material library or one ``.mtlx`` document (bytes,
+    deterministic), readable by MaterialX ``materialx`` and newer (``usd_export.versions``; the
+    default, "1.38", loads in 1.38.10 and every 1.39.x). The conventions: docs/export.md.
+node_inputs(network) -> [(node_name, input_name, type, value)]
+    Every value input the writers write, in order, with the node names both files use.
+TextureRef(path, channel), MaterialSpec; materialx.to_mtlx_bytes, usd.to_usd_bytes
+    The writers, for a caller with its own network (the bake): ``MaterialSpec.textures`` maps
+    ``(node_name, input_name)`` to an image that replaces the input's constant.
 fit_stack(stack, max_lobes=DEFAULT_MAX_LOBES, model=DEFAULT_MODEL) -> MaterialFit
     Only the fit, with its errors (``usd_export.pipeline``).
 network.evaluate / network.albedo
@@ -31,33 +38,54 @@ from typing import Any
 
 import tm_core
 from tm_core.api import DEFAULT_MODEL
+from usd_export import versions
 from usd_export.fit import DEFAULT_MAX_LOBES
 from usd_export.io import write_atomic
+from usd_export.material import (
+    PREVIEW_NODE,
+    MaterialSpec,
+    PreviewParams,
+    TextureRef,
+    node_inputs,
+    preview_params,
+    written_nodes,
+)
 from usd_export.names import material_name, sanitize, unique_names
-from usd_export.network import GSLobe
+from usd_export.network import GSLobe, Network
 from usd_export.pipeline import BALANCE, FitErrors, MaterialFit, fit_stack
+from usd_export.versions import DEFAULT_MATERIALX, MATERIALX_VERSIONS
 
 __all__ = [
     "BALANCE",
+    "DEFAULT_MATERIALX",
     "DEFAULT_MAX_LOBES",
     "FORMATS",
+    "MATERIALX_VERSIONS",
     "MEDIA_TYPES",
+    "PREVIEW_NODE",
     "ConvertResult",
     "FitErrors",
     "GSLobe",
     "MaterialFit",
     "MaterialReport",
+    "MaterialSpec",
+    "Network",
+    "PreviewParams",
+    "TextureRef",
     "convert",
     "fit_stack",
     "format_from_path",
     "layertm_version",
     "material_name",
     "min_materialx_version",
+    "node_inputs",
     "normal_albedo",
+    "preview_params",
     "provenance",
     "sanitize",
     "stack_to_json",
     "unique_names",
+    "versions",
     "warm_up",
     "write_atomic",
 ]
@@ -73,10 +101,6 @@ MEDIA_TYPES = {
     "usdc": "application/octet-stream",
     "mtlx": "application/xml",
 }
-#: Oldest MaterialX that reads a material with a retroreflective lobe (the input appeared in
-#: 1.39.5), and any other material (the version the documents are written as).
-MIN_MTLX_RETRO = "1.39.5"
-MIN_MTLX = "1.39"
 
 
 def layertm_version() -> str:
@@ -123,21 +147,35 @@ def stack_to_json(stack: tm_core.Stack) -> str:
     return json.dumps(doc, separators=(",", ":"), sort_keys=False, allow_nan=False)
 
 
+def _nodes_dict(network: Network) -> list[dict[str, Any]]:
+    """The leaf nodes as written: name, category and inputs (the ``--json`` report's form)."""
+    nodes, _ = written_nodes(network)
+    return [{"node": n.name, "category": n.category,
+             "inputs": {name: list(v) if isinstance(v, tuple) else v for name, _, v in n.inputs}}
+            for n in nodes if n.inputs]
+
+
 @dataclass(frozen=True)
 class MaterialReport:
-    """What was exported for one stack: its name, lobes, fit errors and needs.
+    """What was exported for one stack: its name, network, fit errors and needs.
 
-    ``min_materialx`` is the oldest MaterialX that reads it ("1.39.5" with a retroreflective
-    lobe, else "1.39"); ``n_model_lobes`` the model's lobe count; ``model`` the model's name.
-    ``to_dict`` gives the CLI's ``--json`` form.
+    ``min_materialx`` is the oldest MaterialX release line that reads the file written
+    ("1.38", "1.39" or "1.39.5": the document's version and the inputs its nodes use);
+    ``n_model_lobes`` the model's lobe count; ``model`` the model's name. ``lobes`` are the
+    network's leaf nodes. ``to_dict`` gives the CLI's ``--json`` form.
     """
 
     name: str
-    lobes: tuple[GSLobe, ...]
+    network: Network
     errors: FitErrors
     min_materialx: str
     n_model_lobes: int
     model: str
+
+    @property
+    def lobes(self) -> tuple[Any, ...]:
+        """The leaf BSDF nodes, in the order written."""
+        return self.network.leaves
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -145,7 +183,7 @@ class MaterialReport:
             "model": self.model,
             "modelLobeCount": self.n_model_lobes,
             "lobeCount": len(self.lobes),
-            "lobes": [lb.to_dict() for lb in self.lobes],
+            "lobes": _nodes_dict(self.network),
             "fit": self.errors.to_dict(),
             "minMaterialXVersion": self.min_materialx,
         }
@@ -164,12 +202,22 @@ class ConvertResult:
         return MEDIA_TYPES[self.fmt]
 
 
-def min_materialx_version(fit: MaterialFit) -> str:
-    """The oldest MaterialX that reads ``fit``'s lobes (``MIN_MTLX_RETRO`` or ``MIN_MTLX``)."""
-    return MIN_MTLX_RETRO if fit.retro else MIN_MTLX
+def min_materialx_version(fit: MaterialFit, materialx: str = DEFAULT_MATERIALX) -> str:
+    """The oldest MaterialX that reads ``fit``'s network written for ``materialx``.
+
+    The later of the document's version (``versions.document_version``: a "1.39" document is
+    refused by 1.38) and the inputs the nodes write (``versions.FEATURES``). ValueError (naming
+    ``materialx``) if the network writes an input ``materialx`` lacks.
+    """
+    from usd_export.materialx import check_features
+
+    need = check_features(fit.network, materialx)
+    doc = versions.document_version(materialx)
+    return need if versions.at_least(need, doc) else doc
 
 
-def provenance(stack: tm_core.Stack, fit: MaterialFit) -> dict[str, Any]:
+def provenance(stack: tm_core.Stack, fit: MaterialFit,
+               materialx: str = DEFAULT_MATERIALX) -> dict[str, Any]:
     """The provenance record of one exported material (docs/export.md, section 7)."""
     return {
         "sourceStack": stack_to_json(stack),
@@ -177,7 +225,8 @@ def provenance(stack: tm_core.Stack, fit: MaterialFit) -> dict[str, Any]:
         "model": fit.model,
         "modelLobeCount": int(fit.n_model_lobes),
         "lobeCount": len(fit.lobes),
-        "minMaterialXVersion": min_materialx_version(fit),
+        "materialx": materialx,
+        "minMaterialXVersion": min_materialx_version(fit, materialx),
         "preview": "UsdPreviewSurface single-lobe approximation (lossy)",
         "fit": {**fit.errors.to_dict(), "thetaGridDeg": "0:88:2,89"},
     }
@@ -204,7 +253,8 @@ def warm_up() -> None:
 def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAULT_MAX_LOBES,
             sphere: bool = True, names: Sequence[str] | None = None,
             model: str = DEFAULT_MODEL,
-            balance: float | None = BALANCE) -> ConvertResult:
+            balance: float | None = BALANCE,
+            materialx: str = DEFAULT_MATERIALX) -> ConvertResult:
     """Fit and serialise ``stacks`` as one material library.
 
     Parameters
@@ -220,6 +270,11 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
                                           ``model`` in each material's provenance
     balance : float >= 0 or None          joint colour balance weight (``fit_stack``); None or
                                           0: every lobe fitted on its own
+    materialx : str                       the oldest MaterialX that must read the output, one of
+                                          ``MATERIALX_VERSIONS`` (default ``DEFAULT_MATERIALX``,
+                                          "1.38": loads in 1.38.10 and every 1.39.x; "1.39.5"
+                                          allows retroreflective lobes); the document's version
+                                          and the provenance say which
 
     Returns
     -------
@@ -227,12 +282,14 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
 
     Raises
     ------
-    ValueError          bad ``fmt``, ``max_lobes``, ``names`` length, ``balance``, no stacks,
-                        or a stack the model rejects (the message names the parameter).
+    ValueError          bad ``fmt``, ``materialx``, ``max_lobes``, ``names`` length,
+                        ``balance``, no stacks, or a stack the model rejects (the message
+                        names the parameter).
     FloatingPointError  the model returned non-finite lobes for a stack (``fit_lobes``).
     """
     if fmt not in FORMATS:
         raise ValueError(f"fmt: must be one of {list(FORMATS)}, got {fmt!r}")
+    versions.check_materialx(materialx)
     stacks = list(stacks)
     if not stacks:
         raise ValueError("stacks: need at least one stack")
@@ -240,21 +297,21 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
     if len(raw) != len(stacks):
         raise ValueError(f"names: expected {len(stacks)} names, got {len(raw)}")
     final = unique_names(raw)
-    fits = [fit_stack(s, max_lobes, model, balance=balance) for s in stacks]  # checks max_lobes
-    reports = tuple(MaterialReport(name, fit.lobes, fit.errors, min_materialx_version(fit),
-                                   fit.n_model_lobes, fit.model)
+    fits = [fit_stack(s, max_lobes, model, balance=balance, materialx=materialx)
+            for s in stacks]  # checks max_lobes
+    reports = tuple(MaterialReport(name, fit.network, fit.errors,
+                                   min_materialx_version(fit, materialx), fit.n_model_lobes,
+                                   fit.model)
                     for name, fit in zip(final, fits, strict=True))
-    provs = [provenance(stack, fit) for stack, fit in zip(stacks, fits, strict=True)]
+    specs = [MaterialSpec(name, fit.network, provenance(stack, fit, materialx),
+                          preview_params(fit.lobes, normal_albedo(fit)))
+             for name, stack, fit in zip(final, stacks, fits, strict=True)]
     if fmt == "mtlx":
         from usd_export.materialx import to_mtlx_bytes
 
-        data = to_mtlx_bytes([(name, fit.lobes, json.dumps(prov, separators=(",", ":"),
-                                                           sort_keys=True))
-                              for name, fit, prov in zip(final, fits, provs, strict=True)])
+        data = to_mtlx_bytes(specs, materialx=materialx)
     else:
-        from usd_export.usd import MaterialSpec, to_usd_bytes
+        from usd_export.usd import to_usd_bytes
 
-        data = to_usd_bytes([MaterialSpec(name, fit.lobes, normal_albedo(fit), prov)
-                             for name, fit, prov in zip(final, fits, provs, strict=True)],
-                            fmt, sphere)
+        data = to_usd_bytes(specs, fmt, sphere, materialx=materialx)
     return ConvertResult(data, fmt, reports)

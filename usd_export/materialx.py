@@ -2,36 +2,58 @@
 
 Per material ``N`` (docs/export.md, section 4)::
 
+    <materialx version="1.38">                  (``usd_export.versions.document_version``)
     <nodegraph name="NG_N">
-      <generalized_schlick_bsdf name="lobe0" type="BSDF"> color0 color82=1 color90 exponent
-                                          roughness=(a, a) [weight] [retroreflective] </...>
-      <add name="sum1" type="BSDF"> in1 -> lobe0, in2 -> lobe1 </add>   ... one per extra lobe
-      <output name="bsdf" type="BSDF" nodename="sumK" />
+      <texcoord name="uv" type="vector2" />     only with textures
+      <image name="lobe0_color0_image" type="color3"> file, texcoord -> uv, clamp </image>
+      <generalized_schlick_bsdf name="lobe0" type="BSDF"> inputs() ... </...>
+      <dielectric_bsdf name="lobe1" ...> ... </...>                ... every leaf: its inputs()
+      <layer name="layer0" type="BSDF"> top -> lobe1, base -> sum0 </layer>
+      <add name="sum0" type="BSDF"> in1 -> lobe0, in2 -> lobe2 </add>
+      <output name="bsdf" type="BSDF" nodename="(the root)" />
     </nodegraph>
     <surface name="SR_N" type="surfaceshader"> bsdf -> NG_N.bsdf </surface>
-    <surfacematerial name="N" type="material"> surfaceshader -> SR_N </surfacematerial>
+    <surfacematerial name="N" type="material" doc="{provenance}"> surfaceshader -> SR_N </...>
 
-``weight`` is authored only when not 1 and ``retroreflective`` only when true (the input exists
-since MaterialX 1.39.5: a material without retro lobes stays readable by older consumers;
-docs/export.md, section 3). The provenance (the same JSON as the USD ``customData``) is the
-``doc`` string of the ``surfacematerial``, written by :func:`xml_safe_json` so that the file is
-well-formed XML whatever the material name holds. MaterialX is imported lazily; the data library
-is loaded once per process.
+Any leaf of ``usd_export.network`` is written generically: a node of its ``category`` with one
+input per entry of ``inputs()`` (nodedef ``ND_<category>_BSDF``); the names come from
+``usd_export.material.written_nodes``. A texture (:class:`~usd_export.material.TextureRef`)
+replaces an input's constant by an ``image`` node reading the file (path relative to the
+document; no ``colorspace``, like the constants and the document: MaterialX then applies no
+colour transform, so the texels are read as the values they hold; address mode clamp, so the
+map's edges do not wrap), through ``extract`` for one channel of several and
+``convert`` for a one-channel map on a colour or a vector2 roughness. The provenance (the same
+JSON as the USD ``customData``) is the ``doc`` string of the ``surfacematerial``, written by
+:func:`xml_safe_json` so that the file is well-formed XML whatever the material name holds.
+MaterialX is imported lazily; the data library is loaded once per process.
 """
 
 from __future__ import annotations
 
 import functools
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
-from usd_export.network import GSLobe
+from usd_export import versions
+from usd_export.material import (
+    PREVIEW_NODE,
+    MaterialSpec,
+    TextureRef,
+    WrittenNode,
+    check_textures,
+    node_inputs,
+    written_nodes,
+)
+from usd_export.network import GSLobe, Network, Value
 
-__all__ = ["build_document", "data_library", "to_mtlx_bytes", "validate", "xml_safe_json"]
+__all__ = ["TextureRef", "build_document", "check_features", "data_library", "node_inputs",
+           "to_mtlx_bytes", "validate", "xml_safe_json"]
 
-#: The MaterialX version written into documents (``<materialx version=...>``).
-MTLX_VERSION = "1.39"
+#: Address mode of the images (both axes): a baked map's border texels extend, never wrap.
+IMAGE_ADDRESS_MODE = "clamp"
+#: Index of each single channel in ``extract`` (and its image type: colour or vector4).
+_CHANNEL_INDEX = {"R": 0, "G": 1, "B": 2, "A": 3}
 
 
 @functools.lru_cache(maxsize=1)
@@ -51,27 +73,96 @@ def data_library() -> Any:
     return lib
 
 
-def _add_lobes(mx: Any, graph: Any, lobes: Sequence[GSLobe]) -> Any:
-    """The lobe nodes and their ``add`` chain in ``graph``; returns the last node."""
-    prev = None
-    for i, lb in enumerate(lobes):
-        n = graph.addNode("generalized_schlick_bsdf", f"lobe{i}", "BSDF")
-        n.setInputValue("color0", mx.Color3(*lb.color0))
-        n.setInputValue("color82", mx.Color3(1.0, 1.0, 1.0))
-        n.setInputValue("color90", mx.Color3(*lb.color90))
-        n.setInputValue("exponent", float(lb.exponent))
-        n.setInputValue("roughness", mx.Vector2(lb.alpha, lb.alpha))
-        if lb.weight != 1.0:
-            n.setInputValue("weight", float(lb.weight))
-        if lb.retro:
-            n.setInputValue("retroreflective", True)
-        if prev is not None:
-            add = graph.addNode("add", f"sum{i}", "BSDF")
-            add.setConnectedNode("in1", prev)
-            add.setConnectedNode("in2", n)
-            n = add
-        prev = n
-    return prev
+def mx_value(mtype: str, value: Value) -> Any:
+    """A network input's value as the MaterialX Python value of type ``mtype``."""
+    mx = _mx()
+    if mtype == "color3":
+        return mx.Color3(*value)  # type: ignore[misc]  # a 3-tuple by the input's type
+    if mtype == "vector2":
+        return mx.Vector2(*value)  # type: ignore[misc]  # a 2-tuple by the input's type
+    if mtype == "vector3":
+        return mx.Vector3(*value)  # type: ignore[misc]  # a 3-tuple by the input's type
+    if mtype == "float":
+        return float(value)  # type: ignore[arg-type]  # a number by the input's type
+    if mtype == "boolean":
+        return bool(value)
+    if mtype == "integer":
+        return int(value)  # type: ignore[arg-type]  # a number by the input's type
+    if mtype == "string":
+        return str(value)
+    raise ValueError(f"input type: {mtype!r} is not written by this exporter")
+
+
+def check_features(network: Network, materialx: str, name: str = "") -> str:
+    """The oldest ``materialx`` value that reads ``network``; ValueError if it is newer than
+    ``materialx`` (naming the option, the node and the input that needs more)."""
+    versions.check_materialx(materialx)
+    nodes, _ = written_nodes(network)
+    features = set()
+    for node in nodes:
+        for iname, _, _ in node.inputs:
+            feature = versions.input_feature(node.category, iname)
+            if feature is None:
+                continue
+            if not versions.supports(materialx, feature):
+                where = f"material {name!r} " if name else ""
+                raise ValueError(f"materialx: {where}node {node.name} ({node.category}) writes "
+                                 f"{iname!r}, which needs materialx {versions.FEATURES[feature]}"
+                                 f" or newer; got {materialx!r}")
+            features.add(feature)
+    return versions.oldest_materialx(features)
+
+
+def _texture_nodes(mx: Any, graph: Any, node: str, input_name: str, mtype: str,
+                   ref: TextureRef, uv: Any) -> Any:
+    """The image (and extract / convert) nodes that give ``node.input_name``; returns the last."""
+    stem = f"{node}_{input_name}"
+    if ref.channel == "RGB":
+        img_type = "color3"
+    else:
+        idx = _CHANNEL_INDEX[ref.channel]
+        img_type = "float" if idx == 0 else ("color3" if idx < 3 else "vector4")
+    img = graph.addNode("image", f"{stem}_image", img_type)
+    img.setInputValue("file", ref.path, "filename")
+    img.setConnectedNode("texcoord", uv)
+    img.setInputValue("uaddressmode", IMAGE_ADDRESS_MODE)
+    img.setInputValue("vaddressmode", IMAGE_ADDRESS_MODE)
+    last = img
+    if img_type not in ("float", mtype):
+        ext = graph.addNode("extract", f"{stem}_extract", "float")
+        ext.setConnectedNode("in", img)
+        ext.setInputValue("index", _CHANNEL_INDEX[ref.channel])
+        last = ext
+    if mtype != ("color3" if ref.channel == "RGB" else "float"):
+        conv = graph.addNode("convert", f"{stem}_convert", mtype)
+        conv.setConnectedNode("in", last)
+        last = conv
+    return last
+
+
+def _add_nodes(mx: Any, graph: Any, nodes: Sequence[WrittenNode],
+               textures: Mapping[tuple[str, str], tuple[str, TextureRef]]) -> dict[str, Any]:
+    """Every node of the material in ``graph`` (texture nodes first); name -> MaterialX node."""
+    made: dict[str, Any] = {}
+    sources: dict[tuple[str, str], Any] = {}
+    mtlx_textures = {k: v for k, v in textures.items() if k[0] != PREVIEW_NODE}
+    if mtlx_textures:
+        uv = graph.addNode("texcoord", "uv", "vector2")
+        for (node, iname), (mtype, ref) in sorted(mtlx_textures.items()):
+            sources[node, iname] = _texture_nodes(mx, graph, node, iname, mtype, ref, uv)
+    for wn in nodes:
+        n = graph.addNode(wn.category, wn.name, "BSDF")
+        for iname, mtype, value in wn.inputs:
+            src = sources.get((wn.name, iname))
+            if src is not None:
+                n.setConnectedNode(iname, src)
+                n.getInput(iname).setType(mtype)
+            else:
+                n.setInputValue(iname, mx_value(mtype, value), mtype)
+        for iname, child in wn.bsdf_inputs:
+            n.setConnectedNode(iname, made[child])
+        made[wn.name] = n
+    return made
 
 
 def xml_safe_json(text: str) -> str:
@@ -87,25 +178,48 @@ def xml_safe_json(text: str) -> str:
     return out.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 
-def build_document(materials: Sequence[tuple[str, Sequence[GSLobe], str]]) -> Any:
-    """A MaterialX document with one material per ``(name, lobes, provenance_json)``.
+#: A material as the writers take it: a spec, or the short form (name, network or lobes,
+#: provenance JSON) without textures.
+MaterialLike = MaterialSpec | tuple[str, Network | Sequence[GSLobe], str]
 
-    Names must already be valid and unique (``usd_export.names.unique_names``).
+
+def as_spec(item: MaterialLike) -> MaterialSpec:
+    """``item`` as a :class:`MaterialSpec` (a sequence of lobes becomes their sum)."""
+    if isinstance(item, MaterialSpec):
+        return item
+    name, net, prov = item
+    network = net if isinstance(net, Network) else Network.sum_of(list(net))
+    return MaterialSpec(name, network, json.loads(prov) if prov else {})
+
+
+def build_document(materials: Sequence[MaterialLike], *,
+                   materialx: str = versions.DEFAULT_MATERIALX) -> Any:
+    """A MaterialX document with one material per item of ``materials``.
+
+    Names must already be valid and unique (``usd_export.names.unique_names``). ``materialx``
+    (one of ``usd_export.versions.MATERIALX_VERSIONS``) sets the document's version; a network
+    that writes an input that version lacks is refused (ValueError naming ``materialx``), and so
+    is a bad texture (ValueError naming ``textures``).
     """
     mx = _mx()
     doc = mx.createDocument()
-    doc.setVersionString(MTLX_VERSION)
-    for name, lobes, provenance in materials:
-        graph = doc.addNodeGraph(f"NG_{name}")
-        last = _add_lobes(mx, graph, lobes)
+    doc.setVersionString(versions.document_version(materialx))
+    for item in materials:
+        spec = as_spec(item)
+        check_features(spec.network, materialx, spec.name)
+        textures = check_textures(spec.network, spec.textures, spec.name)
+        nodes, root = written_nodes(spec.network)
+        graph = doc.addNodeGraph(f"NG_{spec.name}")
+        made = _add_nodes(mx, graph, nodes, textures)
         out = graph.addOutput("bsdf", "BSDF")
-        out.setConnectedNode(last)
-        surf = doc.addNode("surface", f"SR_{name}", "surfaceshader")
+        out.setConnectedNode(made[root])
+        surf = doc.addNode("surface", f"SR_{spec.name}", "surfaceshader")
         inp = surf.addInput("bsdf", "BSDF")
         inp.setConnectedOutput(out)
-        mat = doc.addMaterialNode(name, surf)
-        if provenance:
-            mat.setDocString(xml_safe_json(provenance))
+        mat = doc.addMaterialNode(spec.name, surf)
+        if spec.provenance:
+            mat.setDocString(xml_safe_json(json.dumps(spec.provenance, separators=(",", ":"),
+                                                      sort_keys=True)))
     return doc
 
 
@@ -119,14 +233,22 @@ def validate(doc: Any) -> tuple[bool, str]:
     return bool(ok), str(msg)
 
 
-def to_mtlx_bytes(materials: Sequence[tuple[str, Sequence[GSLobe], str]]) -> bytes:
-    """Build, validate and serialise; raises RuntimeError if the document does not validate."""
+def to_mtlx_bytes(materials: Sequence[MaterialLike], *,
+                  materialx: str = versions.DEFAULT_MATERIALX) -> bytes:
+    """Build, serialise and validate; raises RuntimeError if the document does not validate.
+
+    Parameters as :func:`build_document`. The serialised text is what is validated, read back
+    as the installed MaterialX reads it (a 1.38 document is upgraded on reading: this MaterialX
+    validates only its own version). The bytes are deterministic (same input, same bytes).
+    """
     mx = _mx()
-    doc = build_document(materials)
-    ok, msg = validate(doc)
-    if not ok:
-        raise RuntimeError(f"internal error: the MaterialX document does not validate: {msg}")
-    doc.setDataLibrary(None)
+    doc = build_document(materials, materialx=materialx)
     opts = mx.XmlWriteOptions()
     opts.writeXIncludeEnable = False
-    return mx.writeToXmlString(doc, opts).encode("utf-8")
+    text = mx.writeToXmlString(doc, opts)
+    back = mx.createDocument()
+    mx.readFromXmlString(back, text)
+    ok, msg = validate(back)
+    if not ok:
+        raise RuntimeError(f"internal error: the MaterialX document does not validate: {msg}")
+    return str(text).encode("utf-8")

@@ -30,12 +30,17 @@ its node definition does not declare); 1.38.10 refuses it as a future document v
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 __all__ = [
     "DEFAULT_MATERIALX",
     "FEATURES",
     "MATERIALX_VERSIONS",
+    "at_least",
     "check_materialx",
     "document_version",
+    "input_feature",
+    "oldest_materialx",
     "supports",
 ]
 
@@ -55,6 +60,17 @@ FEATURES: dict[str, str] = {
     "surface_thin_walled": "1.39",            # surface input
     "open_pbr_surface": "1.39",               # the OpenPBR node (bxdf library)
     "retroreflective": "1.39.5",              # generalized_schlick/dielectric/conductor input
+}
+
+#: (node category or "*" for any, input name) -> the feature that input is.
+_INPUT_FEATURES: dict[tuple[str, str], str] = {
+    ("generalized_schlick_bsdf", "color82"): "color82",
+    ("*", "thinfilm_thickness"): "thinfilm",
+    ("*", "thinfilm_ior"): "thinfilm",
+    ("oren_nayar_diffuse_bsdf", "energy_compensation"): "oren_nayar_energy_compensation",
+    ("sheen_bsdf", "mode"): "sheen_mode",
+    ("surface", "thin_walled"): "surface_thin_walled",
+    ("*", "retroreflective"): "retroreflective",
 }
 
 _DOCUMENT_VERSION = {"1.38": "1.38", "1.39": "1.39", "1.39.5": "1.39"}
@@ -81,9 +97,27 @@ def supports(version: str, feature: str) -> bool:
     if feature not in FEATURES:
         raise ValueError(f"feature: must be one of {', '.join(sorted(FEATURES))}, "
                          f"got {feature!r}")
-    return _key(version) >= _key(FEATURES[feature])
+    return at_least(version, FEATURES[feature])
 
 
 def document_version(version: str) -> str:
     """The ``<materialx version=...>`` (and USD ``config:mtlx:version``) written for ``version``."""
     return _DOCUMENT_VERSION[check_materialx(version)]
+
+
+def input_feature(category: str, input_name: str) -> str | None:
+    """The feature (a key of :data:`FEATURES`) that writing ``input_name`` on a ``category``
+    node is, or None for an input every supported release declares."""
+    return (_INPUT_FEATURES.get((category, input_name))
+            or _INPUT_FEATURES.get(("*", input_name)))
+
+
+def oldest_materialx(features: Iterable[str]) -> str:
+    """The oldest of :data:`MATERIALX_VERSIONS` that supports every one of ``features``."""
+    need = [FEATURES[f] for f in features]
+    return max(need, key=_key, default=MATERIALX_VERSIONS[0])
+
+
+def at_least(a: str, b: str) -> bool:
+    """Whether MaterialX version ``a`` is ``b`` or newer (dotted integers)."""
+    return _key(a) >= _key(b)

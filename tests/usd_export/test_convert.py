@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Usd, UsdShade
+from pxr import Usd
 
 import tm_core
 import usd_export
 from tm_core import Conductor, Dielectric, Medium, Stack
 from usd_export import materialx
+from usd_export.material import written_nodes
 from usd_export.testing import usd_material_to_mtlx
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -38,33 +39,43 @@ def _reopen(data: bytes, fmt: str, tmp_path: Path, stem: str = "x") -> Usd.Stage
     return Usd.Stage.Open(str(p))
 
 
+def _needs(network) -> str:
+    """The oldest MaterialX line a network's inputs need, read off what is written."""
+    names = {i for _, i, _, _ in usd_export.node_inputs(network)}
+    return "1.39.5" if "retroreflective" in names else "1.39" if "color82" in names else "1.38"
+
+
 @pytest.mark.parametrize("fmt", usd_export.FORMATS)
 def test_convert_every_format_reopens_with_provenance(fmt, synthetic_model, tmp_path):
     stacks = [GOLD, Stack((Conductor(0.2, 3.0, 0.3),), name="coated gold!")]
-    res = usd_export.convert(stacks, fmt, model=synthetic_model)
+    res = usd_export.convert(stacks, fmt, model=synthetic_model, materialx="1.39.5")
     assert res.fmt == fmt and res.media_type == usd_export.MEDIA_TYPES[fmt]
     names = [m.name for m in res.materials]
     assert names == ["coated_gold", "coated_gold_2"]
     for m in res.materials:
-        assert 1 <= len(m.lobes) <= 8 and m.min_materialx == "1.39.5"  # synthetic has a retro lobe
+        assert 1 <= len(m.lobes) <= 8
+        # a 1.39 document: 1.39 at least, 1.39.5 with a retroreflective lobe
+        assert m.min_materialx == max("1.39", _needs(m.network))
         assert np.isfinite(list(m.errors.to_dict().values())).all()
     if fmt == "mtlx":
         doc = _read_mtlx(res.data)
+        assert doc.getVersionString() == "1.39"
         assert materialx.validate(doc) == (True, "")
         prov = json.loads(doc.getNode("coated_gold").getDocString())
     else:
         stage = _reopen(res.data, fmt, tmp_path)
         mat = stage.GetPrimAtPath("/World/Looks/coated_gold")
-        doc = usd_material_to_mtlx(mat)
-        ok, msg = doc.validate()
-        assert ok, msg
-        assert len(UsdShade.Material(mat).GetPrim().GetChild("Lobes").GetChildren()) == \
-            2 * len(res.materials[0].lobes) - 1
+        assert mat.GetAttribute("config:mtlx:version").Get() == "1.39"
+        nodes, _ = written_nodes(res.materials[0].network)
+        assert [p.GetName() for p in mat.GetChild("Lobes").GetChildren()] == \
+            [n.name for n in nodes]
         prov = {k: mat.GetCustomDataByKey(f"layertm:{k}") for k in
-                ("sourceStack", "layertmVersion", "model", "minMaterialXVersion", "lobeCount")}
+                ("sourceStack", "layertmVersion", "model", "materialx", "minMaterialXVersion",
+                 "lobeCount")}
         prov["fit"] = {k: mat.GetCustomDataByKey(f"layertm:fit:{k}") for k in
                        ("albedoRmsError", "albedoMaxError", "brdfRelL2Error")}
-    assert prov["model"] == "synthetic" and prov["minMaterialXVersion"] == "1.39.5"
+    assert prov["model"] == "synthetic" and prov["materialx"] == "1.39.5"
+    assert prov["minMaterialXVersion"] == res.materials[0].min_materialx
     assert prov["layertmVersion"] == usd_export.layertm_version()
     assert prov["fit"]["albedoMaxError"] == res.materials[0].errors.albedo_max
     # the source stack round-trips through the stack-file schema
@@ -77,6 +88,31 @@ def test_convert_every_format_reopens_with_provenance(fmt, synthetic_model, tmp_
         for field in x.__dataclass_fields__:
             np.testing.assert_array_equal(np.broadcast_to(getattr(x, field), (3,)),
                                           np.broadcast_to(getattr(y, field), (3,)))
+
+
+@pytest.mark.parametrize("fmt", usd_export.FORMATS)
+def test_the_default_is_the_portable_materialx(fmt, tmp_path):
+    """Default output: a 1.38 document (loads in 1.38.10 and every 1.39.x; the releases
+    themselves: test_materialx_versions.py), its provenance and report saying so."""
+    from service.schema import parse_stack
+
+    stack = parse_stack((ROOT / "examples" / "coated_gold.json").read_bytes())
+    res = usd_export.convert([stack], fmt)
+    (m,) = res.materials
+    assert usd_export.DEFAULT_MATERIALX == "1.38" and m.min_materialx == "1.38"
+    assert m.to_dict()["minMaterialXVersion"] == "1.38"
+    if fmt == "mtlx":
+        assert b'<materialx version="1.38">' in res.data
+        prov = json.loads(_read_mtlx(res.data).getNode(m.name).getDocString())
+        assert prov["materialx"] == "1.38" and prov["minMaterialXVersion"] == "1.38"
+    else:
+        stage = _reopen(res.data, fmt, tmp_path)
+        mat = stage.GetPrimAtPath(f"/World/Looks/{m.name}")
+        assert mat.GetAttribute("config:mtlx:version").Get() == "1.38"
+        assert mat.GetCustomDataByKey("layertm:minMaterialXVersion") == "1.38"
+    for bad in ("1.39.4", "2", ""):
+        with pytest.raises(ValueError, match=r"materialx: must be one of 1\.38, 1\.39, 1\.39\.5"):
+            usd_export.convert([stack], fmt, materialx=bad)
 
 
 @pytest.mark.parametrize("fmt", usd_export.FORMATS)
@@ -329,7 +365,7 @@ def test_examples_fit_errors_are_finite_and_albedo_conserves(example_fits):
         from usd_export import network
 
         mu = np.cos(np.radians(f.theta_deg))
-        np.testing.assert_allclose(network.albedo(f.lobes, mu)[:, :f.albedo_model.shape[-1]],
+        np.testing.assert_allclose(network.albedo(f.network, mu)[:, :f.albedo_model.shape[-1]],
                                    f.albedo_export, atol=1e-9)
         # ... against the albedo of the model named
         np.testing.assert_allclose(f.albedo_model, tm_core.albedo(_stack(name), mu, model=model),

@@ -1,4 +1,4 @@
-"""The UsdShade network: reopened by usd-core, walked, converted to MaterialX, validated, GLSL."""
+"""The writers: any network, node by node the same in .mtlx and USD; versions; the preview."""
 
 from __future__ import annotations
 
@@ -8,14 +8,21 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdShade
 
 from usd_export import materialx, usd
-from usd_export.testing import usd_material_to_mtlx
+from usd_export.material import MaterialSpec, node_inputs, preview_params, written_nodes
+from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Network, OrenNayarBsdf
 
 PROV = {"sourceStack": '{"layers":[]}', "model": "tm6", "fit": {"albedoMaxError": 0.01}}
+#: A coat layered over a sum of a coloured Schlick lobe, a diffuse lobe and a dim rough lobe:
+#: every kind of node the writers meet (leaf categories, layer, add chain).
+NET = Network(Layer(DielectricBsdf(1.5, 0.05),
+                    Add((GSLobe((0.8, 0.6, 0.4), (0.9, 0.8, 0.7), 3.5, 0.35),
+                         OrenNayarBsdf((0.3, 0.2, 0.1), 0.5, 0.8),
+                         GSLobe((0.1, 0.12, 0.14), (0.2, 0.2, 0.2), 2.0, 0.7, weight=0.5)))))
+NORMAL = ((0.04, 0.04, 0.04), (0.5, 0.4, 0.3), (0.2, 0.15, 0.1), (0.05, 0.05, 0.06))
 
 
-def _spec(name, lobes):
-    normal = tuple(lb.color0 for lb in lobes)
-    return usd.MaterialSpec(name, tuple(lobes), normal, PROV)
+def _spec(name, network=NET, normal=NORMAL):
+    return MaterialSpec(name, network, PROV, preview_params(network.leaves, normal))
 
 
 def _open(data: bytes, fmt: str, tmp_path, stem: str = "x") -> Usd.Stage:
@@ -26,50 +33,63 @@ def _open(data: bytes, fmt: str, tmp_path, stem: str = "x") -> Usd.Stage:
     return stage
 
 
-def _walk(mat: UsdShade.Material) -> list[UsdShade.Shader]:
-    """All shaders reachable from outputs:mtlx:surface, checking port types on the way."""
-    out = mat.GetSurfaceOutput("mtlx")
-    src = out.GetConnectedSources()[0]
-    assert len(src) == 1
-    surf = UsdShade.Shader(src[0].source.GetPrim())
-    assert surf.GetIdAttr().Get() == "ND_surface"
-    assert src[0].sourceName == "surface"
-    term = surf.GetOutput("surface")
-    assert term.GetTypeName() == Sdf.ValueTypeNames.Token and not term.HasRenderType()
+_DOCS: list = []   # MaterialX elements are views: keep their documents alive
+
+
+def _mtlx_graph(spec, **kw):
+    doc = materialx.build_document([spec], **kw)
+    doc.setDataLibrary(materialx.data_library())
+    _DOCS.append(doc)
+    return doc.getNodeGraph(f"NG_{spec.name}")
+
+
+def _assert_same_network(mat: UsdShade.Material, graph) -> None:
+    """The UsdShade network under ``mat`` is ``graph`` node by node: names, nodedefs, inputs
+    (USD types as USD's MaterialX reader maps them), values and connections."""
+    T = Sdf.ValueTypeNames
+    term = mat.GetSurfaceOutput("mtlx").GetConnectedSources()[0][0]
+    surf = UsdShade.Shader(term.source.GetPrim())
+    assert surf.GetIdAttr().Get() == "ND_surface" and term.sourceName == "surface"
+    assert not surf.GetOutput("surface").HasRenderType()
     bsdf = surf.GetInput("bsdf")
-    assert bsdf.GetTypeName() == Sdf.ValueTypeNames.Token and bsdf.GetRenderType() == "BSDF"
+    assert bsdf.GetTypeName() == T.Token and bsdf.GetRenderType() == "BSDF"
     ng_src = bsdf.GetConnectedSources()[0][0]
     ng = UsdShade.NodeGraph(ng_src.source.GetPrim())
-    assert ng and ng.GetPrim().GetName() == "Lobes" and ng_src.sourceName == "bsdf"
-    assert ng.GetOutput("bsdf").GetRenderType() == "BSDF"
-    found: list[UsdShade.Shader] = []
-
-    def visit(output) -> None:
-        prim = output.GetPrim()
-        if prim.IsA(UsdShade.NodeGraph):
-            nxt = output.GetConnectedSources()[0][0]
-            visit(nxt.source.GetOutput(nxt.sourceName))
-            return
-        sh = UsdShade.Shader(prim)
-        assert output.GetTypeName() == Sdf.ValueTypeNames.Token
-        assert output.GetRenderType() == "BSDF"
-        found.append(sh)
-        if sh.GetIdAttr().Get() == "ND_add_bsdf":
-            for name in ("in1", "in2"):
-                i = sh.GetInput(name)
-                assert i.GetTypeName() == Sdf.ValueTypeNames.Token and i.GetRenderType() == "BSDF"
-                s = i.GetConnectedSources()[0][0]
-                visit(s.source.GetOutput(s.sourceName))
-        else:
-            assert sh.GetIdAttr().Get() == "ND_generalized_schlick_bsdf"
-
-    visit(ng.GetOutput("bsdf"))
-    return found
+    assert ng.GetPrim().GetName() == "Lobes" and ng.GetOutput("bsdf").GetRenderType() == "BSDF"
+    root = ng.GetOutput("bsdf").GetConnectedSources()[0][0]
+    assert root.source.GetPrim().GetName() == graph.getOutput("bsdf").getNodeName()
+    shaders = {p.GetName(): UsdShade.Shader(p) for p in ng.GetPrim().GetChildren()}
+    assert list(shaders) == [n.getName() for n in graph.getNodes()]   # same names, same order
+    for node in graph.getNodes():
+        sh = shaders[node.getName()]
+        assert sh.GetIdAttr().Get() == node.getNodeDef().getName()
+        assert [i.GetBaseName() for i in sh.GetInputs()] == sorted(
+            i.getName() for i in node.getInputs())
+        for inp in node.getInputs():
+            u = sh.GetInput(inp.getName())
+            mtype = inp.getType()
+            want = T.Token if mtype == "BSDF" else getattr(T, usd.SDF_TYPES[mtype])
+            assert u.GetTypeName() == want, (node.getName(), inp.getName())
+            assert (u.GetRenderType() == "BSDF") == (mtype == "BSDF")
+            if inp.getNodeName():
+                src = u.GetConnectedSources()[0][0]
+                assert src.source.GetPrim().GetName() == inp.getNodeName()
+                assert src.sourceName == "out"
+            elif mtype == "filename":
+                assert u.Get().path == "./" + inp.getValueString()
+            elif mtype in ("color3", "vector2", "vector3", "vector4"):
+                assert tuple(u.Get()) == pytest.approx(tuple(inp.getValue().asTuple()), rel=1e-6)
+            elif mtype == "float":
+                assert u.Get() == pytest.approx(inp.getValue(), rel=1e-6)
+            else:
+                assert u.Get() == inp.getValue()
+        out = sh.GetOutput("out")
+        assert (out.GetRenderType() == "BSDF") == (node.getType() == "BSDF")
 
 
 @pytest.mark.parametrize("fmt", ["usda", "usdc"])
-def test_stage_reopens_and_network_walks_to_every_lobe(fmt, lobes, tmp_path):
-    data = usd.to_usd_bytes([_spec("Gold", lobes)], fmt)
+def test_stage_reopens_and_holds_the_mtlx_network_node_by_node(fmt, tmp_path):
+    data = usd.to_usd_bytes([_spec("Gold")], fmt)
     if fmt == "usdc":
         assert data[:8] == b"PXR-USDC"
     stage = _open(data, fmt, tmp_path)
@@ -77,39 +97,75 @@ def test_stage_reopens_and_network_walks_to_every_lobe(fmt, lobes, tmp_path):
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
     assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
     mat = UsdShade.Material(stage.GetPrimAtPath("/World/Looks/Gold"))
-    assert mat
-    # usd-core does not know the schema (docs/export.md, section 5): read the authored list op,
-    # not GetAppliedSchemas()
+    # usd-core does not know the schema (docs/export.md, section 5): read the authored list op
     assert "MaterialXConfigAPI" in mat.GetPrim().GetMetadata("apiSchemas").GetAddedOrExplicitItems()
-    assert mat.GetPrim().GetAttribute("config:mtlx:version").Get() == "1.39"
-    shaders = _walk(mat)
-    schlick = sorted((s for s in shaders if s.GetIdAttr().Get() == "ND_generalized_schlick_bsdf"),
-                     key=lambda s: s.GetPrim().GetName())
-    adds = [s for s in shaders if s.GetIdAttr().Get() == "ND_add_bsdf"]
-    assert len(schlick) == len(lobes) and len(adds) == len(lobes) - 1
-    T = Sdf.ValueTypeNames
-    for sh, lb in zip(schlick, lobes, strict=True):
-        types = {i.GetBaseName(): i.GetTypeName() for i in sh.GetInputs()}
-        assert types["color0"] == T.Color3f and types["color90"] == T.Color3f
-        assert types["color82"] == T.Color3f and types["roughness"] == T.Float2
-        assert types["exponent"] == T.Float
-        assert tuple(sh.GetInput("color0").Get()) == pytest.approx(lb.color0, rel=1e-6)
-        assert tuple(sh.GetInput("color82").Get()) == (1.0, 1.0, 1.0)
-        assert tuple(sh.GetInput("roughness").Get()) == pytest.approx((lb.alpha,) * 2, rel=1e-6)
-        retro = sh.GetInput("retroreflective")
-        if lb.retro:
-            assert retro.GetTypeName() == T.Bool and retro.Get() is True
-        else:
-            assert not retro  # authored only when true: older MaterialX lacks the input
+    assert mat.GetPrim().GetAttribute("config:mtlx:version").Get() == "1.38"
+    _assert_same_network(mat, _mtlx_graph(_spec("Gold")))
 
 
-def test_preview_fallback_binding_and_provenance(lobes, tmp_path):
-    stage = _open(usd.to_usd_bytes([_spec("Gold", lobes)], "usda"), "usda", tmp_path)
+def test_nodes_are_named_by_the_tree_shape_and_node_inputs_list_what_is_written():
+    nodes, root = written_nodes(NET)
+    assert [(n.name, n.category) for n in nodes] == [
+        ("lobe0", "dielectric_bsdf"), ("lobe1", "generalized_schlick_bsdf"),
+        ("lobe2", "oren_nayar_diffuse_bsdf"), ("sum0", "add"),
+        ("lobe3", "generalized_schlick_bsdf"), ("sum1", "add"), ("layer0", "layer")]
+    assert root == "layer0"
+    assert nodes[-1].bsdf_inputs == (("top", "lobe0"), ("base", "sum1"))
+    assert nodes[3].bsdf_inputs == (("in1", "lobe1"), ("in2", "lobe2"))
+    rows = node_inputs(NET)
+    assert rows[:4] == [("lobe0", "weight", "float", 1.0), ("lobe0", "ior", "float", 1.5),
+                        ("lobe0", "roughness", "vector2", (0.05, 0.05)),
+                        ("lobe0", "scatter_mode", "string", "R")]
+    # the .mtlx holds exactly these inputs, in this order, with these values
+    graph = _mtlx_graph(_spec("Gold"))
+    written = [(n.getName(), i.getName(), i.getType(), i.getValue()) for n in graph.getNodes()
+               for i in n.getInputs() if i.getType() != "BSDF"]
+    assert [r[:3] for r in written] == [r[:3] for r in rows]
+    for (_, _, _, got), (_, _, _, want) in zip(written, rows, strict=True):
+        got = tuple(got.asTuple()) if hasattr(got, "asTuple") else got
+        assert got == pytest.approx(want, rel=1e-6) if not isinstance(want, str) else got == want
+    # the same tree shape with other values: the same names
+    other = Network(Layer(DielectricBsdf(1.3, 0.2), Add((
+        GSLobe((0.1,) * 3, (0.2,) * 3, 1.5, 0.1), OrenNayarBsdf((0.5,) * 3, 0.1, 1.0),
+        GSLobe((0.3,) * 3, (0.3,) * 3, 4.0, 0.9, weight=0.2)))))
+    assert other.topology == NET.topology
+    assert [r[:3] for r in node_inputs(other)] == [r[:3] for r in rows]
+
+
+def test_materialx_option_sets_the_version_and_refuses_inputs_it_lacks(lobes):
+    retro = Network.sum_of(lobes)   # the fixture's third lobe is retroreflective
+    for value, version in (("1.38", "1.38"), ("1.39", "1.39"), ("1.39.5", "1.39")):
+        doc = materialx.build_document([_spec("Gold")], materialx=value)
+        assert doc.getVersionString() == version
+    with pytest.raises(ValueError, match=r"materialx: material 'R' node lobe2 "
+                                         r"\(generalized_schlick_bsdf\) writes 'retroreflective',"
+                                         r" which needs materialx 1.39.5 or newer; got '1.38'"):
+        materialx.to_mtlx_bytes([_spec("R", retro, NORMAL[:3])])
+    with pytest.raises(ValueError, match=r"materialx: .*needs materialx 1\.39\.5.*got '1\.39'"):
+        usd.to_usd_bytes([_spec("R", retro, NORMAL[:3])], "usda", materialx="1.39")
+    assert materialx.check_features(retro, "1.39.5") == "1.39.5"
+    assert materialx.check_features(NET, "1.38") == "1.38"
+    data = materialx.to_mtlx_bytes([_spec("R", retro, NORMAL[:3])], materialx="1.39.5")
+    assert b'<materialx version="1.39">' in data and b'name="retroreflective"' in data
+    for bad in ("1.39.4", "1", None):
+        with pytest.raises(ValueError, match=r"materialx: must be one of 1\.38, 1\.39, 1\.39\.5"):
+            materialx.to_mtlx_bytes([_spec("Gold")], materialx=bad)
+
+
+def test_preview_fallback_binding_and_provenance(tmp_path):
+    stage = _open(usd.to_usd_bytes([_spec("Gold")], "usda"), "usda", tmp_path)
     mat = UsdShade.Material(stage.GetPrimAtPath("/World/Looks/Gold"))
     src = mat.ComputeSurfaceSource("")[0]
     assert src.GetIdAttr().Get() == "UsdPreviewSurface"
     assert mat.ComputeSurfaceSource("mtlx")[0].GetIdAttr().Get() == "ND_surface"
     assert src.GetInput("useSpecularWorkflow").Get() == 1
+    # sharp forward lobes (the coat, alpha 0.05, and lobe1, alpha 0.35) are specular; the
+    # Oren-Nayar lobe and the alpha 0.7 lobe diffuse
+    assert tuple(src.GetInput("specularColor").Get()) == pytest.approx((0.54, 0.44, 0.34))
+    assert tuple(src.GetInput("diffuseColor").Get()) == pytest.approx((0.25, 0.2, 0.16))
+    w = (0.04, 0.4)
+    alpha = (w[0] * 0.05 + w[1] * 0.35) / sum(w)
+    assert src.GetInput("roughness").Get() == pytest.approx(alpha ** 0.5, rel=1e-5)
     sphere = stage.GetPrimAtPath("/World/Sphere")
     assert sphere.IsA(UsdGeom.Sphere)
     bound = UsdShade.MaterialBindingAPI(sphere).ComputeBoundMaterial()[0]
@@ -118,75 +174,67 @@ def test_preview_fallback_binding_and_provenance(lobes, tmp_path):
     assert prim.GetCustomDataByKey("layertm:model") == "tm6"
     assert json.loads(prim.GetCustomDataByKey("layertm:sourceStack")) == {"layers": []}
     assert prim.GetCustomDataByKey("layertm:fit:albedoMaxError") == 0.01
+    with pytest.raises(ValueError, match="preview: material 'P' needs its PreviewParams"):
+        usd.to_usd_bytes([MaterialSpec("P", NET, PROV)], "usda")
 
 
 def test_library_has_one_material_and_sphere_each_and_no_sphere_option(lobes, tmp_path):
-    specs = [_spec("A", lobes), _spec("B", lobes[:1])]
+    one = Network.sum_of(lobes[:1])
+    specs = [_spec("A"), _spec("B", one, NORMAL[:1])]
     stage = _open(usd.to_usd_bytes(specs, "usda"), "usda", tmp_path)
     for name in ["A", "B"]:
         sph = stage.GetPrimAtPath(f"/World/Spheres/{name}")
         assert UsdShade.MaterialBindingAPI(sph).ComputeBoundMaterial()[0].GetPath() == \
             Sdf.Path(f"/World/Looks/{name}")
     # a single lobe needs no add node
-    assert [s.GetIdAttr().Get() for s in _walk(UsdShade.Material(
-        stage.GetPrimAtPath("/World/Looks/B")))] == ["ND_generalized_schlick_bsdf"]
+    lobes_b = stage.GetPrimAtPath("/World/Looks/B/Lobes").GetChildren()
+    assert [UsdShade.Shader(p).GetIdAttr().Get() for p in lobes_b] == \
+        ["ND_generalized_schlick_bsdf"]
     bare = _open(usd.to_usd_bytes(specs, "usda", sphere=False), "usda", tmp_path, "bare")
     assert not bare.GetPrimAtPath("/World/Spheres") and not bare.GetPrimAtPath("/World/Sphere")
 
 
-@pytest.mark.parametrize("fmt", ["usda", "usdc"])
-def test_usd_network_converts_to_valid_materialx_and_generates_glsl(fmt, lobes, tmp_path):
+def test_mtlx_reads_back_validates_and_generates_glsl_of_every_node():
     import MaterialX as mx
     from MaterialX import PyMaterialXGenGlsl as mx_glsl
     from MaterialX import PyMaterialXGenShader as mx_gen
 
-    stage = _open(usd.to_usd_bytes([_spec("Gold", lobes)], fmt), fmt, tmp_path)
-    doc = usd_material_to_mtlx(stage.GetPrimAtPath("/World/Looks/Gold"))
-    ok, msg = doc.validate()
-    assert ok, msg
-    ids = sorted(n.getNodeDefString() or n.getNodeDef().getName() for n in doc.getNodes()
-                 if n.getType() == "BSDF")
-    assert ids.count("ND_generalized_schlick_bsdf") == 3 and ids.count("ND_add_bsdf") == 2
-    gen = mx_glsl.GlslShaderGenerator.create()
-    ctx = mx_gen.GenContext(gen)
-    ctx.registerSourceCodeSearchPath(mx.getDefaultDataSearchPath())
-    # FIS, the default: MaterialX 1.39.5 emits GLSL that does not compile with
-    # SPECULAR_ENVIRONMENT_NONE (an undeclared u_refractionTwoSided)
-    fis = mx_gen.HwSpecularEnvironmentMethod.SPECULAR_ENVIRONMENT_FIS
-    assert ctx.getOptions().hwSpecularEnvironmentMethod == fis
-    shader = gen.generate("Gold", doc.getNode("Gold"), ctx)
-    src = shader.getSourceCode(mx_gen.PIXEL_STAGE)
-    assert "mx_generalized_schlick_bsdf" in src and "mx_add_bsdf" in src
-    assert "#define DIRECTIONAL_ALBEDO_METHOD 0" in src   # the analytic Ess our evaluator uses
-
-
-def test_usdvalidation_reports_only_missing_mtlx_sdr_nodes(lobes, tmp_path):
-    UsdValidation = pytest.importorskip("pxr.UsdValidation")
-    path = tmp_path / "x.usda"
-    path.write_bytes(usd.to_usd_bytes([_spec("Gold", lobes)], "usda"))
-    vals = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-    errors = UsdValidation.ValidationContext(vals).Validate(Usd.Stage.Open(str(path)))
-    names = {e.GetName() for e in errors}
-    # usd-core has no registry entries for MaterialX nodes: only those false positives are allowed.
-    assert names <= {"MissingShaderIdInRegistry"}, [(e.GetName(), e.GetMessage()) for e in errors]
-
-
-def test_mtlx_document_validates_and_reads_back(lobes):
-    data = materialx.to_mtlx_bytes([("Gold", lobes, '{"a":1}'), ("Two", lobes[:2], "")])
-    import MaterialX as mx
-
+    data = materialx.to_mtlx_bytes([_spec("Gold"), ("Two", NET.leaves[1:3], '{"a":1}')])
     doc = mx.createDocument()
     mx.readFromXmlString(doc, data.decode())
     ok, msg = materialx.validate(doc)
     assert ok, msg
     assert [m.getName() for m in doc.getMaterialNodes()] == ["Gold", "Two"]
-    ng = doc.getNodeGraph("NG_Gold")
-    retro = [n.getName() for n in ng.getNodes() if n.getInput("retroreflective") is not None]
-    assert retro == ["lobe2"]
-    assert doc.getNode("Gold").getDocString() == '{"a":1}'
+    assert json.loads(doc.getNode("Gold").getDocString()) == PROV
+    assert doc.getNode("Two").getDocString() == '{"a":1}'
+    gen = mx_glsl.GlslShaderGenerator.create()
+    ctx = mx_gen.GenContext(gen)
+    ctx.registerSourceCodeSearchPath(mx.getDefaultDataSearchPath())
+    src = gen.generate("Gold", doc.getNode("Gold"), ctx).getSourceCode(mx_gen.PIXEL_STAGE)
+    for fn in ("mx_dielectric_bsdf", "mx_generalized_schlick_bsdf", "mx_oren_nayar_diffuse_bsdf",
+               "mx_add_bsdf"):
+        assert fn in src
+    assert "#define DIRECTIONAL_ALBEDO_METHOD 0" in src   # the analytic Ess our evaluator uses
 
 
-def test_materialx_rejects_a_wrong_type_so_validation_is_not_vacuous(lobes):
-    doc = materialx.build_document([("Gold", lobes, "")])
-    doc.getNodeGraph("NG_Gold").getNode("lobe0").getInput("roughness").setType("float")
-    assert not materialx.validate(doc)[0]
+def test_usdvalidation_reports_only_missing_mtlx_sdr_nodes(tmp_path):
+    UsdValidation = pytest.importorskip("pxr.UsdValidation")
+    path = tmp_path / "x.usda"
+    path.write_bytes(usd.to_usd_bytes([_spec("Gold")], "usda"))
+    vals = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(vals).Validate(Usd.Stage.Open(str(path)))
+    names = {e.GetName() for e in errors}
+    # usd-core has no registry entries for MaterialX nodes: only those false positives are allowed
+    # (with usdMtlx's registry there are none: tests/usd_export/test_textures.py, slow)
+    assert names <= {"MissingShaderIdInRegistry"}, [(e.GetName(), e.GetMessage()) for e in errors]
+    assert errors   # the validators ran
+
+
+def test_materialx_rejects_a_wrong_type_so_validation_is_not_vacuous():
+    import MaterialX as mx
+
+    doc = materialx.build_document([_spec("Gold")])
+    doc.getNodeGraph("NG_Gold").getNode("lobe1").getInput("roughness").setType("float")
+    back = mx.createDocument()
+    mx.readFromXmlString(back, mx.writeToXmlString(doc))
+    assert not materialx.validate(back)[0]
