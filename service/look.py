@@ -10,7 +10,7 @@ World frame: +y up, +z towards the camera, +x to the right of the image.
   a soft horizon at scene mid-grey 0.18, walls brightening upwards), lit by three rectangular
   softboxes of uniform radiance: a key light (upper left, or where ``light`` puts it), a dim fill
   (right) and a strip light above and behind the sphere (a rim on its top edge). See
-  :data:`STUDIO_BOXES`.
+  :data:`STUDIO_CYCLORAMA` and :data:`STUDIO_BOXES`.
 * ``sky``: a bright horizon blending into a blue zenith, a dim warm ground (the old default).
 * ``uniform``: the same radiance everywhere (the white furnace).
 
