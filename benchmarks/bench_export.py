@@ -1,28 +1,29 @@
-"""Time the export of a stack per stage: model, fit, measure, USD build, serialisation.
+"""CPU time of ``usd_export.convert`` for stacks not seen before, per stage and per format.
 
-    python benchmarks/bench_export.py [--repeats N] [--json]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_export.py [--repeats N] [--json]
 
 Stacks: a 3-component stack (coat / scattering medium / conductor, like examples/dusty_gold)
-and a 9-component stack (four coat + medium pairs over a conductor). For each, the median over
-N repeats (after one warm-up run that pays the pxr / MaterialX imports) of
+and a 9-component stack (four coat + medium pairs over a conductor). Every repeat converts a
+stack *not seen before* in the process (its medium thickness and coat index moved a little, so
+no cache of tm_core or of the fitter holds it), and, side by side in the same run, the same
+stack again (seen: the model's per-stack work cached). Medians of process CPU time
+(``time.process_time``; single-core with OPENBLAS_NUM_THREADS=1), after one warm-up conversion
+that pays the pxr / MaterialX imports. Stages of a new stack (``fit_stack``'s timings plus the
+writers):
 
-* model    : tm_core lobes and albedo on the 46 fit angles (the default model, tmx; the
-             warm-up run also pays tmx's per-stack set-up, cached afterwards, so the medians are
-             for a stack already seen: a first conversion of a new 3-component stack took 135 ms
-             CPU against 67 ms with tm6 when tmx became the default)
-* fit      : targets, merging, generalized_schlick fits (usd_export.merge, usd_export.fit)
-* measure  : BRDF error grid (model BRDF and exported network on 7 x 768 direction pairs)
-* build    : the UsdShade stage (material, network, preview surface, sphere, binding)
-* serialise: layer.ExportToString() (usda), or Export + read back (usdc), or MaterialX
-             build + validate + XML (mtlx)
+* model    : tm_core lobes and albedo on the fit angles (the default model, tmx)
+* fit      : targets, merging, the network's fit (usd_export.merge, usd_export.fit)
+* measure  : BRDF error grid (model BRDF and exported network)
+* write    : the writers: MaterialX document (build, serialise, validate) or UsdShade stage
+             (build, serialise)
 
-and the share of each stage in the in-process usda convert. The project's target: a 3-component
-stack converts to usda in under 100 ms median, with model + fit + measure at most half of it.
+Target (issue 11): convert() of a new 3-component stack <= 100 ms CPU median, every format.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -45,114 +46,105 @@ STACKS = {
                       Medium(0.3, 0.4, (0.05, 0.05 * (i + 1), 0.1), 0.5))
     ) + (Conductor((0.18, 0.42, 1.37), (3.42, 2.35, 1.77), 0.15),), name="nine"),
 }
+FORMATS = ("usda", "usdc", "mtlx")
+TARGET_MS = 100.0
+CLOCK = time.process_time
 
 
-CLOCK = time.perf_counter
+def new_stack(stack: Stack, k: int) -> Stack:
+    """``stack`` with every medium 0.1 % thicker and every coat index 1e-4 higher per ``k``:
+    the same kind of stack, never seen before by any cache (k = 1, 2, ...)."""
+    layers = []
+    for layer in stack.layers:
+        if isinstance(layer, Medium):
+            layer = dataclasses.replace(layer, thickness=layer.thickness * (1 + 1e-3 * k))
+        elif isinstance(layer, Dielectric):
+            layer = dataclasses.replace(layer, ior=layer.ior + 1e-4 * k)
+        layers.append(layer)
+    return Stack(tuple(layers), name=stack.name)
 
 
-def _one(stack: Stack, fmt: str) -> dict[str, float]:
+def _staged(stack: Stack, fmt: str) -> dict[str, float]:
+    """The stages of one conversion (what convert does, timed piece by piece)."""
     t: dict[str, float] = {}
     fit = pipeline.fit_stack(stack, usd_export.DEFAULT_MAX_LOBES, DEFAULT_MODEL, timings=t,
                              clock=CLOCK)
-    res_name = usd_export.unique_names([stack.name])[0]
-    prov = usd_export.provenance(stack, fit)
-    spec = usd_export.MaterialSpec(res_name, fit.network, prov, usd_export.preview_params(
-        fit.lobes, usd_export.normal_albedo(fit)))
     t0 = CLOCK()
+    name = usd_export.unique_names([stack.name])[0]
+    spec = usd_export.MaterialSpec(name, fit.network, usd_export.provenance(stack, fit),
+                                   usd_export.preview_params(fit.lobes,
+                                                             usd_export.normal_albedo(fit)))
     if fmt == "mtlx":
         materialx.to_mtlx_bytes([spec])
-        t["build"] = 0.0
-        t["serialise"] = CLOCK() - t0
-        return t
-    _, layer = usd.build_stage([spec])
-    t1 = CLOCK()
-    t["build"] = t1 - t0
-    if fmt == "usda":
-        layer.ExportToString()
     else:
-        import os
-        import tempfile
-
-        fd, tmp = tempfile.mkstemp(suffix=".usdc")
-        os.close(fd)
-        layer.Export(tmp)
-        with open(tmp, "rb") as fh:
-            fh.read()
-        os.unlink(tmp)
-    t["serialise"] = CLOCK() - t1
+        usd.to_usd_bytes([spec], fmt)
+    t["write"] = CLOCK() - t0
     return t
+
+
+def _convert_ms(stack: Stack, fmt: str) -> float:
+    t0 = CLOCK()
+    usd_export.convert([stack], fmt)
+    return 1e3 * (CLOCK() - t0)
+
+
+def measure(repeats: int) -> dict[str, dict[str, Any]]:
+    """label fmt -> medians: convert of new and seen stacks, and the stages (ms)."""
+    usd_export.warm_up()
+    out: dict[str, dict[str, Any]] = {}
+    k = 0
+    for label, base in STACKS.items():
+        _convert_ms(base, "usda")   # warm-up: imports, the model's first set-up
+        for fmt in FORMATS:
+            new, seen, stages = [], [], []
+            for _ in range(repeats):
+                k += 1
+                new.append(_convert_ms(new_stack(base, k), fmt))
+                seen.append(_convert_ms(base, fmt))
+                k += 1
+                stages.append(_staged(new_stack(base, k), fmt))
+            out[f"{label} {fmt}"] = {
+                "components": len(base.components()),
+                "model_lobes": tm_core.lobes(base, 1.0).n_lobes,
+                "new_ms": statistics.median(new), "seen_ms": statistics.median(seen),
+                "stages_ms": {s: 1e3 * statistics.median(r[s] for r in stages)
+                              for s in stages[0]},
+            }
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--cpu", action="store_true",
-                    help="time stages with process CPU time (time.process_time) instead of wall "
-                    "time: far less sensitive to other load on the machine; run with "
-                    "OPENBLAS_NUM_THREADS=1 so that CPU time is single-core time")
     args = ap.parse_args(argv)
-    global CLOCK
-    if args.cpu:
-        CLOCK = time.process_time
-    usd_export.warm_up()
-    results: dict[tuple[str, str], dict[str, Any]] = {}
-    for label, stack in STACKS.items():
-        n_comp = len(stack.components())
-        n_lobes = tm_core.lobes(stack, 1.0).n_lobes
-        for fmt in ("usda", "usdc", "mtlx"):
-            _one(stack, fmt)   # warm-up
-            runs = [_one(stack, fmt) for _ in range(args.repeats)]
-            totals = [sum(r.values()) for r in runs]
-            end_to_end = []
-            for _ in range(max(3, args.repeats // 3)):
-                t0 = CLOCK()
-                usd_export.convert([stack], fmt)
-                end_to_end.append(CLOCK() - t0)
-            med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
-            results[(label, fmt)] = {
-                "components": n_comp, "model_lobes": n_lobes,
-                "stages_ms": {k: 1e3 * v for k, v in med.items()},
-                "total_ms": 1e3 * statistics.median(totals),
-                "convert_ms": 1e3 * statistics.median(end_to_end),
-            }
+    res = measure(args.repeats)
     if args.json:
-        json.dump({f"{k[0]} {k[1]}": v for k, v in results.items()}, sys.stdout, indent=2)
+        json.dump(res, sys.stdout, indent=2)
         print()
         return 0
-    stages = ("model", "fit", "measure", "build", "serialise")
-    kind = "CPU time" if args.cpu else "wall time"
-    print(f"median of {args.repeats} runs, {kind} (ms); share of the staged total in parentheses")
-    head = f"{'stack':<13} {'fmt':<5} " + " ".join(f"{s:>15}" for s in stages) + \
-        f" {'total':>8} {'convert()':>9}"
+    load = os.getloadavg()[0]
+    print(f"median of {args.repeats} runs, CPU ms (time.process_time); load average {load:.1f} "
+          f"on {os.cpu_count()} CPUs")
+    stages = ("model", "fit", "measure", "write")
+    head = (f"{'stack':<13} {'fmt':<5} {'new':>7} {'seen':>7} {'new/seen':>8}  "
+            + " ".join(f"{s:>8}" for s in stages))
     print(head)
     print("-" * len(head))
-    for (label, fmt), r in results.items():
-        tot = r["total_ms"]
-        cells = " ".join(f"{r['stages_ms'][s]:7.1f} ({100 * r['stages_ms'][s] / tot:4.1f}%)"
-                         for s in stages)
-        print(f"{label:<13} {fmt:<5} {cells} {tot:8.1f} {r['convert_ms']:9.1f}")
-    r = results[("3-component", "usda")]
-    fit_share = r["stages_ms"]["model"] + r["stages_ms"]["fit"] + r["stages_ms"]["measure"]
-    share = 100 * fit_share / r["total_ms"]
-    print("\ntargets (3-component usda; measured value, then met or MISSED):")
-    ok = r["convert_ms"] < 100
-    print(f"  convert() < 100 ms                {r['convert_ms']:7.1f} ms  "
-          f"{'met' if ok else 'MISSED'}")
+    for key, r in res.items():
+        label, fmt = key.split()
+        print(f"{label:<13} {fmt:<5} {r['new_ms']:7.1f} {r['seen_ms']:7.1f} "
+              f"{r['new_ms'] / r['seen_ms']:8.2f}  "
+              + " ".join(f"{r['stages_ms'][s]:8.1f}" for s in stages))
+    print(f"\ntarget: convert() of a new 3-component stack <= {TARGET_MS:.0f} ms CPU median")
+    worst = max(FORMATS, key=lambda f: res[f"3-component {f}"]["new_ms"])
+    r = res[f"3-component {worst}"]
+    ok = r["new_ms"] <= TARGET_MS
+    print(f"  worst format {worst}: {r['new_ms']:.1f} ms = {r['new_ms'] / TARGET_MS:.2f} x "
+          f"the target: {'met' if ok else 'MISSED'}")
     if not ok:
-        ranked = sorted(stages, key=lambda k: r["stages_ms"][k], reverse=True)
-        print("    why: " + ", ".join(
-            f"{k} {r['stages_ms'][k]:.1f} ms ({100 * r['stages_ms'][k] / r['total_ms']:.0f}%)"
-            for k in ranked[:3]) + f" of the staged {r['total_ms']:.1f} ms dominate"
-            + ("; the machine is loaded (load average "
-               f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)" if not args.cpu else ""))
-    ok = share <= 50
-    print(f"  model + fit + measure <= 50 %     {share:7.0f} %   {'met' if ok else 'MISSED'}"
-          f"  ({fit_share:.1f} ms)")
-    if not ok:
-        print(f"    why: fit {r['stages_ms']['fit']:.1f} ms, model {r['stages_ms']['model']:.1f} "
-              f"ms, measure {r['stages_ms']['measure']:.1f} ms against build + serialise "
-              f"{r['stages_ms']['build'] + r['stages_ms']['serialise']:.1f} ms")
+        top = max(stages, key=lambda s: r["stages_ms"][s])
+        print(f"    why: {top} takes {r['stages_ms'][top]:.1f} ms of it")
     return 0
 
 

@@ -97,7 +97,7 @@ class Report:
 
 
 #: Seconds one ``pip install`` of a side venv may take (a wheel of 40-60 MB from the registry).
-INSTALL_TIMEOUT = 300.0
+INSTALL_TIMEOUT = 120.0
 
 
 def _make_venv(env: Path, requirement: str) -> Path:
