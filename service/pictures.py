@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import io
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -193,13 +193,21 @@ class Network:
     parts: Callable[[np.ndarray], LobeParts] | None = None
 
 
-def _network_parts(lobes: Sequence[Any]) -> Callable[[np.ndarray], LobeParts]:
-    """Per-lobe albedo of exported lobes, tabulated in mu once and interpolated per pixel."""
+def _network_parts(net: Any) -> Callable[[np.ndarray], LobeParts]:
+    """Per-leaf albedo of an exported ``usd_export.network.Network`` (each leaf as it reaches
+    the viewer, under the layers above it), tabulated in mu once and interpolated per pixel.
+
+    The filtered renderer spreads each leaf as a GGX lobe of its roughness; a diffuse leaf
+    (Oren-Nayar) is spread as alpha 1.
+    """
     from usd_export import network as mx_network
 
-    table = np.stack([mx_network.albedo([lb], _NET_MU) for lb in lobes], axis=1)  # (M, K, C)
-    alpha = np.array([lb.alpha for lb in lobes], dtype=float)
-    retro = np.array([lb.retro for lb in lobes], dtype=bool)
+    table = np.moveaxis(mx_network.leaf_albedos(net, _NET_MU), 0, 1)             # (M, K, C)
+    if table.shape[-1] == 1:
+        table = np.repeat(table, 3, axis=-1)
+    leaves = net.leaves
+    alpha = np.array([getattr(lf, "alpha", 1.0) for lf in leaves], dtype=float)
+    retro = np.array([bool(getattr(lf, "retro", False)) for lf in leaves], dtype=bool)
 
     def parts(mu: np.ndarray) -> LobeParts:
         m = np.clip(np.asarray(mu, dtype=float), _NET_MU[0], _NET_MU[-1])
@@ -220,12 +228,12 @@ def exported_network(
     from usd_export import network as mx_network
 
     fit = fit_stack(stack, max_lobes=max_lobes, model=model)
-    lobes = fit.lobes
+    net = fit.network
     return Network(
-        label=f"exported network ({len(lobes)} lobes of {model})",
-        fcos=lambda wi, wo: mx_network.evaluate(lobes, wi, wo),
-        albedo=lambda mu: mx_network.albedo(lobes, mu),
-        parts=_network_parts(lobes),
+        label=f"exported network ({len(net.leaves)} nodes of {model})",
+        fcos=lambda wi, wo: mx_network.evaluate(net, wi, wo),
+        albedo=lambda mu: mx_network.albedo(net, mu),
+        parts=_network_parts(net),
     )
 
 

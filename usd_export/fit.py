@@ -43,6 +43,7 @@ __all__ = [
     "DEFAULT_MAX_LOBES",
     "ENERGY_TARGET",
     "EXPONENTS",
+    "EXPONENT_RANGE",
     "FIT_THETA_DEG",
     "SIG_DIGITS",
     "LobeTarget",
@@ -56,8 +57,15 @@ __all__ = [
 #: Incident polar angles (degrees) the energies are fitted and measured on: every 2 deg to 88,
 #: plus 89 (mu = 0.017).
 FIT_THETA_DEG = np.r_[np.arange(0.0, 89.0, 2.0), 89.0]
-#: Candidate Schlick exponents: a log grid from 0.012 to 40 (ratio 2^(1/4)); 5 is on it.
-EXPONENTS = np.round(5.0 * 2.0 ** (np.arange(-35, 13) / 4.0), 4)
+#: Range of the Schlick exponent. Below 1, (1 - V.H)^p is infinitely steep at back-scatter
+#: (V.H -> 1), where MaterialX's float32 differs from float64 by up to 21 % for p = 0.078; from
+#: p = 1 on the float32 error of the power stays below 1e-4 of F once 1 - V.H > 1e-7. Measured
+#: on the examples and the validation suite: flooring the exponent at 1 (was 0.012) changed
+#: the mean of the worst albedo errors from 0.052 to 0.049 and the mean BRDF rel. L1 from 0.134
+#: to 0.132.
+EXPONENT_RANGE = (1.0, 40.0)
+#: Candidate Schlick exponents: a log grid from 1.05 to 40 (ratio 2^(1/4)); 5 is on it.
+EXPONENTS = np.round(5.0 * 2.0 ** (np.arange(-9, 13) / 4.0), 4)
 #: Energy target (absolute albedo error at every angle). When lobes fitted on their own miss
 #: 0.2 x this somewhere, minimax colours are tried; they are kept where they meet the target or
 #: halve the least-squares worst case (``_lone_colors``).
@@ -445,7 +453,8 @@ def _weight_and_exponent(hist: np.ndarray, k: np.ndarray, e: np.ndarray, wts: np
     den = y0 - 2.0 * y1 + y2
     with np.errstate(divide="ignore", invalid="ignore"):
         off = np.where(den > 0, 0.5 * (y0 - y2) / np.where(den > 0, den, 1.0), 0.0)
-    p_ref = round_sig(np.exp(logp[j] + np.clip(off, -1.0, 1.0) * (logp[1] - logp[0])), 4)
+    p_ref = round_sig(np.clip(np.exp(logp[j] + np.clip(off, -1.0, 1.0) * (logp[1] - logp[0])),
+                              *EXPONENT_RANGE), 4)
     mom_ref = np.einsum("kmb,kbf->kmf", hist.reshape(kn, m, -1), _basis(p_ref, hist.shape[1]))
     f_ref = np.round(_solve_colors(mom_ref, k / wsel[:, None], e, omega, iters=2,
                                    upper=wsel[:, None], want_max=False)[3].sum(-1), 14)

@@ -126,6 +126,14 @@ def usd_material_to_mtlx(material: Any) -> Any:
                     n.setInputValue(iname, bool(value))
                 elif mtype == "float":
                     n.setInputValue(iname, float(value))
+                elif mtype == "integer":
+                    n.setInputValue(iname, int(value))
+                elif mtype == "vector4":
+                    n.setInputValue(iname, mx.Vector4(*[float(v) for v in value]))
+                elif mtype == "string":
+                    n.setInputValue(iname, str(value))
+                elif mtype == "filename":
+                    n.setInputValue(iname, str(getattr(value, "path", value)), "filename")
                 else:
                     raise ValueError(f"{path}: unsupported input type {mtype} for {iname!r}")
         return n

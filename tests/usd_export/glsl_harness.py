@@ -42,7 +42,16 @@ from typing import Any
 import numpy as np
 
 from tm_core.kernels import ggx
-from usd_export.network import GSLobe
+from usd_export.network import (
+    Add,
+    DielectricBsdf,
+    GSLobe,
+    Layer,
+    Leaf,
+    Network,
+    Node,
+    OrenNayarBsdf,
+)
 
 __all__ = [
     "EXAMPLES",
@@ -59,7 +68,7 @@ __all__ = [
     "generate",
     "gl_context",
     "grid",
-    "lobes_from_document",
+    "network_from_document",
 ]
 
 #: World-space direction to the light (any unit vector; the rotations carry the samples to it).
@@ -162,7 +171,7 @@ def _strip_uniforms(source: str) -> tuple[str, dict[str, Any]]:
 
 def _input_value(inp: Any) -> Any:
     v = inp.getValue()
-    if isinstance(v, bool | int | float):
+    if isinstance(v, bool | int | float | str):
         return v
     return tuple(float(x) for x in v.asTuple())
 
@@ -202,7 +211,7 @@ def generate(doc: Any, material: str, method: str = "fis") -> GeneratedShader:
     pixel, values = _strip_uniforms(shader.getSourceCode(mx_gen.PIXEL_STAGE))
     for graph_node in _graph_of(doc, material).getNodes():
         for inp in graph_node.getInputs():
-            if inp.hasValueString():
+            if inp.hasValueString() and inp.getType() != "string":
                 key = f"{graph_node.getName()}_{inp.getName()}"
                 if key not in values:
                     raise RuntimeError(f"no uniform {key} in the generated code")
@@ -221,37 +230,62 @@ def _graph_of(doc: Any, material: str) -> Any:
     return out.getParent()
 
 
-def lobes_from_document(doc: Any, material: str) -> tuple[GSLobe, ...]:
-    """The lobes of ``material`` as the document holds them (values at the file's precision).
+#: Inputs a leaf may carry at a value other than the one the evaluator assumes (name -> value).
+_FIXED_INPUTS: dict[str, dict[str, Any]] = {
+    "generalized_schlick_bsdf": {"color82": (1.0, 1.0, 1.0), "thinfilm_thickness": 0.0},
+    "dielectric_bsdf": {"tint": (1.0, 1.0, 1.0), "scatter_mode": "R", "thinfilm_thickness": 0.0,
+                        "retroreflective": False},
+    "oren_nayar_diffuse_bsdf": {"energy_compensation": False},
+}
 
-    Follows the ``add`` chain from the graph's output; ``generalized_schlick_bsdf`` and ``add``
-    are the only nodes read (anything else raises ValueError naming it).
+
+def _leaf(node: Any, material: str) -> Leaf:
+    """One leaf node as the evaluator's dataclass (MaterialX defaults for absent inputs)."""
+    cat = node.getCategory()
+    nodedef = _data_library().getNodeDef(f"ND_{cat}")
+    if cat not in _FIXED_INPUTS or nodedef is None:
+        raise ValueError(f"{material}: node {node.getName()} ({cat}) is not read here")
+    val = {i.getName(): _input_value(i) for i in nodedef.getInputs() if i.hasValueString()}
+    val.update({i.getName(): _input_value(i) for i in node.getInputs() if i.hasValueString()})
+    for name, want in _FIXED_INPUTS[cat].items():
+        if name in val and val[name] != want:
+            raise ValueError(f"{material}: {node.getName()} has {name} = {val[name]!r}")
+    if cat == "oren_nayar_diffuse_bsdf":
+        return OrenNayarBsdf(tuple(val["color"]), float(val["roughness"]), float(val["weight"]))
+    rough = val["roughness"]
+    if rough[0] != rough[1]:
+        raise ValueError(f"{material}: {node.getName()} is anisotropic")
+    if cat == "dielectric_bsdf":
+        return DielectricBsdf(float(val["ior"]), float(rough[0]), float(val["weight"]))
+    return GSLobe(tuple(val["color0"]), tuple(val["color90"]), float(val["exponent"]),
+                  float(rough[0]), bool(val.get("retroreflective", False)), float(val["weight"]))
+
+
+def network_from_document(doc: Any, material: str) -> Network:
+    """The network of ``material`` as the document holds it (values at the file's precision).
+
+    Reads ``layer`` (top, base), ``add`` (a chain of them becomes one :class:`Add`, parts in
+    order) and the leaves ``generalized_schlick_bsdf``, ``dielectric_bsdf`` and
+    ``oren_nayar_diffuse_bsdf``; any other node, or an input at a value the evaluator does not
+    model (color82, tint, thin film, Oren-Nayar energy compensation...), raises ValueError.
     """
+    doc.setDataLibrary(_data_library())
     out = _graph_of(doc, material).getOutputs()[0]
-    found: list[GSLobe] = []
 
-    def walk(node: Any) -> None:
+    def walk(node: Any) -> Node:
         cat = node.getCategory()
+        if cat == "layer":
+            return Layer(walk(node.getInput("top").getConnectedNode()),
+                         walk(node.getInput("base").getConnectedNode()))
         if cat == "add":
-            walk(node.getInput("in1").getConnectedNode())
-            walk(node.getInput("in2").getConnectedNode())
-            return
-        if cat != "generalized_schlick_bsdf":
-            raise ValueError(f"{material}: node {node.getName()} ({cat}) is not read here")
-        val = {i.getName(): _input_value(i) for i in node.getInputs() if i.hasValueString()}
-        if tuple(val.get("color82", (1.0, 1.0, 1.0))) != (1.0, 1.0, 1.0):
-            raise ValueError(f"{material}: {node.getName()} has color82 != 1")
-        rough = val.get("roughness", (0.05, 0.05))
-        if rough[0] != rough[1]:
-            raise ValueError(f"{material}: {node.getName()} is anisotropic")
-        found.append(GSLobe(tuple(val.get("color0", (1.0,) * 3)),
-                            tuple(val.get("color90", (1.0,) * 3)),
-                            float(val.get("exponent", 5.0)), float(rough[0]),
-                            bool(val.get("retroreflective", False)),
-                            float(val.get("weight", 1.0))))
+            parts: list[Node] = []
+            for name in ("in1", "in2"):
+                sub = walk(node.getInput(name).getConnectedNode())
+                parts.extend(sub.parts if isinstance(sub, Add) else (sub,))
+            return Add(tuple(parts))
+        return _leaf(node, material)
 
-    walk(out.getConnectedNode())
-    return tuple(found)
+    return Network(walk(out.getConnectedNode()))
 
 
 @functools.lru_cache(maxsize=16)
@@ -375,57 +409,70 @@ def directions(theta_deg: Sequence[float] | np.ndarray, phi_deg: Sequence[float]
     return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1)
 
 
-def direct_albedo_quadrature(lobes: Sequence[GSLobe], wi: np.ndarray, n_u: int = 48,
-                             n_phi: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def direct_albedo_quadrature(net: Network, wi: np.ndarray, n_u: int = 48, n_phi: int = 64
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Light directions and weights that integrate f cos over the hemisphere for each view.
 
-    For each lobe k, light directions L = reflect(-V_k, H) with H distributed as GGX's
-    D(H) cos(theta_h) (tan^2 theta_h = alpha^2 u / (1 - u), Gauss-Legendre in u, midpoints in
-    phi; V_k the view, mirrored for a retroreflective lobe). Each node of lobe k gets its grid
-    weight (summing to 1 per lobe) over sum_j p_j(L), the balance heuristic over the lobes'
-    densities p_j(L) = D_j(H_j) cos(theta_hj) / (4 V_j.H_j): sum_q w_q f(L_q) -> integral f dL
-    with an integrand that stays smooth on each lobe's grid. Nodes with V_k.H <= 0 (outside
-    the reflection map) or L below the horizon get weight 0.
+    One proposal per leaf: for a microfacet leaf (alpha, retroreflective or not), light
+    directions L = reflect(-V_k, H) with H distributed as GGX's D(H) cos(theta_h)
+    (tan^2 theta_h = alpha^2 u / (1 - u), Gauss-Legendre in u, midpoints in phi; V_k the view,
+    mirrored for a retroreflective lobe), density D(H) cos(theta_h) / (4 V_k.H); for a diffuse
+    leaf, cosine-distributed L (cos^2 theta = u), density cos(theta) / pi. Each node of
+    proposal k gets its grid weight (summing to 1 per proposal) over sum_j p_j(L), the balance
+    heuristic: sum_q w_q f(L_q) -> integral f dL with an integrand that stays smooth on each
+    proposal's grid. Nodes outside the reflection map or below the horizon get weight 0.
 
     Returns (wi_rep (M, Q, 3), wo (M, Q, 3), w (M, Q)) for wi (M, 3).
     """
     wi = np.asarray(wi, dtype=float).reshape(-1, 3)
-    # (the proposal's roughness: floored like ggx.ndf, which gives its density)
-    alpha = np.clip(np.array([lb.alpha for lb in lobes]), ggx.ALPHA_MIN, 1.0)
-    retro = np.array([lb.retro for lb in lobes])
+    # (the proposals' roughness: floored like ggx.ndf, which gives its density)
+    props = [(None, False) if isinstance(lf, OrenNayarBsdf)
+             else (float(np.clip(lf.alpha, ggx.ALPHA_MIN, 1.0)),
+                   isinstance(lf, GSLobe) and lf.retro) for lf in net.leaves]
+    props = list(dict.fromkeys(props))      # one proposal per distinct (alpha, retro)
     flip = np.array([-1.0, -1.0, 1.0])
     x, wu = np.polynomial.legendre.leggauss(n_u)
     u, wu = 0.5 * (x + 1.0), 0.5 * wu
     phi = 2.0 * np.pi * (np.arange(n_phi) + 0.5) / n_phi
     uu, pp = np.meshgrid(u, phi, indexing="ij")
+    uu, pp = uu.reshape(-1), pp.reshape(-1)
     wgrid = np.repeat(wu, n_phi) / n_phi                                        # (G,)
     ls: list[np.ndarray] = []
     ok: list[np.ndarray] = []
-    for k in range(alpha.size):
-        th = np.arctan(alpha[k] * np.sqrt(uu / (1.0 - uu))).reshape(-1)
-        h = np.stack([np.sin(th) * np.cos(pp.reshape(-1)), np.sin(th) * np.sin(pp.reshape(-1)),
-                      np.cos(th)], axis=-1)                                     # (G, 3)
-        v = wi * flip if retro[k] else wi                                       # (M, 3)
+    for alpha, retro in props:
+        if alpha is None:
+            st = np.sqrt(1.0 - uu)
+            lo = np.stack([st * np.cos(pp), st * np.sin(pp), np.sqrt(uu)], axis=-1)
+            ls.append(np.broadcast_to(lo, (wi.shape[0],) + lo.shape))
+            ok.append(np.ones((wi.shape[0], lo.shape[0]), dtype=bool))
+            continue
+        th = np.arctan(alpha * np.sqrt(uu / (1.0 - uu)))
+        h = np.stack([np.sin(th) * np.cos(pp), np.sin(th) * np.sin(pp), np.cos(th)], axis=-1)
+        v = wi * flip if retro else wi                                          # (M, 3)
         vh = v @ h.T                                                            # (M, G)
         ls.append(2.0 * vh[..., None] * h[None] - v[:, None, :])                # (M, G, 3)
         ok.append(vh > 0.0)
     wo = np.concatenate(ls, axis=1)                                             # (M, K G, 3)
     valid = np.concatenate(ok, axis=1) & (wo[..., 2] > 0.0)
     dens = np.zeros(wo.shape[:2])
-    for k in range(alpha.size):
-        v = (wi * flip if retro[k] else wi)[:, None, :]
+    for alpha, retro in props:
+        if alpha is None:
+            dens += np.maximum(wo[..., 2], 0.0) / np.pi
+            continue
+        v = (wi * flip if retro else wi)[:, None, :]
         h = v + wo
         h /= np.linalg.norm(h, axis=-1, keepdims=True)
         vh = np.maximum(np.sum(v * h, axis=-1), 1e-12)
-        dens += ggx.ndf(h[..., 2], alpha[k]) * np.maximum(h[..., 2], 0.0) / (4.0 * vh)
-    w = np.where(valid, np.tile(wgrid, alpha.size)[None, :] / np.maximum(dens, 1e-300), 0.0)
+        dens += ggx.ndf(h[..., 2], alpha) * np.maximum(h[..., 2], 0.0) / (4.0 * vh)
+    w = np.where(valid, np.tile(wgrid, len(props))[None, :] / np.maximum(dens, 1e-300), 0.0)
     return np.broadcast_to(wi[:, None, :], wo.shape), wo, w
 
 
-def documents(extra: Mapping[str, Sequence[GSLobe]] | None = None) -> dict[str, Any]:
+def documents(extra: Mapping[str, Network] | None = None, materialx: str = "1.39.5"
+              ) -> dict[str, Any]:
     """name -> MaterialX document holding that material: every example's default export
     (``usd_export.convert``, format mtlx, one document for all) and one document per ``extra``
-    lobe set (``usd_export.materialx.to_mtlx_bytes``)."""
+    network (``usd_export.materialx.to_mtlx_bytes`` for MaterialX ``materialx``)."""
     import MaterialX as mx
 
     import usd_export
@@ -439,9 +486,10 @@ def documents(extra: Mapping[str, Sequence[GSLobe]] | None = None) -> dict[str, 
     doc = mx.createDocument()
     mx.readFromXmlString(doc, res.data.decode("utf-8"))
     out: dict[str, Any] = dict.fromkeys(EXAMPLES, doc)
-    for name, lobes in (extra or {}).items():
+    for name, net in (extra or {}).items():
         sdoc = mx.createDocument()
-        mx.readFromXmlString(sdoc, to_mtlx_bytes([(name, lobes, "")]).decode("utf-8"))
+        mx.readFromXmlString(sdoc, to_mtlx_bytes([(name, net, "")], materialx=materialx)
+                             .decode("utf-8"))
         out[name] = sdoc
     return out
 
@@ -469,8 +517,8 @@ def direct_albedo(doc: Any, name: str) -> np.ndarray:
     5e-4 of 128 x 256). Computed once per document and material in a process."""
     key = (id(doc), name)
     if key not in _DIRECT_ALBEDO:
-        lobes = lobes_from_document(doc, name)
-        wi, wo, w = direct_albedo_quadrature(lobes, directions(THETA, 0.0 * THETA))
+        net = network_from_document(doc, name)
+        wi, wo, w = direct_albedo_quadrature(net, directions(THETA, 0.0 * THETA))
         f = Renderer(generate(doc, name, "fis")).direct(wi.reshape(-1, 3), wo.reshape(-1, 3))
         _DIRECT_ALBEDO[key] = (f.reshape(wi.shape) * w[..., None]).sum(axis=1)
     return _DIRECT_ALBEDO[key]

@@ -23,7 +23,7 @@ def _target(lobe: GSLobe, alpha=None, retro=None, members=(0,), fixed=None) -> f
     GSLobe((0.9, 0.6, 0.3), (0.95, 0.8, 0.6), 3.0, 0.3),
     GSLobe((0.2, 0.1, 0.05), (0.02, 0.01, 0.0), 1.5, 1.0, True),
     GSLobe((0.5, 0.5, 0.5), (0.5, 0.5, 0.5), 5.0, 0.6),
-    GSLobe((0.7, 0.3, 0.1), (0.1, 0.05, 0.0), 0.8, 1e-4),
+    GSLobe((0.7, 0.3, 0.1), (0.1, 0.05, 0.0), 1.2, 1e-4),  # exponents start at 1 (fit.py)
 ])
 def test_fit_recovers_the_energy_of_a_representable_lobe(lobe):
     got, energy = fit.fit_target(_target(lobe))
@@ -149,3 +149,21 @@ def test_topology_fit_writes_the_given_tree_and_varies_smoothly():
 
         bare = tm_core.Stack([tm_core.Conductor((0.18, 0.54, 1.33), (3.4, 2.23, 1.87), 0.3)])
         fit_stack(bare, topology=ref.topology)
+
+
+def test_exported_exponents_stay_where_float32_agrees_with_float64():
+    # every exponent the fitter can choose lies in EXPONENT_RANGE, where the Schlick weight
+    # (1 - V.H)^p moves by less than 1e-3 of the lobe's colour scale when V.H carries float32
+    # rounding (1.2e-7: a dot product of normalised float32 vectors), down to 1 - V.H = 1e-7
+    # (0.03 deg from back-scatter); the old floor 0.078 did not (the moire)
+    lo, hi = fit.EXPONENT_RANGE
+    assert lo <= fit.EXPONENTS.min() and fit.EXPONENTS.max() <= hi
+    one_minus_x = np.geomspace(1e-7, 1.0, 400)
+
+    def worst(p: float) -> float:
+        s = np.power(one_minus_x, p)
+        moved = np.power(np.maximum(one_minus_x - 1.2e-7, 0.0), p)
+        return float(np.max(np.abs(moved - s)))
+
+    assert max(worst(p) for p in (lo, 5.0, hi)) <= 1e-3
+    assert worst(0.078) > 1e-2

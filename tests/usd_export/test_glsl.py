@@ -6,9 +6,12 @@ directions under one directional light and read back in float32. ``usd_export.ne
 float64 restatement of that GLSL the fitter measures with) must reproduce it.
 
 Measured on this grid (Mesa 22.3.6 llvmpipe, MaterialX 1.39.5): the largest relative difference
-|glsl - network| / max(|network|, 1e-3) is 5.0e-6, on the examples and on the synthetic lobe sets
-alike (retroreflective lobes, exponents 0.3-12, alpha 0.02-1, weights < 1; absolute up to 2e-3
-near the peak of an alpha 0.03 lobe, f cos up to 650): float32 rounding. The tolerance is 6x that.
+|glsl - network| / max(|network|, 1e-3) is 5.0e-6, on the examples (a dielectric_bsdf coat
+layered over generalized_schlick lobes) and on the synthetic networks alike (retroreflective
+lobes, exponents 0.3-12, alpha 0.02-1, weights < 1, Oren-Nayar bases, coats of index 1.33-2, a
+coat over a coat; absolute up to 2e-3 near the peak of an alpha 0.03 lobe, f cos up to 650):
+float32 rounding. The tolerance is 6x that. (A coat of alpha 1e-4 peaks at f cos 5.6e7, where
+float32 differs by 6.5e-5 relative: the synthetic coats start at 1e-3.)
 
 The environment lighting of the same files (FIS, filtered importance sampling, and prefilter,
 under a uniform white sky) is measured against the albedo under the directional light, integrated
@@ -30,7 +33,7 @@ import pytest
 
 from tests.usd_export import glsl_harness as gh
 from usd_export import network
-from usd_export.network import GSLobe
+from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Network, OrenNayarBsdf
 
 EXAMPLES = gh.EXAMPLES
 
@@ -41,27 +44,40 @@ FLOOR = 1e-3
 ENV_TOL = 0.005
 #: Measured max |environment - direct| albedo over theta 0-85 deg and RGB with today's default
 #: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL.
-MEASURED_FIS = {"coated_gold": 0.0072, "dusty_gold": 0.0165, "pigmented_aluminium": 0.036,
-                "two_coat_chromium": 0.0149}
-MEASURED_PREFILTER = {"coated_gold": 0.074, "dusty_gold": 0.154, "lacquered_copper": 0.092,
-                      "pigmented_aluminium": 0.102, "two_coat_chromium": 0.051}
+MEASURED_FIS = {"coated_gold": 0.014, "dusty_gold": 0.0204, "lacquered_copper": 0.0103,
+                "pigmented_aluminium": 0.0431, "two_coat_chromium": 0.022}
+MEASURED_PREFILTER = {"coated_gold": 0.176, "dusty_gold": 0.138, "lacquered_copper": 0.214,
+                      "pigmented_aluminium": 0.0339, "two_coat_chromium": 0.0432}
 
-#: Synthetic lobe sets: every input the exporter writes (color0, color82, color90, exponent,
-#: roughness, weight, retroreflective), in networks of 3 and 4 lobes like the examples' (so they
-#: share the examples' compiled programs): colours rising and falling, black and grey,
-#: exponents 0.3-12, alpha 0.02-1, weights 0.25-1, retroreflective lobes of both roughnesses.
-SYNTHETIC: dict[str, tuple[GSLobe, ...]] = {
-    "synthetic_retro4": (
+#: Synthetic networks: every node and input the exporter writes (dielectric_bsdf ior /
+#: roughness / weight; generalized_schlick_bsdf color0, color90, exponent, roughness, weight,
+#: retroreflective; oren_nayar_diffuse_bsdf color / roughness / weight; layer; add): sums of 3
+#: and 4 lobes like the uncoated examples' (colours rising and falling, black and grey,
+#: exponents 0.3-12, alpha 0.02-1, weights 0.25-1, retroreflective lobes of both roughnesses),
+#: coats of index 1.33-2 and roughness 1e-3-0.5 over lobes and diffuse bases, and a coat over a
+#: coat.
+_BASE3 = Add((GSLobe((0.9, 0.5, 0.2), (0.3, 0.6, 1.0), 0.8, 0.25),
+              GSLobe((0.2, 0.3, 0.4), (0.0, 0.0, 0.0), 1.5, 0.9, True, 0.4),
+              OrenNayarBsdf((0.5, 0.3, 0.2), 0.6, 0.7)))
+SYNTHETIC: dict[str, Network] = {
+    "synthetic_retro4": Network.sum_of([
         GSLobe((0.9, 0.5, 0.2), (0.3, 0.6, 1.0), 0.3, 0.02),
         GSLobe((0.2, 0.3, 0.4), (0.0, 0.0, 0.0), 0.7, 1.0, True, 0.4),
         GSLobe((0.0, 0.0, 0.0), (1.0, 0.8, 0.6), 12.0, 0.25, False, 0.6),
         GSLobe((0.5, 0.5, 0.5), (0.5, 0.5, 0.5), 5.0, 0.6, True),
-    ),
-    "synthetic_sharp3": (
+    ]),
+    "synthetic_sharp3": Network.sum_of([
         GSLobe((0.04, 0.04, 0.04), (1.0, 1.0, 1.0), 5.0, 0.03),
         GSLobe((0.7, 0.4, 0.1), (0.95, 0.9, 0.85), 1.5, 0.12, True, 0.8),
         GSLobe((0.1, 0.2, 0.3), (0.3, 0.2, 0.1), 2.5, 0.45, False, 0.25),
-    ),
+    ]),
+    "synthetic_coat": Network(Layer(DielectricBsdf(1.5, 0.08), _BASE3)),
+    "synthetic_rough_coat": Network(Layer(DielectricBsdf(2.0, 0.5, 0.8), Add((
+        GSLobe((0.6, 0.6, 0.6), (0.9, 0.9, 0.9), 5.0, 0.15),
+        OrenNayarBsdf((0.8, 0.7, 0.1), 0.2))))),
+    "synthetic_two_coats": Network(Layer(DielectricBsdf(1.33, 1e-3), Layer(
+        DielectricBsdf(1.6, 0.3), Add((GSLobe((0.95, 0.8, 0.5), (1.0, 1.0, 1.0), 5.0, 0.05),
+                                       OrenNayarBsdf((0.2, 0.4, 0.6), 1.0)))))),
 }
 
 
@@ -81,10 +97,12 @@ def documents() -> dict[str, Any]:
 @pytest.mark.parametrize("name", EXAMPLES + tuple(SYNTHETIC))
 def test_direct_light_matches_network(gl: Any, documents: dict[str, Any], name: str) -> None:
     doc = documents[name]
-    lobes = gh.lobes_from_document(doc, name)
+    net = gh.network_from_document(doc, name)
+    if name in SYNTHETIC:
+        assert net.topology == SYNTHETIC[name].topology  # the document holds what was written
     wi, wo = gh.grid()
     glsl = gh.Renderer(gh.generate(doc, name, "fis")).direct(wi, wo)
-    ref = network.evaluate(lobes, wi, wo)
+    ref = network.evaluate(net, wi, wo)
     rel = np.abs(glsl - ref) / np.maximum(np.abs(ref), FLOOR)
     worst = np.unravel_index(np.argmax(rel), rel.shape)
     assert rel.max() <= RTOL, (
@@ -93,16 +111,16 @@ def test_direct_light_matches_network(gl: Any, documents: dict[str, Any], name: 
     assert ref.max() > 0.1  # the grid sees the lobes
 
 
-@pytest.mark.parametrize("name", EXAMPLES)
+@pytest.mark.parametrize("name", EXAMPLES + tuple(n for n in SYNTHETIC if "coat" in n))
 def test_direct_light_albedo_matches_network_albedo(gl: Any, documents: dict[str, Any],
                                                    name: str) -> None:
     """network.albedo (what the fit measures) is the GLSL's albedo under a light.
 
     Measured: max 8e-4 (both quadratures are converged to ~5e-4)."""
     doc = documents[name]
-    lobes = gh.lobes_from_document(doc, name)
+    net = gh.network_from_document(doc, name)
     glsl = gh.direct_albedo(doc, name)
-    ref = network.albedo(lobes, np.cos(np.radians(gh.THETA)))
+    ref = network.albedo(net, np.cos(np.radians(gh.THETA)))
     assert np.abs(glsl - ref).max() <= 1.5e-3
 
 
