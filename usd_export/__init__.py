@@ -51,7 +51,7 @@ from usd_export.material import (
     written_nodes,
 )
 from usd_export.names import material_name, sanitize, unique_names
-from usd_export.network import GSLobe, Network
+from usd_export.network import GSLobe, Leaf, Network
 from usd_export.pipeline import BALANCE, FitErrors, MaterialFit, fit_stack
 from usd_export.versions import DEFAULT_MATERIALX, MATERIALX_VERSIONS
 
@@ -76,6 +76,7 @@ __all__ = [
     "fit_stack",
     "format_from_path",
     "layertm_version",
+    "library_names",
     "material_name",
     "min_materialx_version",
     "node_inputs",
@@ -173,7 +174,7 @@ class MaterialReport:
     model: str
 
     @property
-    def lobes(self) -> tuple[Any, ...]:
+    def lobes(self) -> tuple[Leaf, ...]:
         """The leaf BSDF nodes, in the order written."""
         return self.network.leaves
 
@@ -250,6 +251,24 @@ def warm_up() -> None:
     materialx.data_library()
 
 
+def library_names(stacks: Sequence[tm_core.Stack], fmt: str,
+                  names: Sequence[str] | None = None) -> list[str]:
+    """The checked material names of a library of ``stacks`` in format ``fmt``.
+
+    ``names`` (default: each stack's name, else "Material") sanitised and made unique
+    (``unique_names``). ValueError naming ``fmt`` (not one of ``FORMATS``), ``stacks`` (none)
+    or ``names`` (not one per stack).
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"fmt: must be one of {list(FORMATS)}, got {fmt!r}")
+    if not stacks:
+        raise ValueError("stacks: need at least one stack")
+    raw = list(names) if names is not None else [material_name(s.name) for s in stacks]
+    if len(raw) != len(stacks):
+        raise ValueError(f"names: expected {len(stacks)} names, got {len(raw)}")
+    return unique_names(raw)
+
+
 def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAULT_MAX_LOBES,
             sphere: bool = True, names: Sequence[str] | None = None,
             model: str = DEFAULT_MODEL,
@@ -287,16 +306,9 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
                         names the parameter).
     FloatingPointError  the model returned non-finite lobes for a stack (``fit_lobes``).
     """
-    if fmt not in FORMATS:
-        raise ValueError(f"fmt: must be one of {list(FORMATS)}, got {fmt!r}")
-    versions.check_materialx(materialx)
     stacks = list(stacks)
-    if not stacks:
-        raise ValueError("stacks: need at least one stack")
-    raw = list(names) if names is not None else [material_name(s.name) for s in stacks]
-    if len(raw) != len(stacks):
-        raise ValueError(f"names: expected {len(stacks)} names, got {len(raw)}")
-    final = unique_names(raw)
+    final = library_names(stacks, fmt, names)
+    versions.check_materialx(materialx)
     fits = [fit_stack(s, max_lobes, model, balance=balance, materialx=materialx)
             for s in stacks]  # checks max_lobes
     reports = tuple(MaterialReport(name, fit.network, fit.errors,

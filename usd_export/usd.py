@@ -48,8 +48,8 @@ from usd_export.material import (
     preview_params,
 )
 
-__all__ = ["MaterialSpec", "PreviewParams", "Pxr", "TextureRef", "build_stage", "load_pxr",
-           "preview_params", "to_usd_bytes"]
+__all__ = ["SDF_TYPES", "MaterialSpec", "PreviewParams", "Pxr", "TextureRef", "build_stage",
+           "layer_bytes", "load_pxr", "preview_params", "to_usd_bytes"]
 
 #: MaterialX value types -> USD value type names (as USD's MaterialX reader maps them).
 SDF_TYPES = {"color3": "Color3f", "vector2": "Float2", "vector3": "Float3",
@@ -257,6 +257,12 @@ def to_usd_bytes(materials: Sequence[MaterialSpec], fmt: str, sphere: bool = Tru
     Texture paths stay relative to the file written (write it where its maps' paths point).
     """
     _, layer = build_stage(materials, sphere, materialx=materialx)
+    return layer_bytes(layer, fmt)
+
+
+def layer_bytes(layer: Any, fmt: str) -> bytes:
+    """The bytes of ``layer`` as ``fmt``: ``usda`` from ``layer.ExportToString()``, ``usdc``
+    through a temporary file (a layer exported to a string is always text)."""
     if fmt == "usda":
         return str(layer.ExportToString()).encode("utf-8")
     if fmt != "usdc":

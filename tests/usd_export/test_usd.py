@@ -238,3 +238,34 @@ def test_materialx_rejects_a_wrong_type_so_validation_is_not_vacuous():
     back = mx.createDocument()
     mx.readFromXmlString(back, mx.writeToXmlString(doc))
     assert not materialx.validate(back)[0]
+
+
+@pytest.mark.slow
+def test_usd_own_materialx_support_finds_nothing_wrong_with_the_examples(tmp_path):
+    """USD with usdMtlx (usd-exchange, side venv): every example's default .usda passes every
+    validator, its ND_* shaders known to the registry; its .mtlx opens as a USD material."""
+    from pathlib import Path
+
+    import usd_export
+    from service.schema import parse_stack
+    from tests.usd_export import mtlx_versions as mv
+
+    try:
+        mv.usdex_python()
+    except Exception as exc:  # pip or venv failed: no registry, no ensurepip, ...
+        pytest.skip(f"cannot install {mv.USDEX}: {exc}")
+    root = Path(__file__).resolve().parents[2] / "examples"
+    mtlx, usda = [], []
+    for path in sorted(root.glob("*.json")):
+        stack = parse_stack(path.read_bytes())
+        for fmt, files in (("mtlx", mtlx), ("usda", usda)):
+            out = tmp_path / f"{path.stem}.{fmt}"
+            out.write_bytes(usd_export.convert([stack], fmt).data)
+            files.append(out)
+    rep = mv.usd_probe(mtlx, usda)
+    for p in usda:
+        assert rep["usd"][str(p)]["errors"] == [], p.name
+    for p in mtlx:
+        m = rep["mtlx"][str(p)]
+        assert m["materials"] == [f"/MaterialX/Materials/{p.stem}"]
+        assert any(s["id"] == "ND_surface" for s in m["shaders"])
