@@ -9,6 +9,12 @@ Targets (the service's performance goals): zero errors; one client's convert p50
 <= 1.3x in-process; 2 workers >= 1.6x the convert throughput of 1 worker at 8 clients;
 p99 <= 5x p50.
 
+Admission control is opened wide on these servers (``LAYERTM_QUEUE_MAX=64``,
+``LAYERTM_QUEUE_SECONDS=60``): 8 clients on one worker are more than its 2 slots and default
+queue of 4 take, so with the defaults most of their requests would be 503s answered in a
+millisecond, and the figures would measure refusals, not service. ``load_fault.py`` measures
+admission control.
+
 Run: ``.venv/bin/python benchmarks/bench_service.py [--quick]`` (several minutes; ``--quick``
 runs a quarter of the requests). The client runs on the same machine and takes CPU from the
 servers; the load average before and after is printed so the figures can be judged.
@@ -47,6 +53,8 @@ STACK = {
     ],
 }
 CONVERT = {"stack": STACK, "format": "usda", "max_lobes": DEFAULT_MAX_LOBES}
+#: Admission control out of the way (see the module docstring).
+WIDE_OPEN = {"LAYERTM_QUEUE_MAX": "64", "LAYERTM_QUEUE_SECONDS": "60"}
 
 
 def free_port() -> int:
@@ -69,7 +77,7 @@ class Server:
                "--log-level", "warning", "--no-access-log"]  # fmt: skip
         self.proc = subprocess.Popen(
             cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-            env={**os.environ, **(env or {})},
+            env={**os.environ, **WIDE_OPEN, **(env or {})},
         )  # fmt: skip
 
     def __enter__(self) -> Server:

@@ -126,7 +126,7 @@ _TMX_SMOOTH = 0.011  # per smooth interface x (ordinates / 64)^2
 _TMX_MEDIUM = 0.035  # per medium x (ordinates / 64)^2
 _TMX_PARTIAL = 0.271  # x (components / 64)^2
 _TMX_ANGLE = 9.2e-5  # per angle x component
-_TMX_DIRECTION = 1.5e-6  # per outgoing direction x component
+_TMX_DIRECTION = 3.5e-6  # per outgoing direction x component
 # tm6 and belcour (one set of coefficients: the larger of the two)
 _TM6_BASE = 0.022
 _TM6_ANGLE = 6e-5  # per angle x component

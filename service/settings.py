@@ -75,6 +75,8 @@ class Limits:
 
 LIMITS = Limits()
 DEFAULT_CPU_THREADS = 2
+#: Longest wait of a request for a CPU slot, seconds (then 503 with ``Retry-After``).
+DEFAULT_QUEUE_SECONDS = 0.5
 #: Resident memory of one CPU slot's child process after a job; over it, the child is replaced.
 DEFAULT_SLOT_MEMORY_BYTES = 768 * 2**20
 #: Byte budget of tm_core's caches in each CPU slot (``tm_core.set_cache_budget``).
@@ -95,6 +97,21 @@ def _int_env(environ: Mapping[str, str], name: str, default: int, lo: int, hi: i
         raise ValueError(f"{name}: must be an integer, got {raw!r}") from None
     if not lo <= value <= hi:
         raise ValueError(f"{name}: must be in [{lo}, {hi}], got {value}")
+    return value
+
+
+def _float_env(
+    environ: Mapping[str, str], name: str, default: float, lo: float, hi: float
+) -> float:
+    raw = environ.get(name, "").strip()
+    if not raw:
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"{name}: must be a number, got {raw!r}") from None
+    if not lo <= value <= hi:  # also refuses nan
+        raise ValueError(f"{name}: must be in [{lo:g}, {hi:g}], got {raw}")
     return value
 
 
@@ -140,15 +157,16 @@ class Settings:
     warm_up: bool = True
     limits: Limits = LIMITS
     queue_max: int = 2 * DEFAULT_CPU_THREADS
-    queue_seconds: float = 0.5
+    queue_seconds: float = DEFAULT_QUEUE_SECONDS
     slot_memory_bytes: int = DEFAULT_SLOT_MEMORY_BYTES
     cache_bytes: int = DEFAULT_CACHE_BYTES
     quick_seconds: float = DEFAULT_QUICK_SECONDS
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> Settings:
-        """Settings from ``LAYERTM_API_KEY``, ``LAYERTM_CPU_THREADS``, ``LAYERTM_QUEUE_MAX``
-        and ``LAYERTM_SLOT_MEMORY_MB`` (defaults otherwise; the queue defaults to 2 per slot).
+        """Settings from ``LAYERTM_API_KEY``, ``LAYERTM_CPU_THREADS``, ``LAYERTM_QUEUE_MAX``,
+        ``LAYERTM_QUEUE_SECONDS`` and ``LAYERTM_SLOT_MEMORY_MB`` (defaults otherwise; the queue
+        defaults to 2 per slot).
 
         An empty ``LAYERTM_API_KEY`` means no key.
         """
@@ -162,6 +180,7 @@ class Settings:
             api_key=key or None,
             cpu_threads=threads,
             queue_max=_int_env(env, "LAYERTM_QUEUE_MAX", 2 * threads, 0, 4096),
+            queue_seconds=_float_env(env, "LAYERTM_QUEUE_SECONDS", DEFAULT_QUEUE_SECONDS, 0, 600),
             slot_memory_bytes=memory_mb << 20,
             cache_bytes=min(DEFAULT_CACHE_BYTES, (memory_mb << 20) // 3),
         )
