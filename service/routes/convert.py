@@ -1,5 +1,8 @@
 """``POST /v1/convert``: a stack in, a USD (usda, usdc) or MaterialX (mtlx) file out.
 
+``target`` (lobes or openpbr) and ``materialx`` (the oldest release to read it) are the CLI's
+``--target`` and ``--materialx``, checked by ``service.operations.convert.check_options``.
+
 The answer's media type is the exporter's for the format (``usd_export.MEDIA_TYPES``, where each
 choice is explained): ``model/vnd.usda`` (registered, without parameters, so no ``charset``),
 ``application/octet-stream`` for the unregistered binary crate encoding (the ``.usdc`` filename
@@ -16,9 +19,18 @@ from typing import TYPE_CHECKING, Literal
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
-from pydantic import Field
+from pydantic import Field, model_validator
+from pydantic_core import PydanticCustomError
 
-from service.operations.convert import FORMATS, MEDIA_TYPES, convert_stack
+from service.operations.convert import (
+    DEFAULT_TARGET,
+    FORMATS,
+    MATERIALX_VERSIONS,
+    MEDIA_TYPES,
+    TARGETS,
+    check_options,
+    convert_stack,
+)
 from service.operations.defaults import DEFAULT_MAX_LOBES
 from service.routes._common import (
     DEFAULT_MODEL,
@@ -38,8 +50,12 @@ router = APIRouter(tags=["conversion"])
 #: read a ``Literal`` built at run time).
 if TYPE_CHECKING:
     Format = str
+    Target = str
+    MaterialX = str
 else:
     Format = Literal[FORMATS]
+    Target = Literal[TARGETS]
+    MaterialX = Literal[MATERIALX_VERSIONS]
 
 
 class ConvertRequest(RequestModel):
@@ -58,6 +74,33 @@ class ConvertRequest(RequestModel):
         description="Model whose lobes are exported (recorded in the material's provenance). "
         + MODEL_DESCRIPTION,
     )
+    target: Target = Field(
+        DEFAULT_TARGET,
+        description="lobes (default): a network of MaterialX BSDF nodes that follows the stack, "
+        "the closest to the model; openpbr: one open_pbr_surface (metal base, coat, fuzz) fitted "
+        "to the model, for renderers that read only uber-shaders (MaterialX 1.39 or later; "
+        "max_lobes does not apply to it and is ignored).",
+    )
+    materialx: MaterialX | None = Field(
+        None,
+        description="Oldest MaterialX release that must read the file. Default: "
+        f"{check_options(DEFAULT_TARGET, None)} for lobes (portable: loads in MaterialX 1.38.10 "
+        f"and every 1.39.x), {check_options('openpbr', None)} for openpbr, which 1.38 cannot "
+        "read. 1.39.5 allows retroreflective lobes.",
+    )
+
+    @model_validator(mode="after")
+    def _target_options(self) -> ConvertRequest:
+        """``materialx`` must suit ``target`` (a rule JSON Schema cannot state: 422 naming it)."""
+        try:
+            check_options(self.target, self.materialx)
+        except ValueError as e:
+            msg = f"with target {self.target}: {str(e).split(': ', 1)[1]}"
+            raise PydanticCustomError(
+                "layertm_rule", "{summary}",
+                {"summary": f"materialx: {msg}", "problems": [("materialx", msg)]},
+            ) from None
+        return self
 
 
 def safe_filename(name: str, ext: str) -> str:
@@ -82,11 +125,13 @@ def safe_filename(name: str, ext: str) -> str:
     },
 )
 async def convert(body: ConvertRequest, request: Request) -> Response:
-    """The stack's GGX lobe mixture (of `model`, default tmx) as a file: a UsdShade material
-    (usda/usdc, with a preview sphere) or a MaterialX document (mtlx)."""
+    """The stack (its `model`, default tmx) fitted to MaterialX nodes of `target` (a lobe network,
+    or one open_pbr_surface) as a file: a UsdShade material (usda/usdc, with a preview sphere)
+    or a MaterialX document (mtlx)."""
     stack = core_stack(body.stack, body.model)
     data, name = await run_cpu(
-        request, convert_stack, stack, body.format, body.max_lobes, body.model
+        request, convert_stack, stack, body.format, body.max_lobes, body.model, body.target,
+        body.materialx,
     )
     filename = safe_filename(name, body.format)
     return Response(
