@@ -47,8 +47,9 @@ from usd_export.material import (
 )
 from usd_export.network import GSLobe, Network, Value
 
-__all__ = ["TextureRef", "build_document", "check_features", "data_library", "node_inputs",
-           "to_mtlx_bytes", "validate", "xml_safe_json"]
+__all__ = ["TextureRef", "as_spec", "build_document", "check_features", "data_library",
+           "mx_value", "node_inputs", "serialise_validated", "to_mtlx_bytes", "validate",
+           "xml_safe_json"]
 
 #: Address mode of the images (both axes): a baked map's border texels extend, never wrap.
 IMAGE_ADDRESS_MODE = "clamp"
@@ -233,22 +234,26 @@ def validate(doc: Any) -> tuple[bool, str]:
     return bool(ok), str(msg)
 
 
-def to_mtlx_bytes(materials: Sequence[MaterialLike], *,
-                  materialx: str = versions.DEFAULT_MATERIALX) -> bytes:
-    """Build, serialise and validate; raises RuntimeError if the document does not validate.
-
-    Parameters as :func:`build_document`. The serialised text is what is validated, read back
-    as the installed MaterialX reads it (a 1.38 document is upgraded on reading: this MaterialX
-    validates only its own version). The bytes are deterministic (same input, same bytes).
-    """
+def serialise_validated(doc: Any) -> str:
+    """``doc`` as XML text, validated as the installed MaterialX reads that text (a 1.38
+    document is upgraded on reading: this MaterialX validates only its own version); raises
+    RuntimeError if it does not validate."""
     mx = _mx()
-    doc = build_document(materials, materialx=materialx)
     opts = mx.XmlWriteOptions()
     opts.writeXIncludeEnable = False
-    text = mx.writeToXmlString(doc, opts)
+    text = str(mx.writeToXmlString(doc, opts))
     back = mx.createDocument()
     mx.readFromXmlString(back, text)
     ok, msg = validate(back)
     if not ok:
         raise RuntimeError(f"internal error: the MaterialX document does not validate: {msg}")
-    return str(text).encode("utf-8")
+    return text
+
+
+def to_mtlx_bytes(materials: Sequence[MaterialLike], *,
+                  materialx: str = versions.DEFAULT_MATERIALX) -> bytes:
+    """Build, serialise and validate (:func:`serialise_validated`).
+
+    Parameters as :func:`build_document`. The bytes are deterministic (same input, same bytes).
+    """
+    return serialise_validated(build_document(materials, materialx=materialx)).encode("utf-8")

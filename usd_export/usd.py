@@ -184,7 +184,7 @@ def _preview(p: Pxr, stage: Any, mat: Any, pv: PreviewParams,
 
 
 def _material(p: Pxr, stage: Any, spec: MaterialSpec, materialx: str) -> Any:
-    from usd_export.materialx import build_document, data_library
+    from usd_export.materialx import build_document, data_library, serialise_validated
 
     Sdf, UsdShade = p.Sdf, p.UsdShade
     T = Sdf.ValueTypeNames
@@ -192,6 +192,7 @@ def _material(p: Pxr, stage: Any, spec: MaterialSpec, materialx: str) -> Any:
         raise ValueError(f"preview: material {spec.name!r} needs its PreviewParams for USD")
     textures = check_textures(spec.network, spec.textures, spec.name)
     doc = build_document([spec], materialx=materialx)
+    serialise_validated(doc)   # the network USD gets is the one a .mtlx would hold, valid
     doc.setDataLibrary(data_library())
     mat = UsdShade.Material.Define(stage, f"/World/Looks/{spec.name}")
     prim = mat.GetPrim()

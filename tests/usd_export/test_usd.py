@@ -269,3 +269,24 @@ def test_usd_own_materialx_support_finds_nothing_wrong_with_the_examples(tmp_pat
         m = rep["mtlx"][str(p)]
         assert m["materials"] == [f"/MaterialX/Materials/{p.stem}"]
         assert any(s["id"] == "ND_surface" for s in m["shaders"])
+
+
+def test_both_writers_refuse_a_node_materialx_does_not_declare():
+    """A leaf is written generically, so a leaf with an input its node definition lacks must be
+    caught by MaterialX's validation, in the .mtlx and in the USD writer alike."""
+    from dataclasses import dataclass
+    from typing import ClassVar
+
+    @dataclass(frozen=True)
+    class Misspelt:
+        category: ClassVar[str] = "generalized_schlick_bsdf"
+
+        def inputs(self):
+            return (("colour0", "color3", (0.5, 0.5, 0.5)),)
+
+    net = Network.sum_of([Misspelt(), NET.leaves[1]])  # type: ignore[list-item]  # on purpose
+    spec = MaterialSpec("Bad", net, {}, preview_params(net.leaves, NORMAL[:2]))
+    for write in (lambda: materialx.to_mtlx_bytes([spec]),
+                  lambda: usd.to_usd_bytes([spec], "usda")):
+        with pytest.raises(RuntimeError, match="does not validate.*colour0"):
+            write()
