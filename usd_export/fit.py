@@ -72,8 +72,14 @@ EXPONENTS = np.round(5.0 * 2.0 ** (np.arange(-9, 13) / 4.0), 4)
 ENERGY_TARGET = 0.01
 #: Least-squares weight of angles where a lobe that cannot follow its target is too bright.
 OVERSHOOT_WEIGHT = 10.0
-#: Rounds of the joint colour balance: plain least squares, then Lawson reweighting.
-BALANCE_ROUNDS = 4
+#: Rounds of the joint colour balance: plain least squares, then (from 2) Lawson reweighting
+#: towards the smallest worst case. Under a layered coat the worst case sits at grazing
+#: incidence, which no Schlick lobe under MaterialX's layer can follow (the layer applies the
+#: coat's throughput on the view side only); Lawson rounds spread that error over every angle.
+#: Measured on the examples and the validation suite (mean over stacks of the max albedo error
+#: at 0-89 / 0-80 / 0-60 deg, BRDF rel. L1): 4 rounds 0.049 / 0.039 / 0.036, 0.132; 1 round
+#: 0.065 / 0.021 / 0.017, 0.114. One round: the material right where it is seen most.
+BALANCE_ROUNDS = 1
 #: Candidate node weights, as multiples of the target's peak energy (capped at 1).
 WEIGHT_FACTORS = np.array([1.0, 1.25, 1.6, 2.2, 3.2, 5.0, 10.0, 1e9])
 #: Schlick exponent of every lobe in the topology-constrained fit (``fit_targets(fixed=True)``):

@@ -47,12 +47,11 @@ __all__ = ["BRDF_THETA_I_DEG", "FitErrors", "MaterialFit", "brdf_grid", "fit_lob
            "lobe_targets"]
 
 #: Weight of each lobe's own energy error against the material's total in the joint colour
-#: balance (``usd_export.fit``); None fits every lobe on its own. Measured on the five example
-#: stacks with tmx (total albedo max error / BRDF rel. L2 / L1): 0.05 -> 0.004-0.026 /
-#: 0.13-0.37 / 0.10-0.14; 0.3 -> 0.011-0.051 / 0.09-0.28 / 0.08-0.12; None -> 0.051-0.226 /
-#: 0.02-0.11 / 0.07-0.15. The default favours the energy target (the total albedo within 0.01
-#: of the model at every angle); a larger value keeps each lobe (e.g. a clear coat's Fresnel
-#: lobe) closer to its own curve.
+#: balance (``usd_export.fit``); None fits every lobe on its own. Measured on the examples and
+#: the validation suite with tmx, the coat layered (mean over stacks of the max albedo error at
+#: 0-89 / 0-80 deg, BRDF rel. L1): 0.02 -> 0.063 / 0.020, 0.116; 0.05 -> 0.065 / 0.021, 0.114;
+#: 0.3 -> 0.069 / 0.022, 0.111. Smaller follows the total albedo more closely; larger keeps each
+#: lobe closer to its own model lobe (its share of the BRDF's shape).
 BALANCE: float | None = 0.05
 #: Incident polar angles (degrees) of the BRDF error grid.
 BRDF_THETA_I_DEG = np.array([0.0, 15.0, 30.0, 45.0, 60.0, 70.0, 80.0])
