@@ -1,0 +1,516 @@
+"""The solve of a bake: one topology, fits on a grid over the varying parameters, interpolation.
+
+A textured stack is a base ``tm_core.Stack`` and K varying parameters (:class:`Parameter`: a
+field of one layer, a channel of it or all its channels), each with a per-texel map. A fit
+costs ~0.1 s CPU, so fitting every texel of a 1024 x 1024 map would take a day; instead
+
+1. the stack at the centre of the parameter ranges is fitted freely; its network's topology
+   T (``MaterialFit.topology``) is the topology of the whole surface (no per-texel lobe counts:
+   no seams where a merge decision would flip);
+2. each parameter axis gets nodes ``linspace(lo, hi, 2**j + 1)``, refined (j = 1, 2, ...) until
+   fits in T at the midpoints between nodes (the other parameters at their centres) agree with
+   the linear interpolation of their neighbours within ``tolerance / K`` (:func:`refine_axes`);
+3. the stacks on the product grid of those nodes are fitted in T (:func:`fit_grid`); a texel's
+   node inputs are the multilinear interpolation of the grid's (:func:`interpolate`);
+4. the interpolation error is measured, not assumed: the fits in T at cell centres (the points
+   farthest from the nodes; every cell for small grids, else the corner cells and a fixed-seed
+   sample) are compared with the interpolated networks, by their directional albedo at
+   ``CHECK_THETA_DEG`` (0-85 deg) (:func:`measure_error`). If the bound exceeds ``tolerance``,
+   every axis is refined once more and the grid fitted again.
+
+The fits are independent given T, so they run as one batch of tasks through ``run_all`` (local,
+or a Dask cluster: :mod:`usd_export.bake.engine`). What is interpolated is a flat vector: the
+numeric fields of the network's leaves (:func:`leaf_vector`, to rebuild networks for the error
+check) and the numeric values of the inputs the writers write (:func:`input_vector`, for the
+maps); the writers' inputs are affine in the leaf fields, so both interpolate alike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+import tm_core
+from usd_export import network
+from usd_export.fit import DEFAULT_MAX_LOBES
+from usd_export.network import Network
+from usd_export.versions import DEFAULT_MATERIALX
+
+__all__ = [
+    "CHECK_THETA_DEG",
+    "DEFAULT_TOLERANCE",
+    "FitJob",
+    "FitResult",
+    "Grid",
+    "Parameter",
+    "fit_point",
+    "input_vector",
+    "interpolate",
+    "leaf_vector",
+    "preview_vector",
+    "stack_at",
+    "with_leaf_vector",
+]
+
+#: Incident angles (degrees) of the interpolation error: the directional albedo compared there.
+CHECK_THETA_DEG = np.arange(0.0, 86.0, 5.0)
+#: Default bound on the interpolation error (albedo, any angle 0-85 deg and channel): half of
+#: the 0.005 a baked texel may differ from its own export, the rest left to the fit itself.
+DEFAULT_TOLERANCE = 0.0025
+#: Finest axis: 2**MAX_LEVEL + 1 nodes.
+MAX_LEVEL = 4
+#: Cell centres checked at most (all of them below this; else corners and a sample).
+MAX_CHECKS = 24
+#: Default bound on the grid's fits (a 3-parameter bake: up to 9 x 9 x 5 nodes; ~0.1 s each).
+DEFAULT_MAX_FITS = 405
+
+_PATH = re.compile(r"^layers\[(\d+)\]\.([a-z_]+)(?:\[(\d)\])?$")
+
+
+@dataclass(frozen=True, slots=True)
+class Parameter:
+    """A varying parameter: ``field`` of layer ``layer`` (a ``tm_core`` layer attribute), one
+    ``channel`` of a spectral field or, with ``channel`` None, the field (all its channels).
+    ``path`` is the stack document's path, e.g. ``layers[1].sigma_a[2]``."""
+
+    path: str
+    layer: int
+    field: str
+    channel: int | None = None
+
+    @classmethod
+    def from_path(cls, path: str) -> Parameter:
+        """``layers[1].thickness`` -> Parameter(path, 1, "thickness", None)."""
+        m = _PATH.match(path)
+        if not m:
+            raise ValueError(f"parameter: not a layer field path: {path!r}")
+        ch = None if m.group(3) is None else int(m.group(3))
+        return cls(path, int(m.group(1)), m.group(2), ch)
+
+
+def stack_at(base: tm_core.Stack, params: Sequence[Parameter], point: Sequence[float]
+             ) -> tm_core.Stack:
+    """``base`` with each parameter set to its value in ``point`` (the layers' own checks run)."""
+    layers = list(base.layers)
+    for p, value in zip(params, point, strict=True):
+        layer = layers[p.layer]
+        old = getattr(layer, p.field)
+        if isinstance(old, tuple):
+            vals = list(old)
+            if p.channel is None:
+                vals = [float(value)] * len(vals)
+            else:
+                vals[p.channel] = float(value)
+            new: Any = tuple(vals)
+        else:
+            new = float(value)
+        layers[p.layer] = dataclasses.replace(layer, **{p.field: new})
+    return dataclasses.replace(base, layers=tuple(layers))
+
+
+# ---------------------------------------------------------------------------- flat vectors
+
+
+def _leaf_numbers(leaf: Any) -> list[float]:
+    out: list[float] = []
+    for f in dataclasses.fields(leaf):
+        v = getattr(leaf, f.name)
+        if isinstance(v, (bool, str)):
+            continue
+        if isinstance(v, tuple):
+            out.extend(float(x) for x in v)
+        else:
+            out.append(float(v))
+    return out
+
+
+def leaf_vector(net: Network) -> np.ndarray:
+    """The numeric fields of ``net``'s leaves, depth first, as one float64 vector."""
+    return np.array([x for leaf in net.leaves for x in _leaf_numbers(leaf)], dtype=float)
+
+
+def _rebuild(node: Any, it: Any) -> Any:
+    if isinstance(node, network.Layer):
+        return network.Layer(_rebuild(node.top, it), _rebuild(node.base, it))
+    if isinstance(node, network.Add):
+        return network.Add(tuple(_rebuild(p, it) for p in node.parts))
+    changes: dict[str, Any] = {}
+    for f in dataclasses.fields(node):
+        v = getattr(node, f.name)
+        if isinstance(v, (bool, str)):
+            continue
+        if isinstance(v, tuple):
+            changes[f.name] = tuple(float(next(it)) for _ in v)
+        else:
+            changes[f.name] = float(next(it))
+    return dataclasses.replace(node, **changes)
+
+
+def with_leaf_vector(template: Network, vector: np.ndarray) -> Network:
+    """``template`` with its leaves' numeric fields taken from ``vector`` (inverse of
+    :func:`leaf_vector`; booleans and strings stay the template's)."""
+    it = iter(np.asarray(vector, dtype=float).tolist())
+    net = Network(_rebuild(template.root, it))
+    if next(it, None) is not None:
+        raise ValueError("vector: longer than the network's numeric fields")
+    return net
+
+
+def input_vector(entries: Sequence[tuple[str, str, str, Any]]) -> np.ndarray:
+    """The numeric values of written inputs ``(node, input, type, value)``, flattened."""
+    out: list[float] = []
+    for _, _, _, value in entries:
+        if isinstance(value, (bool, str)):
+            continue
+        if isinstance(value, tuple):
+            out.extend(float(x) for x in value)
+        else:
+            out.append(float(value))
+    return np.array(out, dtype=float)
+
+
+# ---------------------------------------------------------------------------- one fit
+
+
+@dataclass(frozen=True)
+class FitJob:
+    """One fit of the bake (a picklable task): the stack at ``point``, in ``topology`` (None:
+    the free fit that chooses the topology)."""
+
+    base: tm_core.Stack
+    params: tuple[Parameter, ...]
+    point: tuple[float, ...]
+    topology: Any
+    max_lobes: int = DEFAULT_MAX_LOBES
+    model: str = tm_core.api.DEFAULT_MODEL
+    materialx: str = DEFAULT_MATERIALX
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """What a fit task returns: the network, its topology, its flat leaf vector, its albedo at
+    ``CHECK_THETA_DEG``, its UsdPreviewSurface fallback as a vector (:func:`preview_vector`)
+    and the CPU seconds spent in "model" (solving), "fit" and "measure"
+    (fitting)."""
+
+    network: Network
+    topology: Any
+    leaves: np.ndarray
+    albedo: np.ndarray
+    preview: np.ndarray
+    timings: dict[str, float]
+
+
+def _fit_stack(job: FitJob, timings: dict[str, float]) -> Any:
+    """``usd_export.fit_stack`` of the job's stack, in its topology."""
+    from usd_export.pipeline import fit_stack
+
+    kwargs: dict[str, Any] = {"timings": timings, "clock": time.process_time,
+                              "materialx": job.materialx}
+    if job.topology is not None:
+        kwargs["topology"] = job.topology
+    stack = stack_at(job.base, job.params, job.point)
+    return fit_stack(stack, max_lobes=job.max_lobes, model=job.model, **kwargs)
+
+
+def fit_point(job: FitJob) -> FitResult:
+    """Run one :class:`FitJob` (a Dask task: pure, deterministic, picklable in and out)."""
+    timings: dict[str, float] = {}
+    fit = _fit_stack(job, timings)
+    net = fit.network
+    topology = fit.topology
+    if job.topology is not None and topology != job.topology:
+        raise RuntimeError(f"internal error: fit_stack(topology=T) returned another topology "
+                           f"at {job.point}")
+    return FitResult(net, topology, leaf_vector(net), albedo_check(net),
+                     preview_vector(fit), timings)
+
+
+#: The UsdPreviewSurface inputs a bake maps: (input, type, width), in the preview vector's order.
+PREVIEW_INPUTS = (("diffuseColor", "color3", 3), ("specularColor", "color3", 3),
+                  ("roughness", "float", 1))
+
+
+def preview_vector(fit: Any) -> np.ndarray:
+    """The fallback ``convert`` writes for this fit (``usd_export.preview_params``) as
+    (diffuse RGB, specular RGB, roughness)."""
+    from usd_export import normal_albedo, preview_params
+
+    pv = preview_params(fit.lobes, normal_albedo(fit))
+    return np.array([*pv.diffuse, *pv.specular, pv.roughness], dtype=float)
+
+
+# ---------------------------------------------------------------------------- the grid
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The solved grid and its interpolant.
+
+    axes : tuple of (n_k,) arrays   node coordinates of each varying parameter (the fits)
+    leaves : (n_1, ..., n_K, F)     leaf vectors of the nodes' fits (topology T)
+    previews : (n_1, ..., n_K, 7)   their UsdPreviewSurface fallbacks (:func:`preview_vector`)
+    fine_axes, fine_leaves          the interpolant: the nodes upsampled by shape-preserving
+                                    cubics (:func:`upsample`), read multilinearly
+    template : Network              the centre's network (booleans, strings, the tree)
+    error : float                   max albedo difference at the checked cell centres
+    error_at : tuple of float       the parameter point of that maximum
+    checks : int                    cell centres checked
+    fits : int                      fits made (grid, refinement and checks)
+    timings : dict                  CPU seconds: model, fit, measure (summed over tasks)
+    """
+
+    axes: tuple[np.ndarray, ...]
+    leaves: np.ndarray
+    previews: np.ndarray
+    fine_axes: tuple[np.ndarray, ...]
+    fine_leaves: np.ndarray
+    template: Network
+    error: float
+    error_at: tuple[float, ...]
+    checks: int
+    fits: int
+    timings: dict[str, float]
+
+    def network_at(self, point: Sequence[float]) -> Network:
+        """The interpolated network at one parameter point."""
+        vec = interpolate(self.fine_axes, self.fine_leaves,
+                          np.asarray(point, dtype=float)[:, None])
+        return with_leaf_vector(self.template, vec[:, 0])
+
+
+#: Nodes per axis of the interpolant at most (the upsampled grid; memory ~ FINE**K * D).
+FINE = 33
+
+
+def upsample(axes: Sequence[np.ndarray], values: np.ndarray
+             ) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """The node values on a finer grid (at most ``FINE`` nodes per axis, the old nodes among
+    them), by piecewise cubic Hermite interpolation (PCHIP) along each axis in turn.
+
+    PCHIP is third-order accurate on smooth data and never overshoots: where a node input is
+    flat and then starts to move (a lobe weight leaving 0), the interpolant stays within the
+    neighbouring nodes' values, so weights and colours stay in their ranges. The multilinear
+    read of the fine grid (:func:`interpolate`) adds an error 1/factor**2 of a linear read of
+    the nodes themselves.
+    """
+    from scipy.interpolate import PchipInterpolator
+
+    fine_axes = []
+    out = np.asarray(values, dtype=float)
+    for k, ax in enumerate(axes):
+        if ax.size < 2:
+            fine_axes.append(ax)
+            continue
+        factor = max(1, (FINE - 1) // (ax.size - 1))
+        fine = np.linspace(ax[0], ax[-1], (ax.size - 1) * factor + 1)
+        fine[::factor] = ax
+        out = PchipInterpolator(ax, out, axis=k)(fine) if ax.size > 2 else _lerp(ax, out, fine, k)
+        fine_axes.append(fine)
+    return tuple(fine_axes), out
+
+
+def _lerp(ax: np.ndarray, values: np.ndarray, x: np.ndarray, axis: int) -> np.ndarray:
+    """Linear interpolation of ``values`` along ``axis`` (two nodes: PCHIP is linear too)."""
+    t = ((x - ax[0]) / (ax[-1] - ax[0])).reshape((-1,) + (1,) * (values.ndim - axis - 1))
+    a = np.take(values, [0], axis=axis)
+    b = np.take(values, [1], axis=axis)
+    return np.asarray(a + (b - a) * t, dtype=float)
+
+
+def interpolate(axes: Sequence[np.ndarray], values: np.ndarray, points: np.ndarray
+                ) -> np.ndarray:
+    """Multilinear interpolation of node ``values`` (n_1, ..., n_K, D) at ``points`` (K, ...).
+
+    Points outside an axis are clamped to it. Returns (D, ...) float64. The corners are
+    summed in a fixed order, so the result does not depend on how the points are split.
+    """
+    pts = np.asarray(points, dtype=float)
+    shape = pts.shape[1:]
+    flat = pts.reshape(len(axes), -1)
+    where_lo, frac = [], []
+    for k, ax in enumerate(axes):
+        x = np.clip(flat[k], ax[0], ax[-1])
+        if ax.size == 1:
+            where_lo.append(np.zeros(x.shape, dtype=np.intp))
+            frac.append(np.zeros_like(x))
+            continue
+        i = np.clip(np.searchsorted(ax, x, side="right") - 1, 0, ax.size - 2)
+        where_lo.append(i)
+        frac.append((x - ax[i]) / (ax[i + 1] - ax[i]))
+    out = np.zeros((values.shape[-1], flat.shape[1]))
+    for corner in range(2 ** len(axes)):
+        w = np.ones(flat.shape[1])
+        where = []
+        skip = False
+        for k, ax in enumerate(axes):
+            up = (corner >> k) & 1
+            if ax.size == 1:
+                skip = skip or bool(up)
+                where.append(where_lo[k])
+                continue
+            w = w * (frac[k] if up else 1.0 - frac[k])
+            where.append(where_lo[k] + up)
+        if not skip:
+            out += values[tuple(where)].T * w
+    return out.reshape((values.shape[-1],) + shape)
+
+
+def albedo_check(net: Network) -> np.ndarray:
+    """The directional albedo compared by the error check, (len(CHECK_THETA_DEG), C)."""
+    return np.asarray(network.albedo(net, np.cos(np.radians(CHECK_THETA_DEG))), dtype=float)
+
+
+RunAll = Callable[[Callable[[Any], Any], Sequence[Any]], list[Any]]
+
+
+def _axis_nodes(lo: float, hi: float, level: int) -> np.ndarray:
+    return np.linspace(lo, hi, 2**level + 1)
+
+
+def add_timings(sink: dict[str, float], timings: Mapping[str, float]) -> None:
+    """Add ``timings`` into ``sink`` key by key."""
+    for k, v in timings.items():
+        sink[k] = sink.get(k, 0.0) + v
+
+
+class _Fits:
+    """The fits made so far, by parameter point, run in batches through ``run_all``."""
+
+    def __init__(self, make: Callable[[tuple[float, ...]], FitJob], run_all: RunAll,
+                 timings: dict[str, float]) -> None:
+        self.make, self.run_all, self.timings = make, run_all, timings
+        self.done: dict[tuple[float, ...], FitResult] = {}
+
+    def ensure(self, points: Sequence[tuple[float, ...]]) -> None:
+        new = list(dict.fromkeys(p for p in points if p not in self.done))
+        for point, result in zip(new, self.run_all(fit_point, [self.make(p) for p in new]),
+                                 strict=True):
+            self.done[point] = result
+            add_timings(self.timings, result.timings)
+
+    def leaves(self, points: Sequence[tuple[float, ...]]) -> np.ndarray:
+        return np.stack([self.done[p].leaves for p in points])
+
+    def previews(self, points: Sequence[tuple[float, ...]]) -> np.ndarray:
+        return np.stack([self.done[p].preview for p in points])
+
+
+def _line(centre: tuple[float, ...], k: int, x: float) -> tuple[float, ...]:
+    return centre[:k] + (float(x),) + centre[k + 1:]
+
+
+def _error(template: Network, vector: np.ndarray, fitted: FitResult) -> float:
+    return float(np.abs(albedo_check(with_leaf_vector(template, vector)) - fitted.albedo).max())
+
+
+def refine_axes(fits: _Fits, template: Network, lo: Sequence[float], hi: Sequence[float],
+                tolerance: float, max_fits: int) -> list[int]:
+    """The level of each axis (2**level + 1 nodes): refined while the fits at the midpoints
+    along the axis (the others at their centres) differ from the interpolant of the nodes by
+    more than ``tolerance``, and the product grid stays within ``max_fits``."""
+    k_count = len(lo)
+    centre = tuple(float(_axis_nodes(a, b, 1)[1]) for a, b in zip(lo, hi, strict=True))
+    levels = [1] * k_count
+    open_axes = list(range(k_count))
+    while open_axes:
+        points: list[tuple[float, ...]] = []
+        for k in open_axes:
+            points += [_line(centre, k, x) for x in _axis_nodes(lo[k], hi[k], levels[k] + 1)]
+        fits.ensure(points)
+        still = []
+        for k in open_axes:
+            nodes = _axis_nodes(lo[k], hi[k], levels[k])
+            mids = _axis_nodes(lo[k], hi[k], levels[k] + 1)[1::2]
+            axes, vals = upsample((nodes,), fits.leaves([_line(centre, k, x) for x in nodes]))
+            interp = interpolate(axes, vals, mids[None, :])
+            worst = max(_error(template, interp[:, i], fits.done[_line(centre, k, x)])
+                        for i, x in enumerate(mids))
+            bigger = [2**n + 1 for n in levels]
+            bigger[k] = 2 ** (levels[k] + 1) + 1
+            if worst > tolerance and levels[k] < MAX_LEVEL and np.prod(bigger) <= max_fits:
+                levels[k] += 1
+                still.append(k)
+        open_axes = still
+    return levels
+
+
+def _cell_centres(axes: Sequence[np.ndarray]) -> list[tuple[float, ...]]:
+    """Cell centres to check: all if at most MAX_CHECKS, else the corner cells and a sample."""
+    mids = [0.5 * (ax[1:] + ax[:-1]) if ax.size > 1 else ax for ax in axes]
+    shape = tuple(m.size for m in mids)
+    total = int(np.prod(shape))
+    if total <= MAX_CHECKS:
+        flat = np.arange(total)
+    else:
+        corners = sorted({int(np.ravel_multi_index(
+            tuple((c >> k & 1) * (n - 1) for k, n in enumerate(shape)), shape))
+            for c in range(2 ** len(shape))})
+        rest = np.setdiff1d(np.arange(total), corners)
+        rng = np.random.default_rng(0)
+        extra = rng.choice(rest, size=max(0, min(rest.size, MAX_CHECKS - len(corners))),
+                           replace=False)
+        flat = np.sort(np.concatenate([corners, extra]).astype(int))
+    return [tuple(float(mids[k][i]) for k, i in enumerate(np.unravel_index(f, shape)))
+            for f in flat]
+
+
+def measure_error(fits: _Fits, fine_axes: Sequence[np.ndarray], fine: np.ndarray,
+                  coarse: Sequence[np.ndarray], template: Network
+                  ) -> tuple[float, tuple[float, ...], int]:
+    """Max albedo difference, interpolant vs fit, at the checked centres of the coarse cells;
+    the point of the max; the number of points checked."""
+    points = _cell_centres(coarse)
+    fits.ensure(points)
+    vecs = interpolate(fine_axes, fine, np.array(points).T)
+    errors = [_error(template, vecs[:, i], fits.done[p]) for i, p in enumerate(points)]
+    i = int(np.argmax(errors))
+    return errors[i], points[i], len(points)
+
+
+def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
+          hi: Sequence[float], *, run_all: RunAll, tolerance: float = DEFAULT_TOLERANCE,
+          max_fits: int = DEFAULT_MAX_FITS, max_lobes: int = DEFAULT_MAX_LOBES,
+          model: str = tm_core.api.DEFAULT_MODEL, materialx: str = DEFAULT_MATERIALX) -> Grid:
+    """Choose the topology, refine the axes, fit the grid and measure its error (module doc).
+
+    ``lo``/``hi``: each parameter's range over the texels (lo < hi). ``run_all(fn, items)``
+    returns ``[fn(x) for x in items]``, however it runs them. ``max_fits`` bounds the product
+    grid (the refinement stops there, and the error measured says what that left).
+    """
+    timings: dict[str, float] = {}
+    params = tuple(params)
+
+    def make(topology: Any) -> Callable[[tuple[float, ...]], FitJob]:
+        return lambda p: FitJob(base, params, p, topology, max_lobes, model, materialx)
+
+    centre = tuple(float(_axis_nodes(a, b, 1)[1]) for a, b in zip(lo, hi, strict=True))
+    free = _Fits(make(None), run_all, timings)
+    free.ensure([centre])
+    ref = free.done[centre]
+    fits = _Fits(make(ref.topology), run_all, timings)
+    share = tolerance / max(1, len(params))
+    levels = refine_axes(fits, ref.network, lo, hi, share, max_fits)
+    while True:
+        axes = tuple(_axis_nodes(a, b, n) for a, b, n in zip(lo, hi, levels, strict=True))
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
+        points = [tuple(float(x) for x in p) for p in mesh]
+        fits.ensure(points)
+        shape = tuple(ax.size for ax in axes)
+        values = fits.leaves(points).reshape(shape + (-1,))
+        fine_axes, fine = upsample(axes, values)
+        error, where, checks = measure_error(fits, fine_axes, fine, axes, ref.network)
+        bigger = [min(n + 1, MAX_LEVEL) for n in levels]
+        if (error <= tolerance or bigger == levels
+                or np.prod([2**n + 1 for n in bigger]) > max_fits):
+            break
+        levels = bigger
+    previews = fits.previews(points).reshape(shape + (-1,))
+    return Grid(axes, values, previews, fine_axes, fine, ref.network, error, where, checks,
+                len(fits.done) + 1, timings)
