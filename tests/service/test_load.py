@@ -230,7 +230,9 @@ def test_the_estimate_bounds_the_measured_cpu_time() -> None:
         (albedo_json, {"theta_deg": [0.0, 45.0]}, deep(8, 16, shift)),
         (brdf_json, {"theta_i_deg": 30.0, "wo_deg": [(10.0, 180.0)] * 512}, deep(2, 6, shift)),
     ]
-    lobes_json(parse_stack(json.dumps(SMALL)), [0.0])  # imports and tables, not measured
+    small = parse_stack(json.dumps(SMALL))
+    for fn, kw, _ in cases:  # imports and tables of each function (a CPU slot has them), not
+        fn(small, **kw)  # measured
     ratios = []
     for fn, kw, spec in cases:
         stack = parse_stack(json.dumps(spec))
