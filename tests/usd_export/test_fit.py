@@ -167,3 +167,93 @@ def test_exported_exponents_stay_where_float32_agrees_with_float64():
 
     assert max(worst(p) for p in (lo, 5.0, hi)) <= 1e-3
     assert worst(0.078) > 1e-2
+
+
+# --- fit quality on the examples (measured; moved here from test_convert.py) ----------------
+
+FIT_MODELS = ("tmx", "tm6")
+#: Measured with this fitter (default max_lobes 8, materialx 1.38) as (albedo rms, albedo max
+#: over 0-89 deg, albedo max over 0-80 deg, BRDF relative L1); the bounds are 25 % above.
+#: `layertm convert examples/NAME.json -o x.usda [--model tm6]` prints the first, second and
+#: fourth. The worst albedo errors sit at 86-89 deg: MaterialX's layer scales what is under the
+#: coat by the coat's throughput at the view direction only, so no lobe under it falls towards
+#: grazing as fast as the light that must also leave through the coat, and MaterialX's
+#: compensation (its fitted E_ss, 0.92 at 85 deg for a smooth coat) adds up to 0.047 to the
+#: coat's own reflection there (docs/export.md, "The fit").
+MEASURED = {
+    ("tmx", "coated_gold"): (0.02206, 0.1104, 0.0201, 0.04648),
+    ("tmx", "dusty_gold"): (0.02635, 0.1174, 0.0468, 0.09274),
+    ("tmx", "lacquered_copper"): (0.02255, 0.1162, 0.0263, 0.06819),
+    ("tmx", "pigmented_aluminium"): (0.01074, 0.04181, 0.0139, 0.08512),
+    ("tmx", "two_coat_chromium"): (0.01157, 0.05186, 0.0089, 0.07332),
+    ("tm6", "coated_gold"): (0.01955, 0.07894, 0.0262, 0.08042),
+    ("tm6", "dusty_gold"): (0.01496, 0.06631, 0.0164, 0.1593),
+    ("tm6", "lacquered_copper"): (0.01928, 0.07528, 0.0231, 0.1141),
+    ("tm6", "pigmented_aluminium"): (0.02071, 0.08028, 0.0387, 0.1352),
+    ("tm6", "two_coat_chromium"): (0.02908, 0.08553, 0.0429, 0.09575),
+}
+#: The acceptance target of the exported albedo: within this of the model at every angle.
+ALBEDO_TARGET = 0.005
+
+
+@pytest.fixture(scope="module")
+def example_fits():
+    from pathlib import Path
+
+    from service.schema import parse_stack
+    from usd_export import fit_stack
+
+    root = Path(__file__).resolve().parents[2] / "examples"
+    return {(model, name): fit_stack(parse_stack((root / f"{name}.json").read_bytes()),
+                                     model=model) for model, name in MEASURED}
+
+
+@pytest.mark.parametrize(("model", "name"), sorted(MEASURED))
+def test_example_fit_errors_within_stated_bounds(model, name, example_fits):
+    f = example_fits[model, name]
+    rms, mx, mx80, l1 = (1.25 * v for v in MEASURED[model, name])
+    e = f.errors
+    le80 = np.abs(f.albedo_export - f.albedo_model)[fit.FIT_THETA_DEG <= 80].max()
+    assert e.albedo_rms <= rms and e.albedo_max <= mx and e.brdf_rel_l1 <= l1, e
+    assert le80 <= mx80
+    # the coat is a neutral dielectric, its reflection equal in every channel
+    coat = f.lobe_albedo[0]
+    assert isinstance(f.network.root, nw.Layer)
+    np.testing.assert_allclose(coat, np.broadcast_to(coat[:, :1], coat.shape), atol=1e-12)
+
+
+@pytest.mark.parametrize(("model", "name"), [
+    pytest.param(m, n, marks=pytest.mark.xfail(strict=True, reason=(
+        f"measured {MEASURED[m, n][1]:.4g} > {ALBEDO_TARGET} at grazing incidence: MaterialX's "
+        "layer applies the coat's throughput on the view side only")))
+    for m, n in sorted(MEASURED)])
+def test_example_meets_the_albedo_target(model, name, example_fits):
+    f = example_fits[model, name]
+    assert np.abs(f.albedo_export - f.albedo_model).max() <= ALBEDO_TARGET
+
+
+@pytest.mark.parametrize("model", FIT_MODELS)
+def test_a_bare_conductor_meets_the_energy_target(model):
+    # one lobe; measured albedo max 0.0092 (60 deg), BRDF L1 0.0078 (alpha 0.05). The smooth
+    # one (alpha 0) misses by 0.064 at 89 deg (Schlick's grazing curve; MaterialX's E_ss fit).
+    import tm_core
+    from usd_export import fit_stack
+
+    gold = tm_core.Stack((tm_core.Conductor((0.18, 0.42, 1.37), (3.42, 2.35, 1.77), 0.05),))
+    f = fit_stack(gold, model=model)
+    assert len(f.lobes) == 1
+    assert f.errors.albedo_max <= 0.01 and f.errors.brdf_rel_l1 <= 0.02
+
+
+def test_synthetic_fit_is_within_its_bounds(synthetic_model):
+    # The synthetic lobes (base alpha 0.3 -> 0.45 with a gentle fall to grazing) under a coat.
+    # Measured: albedo rms 0.0159, max 0.0577 (86 deg), BRDF L1 0.0707. Bounds 25 % above.
+    import tm_core
+    from usd_export import fit_stack
+
+    gold = tm_core.Stack((tm_core.Dielectric(1.5, 0.05),
+                          tm_core.Medium(0.5, 0.3, (0.05, 0.1, 0.3), 0.5),
+                          tm_core.Conductor((0.2, 0.5, 1.3), (3.4, 2.2, 1.9), 0.2)))
+    e = fit_stack(gold, model=synthetic_model).errors
+    assert e.albedo_rms < 0.02 and e.albedo_max < 0.072
+    assert e.brdf_rel_l1 < 0.089
