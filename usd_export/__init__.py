@@ -13,7 +13,8 @@ node_inputs(network) -> [(node_name, input_name, type, value)]
 TextureRef(path, channel), MaterialSpec; materialx.to_mtlx_bytes, usd.to_usd_bytes
     The writers, for a caller with its own network (the bake): ``MaterialSpec.textures`` maps
     ``(node_name, input_name)`` to an image that replaces the input's constant.
-fit_stack(stack, max_lobes=DEFAULT_MAX_LOBES, model=DEFAULT_MODEL) -> MaterialFit
+fit_stack(stack, max_lobes=DEFAULT_MAX_LOBES, model=DEFAULT_MODEL, *, materialx=...,
+          topology=None) -> MaterialFit
     Only the fit, with its errors (``usd_export.pipeline``).
 network.evaluate / network.albedo
     NumPy evaluator of the exported network as MaterialX GLSL renders it (the measuring stick).

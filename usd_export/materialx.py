@@ -5,18 +5,21 @@ Per material ``N`` (docs/export.md, section 4)::
     <materialx version="1.38">                  (``usd_export.versions.document_version``)
     <nodegraph name="NG_N">
       <texcoord name="uv" type="vector2" />     only with textures
-      <image name="lobe0_color0_image" type="color3"> file, texcoord -> uv, clamp </image>
-      <generalized_schlick_bsdf name="lobe0" type="BSDF"> inputs() ... </...>
-      <dielectric_bsdf name="lobe1" ...> ... </...>                ... every leaf: its inputs()
-      <layer name="layer0" type="BSDF"> top -> lobe1, base -> sum0 </layer>
-      <add name="sum0" type="BSDF"> in1 -> lobe0, in2 -> lobe2 </add>
-      <output name="bsdf" type="BSDF" nodename="(the root)" />
+      <image name="lobe1_color0_image" type="color3"> file, texcoord -> uv, clamp </image>
+      <dielectric_bsdf name="lobe0" type="BSDF"> its inputs() </dielectric_bsdf>   (a coat)
+      <generalized_schlick_bsdf name="lobe1" type="BSDF"> color0 -> lobe1_color0_image,
+                                          the other inputs() </generalized_schlick_bsdf>
+      <generalized_schlick_bsdf name="lobe2" ...> ... </...>      ... every leaf: its inputs()
+      <add name="sum0" type="BSDF"> in1 -> lobe1, in2 -> lobe2 </add>
+      <layer name="layer0" type="BSDF"> top -> lobe0, base -> sum0 </layer>
+      <output name="bsdf" type="BSDF" nodename="layer0" />    (the root node)
     </nodegraph>
     <surface name="SR_N" type="surfaceshader"> bsdf -> NG_N.bsdf </surface>
     <surfacematerial name="N" type="material" doc="{provenance}"> surfaceshader -> SR_N </...>
 
 Any leaf of ``usd_export.network`` is written generically: a node of its ``category`` with one
-input per entry of ``inputs()`` (nodedef ``ND_<category>_BSDF``); the names come from
+input per entry of ``inputs()`` (MaterialX finds its node definition, e.g.
+``ND_generalized_schlick_bsdf``, from the category and the types); the names come from
 ``usd_export.material.written_nodes``. A texture (:class:`~usd_export.material.TextureRef`)
 replaces an input's constant by an ``image`` node reading the file (path relative to the
 document; no ``colorspace``, like the constants and the document: MaterialX then applies no

@@ -23,7 +23,8 @@ on load, and gives an absent input its default, which for ``color82`` (1, 1, 1) 
 term off: the 1.38 form renders the same in 1.38 and 1.39.
 
 A MaterialX document's ``version`` holds major.minor only: MaterialX parses ``"1.39.5"`` as
-version (0, 0), so a 1.39.5 document is written as ``1.39`` and the provenance's
+version (0, 0) and even 1.39.5 then refuses the document ("Unsupported document version"), so a
+1.39.5 document is written as ``1.39`` and the provenance's
 ``minMaterialXVersion`` says "1.39.5". A 1.39.0-1.39.4 reader refuses it at validation (an input
 its node definition does not declare); 1.38.10 refuses it as a future document version.
 """
