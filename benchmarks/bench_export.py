@@ -117,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--cpu", action="store_true",
+                    help="CPU time, which is always used now (kept so older command lines run)")
     args = ap.parse_args(argv)
     res = measure(args.repeats)
     if args.json:
