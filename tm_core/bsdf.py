@@ -13,7 +13,10 @@ Conventions
   is the mirror side, phi = 0 the retro-reflection side.
 * :func:`evaluate` returns f, **without** any cosine.
 * Lobe j has an incident proxy ``w_j = wi`` (mirror lobe) or ``flip(wi) = (-x, -y, z)`` (retro
-  lobe, ``lobes.retro[j]``) and the half vector ``h_j = normalize(w_j + wo)``.
+  lobe, ``lobes.retro[j]``) and the half vector ``h_j = normalize(w_j + wo)``. With
+  ``lobes.centre`` set, ``w_j = (k_j wi_x, k_j wi_y, sqrt(1 - k_j^2 (wi_x^2 + wi_y^2)))`` for
+  its centre ``k_j`` in [-1, 1] (1 mirror, -1 retro, 0 the normal), and everything below that
+  says ``mu_i`` of lobe j means the proxy's cosine ``w_j.z``.
 * Uncorrelated Smith masking, ``G2 = G1(w_j) G1(wo)``, as in :mod:`tm_core.kernels.ggx`.
 
 Batch shapes: the lobes' batch ``lobes.cos_theta_i.shape`` broadcasts with the batch shapes of
@@ -225,6 +228,7 @@ class _Raw(NamedTuple):
     retro: np.ndarray  # (L,) bool
     normalized: bool
     top: TopLobe | None
+    centre: np.ndarray | None  # (L,) float, or None: +-1 from retro
 
     @classmethod
     def of(cls, lobes: Lobes, batch: tuple[int, ...]) -> _Raw:
@@ -239,6 +243,7 @@ class _Raw(NamedTuple):
             np.asarray(lobes.retro, dtype=bool),
             bool(lobes.normalized),
             lobes.top,
+            None if lobes.centre is None else np.asarray(lobes.centre, dtype=float),
         )
 
     def rows(self, sl: slice) -> _Raw:
@@ -284,17 +289,21 @@ def _terms(
 
     c2_m, c2_r, cos_d = _half_cos2(wi, wo)
     retro = raw.retro
-    if not retro.any():
-        c2 = c2_m
+    ratio = None  # (L, n) mu_i / w_j.z of centred lobes
+    if raw.centre is not None:
+        c2, mj = _centred_cos2(raw.centre, wi, wo)
+        ratio = mi / mj
+    elif not retro.any():
+        c2, mj = c2_m, mi
     elif retro.all():
-        c2 = c2_r
+        c2, mj = c2_r, mi
     else:
-        c2 = np.stack([c2_m, c2_r])[retro.astype(np.intp)]  # (L, n)
+        c2, mj = np.stack([c2_m, c2_r])[retro.astype(np.intp)], mi  # (L, n)
     a2 = lm.a2
     base = _ggx_t2(c2, a2)  # (L, n): t^2
-    base *= _one_plus_root(a2, _tan2(mi))  # t^2 s_i
+    base *= _one_plus_root(a2, _tan2(mj))  # t^2 s_i
     names = ("gd",) * (want_f and raw.normalized) + ("upper",) * want_pdf
-    looked = dict(zip(names, _ss_lookup(mi, lm.alpha, names), strict=True))
+    looked = dict(zip(names, _ss_lookup(mj, lm.alpha, names), strict=True))
 
     f = p = None
     if want_f:
@@ -303,6 +312,8 @@ def _terms(
         if raw.normalized:
             den *= np.maximum(looked["gd"], _TABLE_FLOOR)
         coef = np.divide(a2, den, out=den)  # pi mu_i mu_o f_j / e_j
+        if ratio is not None:
+            coef *= ratio
         if raw.top is not None:
             coef[0] = 0.0  # lobe 0 is the exact top-interface term below
         f = np.einsum("ln,lcn->cn", coef, lm.energy)  # (C, n)
@@ -314,10 +325,33 @@ def _terms(
         total = lm.weight.sum(axis=0)  # (n,)
         base *= np.maximum(looked["upper"], _TABLE_FLOOR)
         pj = np.divide(a2, base, out=base)  # 2 pi mu_i p_j
+        if ratio is not None:
+            pj *= ratio
         num = np.einsum("ln,ln->n", lm.weight, pj)
         good = ok & (total > 0)
         p = np.where(good, num / (2.0 * np.pi * mi * np.where(total > 0, total, 1.0)), 0.0)
     return f, p
+
+
+def _proxy_z(centre: np.ndarray, wi: np.ndarray) -> np.ndarray:
+    """w_j.z of the centred proxies, (L, n) for centres (L,) and wi (n, 3), >= GRAZING_COS."""
+    sxy2 = wi[:, 0] * wi[:, 0] + wi[:, 1] * wi[:, 1]
+    k2 = np.square(centre)[:, None]
+    return np.maximum(np.sqrt(np.maximum(1.0 - k2 * sxy2[None, :], 0.0)), GRAZING_COS)
+
+
+def _centred_cos2(centre: np.ndarray, wi: np.ndarray,
+                  wo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos^2(theta_h) of h_j = normalize(w_j + wo) and the proxies' cosines w_j.z, (L, n) each,
+    for the lobes' centres (L,) (``Lobes.centre``)."""
+    zj = _proxy_z(centre, wi)
+    k = centre[:, None]
+    p = wi[:, 0] * wo[:, 0] + wi[:, 1] * wo[:, 1]
+    oz = wo[:, 2]
+    oo = wo[:, 0] * wo[:, 0] + wo[:, 1] * wo[:, 1] + oz * oz
+    # |w_j|^2 = 1 for a unit wi; a zero norm only occurs for wo = -w_j, below the horizon
+    n2 = np.maximum(1.0 + oo + 2.0 * (k * p + zj * oz), TINY)
+    return np.square(zj + oz) / n2, zj
 
 
 def _top_term(
@@ -526,7 +560,13 @@ def _sample_rows(
 
     cols = np.arange(n)
     alpha_j = lm.alpha[lobe, cols]
-    wj = np.where(raw.retro[lobe][:, None], wi * np.array([-1.0, -1.0, 1.0]), wi)
+    if raw.centre is None:
+        wj = np.where(raw.retro[lobe][:, None], wi * np.array([-1.0, -1.0, 1.0]), wi)
+    else:
+        k = raw.centre[lobe]  # each sample's lobe centre, (n,)
+        sxy2 = wi[:, 0] * wi[:, 0] + wi[:, 1] * wi[:, 1]
+        zj = np.maximum(np.sqrt(np.maximum(1.0 - k * k * sxy2, 0.0)), GRAZING_COS)
+        wj = np.stack([k * wi[:, 0], k * wi[:, 1], zj], axis=-1)
 
     wo = np.zeros((n, 3))
     pending = np.flatnonzero(valid)

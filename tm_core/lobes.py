@@ -52,6 +52,11 @@ class Lobes:
                                (f cos over the hemisphere) to ``energy[..., j, :]`` (TM6). False:
                                plain e D G2 / (4 mu_i mu_o) lobes (Belcour 2018).
     top : TopLobe or None      if set, lobe 0 is replaced by the exact top-interface BRDF
+    centre : (L,) float or None  the lobes' centres k in [-1, 1]: lobe j's incident proxy is
+                               (k wi_x, k wi_y, sqrt(1 - k^2 (wi_x^2 + wi_y^2))), so k = 1 is the
+                               mirror lobe, -1 the retro lobe, 0 a lobe around the normal
+                               whatever wi (tmx's fitted lobes). None: +1 or -1 from ``retro``.
+                               When set, ``retro[j]`` must equal ``centre[j] < 0``.
     """
 
     cos_theta_i: np.ndarray
@@ -62,6 +67,7 @@ class Lobes:
     component: np.ndarray
     normalized: bool = True
     top: TopLobe | None = None
+    centre: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.energy.ndim < 2:
@@ -79,6 +85,12 @@ class Lobes:
                 raise ValueError(f"{name} must have shape ({n_lobes},)")
         if len(self.flux) != n_lobes:
             raise ValueError(f"flux must have {n_lobes} entries, got {len(self.flux)}")
+        if self.centre is not None:
+            k = np.asarray(self.centre, dtype=float)
+            if k.shape != (n_lobes,) or not np.all((k >= -1.0) & (k <= 1.0)):
+                raise ValueError(f"centre must have shape ({n_lobes},) and values in [-1, 1]")
+            if not np.array_equal(np.asarray(self.retro, dtype=bool), k < 0):
+                raise ValueError("retro must equal centre < 0")
 
     @property
     def n_lobes(self) -> int:

@@ -462,3 +462,42 @@ def test_any_leading_shapes_broadcast(shapes):
     np.testing.assert_allclose(p.reshape(-1), bsdf.pdf(flat, wi_f, wo_f), rtol=1e-13)
     sf = bsdf.sample(flat, wi_f, np.broadcast_to(u, batch + (3,)).reshape(-1, 3))
     np.testing.assert_allclose(s.weight.reshape(-1, RGB), sf.weight, rtol=1e-13)
+
+
+# ------------------------------------------------------------------ lobe centres (Lobes.centre)
+def _centred(centre, retro=None):
+    e = np.array([[0.2, 0.3, 0.1], [0.1, 0.1, 0.2], [0.3, 0.1, 0.1]])
+    k = np.asarray(centre, dtype=float)
+    return Lobes(np.array(0.6), e, np.array([0.3, 0.15, 0.6]),
+                 k < 0 if retro is None else np.asarray(retro), ("primary", "backward", "forward"),
+                 np.zeros(3, dtype=int), centre=k)
+
+
+def test_centres_plus_minus_one_are_the_mirror_and_retro_lobes():
+    rng = np.random.default_rng(11)
+    wo = rng.normal(size=(500, 3))
+    wo[:, 2] = np.abs(wo[:, 2])
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    wi = np.array([0.6, 0.48, 0.64])
+    a = _centred([1.0, -1.0, 1.0])
+    b = Lobes(a.cos_theta_i, a.energy, a.alpha, a.retro, a.flux, a.component)
+    np.testing.assert_allclose(bsdf.evaluate(a, wi, wo), bsdf.evaluate(b, wi, wo), rtol=1e-12)
+    np.testing.assert_allclose(bsdf.pdf(a, wi, wo), bsdf.pdf(b, wi, wo), rtol=1e-12)
+
+
+def test_centre_zero_is_a_lobe_around_the_normal():
+    """k = 0: the proxy is the normal, so f does not depend on wi (and f cos peaks there)."""
+    lobes = _centred([0.0, 0.0, 0.0])
+    t = np.radians(np.arange(0.0, 85.0, 5.0))
+    wo = np.stack([np.sin(t), 0 * t, np.cos(t)], axis=-1)
+    f1 = bsdf.evaluate(lobes, np.array([0.0, 0.0, 1.0]), wo)
+    f2 = bsdf.evaluate(lobes, np.array([0.8, 0.0, 0.6]), wo)
+    np.testing.assert_allclose(f1, f2, rtol=1e-12)
+    assert np.all(np.diff(f1[:, 0] * wo[:, 2]) < 0)
+
+
+def test_centre_is_validated():
+    with pytest.raises(ValueError, match=r"centre must have shape \(3,\) and values in"):
+        _centred([1.0, 2.0, 0.0])
+    with pytest.raises(ValueError, match="retro must equal centre < 0"):
+        _centred([1.0, 0.0, 0.5], retro=[False, True, False])

@@ -385,3 +385,112 @@ def test_many_distinct_indices_bounded_and_exact_when_smooth():
         R = f + (1 - f) ** 2 * R / (1 - f * R)
     lobes = tmx.stack_to_lobes(stack, mu)
     np.testing.assert_allclose(lobes.energy.sum(axis=-2), R, rtol=1e-10)
+
+
+# ------------------------------------------------------- lobes fitted to the angular solution
+FIT = tmx.Features(fit=True)
+
+
+def _hemisphere_quadrature(n=160):
+    mu = (np.arange(n) + 0.5) / n
+    phi = 2 * np.pi * (np.arange(2 * n) + 0.5) / (2 * n)
+    m, p = np.meshgrid(mu, phi, indexing="ij")
+    s = np.sqrt(1 - m * m)
+    w = np.stack([s * np.cos(p), s * np.sin(p), m], axis=-1).reshape(-1, 3)
+    return w, 2 * np.pi / (2 * n * n)
+
+
+def test_fit_is_off_by_default():
+    assert tmx.Features().fit is False
+    stack = Stack((Dielectric(1.5, 0.2), Medium(1.0, 0.5, 0.1, 0.6), MIRROR))
+    assert tmx.stack_to_lobes(stack, MU).centre is None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("layers", LOSSLESS, ids=range(len(LOSSLESS)))
+def test_fit_white_furnace_conserving_is_exact(layers):
+    """The fit changes the split, not the energies: the furnaces stay exact to 1e-9."""
+    lobes = tmx.stack_to_lobes(Stack((*layers, MIRROR)), MU, microfacet="conserving",
+                               features=FIT)
+    assert lobes.centre is not None
+    np.testing.assert_allclose(lobes.energy.sum(axis=-2), 1.0, atol=1e-9)
+    np.testing.assert_allclose(bsdf.albedo(lobes), 1.0, atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["absorbing_rough_gold", "fig1_g090", "lossless_rough_coat_mirror",
+                                  "smooth_coat_smooth_gold", "thin_medium_aluminium"])
+def test_fit_keeps_the_albedo_and_is_physical(name):
+    """Option on: the mixture's albedo equals the option-off albedo (the ordinate energies) to
+    1e-12 (a rough top, a medium on top, smooth surfaces only); energies finite and >= 0,
+    roughnesses in range."""
+    from service.commands._common import load_stack
+
+    stack = load_stack(ROOT / GOLDEN["stacks"][name]["file"])
+    mu = np.cos(np.radians(GOLDEN["thetas_deg"]))
+    on = tmx.stack_to_lobes(stack, mu, features=FIT)
+    assert np.all(np.isfinite(on.energy)) and np.all(on.energy >= 0)
+    assert np.all((on.alpha >= 1e-4) & (on.alpha <= 1))
+    np.testing.assert_allclose(bsdf.albedo(on), albedo(stack, mu), rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("layers", [
+    (Dielectric(1.5, 0.2), Medium(1.0, (0.5, 0.6, 0.7), (0.1, 0.05, 0.0), 0.8)),
+    (Medium(0.7, 0.9, 0.1, -0.4),),
+], ids=["coat_medium", "medium_on_top"])
+def test_fit_mixture_is_consistent(layers):
+    """Integral of f cos = albedo (1e-3), pdf integrates to 1, and importance sampling's mean
+    weight is the albedo within 4 standard errors: the guarantees of tm_core.bsdf, with the
+    fitted lobes' centres."""
+    stack = Stack((*layers, Conductor((0.2, 0.9, 1.1), (3.4, 2.6, 2.5), 0.2)))
+    w, dw = _hemisphere_quadrature(100)
+    for theta in (10.0, 55.0):
+        t = np.radians(theta)
+        wi = np.array([np.sin(t), 0.0, np.cos(t)])
+        lobes = tmx.stack_to_lobes(stack, np.array(np.cos(t)), features=FIT)
+        a = bsdf.albedo(lobes)
+        np.testing.assert_allclose((bsdf.evaluate(lobes, wi, w) * w[:, 2:3]).sum(0) * dw, a,
+                                   rtol=1e-3)
+        assert bsdf.pdf(lobes, wi, w).sum() * dw == pytest.approx(1.0, abs=2e-3)
+        s = bsdf.sample(lobes, wi, np.random.default_rng(5).random((20_000, 3)))
+        se = s.weight.std(axis=0) / np.sqrt(20_000)
+        assert np.all(np.abs(s.weight.mean(axis=0) - a) < 4 * se + 1e-12)
+        np.testing.assert_allclose(s.pdf[s.lobe >= 0], bsdf.pdf(lobes, wi, s.wo)[s.lobe >= 0],
+                                   rtol=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["thick_white_silver"])
+def test_fit_follows_the_angular_solution(name):
+    """In-plane f cos at 30 and 60 deg against the default-resolution angular solution (itself
+    within 3 s.e. + 2 % of mc, docs/angular.md): relative L1 below 0.04, where the class split is
+    0.05-0.12 off (docs/tmx.md § Lobes fitted to the angular solution)."""
+    from service.commands._common import load_stack
+    from tm_core.models import angular
+
+    stack = load_stack(ROOT / "examples" / "validation" / f"{name}.json")
+    ref = angular.solve(stack)
+    r = np.radians(np.arange(-85.0, 86.0, 5.0))
+    wo = np.stack([np.sin(r), 0 * r, np.cos(r)], axis=-1)
+    for theta in (30.0, 60.0):
+        t = np.radians(theta)
+        wi = np.broadcast_to([np.sin(t), 0.0, np.cos(t)], wo.shape)
+        truth = ref.f(wi, wo) * wo[:, 2:3]
+        errs = []
+        for feats in (FIT, tmx.Features()):
+            lobes = tmx.stack_to_lobes(stack, np.full(wo.shape[0], np.cos(t)), features=feats)
+            f = bsdf.evaluate(lobes, wi, wo) * wo[:, 2:3]
+            errs.append(np.abs(f - truth).sum() / truth.sum())
+        assert errs[0] < 0.04 and errs[0] < errs[1] - 0.02, errs
+
+
+@pytest.mark.parametrize("stack", EDGE, ids=range(len(EDGE)))
+def test_fit_edge_stacks_physical(stack):
+    """The schema-range edge stacks with the option on: finite, non-negative, albedo <= 1."""
+    lobes = tmx.stack_to_lobes(
+        stack, np.array([1.0, 0.7, 0.3, 0.05, 1e-3, np.cos(np.radians(89.9))]), features=FIT
+    )
+    a = bsdf.albedo(lobes)
+    assert np.all(np.isfinite(lobes.energy)) and np.all(lobes.energy >= 0)
+    assert np.all(np.isfinite(a)) and np.all(a <= 1.0 + 1e-9)

@@ -55,6 +55,7 @@ from tm_core.models.tmx.features import (
     hg_g,
     refract_g,
 )
+from tm_core.models.tmx.fit import fitted_lobes
 from tm_core.models.tmx.single import (
     InterfaceAverages,
     diffuse_interface,
@@ -220,6 +221,11 @@ def stack_to_lobes(
     if fgd is not None or tir is not None:
         raise ValueError("fgd, tir: only with energies='classes'")
     comps = supported_components(stack, "tmx")
+    if features.fit and sum(not c.is_null for c in comps) > 1:
+        R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
+                                           n_segment=n_segment,
+                                           top=top_albedos(stack, mu0, microfacet, comps))
+        return fitted_lobes(stack, mu_in, R)
     share, alpha, slots, top = _interpolated_shapes(stack, mu0, microfacet, features)
     R = ordinates.partial_reflectances(stack, mu0, microfacet=microfacet,
                                        n_segment=n_segment,

@@ -31,7 +31,8 @@ MICROFACET = ("ss", "conserving")
 @dataclass(frozen=True)
 class Features:
     """Switches of tmx's individual changes against TM6, for ablation studies
-    (``scripts/accuracy_study.py --ablate``); all on in the model (the defaults).
+    (``scripts/accuracy_study.py --ablate``); all on in the model (the defaults) except
+    ``fit`` (``--enable fit``).
 
     ss : the default microfacet convention is "ss" (off: "conserving").
     trap : the trapped class T (off: internal reflections stay in their class, as TM6).
@@ -46,6 +47,10 @@ class Features:
         return of the light a coat transmitted (microfacet "ss" only).
     variance : the asymmetries in one unit system, g = exp(-variance) with Belcour 2018's lobe
         variances (off: TM6's fits G(alpha), alpha(g), h and the physical HG g).
+    fit : off by default. On: the lobes of the light that went below the top are fitted to the
+        angular solution (:mod:`tm_core.models.tmx.fit`: a basis of GGX lobes centred between
+        the mirror direction and the normal and on the retro direction, ``Lobes.centre``),
+        instead of the class model's split; the energies (and the albedo) are unchanged.
     """
 
     ss: bool = True
@@ -56,6 +61,7 @@ class Features:
     delta: bool = True
     first_return: bool = True
     variance: bool = True
+    fit: bool = False
 
 
 # --------------------------------------------------------------------------------------------
