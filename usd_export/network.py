@@ -620,17 +620,34 @@ def vndf_quadrature(cos_v: np.ndarray, alpha: np.ndarray | float, n_phi: int = 1
     # MaterialX's G2 is exactly the height-correlated form 1 / (1 + Lambda_V + Lambda_L).
     w = np.where(lz > 0, cap.w * (1.0 + lam_v) / (1.0 + lam_v + lam_l), 0.0)
     if under is not None:
-        sin_v = np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
-        v = np.stack([sin_v, np.zeros_like(sin_v), mu], axis=-1)            # (M, 1, 1, 3)
-        wo = 2.0 * cap.vdh[..., None] * cap.h - v
-        if retro is not None:
-            flip = np.where(np.asarray(retro, dtype=bool).reshape(-1)[:, None, None, None],
-                            -1.0, 1.0)
-            wo = wo * np.concatenate([flip, flip, np.ones_like(flip)], axis=-1)
-        _, thr = _leaf_direct(under, _Dirs.of(v, wo))
-        w = w * thr.mean(axis=-1)
+        w = w * _throughput_at_nodes(under, cap, retro)
     m = mu.shape[0]
     return x.reshape(m, -1), w.reshape(m, -1), cos_l.reshape(m, -1)
+
+
+def _throughput_at_nodes(under: Leaf, cap: _Cap, retro: np.ndarray | None) -> np.ndarray:
+    """Channel mean of ``under``'s throughput at each cap node's (V, L), (M, P, T).
+
+    For a forward lobe L = reflect(V, H) has half vector H, so the V.H the throughput's
+    compensation sees is the node's own; only retroreflective rows (L mirrored) and leaves
+    other than a dielectric need the directions built.
+    """
+    flipped = None if retro is None else np.asarray(retro, dtype=bool).reshape(-1)
+    if isinstance(under, DielectricBsdf) and (flipped is None or not flipped.any()):
+        a = float(np.clip(under.alpha, EPS, 1.0))
+        f = fresnel_dielectric(np.clip(cap.vdh, EPS, 1.0), np.asarray(under.ior, dtype=float))
+        ea, eb = _ess_ab(cap.mu, a)
+        comp = 1.0 + f * (1.0 - (ea + eb)) / (ea + eb)
+        return np.where(under.weight < EPS, 1.0,
+                        1.0 - under.weight * (ior_to_f0(under.ior) * ea + eb) * comp)
+    sin_v = np.sqrt(np.maximum(1.0 - cap.mu * cap.mu, 0.0))
+    v = np.stack([sin_v, np.zeros_like(sin_v), cap.mu], axis=-1)            # (M, 1, 1, 3)
+    wo = 2.0 * cap.vdh[..., None] * cap.h - v
+    if flipped is not None:
+        flip = np.where(flipped[:, None, None, None], -1.0, 1.0)
+        wo = wo * np.concatenate([flip, flip, np.ones_like(flip)], axis=-1)
+    _, thr = _leaf_direct(under, _Dirs.of(v, wo))
+    return thr.mean(axis=-1)
 
 
 class _Cap(NamedTuple):
@@ -726,6 +743,14 @@ def albedo(net: Network | Sequence[GSLobe], cos_theta: np.ndarray, n_phi: int = 
     """
     if not isinstance(net, Network):
         return _albedo_sum(net, cos_theta, n_phi, n_t)
+    if isinstance(net.root, DielectricBsdf):   # alone: its own cap nodes, no directions
+        lb = net.root
+        mu = np.asarray(cos_theta, dtype=float)
+        x, w, _ = vndf_quadrature(mu.reshape(-1), lb.alpha, n_phi, n_t)
+        f = fresnel_dielectric(x, np.asarray(lb.ior, dtype=float))
+        comp = compensation(mu.reshape(-1)[:, None], lb.alpha, f[..., None])[..., 0]
+        e = lb.weight * (w * f * comp).sum(-1) if lb.weight >= EPS else 0.0 * mu.reshape(-1)
+        return e.reshape(mu.shape + (1,))
     return leaf_albedos(net, cos_theta, n_phi, n_t).sum(axis=0)
 
 
