@@ -5,7 +5,8 @@ Run::
     .venv/bin/python benchmarks/mtlx_agreement.py
 
 Needs a headless OpenGL 4 context (moderngl's EGL backend; Mesa llvmpipe without a GPU). For each
-example's default export (``usd_export.convert``, format mtlx): the largest difference between
+example's default export (``usd_export.convert``, format mtlx) and the synthetic networks of
+test_glsl (layered coats included): the largest difference between
 MaterialX 1.39.5's generated GLSL under one directional light (float32) and
 ``usd_export.network`` (float64) on the test's direction grid; then, per view angle, the albedo
 under that light (integrated over light directions from the same GLSL), under a uniform white
@@ -38,17 +39,17 @@ def main() -> None:
     for name in tg.EXAMPLES + tuple(tg.SYNTHETIC):
         doc = docs[name]
         glsl = gh.Renderer(gh.generate(doc, name, "fis")).direct(wi, wo)
-        ref = network.evaluate(gh.lobes_from_document(doc, name), wi, wo)
+        ref = network.evaluate(gh.network_from_document(doc, name), wi, wo)
         rel = np.abs(glsl - ref) / np.maximum(np.abs(ref), tg.FLOOR)
         print(f"{name:22s} {rel.max():14.2e} {np.abs(glsl - ref).max():9.2e}")
     print("\nalbedo gaps to the direct-light albedo, max over RGB, per view angle (deg)")
     print("material              path        " + " ".join(f"{t:6.0f}" for t in theta) + "    max")
-    for name in tg.EXAMPLES:
+    for name in tg.EXAMPLES + tuple(n for n in tg.SYNTHETIC if "coat" in n):
         doc = docs[name]
         direct = gh.direct_albedo(doc, name)
-        lobes = gh.lobes_from_document(doc, name)
+        net = gh.network_from_document(doc, name)
         rows = {
-            "net.albedo": network.albedo(lobes, np.cos(np.radians(theta))),
+            "net.albedo": network.albedo(net, np.cos(np.radians(theta))),
             "FIS 1024": gh.Renderer(gh.generate(doc, name, "fis")).environment(views, 1024),
             "FIS 16": gh.Renderer(gh.generate(doc, name, "fis")).environment(views, 16),
             "prefilter": gh.Renderer(gh.generate(doc, name, "prefilter")).environment(views),

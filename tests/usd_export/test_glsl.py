@@ -44,10 +44,10 @@ FLOOR = 1e-3
 ENV_TOL = 0.005
 #: Measured max |environment - direct| albedo over theta 0-85 deg and RGB with today's default
 #: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL.
-MEASURED_FIS = {"coated_gold": 0.014, "dusty_gold": 0.0204, "lacquered_copper": 0.0103,
-                "pigmented_aluminium": 0.0431, "two_coat_chromium": 0.022}
-MEASURED_PREFILTER = {"coated_gold": 0.176, "dusty_gold": 0.138, "lacquered_copper": 0.214,
-                      "pigmented_aluminium": 0.0339, "two_coat_chromium": 0.0432}
+MEASURED_FIS = {"coated_gold": 0.0117, "dusty_gold": 0.0156, "lacquered_copper": 0.0084,
+                "pigmented_aluminium": 0.0305, "two_coat_chromium": 0.0185}
+MEASURED_PREFILTER = {"coated_gold": 0.0951, "dusty_gold": 0.120, "lacquered_copper": 0.146,
+                      "pigmented_aluminium": 0.027, "two_coat_chromium": 0.0432}
 
 #: Synthetic networks: every node and input the exporter writes (dielectric_bsdf ior /
 #: roughness / weight; generalized_schlick_bsdf color0, color90, exponent, roughness, weight,
