@@ -449,27 +449,34 @@ def _bake(stack: tm_core.Stack, maps: list[ParameterMap], out: Path, size: tuple
     fine_axes, sub, varying = _varying(grid)
     points = np.stack([m.values for m in vmaps])                     # (K, H, W)
     indices = _tiles(size, tile)
-    tiles: dict[tuple[int, int], np.ndarray] = {}
+    width, height = size
+    full = np.zeros((sub.shape[-1], height, width), dtype=np.float32)
+    done: set[tuple[int, int]] = set()
     todo = []
     for ty, tx in indices:
         data = state.tile((ty, tx))
+        window = (slice(None), slice(ty * tile, (ty + 1) * tile),
+                  slice(tx * tile, (tx + 1) * tile))
         if data is not None:
-            tiles[(ty, tx)] = np.load(io.BytesIO(data), allow_pickle=False)
+            full[window] = np.load(io.BytesIO(data), allow_pickle=False)
+            done.add((ty, tx))
         else:
-            window = points[:, ty * tile:(ty + 1) * tile, tx * tile:(tx + 1) * tile]
-            todo.append(TileJob((ty, tx), fine_axes, sub, np.ascontiguousarray(window)))
-    reused = len(tiles)
+            todo.append(TileJob((ty, tx), fine_axes, sub,
+                                np.ascontiguousarray(points[window])))
+    reused = len(done)
     report("tiles", reused, len(indices))
 
     def save(i: int, result: np.ndarray) -> None:
-        index = todo[i].index
-        state.put_tile(index, _npy(result))
-        tiles[index] = result
-        report("tiles", len(tiles), len(indices))
+        ty, tx = todo[i].index
+        state.put_tile((ty, tx), _npy(result))
+        full[:, ty * tile:ty * tile + result.shape[1],
+             tx * tile:tx * tile + result.shape[2]] = result
+        done.add((ty, tx))
+        report("tiles", len(done), len(indices))
 
     engine.map(tile_values, todo, on_result=save)
     t2 = clock()
-    infos = _write_maps(out, tiles, varying, size, tile, half, report)
+    infos = _write_maps(out, full, varying, tile, half, report)
     _write_documents(out, grid, varying, infos, name or stack.name, vparams, stack, model,
                      materialx)
     t3 = clock()
@@ -482,15 +489,10 @@ def _bake(stack: tm_core.Stack, maps: list[ParameterMap], out: Path, size: tuple
                       timings)
 
 
-def _write_maps(out: Path, tiles: Mapping[tuple[int, int], np.ndarray], varying: _Varying,
-                size: tuple[int, int], tile: int, half: bool,
+def _write_maps(out: Path, full: np.ndarray, varying: _Varying, tile: int, half: bool,
                 report: Callable[[str, int, int], None]) -> list[MapInfo]:
-    """Assemble the tiles and write one EXR per varying input; returns what was written."""
-    width, height = size
-    dv = int(sum(c.size for c in varying.columns))
-    full = np.zeros((dv, height, width), dtype=np.float32)
-    for (ty, tx), block in tiles.items():
-        full[:, ty * tile:ty * tile + block.shape[1], tx * tile:tx * tile + block.shape[2]] = block
+    """One EXR per varying input from the assembled values (Dv, H, W); returns what was
+    written."""
     (out / "maps").mkdir(exist_ok=True)
     infos, start = [], 0
     for n, (node, name, typ, w) in enumerate(varying.entries):
@@ -498,15 +500,15 @@ def _write_maps(out: Path, tiles: Mapping[tuple[int, int], np.ndarray], varying:
         planes = {c: full[start + j] for j, c in enumerate(chans)}
         start += w
         rel = f"maps/{node}.{name}.exr"
-        data = exr_bytes(planes, tile=min(tile, max(width, height)), half=half,
+        data = exr_bytes(planes, tile=min(tile, max(full.shape[1:])), half=half,
                          attributes={"layertm:input": f"{node}.{name}",
                                      "layertm:type": typ})
         write_atomic(out / rel, data)
-        block = np.stack(list(planes.values()))
+        block = full[start - w:start]
+        lo, hi = float(block.min()), float(block.max())
         if half:
-            block = block.astype(np.float16)
-        infos.append(MapInfo(node, name, typ, rel, chans, float(block.min()),
-                             float(block.max())))
+            lo, hi = float(np.float16(lo)), float(np.float16(hi))
+        infos.append(MapInfo(node, name, typ, rel, chans, lo, hi))
         report("maps", n + 1, len(varying.entries))
     return infos
 

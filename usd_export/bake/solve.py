@@ -194,15 +194,13 @@ class FitJob:
 
 @dataclass(frozen=True)
 class FitResult:
-    """What a fit task returns: the network, its topology, its flat leaf vector, its albedo at
-    ``CHECK_THETA_DEG``, its UsdPreviewSurface fallback as a vector (:func:`preview_vector`)
-    and the CPU seconds spent in "model" (solving), "fit" and "measure"
-    (fitting)."""
+    """What a fit task returns: the network, its topology, its flat leaf vector, its
+    UsdPreviewSurface fallback as a vector (:func:`preview_vector`) and the CPU seconds spent
+    in "model" (solving), "fit" and "measure" (fitting)."""
 
     network: Network
     topology: Any
     leaves: np.ndarray
-    albedo: np.ndarray
     preview: np.ndarray
     timings: dict[str, float]
 
@@ -228,8 +226,7 @@ def fit_point(job: FitJob) -> FitResult:
     if job.topology is not None and topology != job.topology:
         raise RuntimeError(f"internal error: fit_stack(topology=T) returned another topology "
                            f"at {job.point}")
-    return FitResult(net, topology, leaf_vector(net), albedo_check(net),
-                     preview_vector(fit), timings)
+    return FitResult(net, topology, leaf_vector(net), preview_vector(fit), timings)
 
 
 #: The UsdPreviewSurface inputs a bake maps: (input, type, width), in the preview vector's order.
@@ -407,7 +404,10 @@ def _line(centre: tuple[float, ...], k: int, x: float) -> tuple[float, ...]:
 
 
 def _error(template: Network, vector: np.ndarray, fitted: FitResult) -> float:
-    return float(np.abs(albedo_check(with_leaf_vector(template, vector)) - fitted.albedo).max())
+    """Albedo difference of the interpolated network and the fitted one (only the checked
+    points pay for the albedo: ~0.04 s each)."""
+    return float(np.abs(albedo_check(with_leaf_vector(template, vector))
+                        - albedo_check(fitted.network)).max())
 
 
 def refine_axes(fits: _Fits, template: Network, lo: Sequence[float], hi: Sequence[float],
