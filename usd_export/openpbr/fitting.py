@@ -163,7 +163,8 @@ def _surface(plan: _Plan, x: np.ndarray) -> OpenPBRSurface:
 
 
 def _without_top(lobes: Lobes) -> Lobes:
-    """The mixture without its exact top-interface lobe (lobe 0 when ``top`` is set)."""
+    """The mixture without its exact top-interface lobe (lobe 0 when ``top`` is set): the
+    coat's reflection, when the top interface is the coat (a bare conductor's is the metal's)."""
     if lobes.top is None:
         return lobes
     energy = lobes.energy.copy()
@@ -259,7 +260,8 @@ def fit_openpbr(stack: tm_core.Stack, model: str = DEFAULT_MODEL) -> OpenPBRFit:
     ref_full = bsdf.evaluate(grid_lobes, wi, wo) * wo[..., 2:3]              # (I, N, C)
     # The objective's grid: coarser (a quarter of the directions) and without the coat.
     wi, wo, weight = brdf_grid(*FIT_GRID)
-    ref = bsdf.evaluate(_without_top(grid_lobes), wi, wo) * wo[..., 2:3]
+    fixed = _without_top(grid_lobes) if plan.coat_ior is not None else grid_lobes
+    ref = bsdf.evaluate(fixed, wi, wo) * wo[..., 2:3]
     problem = _Problem(mu, albedo_model * 1.0, ref, np.sqrt(weight)[..., None], wi, wo, c)
     # Stage 1: the metal (and the coat's tint); stage 2, for a scattering medium, adds the fuzz
     # from stage 1's metal, and is kept only if it fits better (the fuzz may not help: a
