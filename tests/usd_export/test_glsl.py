@@ -45,9 +45,13 @@ ENV_TOL = 0.005
 #: Measured max |environment - direct| albedo over theta 0-85 deg and RGB with today's default
 #: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL.
 MEASURED_FIS = {"coated_gold": 0.0117, "dusty_gold": 0.0156, "lacquered_copper": 0.0084,
-                "pigmented_aluminium": 0.0305, "two_coat_chromium": 0.0185}
+                "pigmented_aluminium": 0.0305, "two_coat_chromium": 0.0185,
+                "synthetic_coat": 0.0181, "synthetic_rough_coat": 0.0079,
+                "synthetic_two_coats": 0.0207}
 MEASURED_PREFILTER = {"coated_gold": 0.0951, "dusty_gold": 0.120, "lacquered_copper": 0.146,
-                      "pigmented_aluminium": 0.027, "two_coat_chromium": 0.0432}
+                      "pigmented_aluminium": 0.027, "two_coat_chromium": 0.0432,
+                      "synthetic_coat": 0.322, "synthetic_rough_coat": 0.0126,
+                      "synthetic_two_coats": 0.0773}
 
 #: Synthetic networks: every node and input the exporter writes (dielectric_bsdf ior /
 #: roughness / weight; generalized_schlick_bsdf color0, color90, exponent, roughness, weight,
@@ -124,10 +128,14 @@ def test_direct_light_albedo_matches_network_albedo(gl: Any, documents: dict[str
     assert np.abs(glsl - ref).max() <= 1.5e-3
 
 
+#: The layered synthetic networks, whose environment lighting is measured like the examples'.
+_COATS = tuple(n for n in SYNTHETIC if "coat" in n)
+
+
 def _env_params(measured: dict[str, float]) -> list[Any]:
     return [pytest.param(n, marks=pytest.mark.xfail(
         strict=True, reason=f"measured {measured[n]:.3g} > {ENV_TOL} with today's export"))
-            if n in measured else n for n in EXAMPLES]
+            if n in measured else n for n in EXAMPLES + _COATS]
 
 
 def _check_env(doc: Any, name: str, method: str) -> None:
