@@ -124,3 +124,17 @@ def test_a_bake_writes_the_maps_and_documents_and_reports_them(folder, capsys):
         assert (out / m["path"]).is_file()
     assert set(report["cpuSeconds"]) == {"solving", "fitting", "setup_and_checks",
                                          "interpolating", "writing"}
+
+
+def test_the_http_service_answers_a_textured_stack_with_a_422_naming_the_field():
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    client = TestClient(create_app(Settings(warm_up=False)))
+    answer = client.post("/v1/lobes", json={"stack": STACK, "theta_deg": [0.0]})
+    assert answer.status_code == 422
+    assert answer.json()["detail"] == [{
+        "loc": "stack.layers[1].thickness",
+        "msg": "a texture reference: only 'layertm bake' reads textured stacks"}]

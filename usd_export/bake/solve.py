@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -117,10 +117,11 @@ def stack_at(base: tm_core.Stack, params: Sequence[Parameter], point: Sequence[f
 # ---------------------------------------------------------------------------- flat vectors
 
 
-def _leaf_numbers(leaf: Any) -> list[float]:
+def _numbers(values: Iterable[Any]) -> list[float]:
+    """Numbers and tuples of numbers, flattened; booleans and strings (not interpolated) left
+    out."""
     out: list[float] = []
-    for f in dataclasses.fields(leaf):
-        v = getattr(leaf, f.name)
+    for v in values:
         if isinstance(v, (bool, str)):
             continue
         if isinstance(v, tuple):
@@ -132,7 +133,9 @@ def _leaf_numbers(leaf: Any) -> list[float]:
 
 def leaf_vector(net: Network) -> np.ndarray:
     """The numeric fields of ``net``'s leaves, depth first, as one float64 vector."""
-    return np.array([x for leaf in net.leaves for x in _leaf_numbers(leaf)], dtype=float)
+    return np.array([x for leaf in net.leaves
+                     for x in _numbers(getattr(leaf, f.name) for f in dataclasses.fields(leaf))],
+                    dtype=float)
 
 
 def _rebuild(node: Any, it: Any) -> Any:
@@ -164,15 +167,7 @@ def with_leaf_vector(template: Network, vector: np.ndarray) -> Network:
 
 def input_vector(entries: Sequence[tuple[str, str, str, Any]]) -> np.ndarray:
     """The numeric values of written inputs ``(node, input, type, value)``, flattened."""
-    out: list[float] = []
-    for _, _, _, value in entries:
-        if isinstance(value, (bool, str)):
-            continue
-        if isinstance(value, tuple):
-            out.extend(float(x) for x in value)
-        else:
-            out.append(float(value))
-    return np.array(out, dtype=float)
+    return np.array(_numbers(value for _, _, _, value in entries), dtype=float)
 
 
 # ---------------------------------------------------------------------------- one fit
