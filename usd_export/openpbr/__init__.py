@@ -19,8 +19,7 @@ import numpy as np
 
 import tm_core
 from tm_core.api import DEFAULT_MODEL
-from usd_export import layertm_version, stack_to_json, usd
-from usd_export.names import material_name, unique_names
+from usd_export import layertm_version, library_names, stack_to_json, usd
 from usd_export.network import GSLobe
 from usd_export.openpbr import surface
 from usd_export.openpbr.fitting import OpenPBRFit, fit_openpbr
@@ -34,7 +33,6 @@ __all__ = ["MIN_MATERIALX", "TARGET", "OpenPBRFit", "OpenPBRReport", "OpenPBRSur
 TARGET = "openpbr"
 #: Oldest MaterialX with ``open_pbr_surface`` in its data library.
 MIN_MATERIALX = "1.39"
-_FORMATS = ("usda", "usdc", "mtlx")
 
 
 @dataclass(frozen=True)
@@ -125,15 +123,8 @@ def convert_openpbr(stacks: Sequence[tm_core.Stack], fmt: str, *,
     """
     from usd_export import ConvertResult
 
-    if fmt not in _FORMATS:
-        raise ValueError(f"fmt: must be one of {list(_FORMATS)}, got {fmt!r}")
     stacks = list(stacks)
-    if not stacks:
-        raise ValueError("stacks: need at least one stack")
-    raw = list(names) if names is not None else [material_name(s.name) for s in stacks]
-    if len(raw) != len(stacks):
-        raise ValueError(f"names: expected {len(stacks)} names, got {len(raw)}")
-    final = unique_names(raw)
+    final = library_names(stacks, fmt, names)   # checks fmt, stacks and names
     fits = [fit_openpbr(s, model) for s in stacks]
     reports = tuple(OpenPBRReport(name, f.surface, f.errors, MIN_MATERIALX, f.n_model_lobes,
                                   f.model) for name, f in zip(final, fits, strict=True))

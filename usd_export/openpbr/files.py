@@ -47,16 +47,11 @@ class OpenPBRMaterial:
     preview: usd.PreviewParams
 
 
-def _mx() -> Any:
-    import MaterialX as mx
-
-    return mx
-
-
 def _document(materials: Sequence[OpenPBRMaterial]) -> Any:
     import json
 
-    mx = _mx()
+    import MaterialX as mx
+
     doc = mx.createDocument()
     doc.setVersionString(MTLX_VERSION)
     for m in materials:
@@ -74,16 +69,9 @@ def _document(materials: Sequence[OpenPBRMaterial]) -> Any:
 
 
 def to_mtlx_bytes(materials: Sequence[OpenPBRMaterial]) -> bytes:
-    """The validated ``.mtlx`` document; RuntimeError if it does not validate."""
-    mx = _mx()
-    doc = _document(materials)
-    ok, msg = materialx.validate(doc)
-    if not ok:
-        raise RuntimeError(f"internal error: the OpenPBR document does not validate: {msg}")
-    doc.setDataLibrary(None)
-    opts = mx.XmlWriteOptions()
-    opts.writeXIncludeEnable = False
-    return str(mx.writeToXmlString(doc, opts)).encode("utf-8")
+    """The validated ``.mtlx`` document (``usd_export.materialx.serialise_validated``: validated
+    as read back from its text; RuntimeError if it does not validate)."""
+    return materialx.serialise_validated(_document(materials)).encode("utf-8")
 
 
 def _custom(prim: Any, prefix: str, data: Mapping[str, Any]) -> None:
@@ -140,9 +128,6 @@ def _spheres(p: usd.Pxr, stage: Any, materials: Sequence[OpenPBRMaterial], mats:
 
 def to_usd_bytes(materials: Sequence[OpenPBRMaterial], fmt: str, sphere: bool = True) -> bytes:
     """The material library as ``usda`` (text) or ``usdc`` (binary crate) bytes."""
-    import os
-    import tempfile
-
     if fmt not in ("usda", "usdc"):
         raise ValueError(f"fmt: must be 'usda' or 'usdc', got {fmt!r}")
     p = usd.load_pxr()
@@ -150,14 +135,4 @@ def to_usd_bytes(materials: Sequence[OpenPBRMaterial], fmt: str, sphere: bool = 
     mats = [_material(p, stage, m) for m in materials]
     if sphere and mats:
         _spheres(p, stage, materials, mats)
-    if fmt == "usda":
-        return str(layer.ExportToString()).encode("utf-8")
-    fd, tmp = tempfile.mkstemp(suffix=".usdc", prefix="layertm-")
-    os.close(fd)
-    try:
-        if not layer.Export(tmp):
-            raise RuntimeError("internal error: USD could not export the usdc layer")
-        with open(tmp, "rb") as fh:
-            return fh.read()
-    finally:
-        os.unlink(tmp)
+    return usd.layer_bytes(layer, fmt)
