@@ -3,9 +3,10 @@
 Bakes examples/textured/dusty_gold_textured.json (the coat's roughness, the dust's thickness
 and its blue absorption vary) at --size 1024 and 2048, in this process (``workers=1``, so
 ``time.process_time`` counts every fit), and prints side by side the CPU seconds of solving
-(the model), fitting (fit + measure + the error checks), interpolating the tiles and writing
-the maps and documents; the targets: 1024^2 in <= 60 s CPU; doubling the resolution costs
-mostly interpolation and writing (the grid, hence the fits, does not depend on the size).
+(the model), fitting (fit + measure), checking (the interpolation error), interpolating the
+tiles and writing the maps and documents; the targets: 1024^2 in <= 60 s CPU; doubling the
+resolution costs mostly interpolation and writing (the grid, hence the fits, does not depend on
+the size).
 
     .venv/bin/python benchmarks/bench_bake.py [--sizes 1024 2048]
 """
@@ -25,7 +26,7 @@ from service.schema import parse_spec
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "textured" / "dusty_gold_textured.json"
 TARGET_S = 60.0
-PHASES = ("solving", "fitting", "setup_and_checks", "interpolating", "writing")
+PHASES = ("solving", "fitting", "checking", "interpolating", "writing")
 
 
 def run(size: int, folder: Path) -> tuple[float, dict[str, float], object]:
@@ -50,7 +51,7 @@ def main() -> None:
     print(f"bake of {EXAMPLE.relative_to(ROOT)} (3 varying fields), in this process; "
           f"load average {load:.1f} at the start")
     head = f"{'texels':>11} {'total':>8} " + " ".join(f"{p:>16}" for p in PHASES)
-    print(head + "  (CPU s; solving = model, fitting = fit + measure)")
+    print(head + "  (CPU s)")
     for size, total, timings, _ in rows:
         cells = " ".join(f"{timings.get(p, 0.0):16.2f}" for p in PHASES)
         print(f"{size:>5} x {size:<5}{total:8.2f} {cells}")

@@ -152,7 +152,7 @@ def _report(result: Any) -> dict[str, Any]:
         "maps": [{"node": m.node, "input": m.input, "type": m.type, "path": m.path,
                   "min": m.lo, "max": m.hi} for m in result.maps],
         "cpuSeconds": {k: round(v, 3) for k, v in result.timings.items()
-                       if k in ("solving", "fitting", "setup_and_checks", "interpolating",
+                       if k in ("solving", "fitting", "checking", "interpolating",
                                 "writing")},
     }
 
@@ -188,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
           f"{result.checks} checked points")
     if result.interpolation_error > args.tolerance:
         print(f"note: the error bound {result.interpolation_error:.2g} is over --tolerance "
-              f"{args.tolerance:g}: --max-fits {args.max_fits} stopped the refinement",
+              f"{args.tolerance:g}: the refinement stopped at --max-fits {args.max_fits} or "
+              "where more nodes did not halve the error (the fits jump there)",
               file=sys.stderr)
     return 0

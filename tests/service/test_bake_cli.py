@@ -122,7 +122,7 @@ def test_a_bake_writes_the_maps_and_documents_and_reports_them(folder, capsys):
     assert (out / "material.mtlx").is_file() and (out / "material.usda").is_file()
     for m in report["maps"]:
         assert (out / m["path"]).is_file()
-    assert set(report["cpuSeconds"]) == {"solving", "fitting", "setup_and_checks",
+    assert set(report["cpuSeconds"]) == {"solving", "fitting", "checking",
                                          "interpolating", "writing"}
 
 

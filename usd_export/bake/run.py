@@ -32,7 +32,7 @@ import numpy as np
 
 import tm_core
 from usd_export.bake import solve as grid_solve
-from usd_export.bake.engine import Engine, open_engine
+from usd_export.bake.engine import Engine, InProcess, open_engine
 from usd_export.bake.images import exr_bytes
 from usd_export.bake.solve import (
     DEFAULT_MAX_FITS,
@@ -89,8 +89,10 @@ class BakeResult:
     grid_shape : nodes per axis; interpolation_error : the measured bound (albedo, 0-85 deg)
     error_at : the parameter point of that bound; checks : cell centres checked
     fits : fits made; tiles_computed, tiles_reused : tiles of this run
-    engine : where the tasks ran; timings : CPU seconds of this process's phases, and of the
-    fits wherever they ran ("solving" = the model, "fitting" = fit + measure + checks)
+    engine : where the tasks ran; timings : CPU seconds: "solving" (the model) and "fitting"
+    (fit + measure) of every fit wherever it ran, and this process's "checking" (the error
+    checks, the grid's bookkeeping), "interpolating" (the tiles, when run here) and "writing"
+    (maps and documents)
     """
 
     out_dir: Path
@@ -480,9 +482,12 @@ def _bake(stack: tm_core.Stack, maps: list[ParameterMap], out: Path, size: tuple
     _write_documents(out, grid, varying, infos, name or stack.name, vparams, stack, model,
                      materialx)
     t3 = clock()
-    timings.update({"solving": timings.get("model", 0.0),
-                    "fitting": timings.get("fit", 0.0) + timings.get("measure", 0.0),
-                    "setup_and_checks": t1 - t0, "interpolating": t2 - t1, "writing": t3 - t2})
+    solving = timings.get("model", 0.0)
+    fitting = timings.get("fit", 0.0) + timings.get("measure", 0.0)
+    # In this process the fits' CPU is part of t1 - t0; on Dask it is the workers'.
+    here = (t1 - t0) - (solving + fitting if isinstance(engine, InProcess) else 0.0)
+    timings.update({"solving": solving, "fitting": fitting, "checking": max(here, 0.0),
+                    "interpolating": t2 - t1, "writing": t3 - t2})
     return BakeResult(out, tuple(infos), tuple(p.path for p in vparams),
                       tuple(ax.size for ax in grid.axes), grid.error, grid.error_at,
                       grid.checks, grid.fits, len(todo), reused, engine.describe(), size,

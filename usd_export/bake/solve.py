@@ -9,14 +9,17 @@ costs ~0.1 s CPU, so fitting every texel of a 1024 x 1024 map would take a day; 
    no seams where a merge decision would flip);
 2. each parameter axis gets nodes ``linspace(lo, hi, 2**j + 1)``, refined (j = 1, 2, ...) until
    fits in T at the midpoints between nodes (the other parameters at their centres) agree with
-   the linear interpolation of their neighbours within ``tolerance / K`` (:func:`refine_axes`);
+   the interpolant of the nodes within ``tolerance / K``, or a refinement fails to halve that
+   error (the fits jump there: more nodes would not help), or ``max_fits`` would be exceeded
+   (:func:`refine_axes`);
 3. the stacks on the product grid of those nodes are fitted in T (:func:`fit_grid`); a texel's
    node inputs are the multilinear interpolation of the grid's (:func:`interpolate`);
 4. the interpolation error is measured, not assumed: the fits in T at cell centres (the points
    farthest from the nodes; every cell for small grids, else the corner cells and a fixed-seed
    sample) are compared with the interpolated networks, by their directional albedo at
-   ``CHECK_THETA_DEG`` (0-85 deg) (:func:`measure_error`). If the bound exceeds ``tolerance``,
-   every axis is refined once more and the grid fitted again.
+   ``CHECK_THETA_DEG`` (0-85 deg) (:func:`measure_error`). While the bound exceeds
+   ``tolerance`` (and halves with each round, within ``max_fits``), every axis is refined once
+   more and the grid fitted again.
 
 The fits are independent given T, so they run as one batch of tasks through ``run_all`` (local,
 or a Dask cluster: :mod:`usd_export.bake.engine`). What is interpolated is a flat vector: the
@@ -67,6 +70,8 @@ DEFAULT_TOLERANCE = 0.0025
 MAX_LEVEL = 4
 #: Cell centres checked at most (all of them below this; else corners and a sample).
 MAX_CHECKS = 24
+#: A refinement that leaves more than this share of the error stops (a jump, not a curve).
+CONVERGING = 0.5
 #: Default bound on the grid's fits (a 3-parameter bake: up to 9 x 9 x 5 nodes; ~0.1 s each).
 DEFAULT_MAX_FITS = 405
 
@@ -413,6 +418,7 @@ def refine_axes(fits: _Fits, template: Network, lo: Sequence[float], hi: Sequenc
     k_count = len(lo)
     centre = tuple(float(_axis_nodes(a, b, 1)[1]) for a, b in zip(lo, hi, strict=True))
     levels = [1] * k_count
+    last: dict[int, float] = {}
     open_axes = list(range(k_count))
     while open_axes:
         points: list[tuple[float, ...]] = []
@@ -429,9 +435,14 @@ def refine_axes(fits: _Fits, template: Network, lo: Sequence[float], hi: Sequenc
                         for i, x in enumerate(mids))
             bigger = [2**n + 1 for n in levels]
             bigger[k] = 2 ** (levels[k] + 1) + 1
-            if worst > tolerance and levels[k] < MAX_LEVEL and np.prod(bigger) <= max_fits:
+            # Halving the spacing divides a smooth interpolant's error by 4-8; an error that
+            # does not even halve is a jump in the fits, which more nodes do not remove.
+            converging = k not in last or worst < CONVERGING * last[k]
+            if (worst > tolerance and converging and levels[k] < MAX_LEVEL
+                    and np.prod(bigger) <= max_fits):
                 levels[k] += 1
                 still.append(k)
+            last[k] = worst
         open_axes = still
     return levels
 
@@ -492,6 +503,7 @@ def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
     fits = _Fits(make(ref.topology), run_all, timings)
     share = tolerance / max(1, len(params))
     levels = refine_axes(fits, ref.network, lo, hi, share, max_fits)
+    previous = np.inf
     while True:
         axes = tuple(_axis_nodes(a, b, n) for a, b, n in zip(lo, hi, levels, strict=True))
         mesh = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
@@ -502,10 +514,10 @@ def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
         fine_axes, fine = upsample(axes, values)
         error, where, checks = measure_error(fits, fine_axes, fine, axes, ref.network)
         bigger = [min(n + 1, MAX_LEVEL) for n in levels]
-        if (error <= tolerance or bigger == levels
+        if (error <= tolerance or bigger == levels or error >= CONVERGING * previous
                 or np.prod([2**n + 1 for n in bigger]) > max_fits):
             break
-        levels = bigger
+        levels, previous = bigger, error
     previews = fits.previews(points).reshape(shape + (-1,))
     return Grid(axes, values, previews, fine_axes, fine, ref.network, error, where, checks,
                 len(fits.done) + 1, timings)
