@@ -16,14 +16,15 @@ read_channels(path), exr_bytes(channels, tile=..., half=...)
 
 Example
 -------
->>> import numpy as np, tm_core                                          # doctest: +SKIP
->>> stack = tm_core.Stack((tm_core.Dielectric(1.5, 0.1),
-...                        tm_core.Medium(1.0, 0.755, (0.0, 0.1, 0.3), 0.9),
-...                        tm_core.Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), 0.05)))
->>> dust = ParameterMap(Parameter.from_path("layers[1].thickness"),
-...                     np.linspace(0.2, 2.0, 64 * 64).reshape(64, 64))
->>> result = bake(stack, [dust], "out/", workers=1)
->>> [m.path for m in result.maps][:1], result.interpolation_error < 0.0025
+(A bake writes files and takes seconds: see docs/bake.md, section 7, and the tests.)
+
+    stack = tm_core.Stack((tm_core.Dielectric(1.5, 0.1),
+                           tm_core.Medium(1.0, 0.755, (0.0, 0.1, 0.3), 0.9),
+                           tm_core.Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), 0.05)))
+    dust = ParameterMap(Parameter.from_path("layers[1].thickness"),
+                        np.linspace(0.2, 2.0, 64 * 64).reshape(64, 64))
+    result = bake(stack, [dust], "out/", workers=1)
+    result.maps[0].path, result.interpolation_error      # ('maps/lobe1.color0.exr', ...)
 """
 
 from __future__ import annotations

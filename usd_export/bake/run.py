@@ -359,8 +359,8 @@ def bake(stack: tm_core.Stack, maps: Sequence[ParameterMap], out_dir: str | Path
     max_fits : int            bound on the grid's fits (the refinement stops there; the
                               error measured says what that left), >= 1
     name : str, optional      material name (default: the stack's, else "Material")
-    scheduler, workers        where the tasks run (:func:`usd_export.bake.engine.open_engine`),
-                              unless an open ``engine`` is given
+    scheduler, workers        where the tasks run (:func:`usd_export.bake.engine.open_engine`)
+    engine : Engine, optional an engine already open (e.g. ``OnDask(client, ...)``) instead
     progress : callable(phase, done, total), optional
 
     Returns
