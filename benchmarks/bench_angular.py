@@ -5,6 +5,7 @@ Run::
     .venv/bin/python benchmarks/bench_angular.py accuracy [--orders M] [--n-mu N]
         [--samples S] [--cache PATH] [--stacks a,b,...] [--recheck N] [--verbose]
     .venv/bin/python benchmarks/bench_angular.py cost [--orders M] [--n-mu N]
+    .venv/bin/python benchmarks/bench_angular.py lobes
 
 ``accuracy``: for each stack of ``examples/validation/`` (read with ``service.schema``), f against
 ``tm_core.mc.brdf`` (``S`` walks per direction pair, seed 1) at theta_i = 0, 30, 60, 80 degrees,
@@ -19,8 +20,12 @@ judged against that estimate too.
 
 ``cost``: set-up time of a new stack (the solution's cache cleared) and the evaluation time per
 direction on 1e5 random direction pairs, process CPU time, per stack with its component count
-K; then the same for 1, 2 and 4 repetitions of a rough coat (alpha 0.2, index 1.5 and 1.3 in
+K, and the estimate ``angular.setup_seconds``; then the same for 1, 2 and 4 repetitions
+of a rough coat (alpha 0.2, index 1.5 and 1.3 in
 turn) over an absorbing medium, over a rough conductor (K = 3, 5, 9: the growth in layers).
+
+``lobes``: tm6, tmx and tmx with its lobes fitted to the angular solution (``Features(fit=True)``)
+against the angular solution in-plane and off-plane (:func:`lobes`).
 """
 
 from __future__ import annotations
@@ -162,7 +167,8 @@ def _time(label: str, stack: Stack, args: argparse.Namespace, wi: np.ndarray,
     bsdf.f(wi, wo)
     t2 = time.process_time()
     k = sum(1 for c in stack.components() if not c.is_null)
-    print(f"{label:30s} {k:3d} {t1 - t0:8.3f} {1e6 * (t2 - t1) / len(wi):12.2f}")
+    est = angular.setup_seconds(stack, orders=args.orders, n_mu=args.n_mu)
+    print(f"{label:30s} {k:3d} {t1 - t0:8.3f} {est:8.3f} {1e6 * (t2 - t1) / len(wi):12.2f}")
 
 
 def cost(args: argparse.Namespace) -> None:
@@ -172,7 +178,7 @@ def cost(args: argparse.Namespace) -> None:
     a[:, 2] = np.abs(a[:, 2])
     b[:, 2] = np.abs(b[:, 2])
     print(f"orders {args.orders}, n_mu {args.n_mu}; process CPU seconds")
-    print(f"{'stack':30s} {'K':>3s} {'setup s':>8s} {'eval us/dir':>12s}")
+    print(f"{'stack':30s} {'K':>3s} {'setup s':>8s} {'estimate':>8s} {'eval us/dir':>12s}")
     for name, stack in stacks().items():
         _time(name, stack, args, a, b)
     for pairs in (1, 2, 4):
@@ -184,9 +190,53 @@ def cost(args: argparse.Namespace) -> None:
         _time(f"{pairs} x (rough coat + medium)", stack, args, a, b)
 
 
+#: The rough suite stacks of the lobe study (``service.validation.study.lobe_stacks``).
+LOBE_STACKS = ("absorbing_rough_gold", "backscatter_gold", "bare_rough_gold", "forward_chromium",
+               "rough_coat_copper", "thick_white_silver", "thin_medium_aluminium",
+               "two_coats_titanium")
+
+
+def lobes(args: argparse.Namespace) -> None:
+    """tm6, tmx and tmx with ``Features(fit=True)`` against the angular solution (default
+    resolution) at theta_i 30 and 60: relative L1 of f cos in-plane (theta_o -85 ... 85 step 5,
+    the study's slice) and off-plane (phi_o = 90, theta_o 5 ... 85); their costs:
+    ``benchmarks/bench_tmx.py --fit``."""
+    import functools
+
+    import tm_core
+    from tm_core.api import LobeModel
+    from tm_core.models import tmx
+
+    fit = functools.partial(tmx.stack_to_lobes, features=tmx.Features(fit=True))
+    models: dict[str, str | LobeModel] = {"tm6": "tm6", "tmx": "tmx", "fit": fit}
+    r_in = np.radians(np.arange(-85.0, 86.0, 5.0))
+    r_off = np.radians(np.arange(5.0, 86.0, 5.0))
+    planes = {"in": np.stack([np.sin(r_in), 0 * r_in, np.cos(r_in)], axis=-1),
+              "off": np.stack([0 * r_off, np.sin(r_off), np.cos(r_off)], axis=-1)}
+    err: dict[tuple[str, str], list[float]] = {}
+    print(f"{'stack@theta_i':28s} " + " ".join(f"{m + ' ' + p:>9s}" for p in planes
+                                                for m in models))
+    for name, stack in stacks(list(LOBE_STACKS)).items():
+        ref = angular.solve(stack)
+        for t in (30.0, 60.0):
+            ti = np.radians(t)
+            row = []
+            for p, wo in planes.items():
+                wi = np.broadcast_to([np.sin(ti), 0.0, np.cos(ti)], wo.shape)
+                truth = ref.f(wi, wo) * wo[:, 2:3]
+                for m, model in models.items():
+                    f = tm_core.brdf(stack, wi, wo, model=model) * wo[:, 2:3]
+                    e = float(np.abs(f - truth).sum() / truth.sum())
+                    err.setdefault((m, p), []).append(e)
+                    row.append(e)
+            print(f"{name + '@' + format(t, 'g'):28s} " + " ".join(f"{e:9.3f}" for e in row))
+    for (m, p), v in err.items():
+        print(f"{m:4s} {p:3s}-plane mean {np.mean(v):.3f} max {np.max(v):.3f}")
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("what", choices=("accuracy", "cost"))
+    p.add_argument("what", choices=("accuracy", "cost", "lobes"))
     p.add_argument("--orders", type=int, default=angular.DEFAULT_ORDERS)
     p.add_argument("--n-mu", type=int, default=angular.DEFAULT_N_MU)
     p.add_argument("--samples", type=int, default=20_000)
@@ -196,7 +246,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--recheck", type=int, default=0,
                    help="re-estimate failing pairs with this many walks (seed 7)")
     args = p.parse_args(argv)
-    accuracy(args) if args.what == "accuracy" else cost(args)
+    {"accuracy": accuracy, "cost": cost, "lobes": lobes}[args.what](args)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ is missed. ``--json PATH`` writes a summary (``-``: to stdout, the tables then g
 from __future__ import annotations
 
 import argparse
+import functools
 import gc
 import json
 import os
@@ -59,7 +60,7 @@ import numpy as np
 
 import tm_core
 from tm_core.kernels import tables
-from tm_core.models import ordinates, tmx
+from tm_core.models import angular, ordinates, tmx
 
 ROOT = Path(__file__).resolve().parents[1]
 BATCHES = (1, 1024, 100_000)
@@ -74,12 +75,22 @@ REPEATS = {"warm": {1: 21, 1024: 11, 100_000: 3}, "cold": {1: 5, 1024: 5, 100_00
 CLOCK = time.process_time
 
 
+#: The tmx the benchmark times: ``"tmx"``, or with ``--fit`` tmx with its lobes fitted to the
+#: angular solution (``Features(fit=True)``).
+TMX: dict[str, str | Callable[..., object]] = {"tmx": "tmx"}
+
+
+def _model(m: str):  # the model tm_core.lobes is given for the label ``m``
+    return TMX["tmx"] if m == "tmx" else m
+
+
 def tmx_caches() -> list:
-    """Every ``functools`` cache of the ``tm_core.models.tmx`` package and of
+    """Every cache of the ``tm_core.models.tmx`` and ``tm_core.models.angular`` packages and of
     ``tm_core.models.ordinates`` (module-level functions defined there that have
     ``cache_clear``)."""
+    pkgs = (tmx.__name__, angular.__name__)
     mods = [ordinates] + [m for name, m in sorted(sys.modules.items())
-                          if name == tmx.__name__ or name.startswith(tmx.__name__ + ".")]
+                          if name in pkgs or name.startswith(tuple(p + "." for p in pkgs))]
     out = []
     for mod in mods:
         for obj in vars(mod).values():
@@ -123,13 +134,13 @@ MISMATCHES: list[str] = []
 
 def time_pair(stack, mu: np.ndarray, mode: str, repeat: int) -> dict[str, float]:
     """Best CPU time of ``tm_core.lobes`` per model, the models called alternately."""
-    ref = {m: tm_core.lobes(stack, mu, model=m) for m in MODELS}  # fill every cache
+    ref = {m: tm_core.lobes(stack, mu, model=_model(m)) for m in MODELS}  # fill every cache
     best = dict.fromkeys(MODELS, np.inf)
     for r in range(repeat):
         for m in (MODELS if r % 2 == 0 else MODELS[::-1]):
             prepare(mode, m)
             t0 = CLOCK()
-            out = tm_core.lobes(stack, mu, model=m)
+            out = tm_core.lobes(stack, mu, model=_model(m))
             best[m] = min(best[m], CLOCK() - t0)
             if not (np.array_equal(out.energy, ref[m].energy)
                     and np.array_equal(out.alpha, ref[m].alpha)):
@@ -160,6 +171,7 @@ def time_fresh(path: Path, n: int, repeat: int) -> dict[str, float]:
 
 
 def peak_mib(stack, mu: np.ndarray, model: str, cold: bool) -> float:
+    model = _model(model)
     tm_core.lobes(stack, mu, model=model)  # caches filled
     if cold:
         clear_tmx()
@@ -193,7 +205,7 @@ def git_state() -> str:
     return head + (" + uncommitted changes in tm_core" if dirty else " (tm_core clean)")
 
 
-def load_stack(path: str) -> tm_core.Stack:
+def load_stack(path: str | Path) -> tm_core.Stack:
     """The ``tm_core.Stack`` of a stack file (validated as the CLI does)."""
     from service.schema import parse_stack
 
@@ -217,6 +229,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc peaks")
     ap.add_argument("--json", metavar="PATH", help="write a JSON summary (- for stdout)")
     ap.add_argument("--strict", action="store_true", help="exit 1 if a total misses the target")
+    ap.add_argument("--fit", action="store_true",
+                    help="time tmx with Features(fit=True): lobes fitted to the angular solution"
+                    " (not with the fresh mode)")
     ap.add_argument("--blas-threads", type=int, default=0, metavar="N",
                     help="re-run with OPENBLAS_NUM_THREADS=N (the pool is fixed when numpy is "
                     "imported); tmx's per-stack work is small-matrix BLAS, whose idle threads "
@@ -254,7 +269,7 @@ def _time_mode(mode: str, args: argparse.Namespace, stacks: dict, files: dict,
         s6 = sum(v["tm6"] for v in per.values())
         sx = sum(v["tmx"] for v in per.values())
         ratios = {k: v["tmx"] / v["tm6"] for k, v in per.items()}
-        wk = max(ratios, key=ratios.get)
+        wk = max(ratios, key=lambda k: ratios[k])
         tot += f" | {s6 * 1e3:9.3f} {sx * 1e3:9.3f} {sx / s6:6.2f}"
         worst += f" | {wk[:19]:>19s} {ratios[wk]:6.2f}"
         verdicts[n] = {
@@ -338,6 +353,10 @@ def main(argv: list[str] | None = None) -> int:
         rest = sys.argv[1:] if argv is None else list(argv)
         os.execve(sys.executable, [sys.executable, str(Path(__file__).resolve())] + rest, env)
     out = sys.stderr if args.json == "-" else sys.stdout
+    if args.fit:
+        if "fresh" in args.modes:
+            _parser().error("--fit: not with --modes fresh (the child process takes a name)")
+        TMX["tmx"] = functools.partial(tmx.stack_to_lobes, features=tmx.Features(fit=True))
 
     def say(*a: object) -> None:
         print(*a, file=out, flush=True)

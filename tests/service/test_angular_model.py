@@ -17,11 +17,11 @@ from service.cli import main
 from service.operations.defaults import MODELS, REFERENCE_MODELS
 from service.settings import Settings
 
-#: Isotropic scattering over a Lambertian-like conductor: a set-up of ~0.5 s (order 0 only).
+#: Isotropic scattering over smooth gold: an angular set-up of ~0.1 s (order 0 only).
 SPEC = {
     "layers": [
         {"type": "medium", "thickness": 1.0, "sigma_s": 0.8, "sigma_a": 0.05, "g": 0.0},
-        {"type": "conductor", "material": "gold", "alpha": 0.3},
+        {"type": "conductor", "material": "gold", "alpha": 0.0},
     ]
 }
 #: Twelve rough coats of distinct indices: the angular set-up is estimated at minutes.
@@ -74,6 +74,7 @@ def _problems(r) -> list[tuple[str, str]]:
     return [(p["loc"], p["msg"]) for p in r.json()["detail"]]
 
 
+@pytest.mark.slow  # the CPU slots' start-up: ~15 s at load 10
 def test_http_albedo_brdf_angular(client):
     r = client.post("/v1/albedo", json={"stack": SPEC, "theta_deg": [0, 60], "model": "angular"})
     assert r.status_code == 200, r.text
