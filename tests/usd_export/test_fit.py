@@ -257,3 +257,16 @@ def test_synthetic_fit_is_within_its_bounds(synthetic_model):
     e = fit_stack(gold, model=synthetic_model).errors
     assert e.albedo_rms < 0.02 and e.albedo_max < 0.072
     assert e.brdf_rel_l1 < 0.089
+
+
+def test_retroreflective_lobes_only_where_the_materialx_version_has_them():
+    from usd_export import fit_stack
+
+    stack = _coated()
+    portable = fit_stack(stack)                       # materialx "1.38", the default
+    newest = fit_stack(stack, materialx="1.39.5")
+    assert not portable.retro and newest.retro
+    assert all("retroreflective" not in [n for n, _, _ in lf.inputs()]
+               for lf in portable.network.leaves)
+    with pytest.raises(ValueError, match="materialx"):
+        fit_stack(stack, materialx="1.37")
