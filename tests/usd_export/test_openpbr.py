@@ -266,40 +266,6 @@ def test_reports_have_the_service_fields() -> None:
 
 # ---------------------------------------------------------------- against MaterialX's GLSL
 
-def _glsl_shader(text: str, material: str) -> object:
-    """MaterialX 1.39.5's GLSL of ``material`` for the headless harness (one directional light).
-
-    The harness's ``generate`` reads uniform values from a nodegraph feeding ``surface.bsdf``;
-    an ``open_pbr_surface`` has none, so its generated code keeps its uniform initializers.
-    """
-    import MaterialX as mx
-    import MaterialX.PyMaterialXGenGlsl as mx_glsl
-    import MaterialX.PyMaterialXGenShader as mx_gen
-
-    from tests.usd_export import glsl_harness as gh
-    from usd_export.materialx import data_library
-
-    doc = mx.createDocument()
-    mx.readFromXmlString(doc, text)
-    doc.setDataLibrary(data_library())
-    gen = mx_glsl.GlslShaderGenerator.create()
-    ctx = mx_gen.GenContext(gen)
-    ctx.registerSourceCodeSearchPath(mx.getDefaultDataSearchPath())
-    opts = ctx.getOptions()
-    opts.hwMaxActiveLightSources = 1
-    opts.hwSrgbEncodeOutput = False
-    mx_gen.HwShaderGenerator.bindLightShader(data_library().getNodeDef("ND_directional_light"),
-                                             1, ctx)
-    shader = gen.generate(material, doc.getNode(material), ctx)
-    mark = "gl_Position = u_viewProjectionMatrix * hPositionWorld;"
-    vertex = shader.getSourceCode(mx_gen.VERTEX_STAGE)
-    assert vertex.count(mark) == 1
-    vertex = vertex.replace(mark, "gl_Position = vec4(i_pixel, 0.0, 1.0);").replace(
-        "in vec3 i_position;", "in vec3 i_position;\nin vec2 i_pixel;", 1)
-    return gh.GeneratedShader(material, vertex, shader.getSourceCode(mx_gen.PIXEL_STAGE), {},
-                              "fis")
-
-
 @pytest.mark.slow
 def test_the_evaluator_is_materialxs_glsl() -> None:
     """Every part at once (metal, coat, tint, darkening, fuzz) on the harness's 550 (view,
@@ -308,6 +274,7 @@ def test_the_evaluator_is_materialxs_glsl() -> None:
     V - N (N.V), which is float32 rounding noise when V = N (measured: 0.083 instead of
     0.0028 at a light 80 deg off, against 0.0028 at a view 0.01 deg off)."""
     from tests.usd_export import glsl_harness as gh
+    from tests.usd_export.openpbr_glsl import glsl_shader
     from usd_export.openpbr import preview
     from usd_export.openpbr.files import OpenPBRMaterial, to_mtlx_bytes
 
@@ -319,7 +286,7 @@ def test_the_evaluator_is_materialxs_glsl() -> None:
     wi, wo = gh.grid()
     keep = wi[:, 2] < np.cos(np.radians(0.5))
     wi, wo = wi[keep], wo[keep]
-    got = gh.Renderer(_glsl_shader(text.decode(), "everything")).direct(wi, wo)
+    got = gh.Renderer(glsl_shader(text.decode(), "everything")).direct(wi, wo)
     want = op.evaluate(EVERYTHING, wi, wo)
     rel = np.abs(got - want) / np.maximum(np.abs(want), 1e-3)
     assert rel.max() < 3e-5, float(rel.max())
