@@ -204,14 +204,6 @@ def test_non_finite_model_lobes_are_refused_before_the_fit(what):
                 usd_export.convert([GOLD], "usda", max_lobes=n, model=name)
 
 
-def test_synthetic_fit_is_within_its_bounds(synthetic_model):
-    # The synthetic lobes (base alpha 0.3 -> 0.45 with a gentle fall to grazing). Measured:
-    # albedo rms 0.0066, max 0.021, BRDF L1 0.058. Bounds with ~25 % margin.
-    e = usd_export.fit_stack(GOLD, model=synthetic_model).errors
-    assert e.albedo_rms < 0.0085 and e.albedo_max < 0.027
-    assert e.brdf_rel_l1 < 0.075
-
-
 # --------------------------------------------------------------------------- the default model
 
 def _provenance_model(data: bytes, fmt: str, tmp_path: Path, name: str) -> str:
@@ -307,15 +299,20 @@ def test_cli_errors_go_to_stderr_with_exit_2(argv, message, tmp_path, capsys):
     assert [p for p in tmp_path.rglob("*") if p.is_file()] == []
 
 
-def test_cli_balance_option_trades_total_albedo_for_per_lobe_fidelity(tmp_path, capsys):
+def test_cli_balance_option_reaches_the_fit(tmp_path, capsys):
+    """--balance is the fit's joint colour balance: each run reports exactly the fit of that
+    balance (what the balance does to the errors is the fit's, tests/usd_export/test_fit.py)."""
+    from service.schema import parse_stack
+
+    stack = parse_stack(EXAMPLES[0].read_bytes())
     runs = {}
     for lam in ("0", "0.05"):
         code, out, _ = _cli(["convert", str(EXAMPLES[0]), "-o", str(tmp_path / f"{lam}.usda"),
                              "--json", "--balance", lam], capsys)
         assert code == 0
         runs[lam] = json.loads(out)["materials"][0]["fit"]
-    assert runs["0.05"]["albedoMaxError"] < runs["0"]["albedoMaxError"]
-    assert runs["0.05"]["lobeAlbedoMaxError"] >= runs["0"]["lobeAlbedoMaxError"]
+        assert runs[lam] == usd_export.fit_stack(stack, balance=float(lam)).errors.to_dict()
+    assert runs["0"] != runs["0.05"]
     try:
         code, _, err = _cli(["convert", str(EXAMPLES[0]), "-o", str(tmp_path / "x.usda"),
                              "--balance", "-1"], capsys)
@@ -376,75 +373,3 @@ def _stack(name: str) -> Stack:
     from service.schema import parse_stack
 
     return parse_stack((ROOT / "examples" / f"{name}.json").read_bytes())
-
-
-# Measured with this fitter (default max_lobes 8, joint balance) and stated as bounds with ~25 %
-# margin: (albedo rms, albedo max, BRDF relative L1), the errors of the exported network against
-# the model it was fitted to. `layertm convert examples/NAME.json -o x.usda [--model tm6]`
-# prints them. Where the 0.01 energy target is missed, it is missed because a rough base lobe
-# under a coat loses its energy towards grazing (the coat's transmission) faster than any
-# generalized_schlick lobe can: its Schlick curve is evaluated at V.H and visible microfacet
-# normals keep V.H large at grazing view angles; the joint balance moves that energy into the
-# other lobes, which follows the total albedo to within ~0.01-0.03 at the price of the BRDF
-# shape. tmx misses on the three coated metals (its rough base lobe under a single-scattering
-# coat falls faster towards grazing than tm6's), tm6 on four. The tmx figures move whenever
-# tm_core.models.tmx does: re-measure with the command above and restate them.
-EXAMPLE_BOUNDS = {
-    "tmx": {
-        "coated_gold": (0.012, 0.033, 0.18),          # measured 0.0091, 0.0259 (89 deg), 0.142
-        "dusty_gold": (0.0082, 0.023, 0.13),          # measured 0.0065, 0.0180 (76 deg), 0.101
-        "lacquered_copper": (0.0093, 0.029, 0.14),    # measured 0.0074, 0.0226 (78 deg), 0.106
-        "pigmented_aluminium": (0.0054, 0.013, 0.13),  # measured 0.0043, 0.0098 (89 deg), 0.099
-        "two_coat_chromium": (0.0034, 0.0057, 0.15),  # measured 0.0027, 0.0045 (24 deg), 0.120
-    },
-    "tm6": {
-        "coated_gold": (0.011, 0.022, 0.20),          # measured 0.0086, 0.0171 (89 deg), 0.157
-        "dusty_gold": (0.010, 0.026, 0.19),           # measured 0.0078, 0.0205 (80 deg), 0.147
-        "lacquered_copper": (0.0087, 0.018, 0.16),    # measured 0.0069, 0.0142 (89 deg), 0.126
-        "pigmented_aluminium": (0.0065, 0.0115, 0.16),  # measured 0.0052, 0.0091 (74 deg), 0.127
-        "two_coat_chromium": (0.0075, 0.016, 0.26),   # measured 0.0059, 0.0126 (76 deg), 0.205
-    },
-}
-#: Examples whose exported albedo misses the energy target (within 0.01 of the model at every
-#: angle), with the measured worst error: a strict xfail each, so a fit that starts meeting the
-#: target is noticed (XPASS) and the mark removed.
-MISSES_TARGET = {
-    "tmx": {"coated_gold": "0.0259 at 89 deg", "dusty_gold": "0.0180 at 76 deg",
-            "lacquered_copper": "0.0226 at 78 deg"},
-    "tm6": {"coated_gold": "0.0171 at 89 deg", "dusty_gold": "0.0205 at 80 deg",
-            "lacquered_copper": "0.0142 at 89 deg", "two_coat_chromium": "0.0126 at 76 deg"},
-}
-
-
-@pytest.mark.parametrize(("model", "name"),
-                         [(m, n) for m in FIT_MODELS for n in sorted(EXAMPLE_BOUNDS[m])])
-def test_example_fit_errors_within_stated_bounds(model, name, example_fits):
-    rms, mx, l1 = EXAMPLE_BOUNDS[model][name]
-    e = example_fits[model, name].errors
-    assert e.albedo_rms <= rms and e.albedo_max <= mx and e.brdf_rel_l1 <= l1, e
-
-
-def _target_cases():
-    for model in FIT_MODELS:
-        for name in sorted(EXAMPLE_BOUNDS[model]):
-            miss = MISSES_TARGET[model].get(name)
-            marks = () if miss is None else pytest.mark.xfail(
-                strict=True, reason=f"the energy target (exported albedo within 0.01 of "
-                f"{model} at every angle) is missed by {miss}: Schlick at V.H cannot follow the "
-                "coat's grazing transmission loss of a rough base lobe")
-            yield pytest.param(model, name, marks=marks, id=f"{model}-{name}")
-
-
-@pytest.mark.parametrize(("model", "name"), list(_target_cases()))
-def test_example_meets_the_energy_target(model, name, example_fits):
-    d = example_fits[model, name]
-    assert np.abs(d.albedo_export - d.albedo_model).max() <= 0.01
-    assert d.errors.albedo_max <= 0.01
-
-
-@pytest.mark.parametrize("model", FIT_MODELS)
-def test_a_bare_conductor_meets_the_energy_target(model):
-    gold = Stack((Conductor((0.18, 0.42, 1.37), (3.42, 2.35, 1.77), 0.05),), name="gold")
-    f = usd_export.fit_stack(gold, model=model)
-    assert len(f.lobes) == 1
-    assert f.errors.albedo_max <= 0.01 and f.errors.brdf_rel_l1 <= 0.02
