@@ -288,5 +288,5 @@ def test_both_writers_refuse_a_node_materialx_does_not_declare():
     spec = MaterialSpec("Bad", net, {}, preview_params(net.leaves, NORMAL[:2]))
     for write in (lambda: materialx.to_mtlx_bytes([spec]),
                   lambda: usd.to_usd_bytes([spec], "usda")):
-        with pytest.raises(RuntimeError, match="does not validate.*colour0"):
+        with pytest.raises(RuntimeError, match=r"does not validate.*colour0"):
             write()
