@@ -1,4 +1,5 @@
-"""Fit targets -> ``generalized_schlick_bsdf`` parameters (pure NumPy).
+"""Fit targets -> ``generalized_schlick_bsdf`` parameters (pure NumPy; ~600 lines: the energy
+model, its solvers and the joint balance share their moment arrays).
 
 The model's lobes have energies (and, for tm6 and tmx, roughnesses) that depend on the incident
 angle; a MaterialX network has constants. Each exported lobe (one model lobe or a merged group,
@@ -12,19 +13,22 @@ angle; a MaterialX network has constants. Each exported lobe (one model lobe or 
   and the node ``weight`` w, chosen so that the lobe's *rendered* directional albedo -- the
   integral of w D F G2 comp / (4 N.V) with MaterialX's energy compensation
   comp = 1 + F (1 - Ess) / Ess, see :mod:`usd_export.network` -- follows the group's energy over
-  the fit angles (least squares, or minimax where that meets ``ENERGY_TARGET``). The energy
+  the fit angles (least squares, or minimax where that meets ``ENERGY_TARGET``); under a
+  coat (``fit_targets(under=coat)``) the integral carries the coat's throughput at each
+  quadrature node, so it is the albedo that reaches the viewer through MaterialX's layer. The
+  energy
   model is quadratic in the colours (comp contains F); w < 1 with brighter colours lets the
   compensation keep a dim rough lobe's albedo flat in mu. (w, exponent) are scanned on grids
   (one per lobe, shared by the channels), the colours solved per channel by Gauss-Newton
   (:func:`fit_targets`);
-* then (``balance``) all lobes' colours are re-solved together so that their *sum* follows the
-  model's total albedo, each lobe held near its own target with weight lam (:func:`_balance`):
-  a lobe that cannot follow its target alone (a rough base lobe under a coat keeps too much
-  energy at grazing, because the Schlick curve sees V.H, not N.V) is compensated by the others.
+* then (``balance``) all lobes' colours are re-solved together so that their *sum* (plus the
+  coat's difference to its model lobe, ``offset``) follows the model's total albedo, each lobe
+  held near its own target with weight lam (:func:`_balance`).
+* ``fixed=True`` (the topology-constrained fit): weight 1, exponent 5, least squares only.
 
 The parameters are rounded to ``SIG_DIGITS`` significant digits before the albedo that is
 reported is computed, so the reported albedo is the one of the parameters written. docs/export.md
-("The fit") describes what the exported network can and cannot follow.
+(section 11) describes what the exported network can and cannot follow.
 """
 
 from __future__ import annotations

@@ -1,19 +1,26 @@
-"""NumPy evaluator of the exported network, as MaterialX 1.39.5's GLSL computes it (in float64).
+"""The exported network as a tree of MaterialX nodes, and its NumPy evaluator as MaterialX
+1.39.5's GLSL computes it (in float64). One module for the nodes and their evaluation (~850
+lines): the writers, the fitter and the tests read both together.
 
-The exported material is a sum (``add_bsdf``) of ``generalized_schlick_bsdf`` lobes with
-``color82 = 1``, isotropic roughness ``(alpha, alpha)`` and optional ``retroreflective``. This
-module restates, in vectorised NumPy, what ``pbrlib/genglsl/mx_generalized_schlick_bsdf.glsl`` and
-``lib/mx_microfacet_specular.glsl`` compute for direct lighting (``CLOSURE_TYPE_REFLECTION``):
+A material is a :class:`Network`: a tree whose leaves are BSDF nodes (frozen dataclasses with
+their MaterialX ``category`` and ``inputs()``: :class:`GSLobe` = ``generalized_schlick_bsdf``,
+:class:`DielectricBsdf`, :class:`OrenNayarBsdf`) and whose inner nodes are :class:`Layer`
+(``layer``: top + base * top throughput) and :class:`Add` (``add``). This module restates, in
+vectorised NumPy, what ``pbrlib/genglsl/mx_*_bsdf.glsl`` and ``lib/mx_microfacet_specular.glsl``
+compute for direct lighting (``CLOSURE_TYPE_REFLECTION``), per microfacet leaf:
 
-    f cos(theta_o) = weight D(H) F(V.H) G2(N.L, N.V) comp / (4 N.V)               (per lobe)
-    F(x)   = color0 + (color90 - color0) (1 - x)^exponent        (Hoffman-Schlick, F82 term = 0
-                                                                  because color82 = 1)
+    f cos(theta_o) = weight D(H) F(V.H) G2(N.L, N.V) comp / (4 N.V)
+    F(x)   = color0 + (color90 - color0) (1 - x)^exponent   (Hoffman-Schlick, F82 term = 0
+             because color82 = 1), or the exact dielectric Fresnel for ``dielectric_bsdf``
     G2     = height-correlated Smith,
              2 NL NV / (NV sqrt(a2 + (1-a2) NL^2) + NL sqrt(a2 + (1-a2) NV^2))
     comp   = 1 + F (1 - Ess) / Ess,  Ess = Ess(N.V, alpha): MaterialX's rational fit
              ``mx_ggx_dir_albedo_analytic`` with F0 = F90 = 1 (the default
              DIRECTIONAL_ALBEDO_METHOD 0) -- MaterialX's multiple-scattering compensation
-             (docs/export.md, section 9).
+
+and each node's throughput (what a ``layer`` above multiplies the base by): 1 - weight
+(F0 A + F90 B) comp for the microfacet leaves (the Schlick one averaged over RGB), 0 for
+Oren-Nayar, the product for a layer, max(t1 + t2 - 1, 0) for an add (docs/export.md, section 9).
 
 ``V`` is the direction to the viewer (our ``wi``), ``L`` the light (our ``wo``). A retroreflective
 lobe replaces V by reflect(-V, N) = flip(V) before everything else. GLSL clamps
@@ -21,11 +28,11 @@ N.V, N.L, V.H to [1e-8, 1], alpha to [1e-8, 1] and colours to >= 0; so do we. Di
 horizon give 0 (a light below the surface does not illuminate it).
 
 This evaluator is the measuring stick of the fit (``usd_export.fit``): the fit errors stored in
-the exported files compare it with the model, so it must agree with MaterialX, not with us. The
-tests read the Ess coefficients and the Fresnel and compensation expressions from the installed
-MaterialX's GLSL source. Below: a deterministic quadrature of one lobe's reflected hemisphere
-(:func:`vndf_quadrature`) and the albedo moments the fitter works with (:func:`schlick_moments`,
-:func:`energy_from_moments`).
+the exported files compare it with the model, so it must agree with MaterialX, not with us
+(tests/usd_export/test_glsl.py compares it with MaterialX's compiled GLSL). Below: a
+deterministic quadrature of one lobe's reflected hemisphere (:func:`vndf_quadrature`, also
+under a coat), the albedo moments the fitter works with (:func:`schlick_moments`,
+:func:`energy_from_moments`), and the albedo of a network (:func:`albedo`, :func:`leaf_albedos`).
 """
 
 from __future__ import annotations

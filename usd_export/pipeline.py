@@ -1,11 +1,13 @@
 """Stack -> fitted network, with the fit errors measured against the model.
 
-:func:`fit_stack` runs the model on the fit angles, refuses non-finite lobes, turns the lobes
-into targets (one per model lobe: its directional albedo per angle, its roughness per angle, its
-retro flag; the exact top-interface lobe keeps its exact alpha), merges them
-(:func:`usd_export.merge.merge_targets`), fits each group (:func:`usd_export.fit.fit_targets`)
-and measures the result with the NumPy evaluator of the exported network
-(:mod:`usd_export.network`); the errors are rounded to 4 significant digits:
+:func:`fit_stack` runs the model on the fit angles, refuses non-finite lobes, writes a
+dielectric top interface as a neutral ``dielectric_bsdf`` coat, turns the other lobes into
+targets (one per model lobe: its directional albedo per angle, its roughness per angle, its
+retro flag), merges them (:func:`usd_export.merge.merge_targets`; or splits them into a given
+topology, :func:`usd_export.merge.topology_groups`), fits each group under the coat
+(:func:`usd_export.fit.fit_targets`), layers the coat over their sum, and measures the result
+with the NumPy evaluator of the exported network (:mod:`usd_export.network`); the errors are
+rounded to 4 significant digits:
 
 * albedo: exported minus model directional albedo on ``FIT_THETA_DEG`` (0..88 deg every 2 deg,
   and 89 deg), RMS and max over angles and channels, and the angle of the max;
