@@ -290,3 +290,25 @@ def test_the_evaluator_is_materialxs_glsl() -> None:
     want = op.evaluate(EVERYTHING, wi, wo)
     rel = np.abs(got - want) / np.maximum(np.abs(want), 1e-3)
     assert rel.max() < 3e-5, float(rel.max())
+
+
+@pytest.mark.slow
+def test_usds_own_materialx_support_reads_both_files(files: dict[str, bytes],
+                                                     tmp_path: Path) -> None:
+    """usdMtlx (usd-exchange's USD build, in its side venv) opens the .mtlx as USD materials
+    whose surface is the OpenPBR node, and USD's validators find nothing wrong in the .usda."""
+    from tests.usd_export import mtlx_versions as mv
+
+    (tmp_path / "lib.mtlx").write_bytes(files["mtlx"])
+    (tmp_path / "lib.usda").write_bytes(files["usda"])
+    try:
+        rep = mv.usd_probe([tmp_path / "lib.mtlx"], [tmp_path / "lib.usda"])
+    except (OSError, RuntimeError) as e:  # no registry to make the venv from
+        pytest.skip(f"usd-exchange venv unavailable: {e}")
+    assert rep["usd"][str(tmp_path / "lib.usda")]["errors"] == []
+    m = rep["mtlx"][str(tmp_path / "lib.mtlx")]
+    assert m["materials"] == ["/MaterialX/Materials/bare_gold", "/MaterialX/Materials/coated_gold"]
+    opbr = [s["path"] for s in m["shaders"] if s["id"] == "ND_open_pbr_surface_surfaceshader"]
+    for name in ("bare_gold", "coated_gold"):   # the shader, and its instance in the material
+        assert [p for p in opbr if p.endswith(f"SR_{name}")] != [], opbr
+    assert {s["id"] for s in m["shaders"]} == {"ND_open_pbr_surface_surfaceshader"}, m
