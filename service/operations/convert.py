@@ -74,7 +74,7 @@ def convert_stacks(
     version = check_options(target, materialx)
     if target == openpbr.TARGET:
         result: usd_export.ConvertResult = openpbr.convert_openpbr(
-            stacks, fmt, names=names, model=model, sphere=sphere)
+            stacks, fmt, names=names, model=model, sphere=sphere, materialx=version)
         return result
     if balance is None:
         balance = usd_export.BALANCE

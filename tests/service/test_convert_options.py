@@ -132,7 +132,9 @@ def test_http_openpbr_is_the_exporters_file(client: TestClient) -> None:
                                          "target": "openpbr", "materialx": "1.39.5"})
     assert r.status_code == 200, r.text
     assert r.headers["content-type"] == "application/xml"
-    assert r.content == convert_openpbr([parse_stack(BARE_GOLD)], "mtlx").data
+    assert r.content == convert_openpbr([parse_stack(BARE_GOLD)], "mtlx",
+                                        materialx="1.39.5").data
+    assert b"&quot;materialx&quot;:&quot;1.39.5&quot;" in r.content   # the release asked for
     assert b"<open_pbr_surface" in r.content
 
 

@@ -180,6 +180,10 @@ def test_convert_refuses_bad_arguments() -> None:
         convert_openpbr([], "mtlx")
     with pytest.raises(ValueError, match=r"^names: "):
         convert_openpbr([BARE], "mtlx", names=["a", "b"])
+    with pytest.raises(ValueError, match=r"^materialx: .*1\.39 or later.*got 1\.38"):
+        convert_openpbr([BARE], "mtlx", materialx="1.38")
+    with pytest.raises(ValueError, match=r"^materialx: must be one of"):
+        convert_openpbr([BARE], "mtlx", materialx="2.0")
 
 
 @pytest.mark.slow

@@ -19,7 +19,7 @@ import numpy as np
 
 import tm_core
 from tm_core.api import DEFAULT_MODEL
-from usd_export import layertm_version, library_names, stack_to_json, usd
+from usd_export import layertm_version, library_names, stack_to_json, usd, versions
 from usd_export.network import GSLobe
 from usd_export.openpbr import surface
 from usd_export.openpbr.fitting import OpenPBRFit, fit_openpbr
@@ -68,16 +68,17 @@ def _fit_errors(errors: FitErrors) -> dict[str, float]:
     return {k: v for k, v in errors.to_dict().items() if k != "lobeAlbedoMaxError"}
 
 
-def provenance(stack: tm_core.Stack, fit: OpenPBRFit) -> dict[str, Any]:
+def provenance(stack: tm_core.Stack, fit: OpenPBRFit, materialx: str = MIN_MATERIALX
+               ) -> dict[str, Any]:
     """The provenance record of one OpenPBR material (the lobe target's keys that apply, and
-    ``target``)."""
+    ``target``); ``materialx`` is the release asked for (the file needs ``MIN_MATERIALX``)."""
     return {
         "sourceStack": stack_to_json(stack),
         "layertmVersion": layertm_version(),
         "target": TARGET,
         "model": fit.model,
         "modelLobeCount": int(fit.n_model_lobes),
-        "materialx": MIN_MATERIALX,
+        "materialx": materialx,
         "minMaterialXVersion": MIN_MATERIALX,
         "preview": "UsdPreviewSurface single-lobe approximation (lossy)",
         "fit": {**_fit_errors(fit.errors), "thetaGridDeg": "0:88:2,89"},
@@ -98,7 +99,7 @@ def preview(s: OpenPBRSurface) -> usd.PreviewParams:
 
 def convert_openpbr(stacks: Sequence[tm_core.Stack], fmt: str, *,
                     names: Sequence[str] | None = None, model: str = DEFAULT_MODEL,
-                    sphere: bool = True) -> Any:
+                    sphere: bool = True, materialx: str = MIN_MATERIALX) -> Any:
     """Fit one ``open_pbr_surface`` per stack and serialise them as one material library.
 
     Parameters
@@ -110,6 +111,10 @@ def convert_openpbr(stacks: Sequence[tm_core.Stack], fmt: str, *,
     model : str                           the tm_core model fitted (default tmx), recorded in the
                                           provenance
     sphere : bool                         add a preview sphere per material (USD formats)
+    materialx : str                       the oldest MaterialX that must read the files, one of
+                                          ``usd_export.versions.MATERIALX_VERSIONS`` with
+                                          ``open_pbr_surface`` (1.39 or later; recorded in the
+                                          provenance; the document is version 1.39 in any case)
 
     Returns
     -------
@@ -118,11 +123,15 @@ def convert_openpbr(stacks: Sequence[tm_core.Stack], fmt: str, *,
 
     Raises
     ------
-    ValueError   bad ``fmt`` or ``names`` length, no stacks, a stack without a conductor base or
-                 one the model rejects (the message names the parameter).
+    ValueError   bad ``fmt``, ``materialx`` (1.38 has no ``open_pbr_surface``) or ``names``
+                 length, no stacks, a stack without a conductor base or one the model rejects
+                 (the message names the parameter).
     """
     from usd_export import ConvertResult
 
+    if not versions.supports(materialx, "open_pbr_surface"):
+        raise ValueError(f"materialx: the openpbr target needs MaterialX {MIN_MATERIALX} or later "
+                         f"(open_pbr_surface), got {materialx}")
     stacks = list(stacks)
     final = library_names(stacks, fmt, names)   # checks fmt, stacks and names
     fits = [fit_openpbr(s, model) for s in stacks]
@@ -130,7 +139,7 @@ def convert_openpbr(stacks: Sequence[tm_core.Stack], fmt: str, *,
                                   f.model) for name, f in zip(final, fits, strict=True))
     from usd_export.openpbr.files import OpenPBRMaterial, to_mtlx_bytes, to_usd_bytes
 
-    mats = [OpenPBRMaterial(name, f.surface, provenance(stack, f), preview(f.surface))
+    mats = [OpenPBRMaterial(name, f.surface, provenance(stack, f, materialx), preview(f.surface))
             for name, stack, f in zip(final, stacks, fits, strict=True)]
     data = to_mtlx_bytes(mats) if fmt == "mtlx" else to_usd_bytes(mats, fmt, sphere)
     # ConvertResult types its reports as the lobe target's MaterialReport; these have the
