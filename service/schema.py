@@ -705,9 +705,10 @@ def _merge_channels(problems: list[Problem]) -> list[Problem]:
     while i < len(problems):
         p = problems[i]
         trio = problems[i : i + 3]
-        head, sep, tail = p.loc.partition("[0]")
+        head, sep, tail = p.loc.rpartition("[0]")   # the channel index: the last one
         if (
             sep
+            and "." in head                            # a field's channels, not layers[0..2]
             and "[" not in tail
             and len(trio) == 3
             and [q.loc for q in trio] == [f"{head}[{c}]{tail}" for c in range(3)]

@@ -512,3 +512,12 @@ def test_an_object_that_is_no_texture_reference_keeps_the_number_messages():
     assert problems(with_layer(1, thickness={"r": 1})) == [
         "layers[1].thickness: must be a number, got an object"]
     assert problems(with_layer(1, g=1.5)) == ["layers[1].g: must be in (-1, 1)"]
+
+
+def test_three_channels_with_one_problem_are_one_problem_on_any_layer():
+    doc = with_layer(2, ior=1e400, k=3)
+    assert problems(json.dumps(doc, allow_nan=True).replace("Infinity", "1e400")) == [
+        "layers[2].ior: must be finite (no NaN or infinity)"]
+    same = {"type": "medium", "thickness": 1, "sigma_s": 1, "g": 1.5}
+    assert problems({"layers": [same, same, same, GOLD]}) == [
+        f"layers[{i}].g: must be in (-1, 1)" for i in range(3)]
