@@ -12,13 +12,14 @@ What is set from the physics and what is fitted (docs/openpbr.md):
 * **fuzz** (``fuzz_weight``, ``fuzz_color``, ``fuzz_roughness``), fitted when a medium scatters
   (optical depth of scattering > ``FUZZ_MIN_DEPTH``): the retro- and wide-scattered light.
 
-Objective (bounded least squares, ``scipy.optimize.least_squares``): the directional albedo on
-``usd_export.fit.FIT_THETA_DEG`` (0-89 deg, every channel), weighted by ``ALBEDO_WEIGHT``, plus
-the relative L2 difference of f cos(theta_o) on the BRDF grid of the lobe network's error
-(``usd_export.pipeline.brdf_grid``, theta_i 0-80 deg), both without the coat's own reflection
-(fixed, and sharp enough to swamp the rest of an L2 norm). The errors reported are those of the
-lobe target, on the whole BSDF (``usd_export.pipeline.FitErrors``; ``lobe_max`` is 0: there
-are no lobes).
+Objective: the directional albedo on ``usd_export.fit.FIT_THETA_DEG`` (0-89 deg, every
+channel; the coat included), weighted by ``ALBEDO_WEIGHT``, plus the relative L2 difference of
+f cos(theta_o) on a coarser copy of the lobe network's BRDF grid (``usd_export.pipeline.brdf_grid``
+at ``FIT_GRID``, theta_i 0-80 deg) without the coat's own reflection on either side (fixed, and
+sharp enough to swamp the rest of an L2 norm). It is minimised by a projected Levenberg-Marquardt
+(:func:`_solve`), the metal first, then the fuzz (:func:`fit_openpbr`). The errors reported are
+the lobe target's measures on the whole BSDF and the full grid (``usd_export.pipeline.FitErrors``;
+``lobe_max`` is 0: there are no lobes, and the provenance leaves it out).
 """
 
 from __future__ import annotations
