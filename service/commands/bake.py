@@ -47,6 +47,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "a whole). Runs on a local Dask cluster (one worker process per CPU; --workers 1: in "
         "this process) or on an existing one (--scheduler). Re-running into the same OUT/ "
         "reuses the finished tiles.",
+        epilog="Example: layertm bake examples/textured/dusty_gold_textured.json -o "
+        "dusty_textured/ --workers 1 (docs/bake.md explains the grid, the error bound and the "
+        "files).",
     )
     p.add_argument("stack", metavar="STACK.json", help="textured stack file (JSON)")
     p.add_argument("-o", "--output", required=True, metavar="OUT/",
