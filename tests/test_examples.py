@@ -1,4 +1,5 @@
-"""Every shipped stack file is valid: it parses through the one schema into a tm_core.Stack."""
+"""Every shipped stack file is valid: it parses through the one schema into a tm_core.Stack
+(a textured one, for ``layertm bake``, once its texture references have values)."""
 
 from __future__ import annotations
 
@@ -21,13 +22,33 @@ def test_there_are_examples_and_a_validation_suite():
     assert {"fig1_g090.json", "fig1_g000.json"} <= {p.name for p in suite}
 
 
-@pytest.mark.parametrize("path", FILES, ids=lambda p: str(p.relative_to(ROOT)))
+def _textured(path: Path) -> bool:
+    """A stack for ``layertm bake``: some field is a texture reference."""
+    return bool(parse_spec(path.read_bytes()).textures())
+
+
+@pytest.mark.parametrize("path", [p for p in FILES if not _textured(p)],
+                         ids=lambda p: str(p.relative_to(ROOT)))
 def test_example_parses(path: Path):
     stack = parse_stack(path.read_bytes())
     assert isinstance(stack, tm_core.Stack)
     assert stack.n_channels == 3
     assert isinstance(stack.layers[-1], tm_core.Conductor)  # tm6 can evaluate every example
     assert stack.name == path.stem  # the file name is the material name
+
+
+@pytest.mark.parametrize("path", [p for p in FILES if _textured(p)],
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_textured_example_parses_and_its_maps_ship_with_it(path: Path):
+    """A textured stack (the bake's input): every reference names a file next to it, and one
+    texel's values give a valid stack (the references' offsets, texel 0)."""
+    spec = parse_spec(path.read_bytes())
+    refs = spec.textures()
+    assert refs and spec.name == path.stem
+    for field, ref in refs:
+        assert (path.parent / ref.texture).is_file(), (field, ref.texture)
+    stack = spec.to_core({field: ref.offset for field, ref in refs})
+    assert isinstance(stack, tm_core.Stack) and isinstance(stack.layers[-1], tm_core.Conductor)
 
 
 def test_fig1_stacks_are_the_paper_configuration():
