@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TypeVar
 
 from service.schema import MAX_LAYERS, MAX_NAME_CHARS
 
@@ -87,32 +88,28 @@ DEFAULT_CACHE_BYTES = 256 * 2**20
 DEFAULT_QUICK_SECONDS = 0.5
 
 
-def _int_env(environ: Mapping[str, str], name: str, default: int, lo: int, hi: int) -> int:
+N = TypeVar("N", int, float)
+
+
+def _env_number(
+    environ: Mapping[str, str], name: str, default: N, lo: N, hi: N, kind: type[N]
+) -> N:
+    """``environ[name]`` as ``kind`` (int or float) in [lo, hi]; ``default`` if unset or empty."""
     raw = environ.get(name, "").strip()
     if not raw:
         return default
     try:
-        value = int(raw)
+        value = kind(raw)
     except ValueError:
-        raise ValueError(f"{name}: must be an integer, got {raw!r}") from None
-    if not lo <= value <= hi:
-        raise ValueError(f"{name}: must be in [{lo}, {hi}], got {value}")
-    return value
-
-
-def _float_env(
-    environ: Mapping[str, str], name: str, default: float, lo: float, hi: float
-) -> float:
-    raw = environ.get(name, "").strip()
-    if not raw:
-        return default
-    try:
-        value = float(raw)
-    except ValueError:
-        raise ValueError(f"{name}: must be a number, got {raw!r}") from None
+        noun = "an integer" if kind is int else "a number"
+        raise ValueError(f"{name}: must be {noun}, got {raw!r}") from None
     if not lo <= value <= hi:  # also refuses nan
         raise ValueError(f"{name}: must be in [{lo:g}, {hi:g}], got {raw}")
     return value
+
+
+def _int_env(environ: Mapping[str, str], name: str, default: int, lo: int, hi: int) -> int:
+    return _env_number(environ, name, default, lo, hi, int)
 
 
 @dataclass(frozen=True, slots=True)
@@ -180,7 +177,9 @@ class Settings:
             api_key=key or None,
             cpu_threads=threads,
             queue_max=_int_env(env, "LAYERTM_QUEUE_MAX", 2 * threads, 0, 4096),
-            queue_seconds=_float_env(env, "LAYERTM_QUEUE_SECONDS", DEFAULT_QUEUE_SECONDS, 0, 600),
+            queue_seconds=_env_number(
+                env, "LAYERTM_QUEUE_SECONDS", DEFAULT_QUEUE_SECONDS, 0.0, 600.0, float
+            ),
             slot_memory_bytes=memory_mb << 20,
             cache_bytes=min(DEFAULT_CACHE_BYTES, (memory_mb << 20) // 3),
         )

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -243,3 +244,12 @@ def test_the_estimate_bounds_the_measured_cpu_time() -> None:
         measured = time.process_time() - t
         ratios.append(cost.estimate(work).seconds / measured)
     assert all(1 / 1.5 <= r <= 5.0 for r in ratios), ratios
+
+
+def test_queue_seconds_from_the_environment() -> None:
+    assert Settings.from_env({"LAYERTM_QUEUE_SECONDS": "2.5"}).queue_seconds == 2.5
+    assert Settings.from_env({}).queue_seconds == Settings().queue_seconds == 0.5
+    for raw, why in (("x", "must be a number"), ("nan", "must be in [0, 600]"),
+                     ("-1", "must be in [0, 600]")):  # fmt: skip
+        with pytest.raises(ValueError, match=rf"LAYERTM_QUEUE_SECONDS: {re.escape(why)}"):
+            Settings.from_env({"LAYERTM_QUEUE_SECONDS": raw})
