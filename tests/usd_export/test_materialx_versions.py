@@ -82,6 +82,19 @@ def test_default_export_loads_validates_and_generates(exports: dict[str, bytes],
     assert len(report.generated) == 1
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("version", mv.VERSIONS)
+def test_a_textured_layered_document_loads_validates_and_generates(version: str) -> None:
+    """The bake's kind of document (image, extract, convert, texcoord nodes feeding a coat over
+    a sum) at the default: the same in every release."""
+    from tests.usd_export.test_textures import SPEC
+    from usd_export import materialx
+
+    _installed(version)
+    report = mv.check(version, {"textured": materialx.to_mtlx_bytes([SPEC])})["textured"]
+    assert report.failures() == [] and list(report.generated) == ["Baked"]
+
+
 #: What each older release says of a 1.39.5 document (measured): 1.38.10 refuses the 1.39
 #: document as a future version, 1.39.0-1.39.4 the input their node definition lacks.
 REFUSALS_1395 = {
