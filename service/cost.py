@@ -121,6 +121,7 @@ class Estimate:
 
 # tmx: least upper bound of the measured cold jobs (bench_cost.py --fit), in seconds
 _TMX_BASE = 0.051
+_TMX_COMPONENT = 0.008  # per active component, whatever the ordinates (63 smooth coats: 1.55 s)
 _TMX_ROUGH = 0.024  # per rough interface x (ordinates / 64)^2
 _TMX_SMOOTH = 0.011  # per smooth interface x (ordinates / 64)^2
 _TMX_MEDIUM = 0.035  # per medium x (ordinates / 64)^2
@@ -129,8 +130,8 @@ _TMX_ANGLE = 9.2e-5  # per angle x component
 _TMX_DIRECTION = 3.5e-6  # per outgoing direction x component
 # tm6 and belcour (one set of coefficients: the larger of the two)
 _TM6_BASE = 0.022
-_TM6_ANGLE = 6e-5  # per angle x component
-_TM6_DIRECTION = 2e-6  # per outgoing direction x component
+_TM6_ANGLE = 1e-4  # per angle x component (31 coat+medium pairs, 256 angles: 0.78-1.6 s)
+_TM6_DIRECTION = 3.5e-6  # per outgoing direction x component
 # angular: per direction pair (table look-up and cosine series; docs/angular.md)
 _ANGULAR_PAIR = 1e-5
 # the lobe network's fit (convert, preview)
@@ -147,6 +148,7 @@ def _tmx_setup(sc: StackCost) -> float:
     n2 = (sc.ordinates / 64) ** 2
     return (
         _TMX_BASE
+        + _TMX_COMPONENT * sc.components
         + n2 * (_TMX_ROUGH * sc.rough_interfaces + _TMX_SMOOTH * sc.smooth_interfaces
                 + _TMX_MEDIUM * sc.media)
         + _TMX_PARTIAL * (sc.components / 64) ** 2
