@@ -127,7 +127,7 @@ _TMX_SMOOTH = 0.011  # per smooth interface x (ordinates / 64)^2
 _TMX_MEDIUM = 0.035  # per medium x (ordinates / 64)^2
 _TMX_PARTIAL = 0.271  # x (components / 64)^2
 _TMX_ANGLE = 9.2e-5  # per angle x component
-_TMX_DIRECTION = 3.5e-6  # per outgoing direction x component
+_TMX_DIRECTION = 9e-6  # per outgoing direction x component (4096 x 64: 1.2-2.3 s)
 # tm6 and belcour (one set of coefficients: the larger of the two)
 _TM6_BASE = 0.022
 _TM6_ANGLE = 1e-4  # per angle x component (31 coat+medium pairs, 256 angles: 0.78-1.6 s)
