@@ -87,6 +87,7 @@ __all__ = [
     "parse_stack",
     "problems_from_error_dicts",
     "problems_from_validation_error",
+    "textured_stack_schema",
 ]
 
 #: Upper bound on the number of layers in one stack (a guard against abuse, not a model limit).
@@ -162,9 +163,6 @@ class TextureRef(BaseModel):
     offset: Number = Field(0.0, description="value = offset + scale * texel")
 
 
-#: JSON Schema of a texture reference, inlined where a field type writes its own schema.
-_TEXTURE_SCHEMA: dict[str, Any] = TextureRef.model_json_schema()
-
 #: The two forms of a numeric layer field: a number, or a texture reference (a JSON object).
 _FORMS = ("number", "texture")
 
@@ -205,7 +203,8 @@ _JSON_BOUNDS = {"ge": "minimum", "gt": "exclusiveMinimum", "le": "maximum",
 
 def _spectral(description: str, **bounds: float) -> Any:
     """A spectral value: a number or an RGB triple, each channel a finite number within bounds
-    or a texture reference; one texture reference stands for the three channels."""
+    or a texture reference; one texture reference stands for the three channels (the JSON
+    Schema states the numbers only: see ``Alpha``)."""
     item = Annotated[
         Annotated[float, Strict(), Field(allow_inf_nan=False, **bounds), Tag("number")]
         | Annotated[TextureRef, Tag("texture")],
@@ -214,10 +213,8 @@ def _spectral(description: str, **bounds: float) -> Any:
     num_schema: dict[str, Any] = {"type": "number"}
     num_schema.update((json_key, bounds[key]) for key, json_key in _JSON_BOUNDS.items()
                       if key in bounds)
-    texture = _TEXTURE_SCHEMA
-    array = {"type": "array", "items": {"anyOf": [num_schema, texture]}, "minItems": 3,
-             "maxItems": 3}
-    schema = {"description": description, "anyOf": [num_schema, texture, array]}
+    array = {"type": "array", "items": num_schema, "minItems": 3, "maxItems": 3}
+    schema = {"description": description, "anyOf": [num_schema, array]}
     return Annotated[tuple[item, item, item], BeforeValidator(_as_triple), WithJsonSchema(schema)]
 
 
@@ -265,10 +262,15 @@ else:
     Albedo = _spectral("Lambertian albedo, in [0, 1]: a number or an RGB triple.", ge=0.0, le=1.0)
 
 
+#: The published JSON Schema of a textured field is the number's alone: the HTTP service and
+#: every command but ``bake`` refuse texture references, so their documents must not offer
+#: them (an OpenAPI fuzzer sends what the schema allows). ``textured_stack_schema()`` adds them
+#: back for the bake's stack files.
 Alpha = Annotated[
     Annotated[Number, Field(ge=0.0, le=1.0), Tag("number")]
     | Annotated[TextureRef, Tag("texture")],
     Discriminator(_form),
+    WithJsonSchema({"type": "number", "minimum": 0.0, "maximum": 1.0}),
     Field(description="GGX roughness alpha (not perceptual roughness), in [0, 1]; 0 is smooth."),
 ]
 #: The other textured scalar fields (bounds on the number; a texture's texels are checked
@@ -277,17 +279,27 @@ DielectricIOR = Annotated[
     Annotated[Number, Field(ge=_LO, le=_HI), Tag("number")]
     | Annotated[TextureRef, Tag("texture")],
     Discriminator(_form),
+    WithJsonSchema({"type": "number", "minimum": _LO, "maximum": _HI}),
 ]
 Thickness = Annotated[
     Annotated[Number, Field(ge=0.0, le=MAX_EXTENT), Tag("number")]
     | Annotated[TextureRef, Tag("texture")],
     Discriminator(_form),
+    WithJsonSchema({"type": "number", "minimum": 0.0, "maximum": MAX_EXTENT}),
 ]
 Asymmetry = Annotated[
     Annotated[Number, Field(gt=-1.0, lt=1.0), Tag("number")]
     | Annotated[TextureRef, Tag("texture")],
     Discriminator(_form),
+    WithJsonSchema({"type": "number", "exclusiveMinimum": -1.0, "exclusiveMaximum": 1.0}),
 ]
+#: Every textured field of each layer type: scalar (False) or spectral (True).
+TEXTURED_FIELDS: dict[str, dict[str, bool]] = {
+    "DielectricSpec": {"ior": False, "alpha": False},
+    "MediumSpec": {"thickness": False, "sigma_s": True, "sigma_a": True, "g": False},
+    "ConductorSpec": {"ior": True, "k": True, "alpha": False},
+    "DiffuseSpec": {"albedo": True},
+}
 
 
 class _Layer(BaseModel):
@@ -548,6 +560,32 @@ class StackSpec(BaseModel):
             else:
                 layers.append(tm_core.Diffuse(albedo=rgb(layer.albedo, f"{at}.albedo")))
         return tm_core.Stack(layers=tuple(layers), ambient_ior=self.ambient_ior, name=self.name)
+
+
+def textured_stack_schema() -> dict[str, Any]:
+    """The JSON Schema of a stack file for ``layertm bake``: :class:`StackSpec`'s, with every
+    field of ``TEXTURED_FIELDS`` also taking a :class:`TextureRef` (a spectral field: one for
+    its three channels, or one per channel)."""
+    schema = StackSpec.model_json_schema()
+    ref = {"$ref": "#/$defs/TextureRef"}
+    schema["$defs"]["TextureRef"] = TextureRef.model_json_schema()
+    for model, fields in TEXTURED_FIELDS.items():
+        props = schema["$defs"][model]["properties"]
+        for name, spectral in fields.items():
+            prop = props[name]
+            keep = {k: prop.pop(k) for k in ("description", "title", "default") if k in prop}
+            if spectral:
+                options = prop.pop("anyOf")
+                arrays = [o for o in options if o.get("type") == "array"]
+                arrays += [o for n in options for o in n.get("anyOf", ())
+                           if o.get("type") == "array"]      # the conductor's nullable form
+                for option in arrays:
+                    option["items"] = {"anyOf": [option["items"], ref]}
+                core = {"anyOf": [*options, ref], **prop}
+            else:
+                core = {"anyOf": [prop, ref]}
+            props[name] = {**core, **keep}
+    return schema
 
 
 # --------------------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from service.schema import (
     parse_spec,
     parse_stack,
     problems_from_validation_error,
+    textured_stack_schema,
 )
 from tm_core.presets import PRESET_SOURCES, PRESETS
 
@@ -408,22 +409,17 @@ def test_json_schema_is_generated_with_descriptions():
     assert set(schema["properties"]) == {"name", "ambient_ior", "layers"}
     assert schema["properties"]["layers"]["maxItems"] == MAX_LAYERS
     defs = schema["$defs"]
-    assert set(defs) == {"DielectricSpec", "MediumSpec", "ConductorSpec", "DiffuseSpec",
-                         "TextureRef"}
+    assert set(defs) == {"DielectricSpec", "MediumSpec", "ConductorSpec", "DiffuseSpec"}
     for name, model in defs.items():
         assert model["additionalProperties"] is False, name
         for prop, sub in model["properties"].items():
             assert sub.get("description"), f"{name}.{prop} has no description"
     medium = defs["MediumSpec"]["properties"]
-    g_number, g_texture = medium["g"]["oneOf"]  # a number, or a texture reference
-    assert g_number["exclusiveMinimum"] == -1 and g_number["exclusiveMaximum"] == 1
-    assert g_texture == {"$ref": "#/$defs/TextureRef"}
+    assert medium["g"]["exclusiveMinimum"] == -1 and medium["g"]["exclusiveMaximum"] == 1
     assert "length unit" in medium["thickness"]["description"]
     sigma = medium["sigma_s"]["anyOf"]
     assert sigma[0] == {"type": "number", "minimum": 0.0, "maximum": MAX_EXTENT}
-    assert sigma[1] == TextureRef.model_json_schema()  # inlined: one reference, three channels
-    assert sigma[2]["minItems"] == sigma[2]["maxItems"] == 3
-    assert sigma[2]["items"]["anyOf"] == sigma[:2]
+    assert sigma[1]["minItems"] == sigma[1]["maxItems"] == 3
     assert defs["ConductorSpec"]["properties"]["material"]["anyOf"][0]["enum"] == sorted(PRESETS)
     # the published example is itself valid
     for example in schema["examples"]:
@@ -451,13 +447,13 @@ def test_the_published_schema_states_the_index_range():
     # what the validator accepts is what the schema says (an OpenAPI fuzzer relies on it)
     defs = StackSpec.model_json_schema()["$defs"]
     lo, hi = INDEX_RANGE
-    dielectric_n = defs["DielectricSpec"]["properties"]["ior"]["oneOf"][0]
-    assert dielectric_n | {"minimum": lo, "maximum": hi} == dielectric_n
+    assert defs["DielectricSpec"]["properties"]["ior"] | {"minimum": lo, "maximum": hi} == (
+        defs["DielectricSpec"]["properties"]["ior"]
+    )
     assert StackSpec.model_json_schema()["properties"]["ambient_ior"]["minimum"] == lo
     [conductor_n, _null] = defs["ConductorSpec"]["properties"]["ior"]["anyOf"]
-    number, _texture, triple = conductor_n["anyOf"]
-    item = triple["items"]["anyOf"][0]
-    assert (number["minimum"], number["maximum"]) == (item["minimum"], hi) == (lo, hi)
+    number, triple = conductor_n["anyOf"]
+    assert (number["minimum"], number["maximum"]) == (triple["items"]["minimum"], hi) == (lo, hi)
     for value in (lo, hi):
         parse_stack(with_layer(0, ior=value))
 
@@ -521,3 +517,21 @@ def test_three_channels_with_one_problem_are_one_problem_on_any_layer():
     same = {"type": "medium", "thickness": 1, "sigma_s": 1, "g": 1.5}
     assert problems({"layers": [same, same, same, GOLD]}) == [
         f"layers[{i}].g: must be in (-1, 1)" for i in range(3)]
+
+
+def test_the_published_schema_offers_no_texture_references_and_the_bakes_does():
+    # the HTTP service and the other commands refuse them, so their schema must not offer them
+    assert "TextureRef" not in json.dumps(StackSpec.model_json_schema())
+    schema = textured_stack_schema()
+    ref = {"$ref": "#/$defs/TextureRef"}
+    assert schema["$defs"]["TextureRef"] == TextureRef.model_json_schema()
+    medium = schema["$defs"]["MediumSpec"]["properties"]
+    assert medium["g"]["anyOf"] == [{"type": "number", "exclusiveMinimum": -1.0,
+                                     "exclusiveMaximum": 1.0}, ref]
+    assert medium["g"]["description"].startswith("Henyey-Greenstein")
+    triple = medium["sigma_a"]["anyOf"][1]
+    assert triple["items"]["anyOf"][1] == ref and medium["sigma_a"]["anyOf"][-1] == ref
+    nullable = schema["$defs"]["ConductorSpec"]["properties"]["k"]["anyOf"]
+    assert nullable[-1] == ref and nullable[0]["anyOf"][1]["items"]["anyOf"][1] == ref
+    for example in schema["examples"]:
+        parse_spec(example)
