@@ -208,6 +208,7 @@ def example_fits():
                                      model=model) for model, name in MEASURED}
 
 
+@pytest.mark.slow  # the fixture fits 10 stacks (~1.5 s CPU)
 @pytest.mark.parametrize(("model", "name"), sorted(MEASURED))
 def test_example_fit_errors_within_stated_bounds(model, name, example_fits):
     f = example_fits[model, name]
@@ -222,6 +223,7 @@ def test_example_fit_errors_within_stated_bounds(model, name, example_fits):
     np.testing.assert_allclose(coat, np.broadcast_to(coat[:, :1], coat.shape), atol=1e-12)
 
 
+@pytest.mark.slow  # shares the 10 fits of example_fits
 @pytest.mark.parametrize(("model", "name"), [
     pytest.param(m, n, marks=pytest.mark.xfail(strict=True, reason=(
         f"measured {MEASURED[m, n][1]:.4g} > {ALBEDO_TARGET} at grazing incidence: MaterialX's "
