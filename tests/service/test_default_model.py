@@ -66,7 +66,8 @@ def test_the_default_is_tmx_and_every_layer_takes_it_from_tm_core_api():
     assert DEFAULT_MODEL == "tmx"
     assert _common.ANALYTIC_MODELS[0] == DEFAULT_MODEL
     assert set(_common.ANALYTIC_MODELS) == set(tm_core.MODELS)
-    assert (*_common.ANALYTIC_MODELS, "mc") == _common.MODELS
+    # brdf and albedo also take the reference models (the noise-free angular solution)
+    assert (*_common.ANALYTIC_MODELS, *tm_core.api.REFERENCE_MODELS, "mc") == _common.MODELS
     # the HTTP request types offer the same models as the CLI
     assert set(typing.get_args(routes_common.Model)) == set(_common.ANALYTIC_MODELS)
     assert set(typing.get_args(routes_common.ModelOrMC)) == set(_common.MODELS)
@@ -158,7 +159,7 @@ def test_cli_plot_with_model_tm6_and_compare(tmp_path, capsys):
                  "tmx,belcour", "--quiet"]) == 0
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["plot", str(DUSTY), "-o", str(path), "--compare", "pbrt"]) == 2
-    assert "choose from tmx, tm6, belcour, mc" in capsys.readouterr().err
+    assert "choose from tmx, tm6, belcour, angular, mc" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------- HTTP
