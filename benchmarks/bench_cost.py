@@ -40,7 +40,6 @@ from service.operations.brdf import brdf_json  # noqa: E402
 from service.operations.convert import convert_stack  # noqa: E402
 from service.operations.convert import warm_up as convert_warm_up  # noqa: E402
 from service.operations.lobes import lobes_json  # noqa: E402
-from service.routes._common import job_work  # noqa: E402
 from service.schema import parse_stack  # noqa: E402
 
 GOLD = {"type": "conductor", "material": "gold", "alpha": 0.1}
@@ -128,7 +127,7 @@ def measure(case: Case, k: int) -> tuple[float, cost.Estimate]:
     shifted = [{**lay, "ior": round(lay["ior"] + k * 1.7e-4, 7)} if lay["type"] == "dielectric"
                else dict(lay) for lay in layers]  # fmt: skip
     stack = parse_stack(json.dumps({"name": "calibration", "layers": shifted}))
-    work = job_work(fn, (stack,), kwargs)
+    work = cost.job_work(fn, (stack,), kwargs)
     assert work is not None
     t = time.process_time()
     fn(stack, **kwargs)
@@ -146,7 +145,7 @@ def fit_tmx(rows: list[tuple[Case, float]]) -> None:
     for (_, fn, layers, kwargs), seconds in rows:
         if kwargs.get("model", "tmx") != "tmx":
             continue
-        work = job_work(fn, (parse_stack(json.dumps({"layers": layers})),), kwargs)
+        work = cost.job_work(fn, (parse_stack(json.dumps({"layers": layers})),), kwargs)
         assert work is not None
         sc = cost.StackCost.of(work.stack)
         n2 = (sc.ordinates / 64) ** 2

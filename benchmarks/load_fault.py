@@ -258,9 +258,12 @@ def scenario_cpu(srv: Server, quick: bool, results: dict[str, Any]) -> None:
     report(results, "cpu.healthz_max_s", max(prober.times), "(info)", True)
     report(results, "cpu.small_answered_within_1s_frac", within / max(1, len(small)), "== 1",
            within == len(small) and len(answered) == len(small))  # fmt: skip
+    report(results, "cpu.small_answered_frac", len(answered) / max(1, len(small)), "== 1",
+           len(answered) == len(small))  # fmt: skip
     report(results, "cpu.small_p99_s", pct(lat, 0.99), "<= 1.0", pct(lat, 0.99) <= 1.0)
     report(results, "cpu.small_after_load_s", after_s, "< 1.0 and 200",
            after_s < 1.0 and after == 200)  # fmt: skip
+    report(results, "cpu.small_after_load_status", after, "== 200", after == 200)
 
 
 def scenario_spread(srv: Server, quick: bool, results: dict[str, Any]) -> None:

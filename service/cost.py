@@ -1,6 +1,7 @@
 """Pre-start cost estimates of the service's CPU-bound jobs: CPU seconds on one idle core.
 
-The HTTP routes use them twice (:func:`service.routes._common.run_cpu`): a request whose estimate
+The HTTP routes use them twice (``service.routes._common.run_cpu``, which reads each job's
+:class:`Work` from its named arguments with :func:`job_work`): a request whose estimate
 is over ``Limits.request_seconds`` is refused before it starts (422, naming the limit and what
 drives the cost), and a job estimated under ``Settings.quick_seconds`` may run in the quick CPU
 slot (:mod:`service.worker_pool`), so that small requests are answered under worst-case load.
@@ -28,14 +29,18 @@ from which the coefficients here were taken. What drives each model's cost:
 
 from __future__ import annotations
 
+import inspect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import tm_core
+from service.operations.defaults import DEFAULT_MODEL, MC_MODEL
 from tm_core.kernels.ggx import SMOOTH_ALPHA
 from tm_core.models.ordinates import MAX_FULL_SEGMENTS, N_SEGMENT, region_indices
 
-__all__ = ["Estimate", "StackCost", "Work", "estimate"]
+__all__ = ["Estimate", "StackCost", "Work", "estimate", "job_work"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,3 +207,38 @@ def estimate(work: Work) -> Estimate:
     words = " ".join(p[2] for p in parts)
     what = f"{stack_words} (model {work.model}){' ' + words if words else ''}"
     return Estimate(seconds, setup, loc, what)
+
+
+def job_work(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]) -> Work | None:
+    """What a job computes, read from its arguments by name (None without a ``stack``).
+
+    The names are the operations' parameters, which are the request fields: ``stack``,
+    ``model``, ``theta_deg`` (angles), ``wo_deg`` (directions), ``fmt`` (a conversion),
+    ``size``, ``spp`` and ``network`` (a preview), ``samples`` with ``seconds`` (a Monte Carlo
+    run, which stops itself at that deadline).
+    """
+    try:
+        bound = inspect.signature(fn).bind(*args, **kwargs)
+    except (TypeError, ValueError):
+        return None
+    bound.apply_defaults()
+    a = bound.arguments
+    stack = a.get("stack")
+    if not isinstance(stack, tm_core.Stack):
+        return None
+    angles = len(a.get("theta_deg") or ())
+    directions = len(a.get("wo_deg") or ())
+    if "samples" in a and "seconds" in a:  # a Monte Carlo run with its own deadline
+        paths = int(a["samples"]) * max(1, angles + directions)
+        return Work(stack, MC_MODEL, mc_paths=paths, mc_seconds=float(a["seconds"]))
+    size = int(a.get("size") or 0)
+    return Work(
+        stack,
+        str(a.get("model", DEFAULT_MODEL)),
+        angles=angles,
+        directions=directions,
+        convert="fmt" in a,
+        pixels=size * size,
+        spp=int(a.get("spp") or 0),
+        network=bool(a.get("network")) and size > 0,
+    )

@@ -6,7 +6,6 @@ CLI stands on too, so both front ends offer the same models and print the same J
 
 from __future__ import annotations
 
-import inspect
 import logging
 import traceback
 from collections.abc import Callable
@@ -20,13 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 import tm_core
 from service import cost
 from service.http_errors import ProblemError
-from service.operations.defaults import (
-    ANALYTIC_MODELS,
-    DEFAULT_MODEL,
-    MAX_THETA_DEG,
-    MC_MODEL,
-    MODELS,
-)
+from service.operations.defaults import ANALYTIC_MODELS, DEFAULT_MODEL, MAX_THETA_DEG, MODELS
 from service.operations.encoding import jsonable
 from service.operations.stacks import stack_for_model
 from service.schema import Integer, Number, StackError, StackSpec
@@ -51,7 +44,6 @@ __all__ = [
     "core_stack",
     "estimate_seconds",
     "finite_json",
-    "job_work",
     "pool",
     "run_cpu",
     "stack_problems",
@@ -209,7 +201,7 @@ async def run_cpu(request: Request, fn: Callable[..., T], *args: Any, **kwargs: 
     """Run CPU-bound ``fn(*args, **kwargs)`` in one of the worker's CPU slots, a child process.
 
     ``fn`` and its arguments must be picklable (module-level functions, plain data). First the
-    job's cost is estimated from its named arguments (:func:`job_work`, :mod:`service.cost`):
+    job's cost is estimated from its named arguments (:func:`service.cost.job_work`):
     over ``Limits.request_seconds`` it is refused at once (422 naming the limit and what drives
     the cost); at most ``Settings.quick_seconds`` it may also run in the quick slot. At most
     ``Settings.cpu_threads`` jobs run at once per worker; up to ``queue_max`` wait, each at
@@ -226,7 +218,7 @@ async def run_cpu(request: Request, fn: Callable[..., T], *args: Any, **kwargs: 
     cpu = pool(request)
     settings = request.app.state.settings
     limits = settings.limits
-    work = job_work(fn, args, kwargs)
+    work = cost.job_work(fn, args, kwargs)
     quick = False
     if work is not None:
         est = cost.estimate(work)
@@ -256,43 +248,6 @@ async def run_cpu(request: Request, fn: Callable[..., T], *args: Any, **kwargs: 
     if out[0] == "error":
         raise InternalError(out[1])
     return cast(T, out[1])
-
-
-def job_work(
-    fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]
-) -> cost.Work | None:
-    """What a job computes, read from its arguments by name (None without a ``stack``).
-
-    The names are the operations' parameters, which are the request fields: ``stack``,
-    ``model``, ``theta_deg`` (angles), ``wo_deg`` (directions), ``fmt`` (a conversion),
-    ``size``, ``spp`` and ``network`` (a preview), ``samples`` with ``seconds`` (a Monte Carlo
-    run, which stops itself at that deadline).
-    """
-    try:
-        bound = inspect.signature(fn).bind(*args, **kwargs)
-    except (TypeError, ValueError):
-        return None
-    bound.apply_defaults()
-    a = bound.arguments
-    stack = a.get("stack")
-    if not isinstance(stack, tm_core.Stack):
-        return None
-    angles = len(a.get("theta_deg") or ())
-    directions = len(a.get("wo_deg") or ())
-    if "samples" in a and "seconds" in a:  # a Monte Carlo run with its own deadline
-        paths = int(a["samples"]) * max(1, angles + directions)
-        return cost.Work(stack, MC_MODEL, mc_paths=paths, mc_seconds=float(a["seconds"]))
-    size = int(a.get("size") or 0)
-    return cost.Work(
-        stack,
-        str(a.get("model", DEFAULT_MODEL)),
-        angles=angles,
-        directions=directions,
-        convert="fmt" in a,
-        pixels=size * size,
-        spp=int(a.get("spp") or 0),
-        network=bool(a.get("network")) and size > 0,
-    )
 
 
 def estimate_seconds(

@@ -100,7 +100,7 @@ class PreviewRequest(RequestModel):
         return self
 
 
-def _render(
+def render_png(
     stack: tm_core.Stack,
     size: int,
     light: tuple[float, float] | None,
@@ -137,7 +137,7 @@ async def preview(body: PreviewRequest, request: Request) -> Response:
     stack = core_stack(body.stack, body.model)
     light = None if body.light is None else (float(body.light[0]), float(body.light[1]))
     png = await run_cpu(
-        request, _render, stack, size=body.size, light=light, env=body.env, spp=body.spp,
+        request, render_png, stack, size=body.size, light=light, env=body.env, spp=body.spp,
         seed=body.seed, model=body.model, network=body.network, max_lobes=body.max_lobes,
     )  # fmt: skip
     return Response(png, media_type="image/png")

@@ -29,10 +29,9 @@ from service.operations.albedo import albedo_json
 from service.operations.brdf import brdf_json
 from service.operations.convert import convert_stack
 from service.operations.lobes import lobes_json
-from service.routes._common import job_work
 from service.routes._mc import mc_albedo_json, mc_brdf_json
 from service.routes.lobes import bounded_lobes_json
-from service.routes.preview import _render
+from service.routes.preview import render_png
 from service.schema import parse_stack
 from service.settings import LIMITS, Settings
 from service.worker_child import NICENESS, QUICK_NICENESS
@@ -143,28 +142,28 @@ def test_every_route_job_is_estimated_from_its_named_arguments() -> None:
     stack = parse_stack(json.dumps(SMALL))
     theta = [0.0, 30.0, 60.0]
     wo = [(10.0, 180.0)] * 5
-    w = job_work(bounded_lobes_json, (stack, theta, "tm6"), {})
+    w = cost.job_work(bounded_lobes_json, (stack, theta, "tm6"), {})
     assert w == cost.Work(stack, "tm6", angles=3)
-    assert job_work(lobes_json, (stack, theta), {}) == cost.Work(stack, "tmx", angles=3)
-    assert job_work(albedo_json, (stack, theta, "belcour"), {}) == cost.Work(
+    assert cost.job_work(lobes_json, (stack, theta), {}) == cost.Work(stack, "tmx", angles=3)
+    assert cost.job_work(albedo_json, (stack, theta, "belcour"), {}) == cost.Work(
         stack, "belcour", angles=3
     )
-    assert job_work(brdf_json, (stack, 30.0, wo, "tmx"), {}) == cost.Work(
+    assert cost.job_work(brdf_json, (stack, 30.0, wo, "tmx"), {}) == cost.Work(
         stack, "tmx", directions=5
     )
-    assert job_work(convert_stack, (stack, "usda", 8, "tmx"), {}) == cost.Work(
+    assert cost.job_work(convert_stack, (stack, "usda", 8, "tmx"), {}) == cost.Work(
         stack, "tmx", convert=True
     )
-    mc = job_work(mc_albedo_json, (stack, theta, 1000, 1, 10.0), {})
+    mc = cost.job_work(mc_albedo_json, (stack, theta, 1000, 1, 10.0), {})
     assert mc == cost.Work(stack, "mc", mc_paths=3000, mc_seconds=10.0)
-    mc = job_work(mc_brdf_json, (stack, 30.0, wo, 100, 1, 10.0), {})
+    mc = cost.job_work(mc_brdf_json, (stack, 30.0, wo, 100, 1, 10.0), {})
     assert mc is not None and mc.mc_paths == 500
     pv = {"size": 128, "light": None, "env": "studio", "spp": 8, "seed": 0, "model": "tmx",
           "network": True, "max_lobes": 8}  # fmt: skip
-    assert job_work(_render, (stack,), pv) == cost.Work(
+    assert cost.job_work(render_png, (stack,), pv) == cost.Work(
         stack, "tmx", pixels=128 * 128, spp=8, network=True
     )
-    assert job_work(time.sleep, (1.0,), {}) is None  # no stack: no estimate
+    assert cost.job_work(time.sleep, (1.0,), {}) is None  # no stack: no estimate
 
 
 def test_the_estimate_names_what_drives_the_cost() -> None:
@@ -237,7 +236,7 @@ def test_the_estimate_bounds_the_measured_cpu_time() -> None:
     ratios = []
     for fn, kw, spec in cases:
         stack = parse_stack(json.dumps(spec))
-        work = job_work(fn, (stack,), kw)
+        work = cost.job_work(fn, (stack,), kw)
         assert work is not None
         t = time.process_time()
         fn(stack, **kw)
