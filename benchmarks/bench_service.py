@@ -81,7 +81,7 @@ class Server:
         )  # fmt: skip
 
     def __enter__(self) -> Server:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180  # three servers start at once (USD, MaterialX)
         pids: set[int] = set()
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:

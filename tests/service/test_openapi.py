@@ -9,7 +9,8 @@ The few rules that JSON Schema cannot state are applied to the *schema-valid* bo
 they are sent (:func:`map_case`), each documented in the API's descriptions: the base is the
 last layer; a diffuse base is for the mc model only; samples x angles (or directions) stay
 within ``max_mc_work``; size^2 x spp within ``max_preview_work``; angles x lobes within
-``max_lobe_entries``. They also keep the valid bodies cheap (few layers, angles, samples,
+``max_lobe_entries``; a conversion's ``materialx`` suits its ``target`` (1.38 has no OpenPBR).
+They also keep the valid bodies cheap (few layers, angles, samples,
 pixels) so that the run stays within about a minute: heavy requests are the load tests'
 subject. Every other field, value and bound of the schema is taken as generated.
 
@@ -31,6 +32,7 @@ from service.app import create_app
 from service.routes.lobes import MAX_LOBE_ENTRIES
 from service.settings import LIMITS, Settings
 from usd_export.materialx import xml_safe_json
+from usd_export.versions import supports
 
 schemathesis = pytest.importorskip("schemathesis", reason="schemathesis is not installed")
 from schemathesis.generation.modes import GenerationMode  # noqa: E402  (after the skip)
@@ -72,6 +74,14 @@ def _cheap(path: str, body: dict[str, Any]) -> dict[str, Any]:
     lobes = body.get("max_lobes")
     if path == "/v1/preview" and isinstance(lobes, int | float) and not isinstance(lobes, bool):
         body["max_lobes"] = min(lobes, 4)
+    if path == "/v1/preview":  # an absent size or spp is the default picture (256 px, 16 spp)
+        body.setdefault("size", CHEAP["size"])
+        body.setdefault("spp", CHEAP["spp"])
+    # materialx must suit target (the convert route's description: 1.38 cannot read OpenPBR)
+    mx = body.get("materialx")
+    openpbr = path == "/v1/convert" and body.get("target") == "openpbr"
+    if openpbr and mx and not supports(str(mx), "open_pbr_surface"):
+        body["materialx"] = None
     return body
 
 
@@ -99,7 +109,9 @@ def map_case(context: Any, case: Any) -> Any:
 def test_the_service_conforms_to_its_openapi_document(case: Any) -> None:
     if case.operation.path in PENDING:
         pytest.skip(PENDING[case.operation.path])
-    case.call_and_validate()  # every check schemathesis has
+    # every check schemathesis has; 60 s, not its 10 s default: the documented preview example
+    # (256 px, 16 spp: ~3 s of CPU) took over 10 s in a CPU slot of a machine at load ~12
+    case.call_and_validate(timeout=60)
 
 
 #: Operations the fuzzer skips, with why (none: every operation is checked).
