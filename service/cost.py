@@ -116,12 +116,15 @@ class Work:
 class Estimate:
     """CPU seconds of a job: ``setup`` for the stack (the model's set-up), ``seconds`` in all;
     ``loc`` the request field that drives the cost most (``stack``, ``model``, ``theta_deg``,
-    ``wo_deg``, ``spp``, ``samples``) and ``what`` the job in words, for the 422."""
+    ``wo_deg``, ``spp``, ``samples``) and ``what`` the job in words, for the 422; ``bounded``
+    if the job stops itself at its own deadline (a Monte Carlo run): it is never refused for
+    its estimate, which then only says whether it is quick."""
 
     seconds: float
     setup: float
     loc: str
     what: str
+    bounded: bool = False
 
 
 # tmx: least upper bound of the measured cold jobs (bench_cost.py --fit), in seconds
@@ -181,7 +184,7 @@ def estimate(work: Work) -> Estimate:
         law = work.mc_paths * (_MC_PATH + _MC_PATH_LAYER * sc.layers)
         seconds = min(law, work.mc_seconds) if work.mc_seconds > 0 else law
         return Estimate(seconds, 0.0, "samples", f"{work.mc_paths} Monte Carlo paths through "
-                        f"{stack_words}")  # fmt: skip
+                        f"{stack_words}", bounded=work.mc_seconds > 0)  # fmt: skip
     setup, per_angle, per_direction = _setup(sc, work)
     # (cost, field, words) of each part of the request's own work
     parts: list[tuple[float, str, str]] = []

@@ -222,7 +222,8 @@ async def run_cpu(request: Request, fn: Callable[..., T], *args: Any, **kwargs: 
     quick = False
     if work is not None:
         est = cost.estimate(work)
-        check_estimate(request, est.seconds, est.what, est.loc)
+        if not est.bounded:  # a Monte Carlo run stops itself at mc_seconds
+            check_estimate(request, est.seconds, est.what, est.loc)
         quick = est.seconds <= settings.quick_seconds
     try:
         out = await cpu.run(

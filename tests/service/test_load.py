@@ -180,6 +180,7 @@ def test_the_estimate_names_what_drives_the_cost() -> None:
     assert e.seconds < Settings().quick_seconds  # a small request is quick
     e = cost.estimate(cost.Work(small, "mc", mc_paths=10**6, mc_seconds=10.0))
     assert e.seconds == 10.0 and e.loc == "samples"  # the run stops itself at its deadline
+    assert e.bounded  # so it is never refused for its estimate (mc_seconds may be > 15 s)
     from tm_core.models import angular
 
     coats = parse_stack(json.dumps(deep(4, 5)))
