@@ -37,7 +37,11 @@ from usd_export.versions import supports
 schemathesis = pytest.importorskip("schemathesis", reason="schemathesis is not installed")
 from schemathesis.generation.modes import GenerationMode  # noqa: E402  (after the skip)
 
-APP = create_app(Settings(warm_up=False, limits=replace(LIMITS, mc_seconds=20.0)))
+# the Monte Carlo deadline (20 s: a busy machine) under the request deadline (30 s), so that a slow
+# mc run ends in its documented 422, not in the 503 of the deadline that kills its slot
+APP = create_app(
+    Settings(warm_up=False, limits=replace(LIMITS, mc_seconds=20.0, request_seconds=30.0))
+)
 # the document as the app builds it (what GET /openapi.json answers), loaded without a request so
 # that collecting this module starts no CPU slots; the calls go to APP in-process (ASGI)
 SCHEMA = schemathesis.openapi.from_dict(APP.openapi())
@@ -74,6 +78,8 @@ def _cheap(path: str, body: dict[str, Any]) -> dict[str, Any]:
     lobes = body.get("max_lobes")
     if path == "/v1/preview" and isinstance(lobes, int | float) and not isinstance(lobes, bool):
         body["max_lobes"] = min(lobes, 4)
+    if body.get("model") == "mc":  # an absent samples is the default, 100000 per direction
+        body.setdefault("samples", CHEAP["samples"])
     if path == "/v1/preview":  # an absent size or spp is the default picture (256 px, 16 spp)
         body.setdefault("size", CHEAP["size"])
         body.setdefault("spp", CHEAP["spp"])
