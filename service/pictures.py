@@ -79,9 +79,9 @@ LIGHT_IRRADIANCE = 2.5
 #: Uniform / sky environment radiance when a directional light is present (the light dominates);
 #: alone (light=None) the uniform environment has radiance 1 (a white furnace).
 ENV_WITH_LIGHT = 0.25
-#: Exposure (stops) applied before the view transform. At 0, scene-linear 0.18 shows at 0.35
-#: (the ACES mid-grey), the studio's walls at 0.16-0.25 and the key softbox's reflection in
-#: a 4 % coat (0.9) at 0.7: bright, not clipped.
+#: Exposure (stops) applied before the view transform. At 0, scene-linear 0.18 shows at 0.356
+#: (the view's mid-grey), the studio's backdrop at 0.42-0.51 and the key softbox's reflection
+#: in a 4 % coat at 0.79: bright, not clipped (``service.look``).
 EXPOSURE = 0.0
 #: Incident cosines of the table of the network lobes' albedos (interpolated per pixel).
 _NET_MU = np.linspace(0.02, 1.0, 25)

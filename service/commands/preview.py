@@ -5,7 +5,7 @@ Renders a sphere with the model's BRDF (left) and with the exported lobe network
 default every lobe shaded with its albedo and the environment pre-filtered over its spread
 (noise-free, well under a second); ``--spp N`` renders the Monte Carlo reference instead, with N
 samples per pixel drawn through the model's ``sample``/``pdf``. Pixels go through OpenColorIO's
-ACES 2.0 SDR view (:mod:`service.look`). A progress bar appears on stderr after a second.
+ACES 1.0 SDR view (:mod:`service.look`). A progress bar appears on stderr after a second.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "left and the exported MaterialX lobe network on the right, so the cost of the fit is "
         "visible. By default each lobe is shaded with its exact albedo and the environment "
         "pre-filtered over its spread (no noise); --spp N renders the Monte Carlo reference "
-        "instead. Pixels go through OpenColorIO's ACES 2.0 SDR view transform.",
+        "instead. Pixels go through OpenColorIO's ACES 1.0 SDR view transform.",
         epilog="example: layertm preview examples/dusty_gold.json -o dusty_gold.png",
     )
     add_stack_argument(p)

@@ -71,7 +71,8 @@ class PreviewRequest(RequestModel):
         description="Directional light [theta, phi] in degrees (theta from the view axis, phi "
         "counter-clockwise from the right of the image), or null for environment light only.",
     )
-    env: Environment = Field(PREVIEW_ENV, description="Environment: uniform or sky.")
+    env: Environment = Field(PREVIEW_ENV, description="Environment: studio (the default: a "
+                             "photographic studio with softboxes), sky, or uniform (a furnace).")
     seed: Seed = Field(DEFAULT_SEED, ge=0, le=SEED_MAX, description="Seed of the samples.")
     model: Model = Field(
         DEFAULT_MODEL,
