@@ -176,17 +176,13 @@ def _input_value(inp: Any) -> Any:
     return tuple(float(x) for x in v.asTuple())
 
 
-def generate(doc: Any, material: str, method: str = "fis") -> GeneratedShader:
-    """GLSL of ``material`` in ``doc`` with one directional light, for ``method`` "fis"|"prefilter".
-
-    ``doc`` is a MaterialX document (the data library is attached here). The material's
-    surface shader must take its ``bsdf`` from a nodegraph output (the exporter's layout).
-    """
+def generator(method: str = "fis") -> tuple[Any, Any]:
+    """MaterialX's GLSL generator and its context as the harness uses them: one directional
+    light, environment ``method`` "fis" | "prefilter", no sRGB encoding of the output."""
     import MaterialX as mx
     import MaterialX.PyMaterialXGenGlsl as mx_glsl
     import MaterialX.PyMaterialXGenShader as mx_gen
 
-    doc.setDataLibrary(_data_library())
     gen = mx_glsl.GlslShaderGenerator.create()
     ctx = mx_gen.GenContext(gen)
     ctx.registerSourceCodeSearchPath(mx.getDefaultDataSearchPath())
@@ -199,6 +195,19 @@ def generate(doc: Any, material: str, method: str = "fis") -> GeneratedShader:
     opts.hwSrgbEncodeOutput = False
     nodedef = _data_library().getNodeDef("ND_directional_light")
     mx_gen.HwShaderGenerator.bindLightShader(nodedef, 1, ctx)
+    return gen, ctx
+
+
+def generate(doc: Any, material: str, method: str = "fis") -> GeneratedShader:
+    """GLSL of ``material`` in ``doc`` with one directional light, for ``method`` "fis"|"prefilter".
+
+    ``doc`` is a MaterialX document (the data library is attached here). The material's
+    surface shader must take its ``bsdf`` from a nodegraph output (the exporter's layout).
+    """
+    import MaterialX.PyMaterialXGenShader as mx_gen
+
+    doc.setDataLibrary(_data_library())
+    gen, ctx = generator(method)
     node = doc.getNode(material)
     if node is None:
         raise KeyError(f"material {material!r} is not in the document")

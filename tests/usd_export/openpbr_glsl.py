@@ -21,7 +21,6 @@ _MARK = "gl_Position = u_viewProjectionMatrix * hPositionWorld;"
 def glsl_shader(text: str, material: str, method: str = "fis") -> gh.GeneratedShader:
     """The harness's shader of ``material`` in the ``.mtlx`` ``text`` ("fis" or "prefilter")."""
     import MaterialX as mx
-    import MaterialX.PyMaterialXGenGlsl as mx_glsl
     import MaterialX.PyMaterialXGenShader as mx_gen
 
     from usd_export.materialx import data_library
@@ -29,18 +28,7 @@ def glsl_shader(text: str, material: str, method: str = "fis") -> gh.GeneratedSh
     doc: Any = mx.createDocument()
     mx.readFromXmlString(doc, text)
     doc.setDataLibrary(data_library())
-    gen = mx_glsl.GlslShaderGenerator.create()
-    ctx = mx_gen.GenContext(gen)
-    ctx.registerSourceCodeSearchPath(mx.getDefaultDataSearchPath())
-    opts = ctx.getOptions()
-    opts.hwSpecularEnvironmentMethod = {
-        "fis": mx_gen.HwSpecularEnvironmentMethod.SPECULAR_ENVIRONMENT_FIS,
-        "prefilter": mx_gen.HwSpecularEnvironmentMethod.SPECULAR_ENVIRONMENT_PREFILTER,
-    }[method]
-    opts.hwMaxActiveLightSources = 1
-    opts.hwSrgbEncodeOutput = False
-    mx_gen.HwShaderGenerator.bindLightShader(data_library().getNodeDef("ND_directional_light"),
-                                             1, ctx)
+    gen, ctx = gh.generator(method)
     shader = gen.generate(material, doc.getNode(material), ctx)
     vertex = shader.getSourceCode(mx_gen.VERTEX_STAGE)
     if vertex.count(_MARK) != 1 or "in vec3 i_position;" not in vertex:
