@@ -17,7 +17,7 @@ writers):
 * write    : the writers: MaterialX document (build, serialise, validate) or UsdShade stage
              (build, serialise)
 
-Target (issue 11): convert() of a new 3-component stack <= 100 ms CPU median, every format.
+Target: convert() of a new 3-component stack <= 100 ms CPU median, every format.
 """
 
 from __future__ import annotations
