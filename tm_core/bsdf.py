@@ -3,7 +3,9 @@
 The formulas and conventions: docs/kernels.md#the-lobe-mixture-bsdf.
 
 Every analytic model (``tmx``, ``tm6``, ``belcour``) produces a :class:`tm_core.lobes.Lobes`; this
-module turns it into a reflectance function, shared by all of them.
+module turns it into a reflectance function, shared by all of them. (Over 600 lines: evaluate,
+pdf, sample and albedo of one lobe layout, with the lobe centres between mirror, normal and
+retro, kept together so that the four stay consistent.)
 
 Conventions
 -----------
