@@ -21,7 +21,8 @@ from which the coefficients here were taken. What drives each model's cost:
 * ``tm6``, ``belcour``: per angle and component (no set-up to speak of);
 * ``angular``: the model's own law, ``tm_core.models.angular.setup_seconds``, plus 10 us per
   direction pair;
-* a conversion (``/v1/convert``) adds the lobe network's fit, per component; a preview the
+* a conversion (``/v1/convert``) adds the lobe network's fit, per component (the OpenPBR
+  target: its own fit, about 2 s per component); a preview the
   network's fit and pixels x samples x the lobes of the stack;
 * a Monte Carlo job stops itself at its own deadline (``seconds``), so it is estimated at no
   more than that: paths x (a few us + 15 us per layer).
@@ -96,7 +97,8 @@ class Work:
     """What one job computes (read from its named arguments by the routes).
 
     ``angles``: incident angles (lobes, albedo); ``directions``: outgoing directions (brdf);
-    ``convert``: a file export (the lobe network's fit); ``pixels``, ``spp``, ``network``: a
+    ``convert``: a file export (the lobe network's fit; ``openpbr``: the OpenPBR target's
+    fit instead); ``pixels``, ``spp``, ``network``: a
     preview picture; ``mc_paths`` with ``mc_seconds``: a Monte Carlo run and its deadline.
     """
 
@@ -105,6 +107,7 @@ class Work:
     angles: int = 0
     directions: int = 0
     convert: bool = False
+    openpbr: bool = False
     pixels: int = 0
     spp: int = 0
     network: bool = False
@@ -145,6 +148,10 @@ _ANGULAR_PAIR = 1e-5
 # the lobe network's fit (convert, preview)
 _FIT_BASE = 0.052
 _FIT_COMPONENT = 0.014
+# the OpenPBR target's fit (convert with target openpbr), per component: the least upper bound of
+# 0.13-1.87 s per component measured on the five examples and a bare conductor (1-5 components,
+# one BLAS thread, load 1)
+_OPENPBR_COMPONENT = 2.0
 # a preview picture: per pixel x (samples + 2) x component (2 and 64 components: 6.6e-7, 5.8e-7)
 _PIXEL_SAMPLE = 7e-7
 # Monte Carlo: per path, and per path x layer
@@ -193,7 +200,9 @@ def estimate(work: Work) -> Estimate:
     if work.directions:
         parts.append((per_direction * work.directions, "wo_deg",
                       f"at {work.directions} directions"))  # fmt: skip
-    if work.convert or work.network:
+    if work.convert and work.openpbr:
+        parts.append((_OPENPBR_COMPONENT * sc.components, "stack", "as an OpenPBR surface"))
+    elif work.convert or work.network:
         fit = _FIT_BASE + _FIT_COMPONENT * sc.components
         parts.append((fit, "stack", "with its lobe network"))
     if work.pixels:
@@ -216,7 +225,8 @@ def job_work(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, An
     """What a job computes, read from its arguments by name (None without a ``stack``).
 
     The names are the operations' parameters, which are the request fields: ``stack``,
-    ``model``, ``theta_deg`` (angles), ``wo_deg`` (directions), ``fmt`` (a conversion),
+    ``model``, ``theta_deg`` (angles), ``wo_deg`` (directions), ``fmt`` and ``target`` (a
+    conversion),
     ``size``, ``spp`` and ``network`` (a preview), ``samples`` with ``seconds`` (a Monte Carlo
     run, which stops itself at that deadline).
     """
@@ -241,6 +251,7 @@ def job_work(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, An
         angles=angles,
         directions=directions,
         convert="fmt" in a,
+        openpbr=a.get("target") == "openpbr",
         pixels=size * size,
         spp=int(a.get("spp") or 0),
         network=bool(a.get("network")) and size > 0,

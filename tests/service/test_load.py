@@ -246,6 +246,27 @@ def test_the_estimate_bounds_the_measured_cpu_time() -> None:
     assert all(1 / 1.5 <= r <= 5.0 for r in ratios), ratios
 
 
+@pytest.mark.slow
+def test_an_openpbr_conversion_is_estimated_as_the_openpbr_fit() -> None:
+    """convert with target openpbr: read from the arguments, estimated by the OpenPBR fit's law
+    (not the lobe network's, 1000x cheaper), a deep stack refused, a measured one bounded."""
+    stack = parse_stack(json.dumps(SMALL))
+    work = cost.job_work(convert_stack, (stack, "usda", 8, "tmx", "openpbr"), {})
+    assert work == cost.Work(stack, "tmx", convert=True, openpbr=True)
+    lobes_network = cost.estimate(cost.Work(stack, "tmx", convert=True))
+    assert cost.estimate(work).seconds > 10 * lobes_network.seconds
+    big = parse_stack(json.dumps(deep()))
+    e = cost.estimate(cost.Work(big, "tmx", convert=True, openpbr=True))
+    assert e.seconds > LIMITS.request_seconds and "OpenPBR" in e.what
+    convert_stack(stack, "usda", 8, "tmx", "openpbr")  # imports and libraries, not measured
+    cold = parse_stack(json.dumps(deep(1, 2, (time.time_ns() % 10**6) * 1e-9)))
+    t = time.process_time()
+    convert_stack(cold, "usda", 8, "tmx", "openpbr")
+    measured = time.process_time() - t
+    ratio = cost.estimate(cost.Work(cold, "tmx", convert=True, openpbr=True)).seconds / measured
+    assert 1 / 1.5 <= ratio <= 20.0, ratio
+
+
 def test_queue_seconds_from_the_environment() -> None:
     assert Settings.from_env({"LAYERTM_QUEUE_SECONDS": "2.5"}).queue_seconds == 2.5
     assert Settings.from_env({}).queue_seconds == Settings().queue_seconds == 0.5
