@@ -217,7 +217,8 @@ def estimate(work: Work) -> Estimate:
         if biggest[0] > setup:
             loc = biggest[1]
     words = " ".join(p[2] for p in parts)
-    what = f"{stack_words} (model {work.model}){' ' + words if words else ''}"
+    advice = "; use tmx for large stacks" if work.model == "angular" else ""
+    what = f"{stack_words} (model {work.model}{advice}){' ' + words if words else ''}"
     return Estimate(seconds, setup, loc, what)
 
 

@@ -10,10 +10,9 @@ from pydantic import BaseModel, Field
 
 from service.http_errors import check_finite
 from service.operations.albedo import albedo_json
-from service.operations.defaults import MC_MODEL, REFERENCE_MODELS
+from service.operations.defaults import MC_MODEL
 from service.routes._common import ERROR_RESPONSES, LIMITS, Angle, core_stack, finite_json, run_cpu
 from service.routes._mc import MCFields, mc_albedo_json
-from service.routes._reference import check_reference_cost
 from service.schema import StackSpec
 
 router = APIRouter(tags=["model"])
@@ -70,8 +69,6 @@ async def albedo(body: AlbedoRequest, request: Request) -> JSONResponse:
             request, mc_albedo_json, stack, theta, body.samples, body.seed, seconds
         )
     else:
-        if body.model in REFERENCE_MODELS:
-            check_reference_cost(request, stack)
         data = await run_cpu(request, albedo_json, stack, theta, body.model)
     check_finite(data, "the albedo")
     return finite_json(data)

@@ -10,10 +10,9 @@ from pydantic import BaseModel, Field
 
 from service.http_errors import check_finite
 from service.operations.brdf import brdf_json
-from service.operations.defaults import MAX_THETA_DEG, MC_MODEL, REFERENCE_MODELS
+from service.operations.defaults import MAX_THETA_DEG, MC_MODEL
 from service.routes._common import ERROR_RESPONSES, LIMITS, Angle, core_stack, finite_json, run_cpu
 from service.routes._mc import MCFields, mc_brdf_json
-from service.routes._reference import check_reference_cost
 from service.schema import Number, StackSpec
 
 router = APIRouter(tags=["model"])
@@ -82,8 +81,6 @@ async def brdf(body: BrdfRequest, request: Request) -> JSONResponse:
             seconds,
         )
     else:
-        if body.model in REFERENCE_MODELS:
-            check_reference_cost(request, stack)
         data = await run_cpu(request, brdf_json, stack, body.theta_i_deg, wo_deg, body.model)
     check_finite(data, "the BRDF")
     return finite_json(data)
