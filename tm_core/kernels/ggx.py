@@ -39,8 +39,10 @@ SMOOTH_ALPHA = 1e-3
 
 def normalize(v: np.ndarray) -> np.ndarray:
     """Unit vectors along the last axis (zero vectors stay zero)."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return np.divide(v, n, out=np.zeros_like(v, dtype=float), where=n > 0)
+    v = np.asarray(v, dtype=float)
+    # the sum of squares in the order of np.linalg.norm (the same bits), without its copies
+    n = np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
+    return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
 
 
 def flip(w: np.ndarray) -> np.ndarray:
@@ -95,20 +97,28 @@ def sample_vndf(wi: np.ndarray, alpha: np.ndarray, u1: np.ndarray, u2: np.ndarra
     -------
     (..., 3) unit microfacet normals with z >= 0.
     """
-    a = np.maximum(np.asarray(alpha, dtype=float), ALPHA_MIN)[..., None]
+    # Computed per component, each on the broadcast shape of its own operands (a view that
+    # varies along fewer axes than the batch costs less), in the operations and order of the
+    # vector form: stretch wi by (alpha, alpha, 1), normalise, sample the cap, unstretch.
+    a = np.maximum(np.asarray(alpha, dtype=float), ALPHA_MIN)
     wi = np.asarray(wi, dtype=float)
-    batch = np.broadcast_shapes(wi.shape[:-1], a.shape[:-1], np.shape(u1), np.shape(u2))
-    wi = np.broadcast_to(wi, batch + (3,))
-    scale = np.concatenate([np.broadcast_to(a, batch + (2,)), np.ones(batch + (1,))], axis=-1)
-    wi_std = normalize(wi * scale)
-    phi = 2.0 * np.pi * np.asarray(u1)
-    z = (1.0 - np.asarray(u2)) * (1.0 + wi_std[..., 2]) - wi_std[..., 2]
+    u1, u2 = np.asarray(u1), np.asarray(u2)
+    batch = np.broadcast_shapes(wi.shape[:-1], a.shape, u1.shape, u2.shape)
+    sx, sy, sz = wi[..., 0] * a, wi[..., 1] * a, wi[..., 2]
+    n_s = np.sqrt(sx * sx + sy * sy + sz * sz)
+    sx, sy, sz = (np.divide(x, n_s, out=np.zeros(np.broadcast_shapes(x.shape, n_s.shape)),
+                            where=n_s > 0) for x in (sx, sy, sz))
+    phi = 2.0 * np.pi * u1
+    z = (1.0 - u2) * (1.0 + sz) - sz
     sin_t = np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
-    c = np.stack([sin_t * np.cos(phi), sin_t * np.sin(phi), z], axis=-1)
-    h_std = c + wi_std
-    h = h_std * scale
-    h[..., 2] = np.maximum(h[..., 2], 0.0)
-    return normalize(h)
+    hx = (sin_t * np.cos(phi) + sx) * a
+    hy = (sin_t * np.sin(phi) + sy) * a
+    hz = np.maximum(z + sz, 0.0)
+    n_h = np.sqrt(hx * hx + hy * hy + hz * hz)
+    out = np.zeros(batch + (3,))
+    for k, x in enumerate((hx, hy, hz)):
+        np.divide(x, n_h, out=out[..., k], where=n_h > 0)
+    return out
 
 
 def vndf_pdf(wi: np.ndarray, h: np.ndarray, alpha: np.ndarray) -> np.ndarray:

@@ -64,7 +64,7 @@ from typing import NamedTuple
 import numpy as np
 
 from tm_core.cache import bounded_cache
-from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.kernels.fresnel import fresnel_conductor, fresnel_conductor_real, fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA, sample_vndf, smith_g1
 from tm_core.kernels.hg import sample_hg
 from tm_core.models.common import DIRECTION_BLOCK, TINY, bounded_stack, positive_ratio
@@ -149,9 +149,43 @@ def grid(breaks: tuple[float, ...], n_segment: int = N_SEGMENT) -> Grid:
     return Grid(breaks, np.concatenate(s_all), np.concatenate(e_all))
 
 
+#: Cells of the uniform look-up table that :func:`_bins` uses instead of a binary search, and the
+#: most edges a cell may hold for it (beyond, the binary search is used).
+BIN_CELLS = 8192
+BIN_STEPS = 3
+
+
+@bounded_cache(maxsize=256)
+def _bin_lookup(g: Grid, m: int) -> tuple[np.ndarray, np.ndarray, float, int] | None:
+    """For :func:`_bins`: the count of interior edges at or below the start of each of
+    ``BIN_CELLS`` uniform cells of [0, edges[m]], the interior edges padded with -inf and +inf,
+    the cells per unit of s and the most edges in a cell; None if that exceeds ``BIN_STEPS``."""
+    inner = g.edges[1:m]
+    scale = BIN_CELLS / float(g.edges[m])
+    lut = np.searchsorted(inner, np.arange(BIN_CELLS) / scale, side="right")
+    steps = int(max(np.max(np.diff(lut), initial=0), inner.size - lut[-1]))
+    if steps > BIN_STEPS:
+        return None
+    padded = np.concatenate([[-np.inf], inner, [np.inf]])
+    for x in (lut, padded):
+        x.setflags(write=False)
+    return lut, padded, scale, steps
+
+
 def _bins(g: Grid, m: int, s: np.ndarray) -> np.ndarray:
-    """Bin index (< m) of each Snell invariant ``s`` among the first ``m`` ordinates."""
-    return np.minimum(np.searchsorted(g.edges[1:m], s, side="right"), m - 1)
+    """Bin index (< m) of each Snell invariant ``s`` among the first ``m`` ordinates: the number
+    of interior edges at or below s (the binary search ``searchsorted(edges, s, "right")``,
+    found from a uniform look-up table and comparisons with the edges of the cell and one below
+    it, which give the same counts and are several times faster)."""
+    look = _bin_lookup(g, m)
+    if look is None:
+        return np.minimum(np.searchsorted(g.edges[1:m], s, side="right"), m - 1)
+    lut, padded, scale, steps = look
+    k = lut[np.minimum((np.maximum(s, 0.0) * scale).astype(np.intp), BIN_CELLS - 1)]
+    k = k - (padded[k] > s)  # s below its cell's start (rounding of the cell index)
+    for _ in range(steps):  # the edges above the cell's start at or below s
+        k = k + (padded[k + 1] <= s)
+    return np.minimum(k, m - 1)
 
 
 def _deposit(g: Grid, m: int, s: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -192,13 +226,39 @@ def _unit_cos(mu: np.ndarray) -> np.ndarray:
     return np.stack(np.broadcast_arrays(np.sqrt(1 - m * m), 0.0 * m, m), axis=-1)
 
 
-def _visible_normals(mu: np.ndarray, alpha: float, n_u: int):
-    """Incident directions wi (M, 1, 3) for cosines ``mu``, the quadrature's visible normals
-    h (M, Q, 3), the cosines wi.h (M, Q) and the quadrature weights (Q,)."""
+class _Normals(NamedTuple):
+    """The quadrature's visible normals for incident cosines (M,): the incident directions
+    ``wi`` (M, 1, 3), the normals ``h`` (M, Q, 3), the cosines ``c`` = wi.h (M, Q) clipped to
+    [0, 1] and the quadrature weights ``q`` (Q,); read-only (cached)."""
+
+    wi: np.ndarray
+    h: np.ndarray
+    c: np.ndarray
+    q: np.ndarray
+
+
+@bounded_cache(maxsize=64)
+def _normals(mu: tuple[float, ...], alpha: float, n_u: int) -> _Normals:
+    """:func:`_visible_normals`, computed once per roughness and direction set: a rough
+    interface's reflection, refraction and the other side's albedo curves share it."""
     u1, u2, q = vndf_uniforms(n_u)
     wi = _unit_cos(np.asarray(mu, dtype=float))
-    h = sample_vndf(wi, np.asarray(alpha), u1[None, :], u2[None, :])
-    return wi, h, np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0), q
+    # the uniforms are an (n_u / 2) x n_u product grid (row-major): sampled on its axes, so that
+    # the sampler's terms of the azimuth and of the height are computed once per node
+    k = n_u // 2
+    h = sample_vndf(wi[:, :, None], np.asarray(alpha), u1.reshape(k, n_u)[:, :1],
+                    u2.reshape(k, n_u)[:1, :]).reshape(wi.shape[0], -1, 3)
+    # wi.h by components (wi.y = 0), in the order of the sum over the last axis
+    c = np.clip(wi[..., 0] * h[..., 0] + wi[..., 1] * h[..., 1] + wi[..., 2] * h[..., 2], 0.0, 1.0)
+    for x in (wi, h, c):
+        x.setflags(write=False)
+    return _Normals(wi, h, c, q)
+
+
+def _visible_normals(mu: np.ndarray, alpha: float, n_u: int) -> _Normals:
+    """Incident directions wi (M, 1, 3) for cosines ``mu``, the quadrature's visible normals
+    h (M, Q, 3), the cosines wi.h (M, Q) and the quadrature weights (Q,) (cached, read-only)."""
+    return _normals(tuple(map(float, np.ravel(mu))), float(alpha), int(n_u))
 
 
 def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
@@ -213,10 +273,14 @@ def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
     """
     wi, h, c, q = _visible_normals(mu, alpha, n_u)
     fr = fresnel_dielectric(c, np.asarray(eta))
-    yr_z = 2.0 * c * h[..., 2] - wi[..., 2]
+    wx, wz = wi[..., 0] / eta, wi[..., 2] / eta
+    hx, hy, hz = h[..., 0], h[..., 1], h[..., 2]
+    yr_z = 2.0 * c * hz - wi[..., 2]
     cos_t = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
-    yt = -wi / eta + (c / eta - cos_t)[..., None] * h
-    yt_z = yt[..., 2] / np.sqrt(np.einsum("...i,...i->...", yt, yt))
+    k = c / eta - cos_t
+    # the refracted direction -wi / eta + k h, by components (wi.y = 0), normalised
+    yt_x, yt_y, yt_z = k * hx - wx, k * hy, k * hz - wz
+    yt_z = yt_z / np.sqrt(yt_x * yt_x + yt_y * yt_y + yt_z * yt_z)
     a = np.asarray(alpha)
     w_r = np.where(yr_z > 1e-7, fr * smith_g1(np.abs(yr_z), a), 0.0) * q
     w_t = np.where((yt_z < -1e-7) & (fr < 1.0), (1.0 - fr) * smith_g1(np.abs(yt_z), a), 0.0) * q
@@ -327,7 +391,8 @@ def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
     wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
     yz = 2.0 * c * h[..., 2] - wi[..., 2]
     g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), np.asarray(alpha)), 0.0)
-    return np.clip(yz, 0.0, 1.0), fresnel_conductor(c[None], e, k) * (g1 * q)[None]
+    # the real-arithmetic Fresnel (equal to the complex form to a few 1e-16), per channel
+    return np.clip(yz, 0.0, 1.0), fresnel_conductor_real(c[None], e, k) * (g1 * q)[None]
 
 
 @bounded_cache(maxsize=256)
