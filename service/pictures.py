@@ -29,7 +29,7 @@ import io
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -50,6 +50,9 @@ from tm_core.kernels import tables
 from tm_core.lobes import Lobes
 from tm_core.stack import Stack
 
+if TYPE_CHECKING:
+    from usd_export.bake.read import BakedMaterial
+
 __all__ = [
     "COMPARE_MODELS",
     "ENVIRONMENTS",
@@ -59,16 +62,20 @@ __all__ = [
     "Network",
     "RenderStats",
     "SphereImage",
+    "baked_preview_png",
     "display_encode",
     "environment_radiance",
     "exported_network",
     "in_plane_directions",
     "light_direction",
     "lobe_parts",
+    "network_of",
     "plot_png",
     "preview_png",
+    "render_baked",
     "render_sphere",
     "sphere_frames",
+    "sphere_uv",
     "srgb_encode",
 ]
 
@@ -85,6 +92,9 @@ ENV_WITH_LIGHT = 0.25
 EXPOSURE = 0.0
 #: Incident cosines of the table of the network lobes' albedos (interpolated per pixel).
 _NET_MU = np.linspace(0.02, 1.0, 25)
+#: A baked material's caption gives the range of its albedo at normal incidence over the
+#: centres of a SURFACE_GRID x SURFACE_GRID grid of the uv square (the whole surface).
+SURFACE_GRID = 48
 
 ProgressFn = Callable[[float], None]
 
@@ -225,12 +235,19 @@ def exported_network(
 ) -> Network:
     """The network ``usd_export`` writes for ``stack``, evaluated as MaterialX renders it."""
     from usd_export import fit_stack
-    from usd_export import network as mx_network
 
     fit = fit_stack(stack, max_lobes=max_lobes, model=model)
-    net = fit.network
+    return network_of(fit.network, f"exported network ({len(fit.network.leaves)} nodes of "
+                      f"{model})")
+
+
+def network_of(net: Any, label: str) -> Network:
+    """A ``usd_export.network.Network`` as the second BRDF of a preview, evaluated as MaterialX
+    renders it (``parts`` tabulated in the view cosine once, :data:`_NET_MU`)."""
+    from usd_export import network as mx_network
+
     return Network(
-        label=f"exported network ({len(net.leaves)} nodes of {model})",
+        label=label,
         fcos=lambda wi, wo: mx_network.evaluate(net, wi, wo),
         albedo=lambda mu: mx_network.albedo(net, mu),
         parts=_network_parts(net),
@@ -390,6 +407,111 @@ def render_sphere(
     )
 
 
+def sphere_uv(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Texture coordinates of a UV sphere at its unit normals ``n`` (P, 3) (+z towards the
+    viewer, +y up): ``u = 0.5 + atan2(x, z) / (2 pi)`` around the equator (0.5 facing the
+    viewer, growing to the right, the seam u = 0 | 1 at the back) and ``v = 0.5 + asin(y) / pi``
+    from the south pole (0) to the north pole (1): the top of a map is at the top."""
+    u = 0.5 + np.arctan2(n[:, 0], n[:, 2]) / (2.0 * np.pi)
+    v = 0.5 + np.arcsin(np.clip(n[:, 1], -1.0, 1.0)) / np.pi
+    return u, v
+
+
+def render_baked(
+    material: BakedMaterial,
+    *,
+    size: int = 256,
+    light: tuple[float, float] | None = PREVIEW_LIGHT,
+    env: str = PREVIEW_ENV,
+    progress: ProgressFn | None = None,
+) -> tuple[SphereImage, np.ndarray]:
+    """Render a baked material on a UV sphere (:func:`sphere_uv`): every pixel shaded with the
+    network at its own (u, v), the filtered render (its ``model`` image is the material's).
+
+    Every input read from a map is looked up per pixel as MaterialX's image node does
+    (:mod:`usd_export.bake.read`), each leaf's albedo evaluated per pixel
+    (:func:`usd_export.bake.pointwise.leaf_albedos`) and spread over the pre-filtered
+    environment like an exported network's. A directional light (``sky`` / ``uniform`` with
+    ``light``) would need the network's BSDF per pixel, which is not evaluated: ValueError.
+
+    Returns the image and the (N, 3) albedo at normal incidence of the material at the
+    centres of a ``SURFACE_GRID`` x ``SURFACE_GRID`` grid over the whole uv square.
+    """
+    from usd_export.bake import pointwise
+
+    if size < 8:
+        raise ValueError(f"size: must be >= 8, got {size}")
+    if env not in ENVIRONMENTS:
+        raise ValueError(f"env: must be one of {ENVIRONMENTS}, got {env!r}")
+    if light is not None and env != "studio":
+        raise ValueError(f"env: a baked material is previewed in the studio, or in {env} "
+                         "without a light (its directional light needs the BSDF per pixel)")
+    stats = RenderStats(method="filtered")
+    t0 = time.perf_counter()
+    scene = _Scene.of(size, env, light)
+    stats.pixels = n_px = int(scene.mask.sum())
+    u, v = sphere_uv(scene.frame[:, 2])
+    tb = time.perf_counter()
+    g = (np.arange(SURFACE_GRID) + 0.5) / SURFACE_GRID
+    gu, gv = (a.reshape(-1) for a in np.meshgrid(g, g))
+    pts = material.points(np.concatenate([u, gu]), np.concatenate([v, gv]))
+    cos = np.concatenate([scene.wi[:, 2], np.ones(gu.size)])
+    alb = pointwise.leaf_albedos(material.network, pts, cos, _NET_MU)
+    stats.brdf_s = time.perf_counter() - tb
+    parts = LobeParts(alb.albedo[:n_px], alb.alpha[:n_px], alb.retro)
+    steps = parts.albedo.shape[1]
+    done = [0]
+    if progress is not None:
+        progress(0.5)  # the maps and the per-pixel albedos: about half of the time
+
+    def tick() -> None:
+        done[0] += 1
+        if progress is not None:
+            progress(0.5 + 0.5 * done[0] / steps)
+
+    px = scene.filtered(parts, tick)
+    stats.total_s = time.perf_counter() - t0
+    img = SphereImage(model=scene.image(px), network=None, mask=scene.mask, stats=stats)
+    return img, alb.albedo[n_px:].sum(axis=1)
+
+
+def baked_preview_png(
+    material: BakedMaterial,
+    *,
+    size: int = PREVIEW_SIZE,
+    light: tuple[float, float] | None = PREVIEW_LIGHT,
+    env: str = PREVIEW_ENV,
+    exposure: float = EXPOSURE,
+    progress: ProgressFn | None = None,
+) -> tuple[bytes, SphereImage]:
+    """The preview picture of a baked material (:func:`render_baked`) as PNG bytes: one sphere
+    and the caption of :func:`preview_png` (name, maps; the range of the albedo at normal
+    incidence over the surface, environment, view transform)."""
+    import json
+
+    from usd_export.names import sanitize
+
+    img, a0 = render_baked(material, size=size, light=light, env=env, progress=progress)
+    try:
+        model = str(json.loads(material.provenance).get("model", ""))
+    except (ValueError, AttributeError):
+        model = ""
+    shape = material.map_size
+    maps = len({m.lookup.path for m in material.inputs})
+    what = f"{maps} maps of {shape[1]} x {shape[0]}" if shape else "no maps"
+    label = f"baked network ({len(material.network.leaves)} nodes{', ' + model if model else ''})"
+    lo, hi = a0[np.argmin(a0.mean(axis=1))], a0[np.argmax(a0.mean(axis=1))]
+
+    def rgb(c: np.ndarray) -> str:
+        return f"({', '.join(f'{x:.3f}' for x in c)})"
+
+    lines = (
+        f"{sanitize(material.name, 'material')}   {what}",
+        f"albedo(0\u00b0) {rgb(lo)} to {rgb(hi)}   {env}, filtered, {look.view_name()}",
+    )
+    return _compose_png([(img.model, label)], lines, size, exposure), img
+
+
 def _sampled(
     scene: _Scene,
     lob: Lobes,
@@ -443,6 +565,38 @@ def _fit_text(text: Any, width_px: float, renderer: Any, smallest: float = 4.0) 
         text.set_text(full[:keep].rstrip() + "\u2026")
 
 
+def _compose_png(panels: list[tuple[np.ndarray, str]], lines: tuple[str, str], size: int,
+                 exposure: float) -> bytes:
+    """The picture: ``panels`` (linear image, label) side by side, ``size`` pixels each, over a
+    two-line caption strip, every text shrunk to fit its width (PNG without a timestamp)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    cap = _caption_height(size)
+    width, height = size * len(panels), size + cap
+    dpi = 100
+    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="black")
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    font = max(4.0, cap * 0.30 * 72 / dpi)
+    for k, (linear, label) in enumerate(panels):
+        ax = fig.add_axes((k * size / width, cap / height, size / width, size / height))
+        ax.imshow(display_encode(linear, exposure), interpolation="nearest", aspect="auto")
+        ax.set_axis_off()
+        t = ax.text(0.02, 0.98, label, color="white", fontsize=font * 0.9, va="top", ha="left",
+                    transform=ax.transAxes)
+        _fit_text(t, 0.96 * size, renderer)
+    for i, line in enumerate(lines):
+        t = fig.text(0.01, cap / height * (0.72 - 0.46 * i), line, color="white", fontsize=font,
+                     va="center", ha="left")
+        _fit_text(t, 0.98 * width, renderer)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
+    return buf.getvalue()
+
+
 def preview_png(
     stack: Stack,
     *,
@@ -464,12 +618,6 @@ def preview_png(
     radiance times ``2**exposure`` through :func:`service.look.display_encode`. Deterministic
     for a seed (PNG written without a timestamp or software tag).
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     img = render_sphere(
         stack, size=size, light=light, env=env, spp=spp, seed=seed, model=model, network=network,
         progress=progress,
@@ -477,19 +625,6 @@ def preview_png(
     panels = [(img.model, model)]
     if img.network is not None and network is not None:
         panels.append((img.network, network.label))
-    cap = _caption_height(size)
-    width, height = size * len(panels), size + cap
-    dpi = 100
-    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="black")
-    renderer = FigureCanvasAgg(fig).get_renderer()
-    font = max(4.0, cap * 0.30 * 72 / dpi)
-    for k, (linear, label) in enumerate(panels):
-        ax = fig.add_axes((k * size / width, cap / height, size / width, size / height))
-        ax.imshow(display_encode(linear, exposure), interpolation="nearest", aspect="auto")
-        ax.set_axis_off()
-        t = ax.text(0.02, 0.98, label, color="white", fontsize=font * 0.9, va="top", ha="left",
-                    transform=ax.transAxes)
-        _fit_text(t, 0.96 * size, renderer)
     a0 = core_bsdf.albedo(core_lobes(stack, np.array([1.0]), model=model))[0]
     from usd_export.names import sanitize
 
@@ -501,10 +636,4 @@ def preview_png(
         f"albedo(0\u00b0) = ({', '.join(f'{v:.3f}' for v in a0)})   {env}, {how}, "
         f"{look.view_name()}",
     )
-    for i, line in enumerate(lines):
-        t = fig.text(0.01, cap / height * (0.72 - 0.46 * i), line, color="white", fontsize=font,
-                     va="center", ha="left")
-        _fit_text(t, 0.98 * width, renderer)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
-    return buf.getvalue(), img
+    return _compose_png(panels, lines, size, exposure), img

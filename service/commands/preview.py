@@ -1,11 +1,18 @@
-"""``layertm preview STACK.json -o PREVIEW.png [--size N] [--light THETA,PHI]
-[--env studio|sky|uniform] [--spp N] [--exposure STOPS] [--model tmx|tm6|belcour] [--quiet]``.
+"""``layertm preview STACK.json|OUT/|MATERIAL.mtlx -o PREVIEW.png [--size N]
+[--light THETA,PHI] [--env studio|sky|uniform] [--spp N] [--exposure STOPS]
+[--model tmx|tm6|belcour] [--quiet]``.
 
-Renders a sphere with the model's BRDF (left) and with the exported lobe network (right): by
-default every lobe shaded with its albedo and the environment pre-filtered over its spread
-(noise-free, well under a second); ``--spp N`` renders the Monte Carlo reference instead, with N
-samples per pixel drawn through the model's ``sample``/``pdf``. Pixels go through OpenColorIO's
-ACES 1.0 SDR view (:mod:`service.look`). A progress bar appears on stderr after a second.
+A stack: renders a sphere with the model's BRDF (left) and with the exported lobe network
+(right): by default every lobe shaded with its albedo and the environment pre-filtered over its
+spread (noise-free, well under a second); ``--spp N`` renders the Monte Carlo reference instead,
+with N samples per pixel drawn through the model's ``sample``/``pdf``.
+
+A baked material (``layertm bake``'s folder OUT/, or a ``.mtlx`` file): one UV sphere (u around
+the equator, v pole to pole, the seam at the back) whose every pixel is shaded with the network
+at its (u, v), read back from the files as a MaterialX renderer reads them; filtered only.
+
+Pixels go through OpenColorIO's ACES 1.0 SDR view (:mod:`service.look`). A progress bar
+appears on stderr after a second.
 """
 
 from __future__ import annotations
@@ -15,7 +22,6 @@ import sys
 
 from service.commands._common import (
     CLIError,
-    add_stack_argument,
     check_output_path,
     cli_command,
     direction_pair,
@@ -31,7 +37,13 @@ from service.operations.defaults import (
     PREVIEW_LIGHT,
     PREVIEW_SIZE,
 )
-from service.operations.preview import ENVIRONMENTS, EXPOSURE, preview
+from service.operations.preview import (
+    ENVIRONMENTS,
+    EXPOSURE,
+    is_baked_path,
+    preview,
+    preview_baked,
+)
 from service.progress import ProgressBar
 
 __all__ = ["register", "run"]
@@ -45,16 +57,25 @@ PROGRESS_DELAY = 1.0
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "preview",
-        help="render a preview sphere of a stack (model and exported network side by side)",
+        help="render a preview sphere of a stack (model and exported network side by side) "
+        "or of a baked material (layertm bake's folder)",
         description="Render a sphere in a studio (softboxes over a grey cyclorama; or the old "
         "sky / uniform environments with a directional light), with the model's BRDF on the "
         "left and the exported MaterialX lobe network on the right, so the cost of the fit is "
         "visible. By default each lobe is shaded with its exact albedo and the environment "
         "pre-filtered over its spread (no noise); --spp N renders the Monte Carlo reference "
-        "instead. Pixels go through OpenColorIO's ACES 1.0 SDR view transform.",
-        epilog="example: layertm preview examples/dusty_gold.json -o dusty_gold.png",
+        "instead. Given a bake's folder OUT/ (or a .mtlx file) instead of a stack, renders one "
+        "UV-mapped sphere (u around the equator, v pole to pole, the seam at the back) whose "
+        "every pixel is shaded with the baked network at its (u, v), the maps looked up as "
+        "MaterialX's image node does (filtered only: no --spp, --model, --max-lobes). Pixels "
+        "go through OpenColorIO's ACES 1.0 SDR view transform.",
+        epilog="examples: layertm preview examples/dusty_gold.json -o dusty_gold.png; "
+        "layertm bake examples/textured/dusty_gold_textured.json -o out/ && "
+        "layertm preview out/ -o out.png",
     )
-    add_stack_argument(p)
+    p.add_argument("stack", metavar="STACK.json|OUT/",
+                   help="stack file (JSON; '-' for stdin), or a baked material: the folder "
+                   "layertm bake wrote (or its material.mtlx)")
     p.add_argument("-o", "--output", required=True, metavar="PREVIEW.png", help="PNG to write")
     p.add_argument("--size", type=positive_int, default=PREVIEW_SIZE,
                    help=f"sphere size in pixels ({PREVIEW_SIZE})")
@@ -99,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
     if not str(args.output).lower().endswith(".png"):
         raise CLIError(f"-o/--output: must name a .png file, got {args.output}")
     check_output_path(args.output)
+    if args.stack != "-" and is_baked_path(args.stack):
+        return _run_baked(args)
     stack = load_stack(args.stack, model=args.model)
     with ProgressBar("preview", enabled=not args.quiet, delay=PROGRESS_DELAY) as bar:
         png, img = preview(
@@ -122,4 +145,34 @@ def run(args: argparse.Namespace) -> int:
         f"({100 * st.brdf_share:.0f}% in the model's lobes and BRDF)",
         file=sys.stderr,
     )
+    return 0
+
+
+def _run_baked(args: argparse.Namespace) -> int:
+    """``layertm preview OUT/``: the baked material's sphere (options of the stack's preview
+    that do not apply are refused by name)."""
+    from usd_export import write_atomic
+    from usd_export.bake.read import BakedError
+
+    for given, option in ((args.spp is not None, "--spp"),
+                          (args.model != DEFAULT_MODEL, "--model"),
+                          (args.max_lobes != DEFAULT_MAX_LOBES, "--max-lobes"),
+                          (args.model_only, "--model-only")):
+        if given:
+            raise CLIError(f"{option}: does not apply to a baked material ({args.stack}: its "
+                           "network is read from its files and rendered filtered)")
+    light = None if args.no_light else args.light
+    if light is not None and args.env != "studio":
+        raise CLIError(f"--env {args.env}: a baked material is previewed with a light in the "
+                       "studio only (or add --no-light)")
+    try:
+        with ProgressBar("preview", enabled=not args.quiet, delay=PROGRESS_DELAY) as bar:
+            png, img = preview_baked(args.stack, size=args.size, light=light, env=args.env,
+                                     exposure=args.exposure, progress=bar)
+    except BakedError as e:
+        raise CLIError(str(e)) from None
+    write_atomic(args.output, png)
+    st = img.stats
+    print(f"wrote {args.output}: {st.pixels} pixels of the baked material in {st.total_s:.2f} s "
+          f"({100 * st.brdf_share:.0f}% in the per-pixel maps and albedos)", file=sys.stderr)
     return 0

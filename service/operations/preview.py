@@ -1,13 +1,19 @@
-"""The preview picture of a stack: ``layertm preview`` and ``/v1/preview``.
+"""The preview picture of a stack: ``layertm preview`` and ``/v1/preview``; of a baked
+material: ``layertm preview OUT/``.
 
-A sphere rendered with the model's BRDF and, beside it, with the lobe network the exporter
-writes for the same model (:func:`service.pictures.preview_png`): filtered (``spp=None``, the
-default) or the Monte Carlo reference (``spp=N``).
+A stack: a sphere rendered with the model's BRDF and, beside it, with the lobe network the
+exporter writes for the same model (:func:`service.pictures.preview_png`): filtered
+(``spp=None``, the default) or the Monte Carlo reference (``spp=N``).
+
+A baked material (a bake's folder or a ``.mtlx`` file, :func:`preview_baked`): a UV sphere
+whose every pixel is shaded with the network at its (u, v), as read back from the files
+(:mod:`usd_export.bake.read`, :func:`service.pictures.baked_preview_png`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import tm_core
 from service import pictures
@@ -20,7 +26,7 @@ from service.operations.defaults import (
     PREVIEW_SIZE,
 )
 
-__all__ = ["ENVIRONMENTS", "EXPOSURE", "preview"]
+__all__ = ["ENVIRONMENTS", "EXPOSURE", "is_baked_path", "preview", "preview_baked"]
 
 #: The environments a preview can be lit by (``studio``: softboxes; ``sky``; ``uniform``: a
 #: white furnace).
@@ -63,3 +69,32 @@ def preview(
         stack, size=size, light=light, env=env, spp=spp, seed=seed, model=model, network=net,
         exposure=exposure, progress=report,
     )
+
+
+def is_baked_path(path: str | Path) -> bool:
+    """True for what :func:`preview_baked` reads: a folder (a bake's) or a ``.mtlx`` file."""
+    p = Path(path)
+    return p.is_dir() or p.suffix.lower() == ".mtlx"
+
+
+def preview_baked(
+    path: str | Path,
+    *,
+    size: int = PREVIEW_SIZE,
+    light: tuple[float, float] | None = PREVIEW_LIGHT,
+    env: str = PREVIEW_ENV,
+    exposure: float = EXPOSURE,
+    progress: Callable[[float], None] | None = None,
+) -> tuple[bytes, pictures.SphereImage]:
+    """The PNG bytes and the linear image of a baked material's preview (filtered only).
+
+    ``path`` is a bake's folder (its ``material.mtlx``) or a ``.mtlx`` document; a directional
+    light is available in the studio only (``env`` sky or uniform need ``light=None``).
+    Raises ``usd_export.bake.read.BakedError`` (a ValueError naming the file) for what cannot
+    be read, ValueError for the environment and the light.
+    """
+    from usd_export.bake.read import read_baked
+
+    material = read_baked(path)
+    return pictures.baked_preview_png(material, size=size, light=light, env=env,
+                                      exposure=exposure, progress=progress)
