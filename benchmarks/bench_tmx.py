@@ -1,6 +1,23 @@
-"""Cost of ``model="tmx"`` against ``model="tm6"`` (target: within 2x of tm6 on the same batch).
+"""Cost of ``model="tmx"`` against ``model="tm6"``: first call on a new stack, warm and cold calls.
 
-Run: ``.venv/bin/python benchmarks/bench_tmx.py [--repeat N] [--json PATH|-] [--strict]``
+Run: ``.venv/bin/python benchmarks/bench_tmx.py --blas-threads 1 [--repeat N] [--json PATH|-]
+[--strict]``
+
+Targets (printed with each verdict): the first call on a new 3-component stack
+(``tm_core.clear_caches()`` first; the packaged tables stay loaded) at most ``FIRST_MEDIAN_MS`` =
+10 ms CPU median and ``FIRST_MAX_MS`` = 25 ms max over the suite's 3-component stacks; warm
+``lobes`` no slower than tm6 (``WARM_TARGET``) at 1, 1024 and 1e5 directions; the cold cases within
+``TARGET`` = 2x of tm6; per-direction cost linear in the number of components (``--growth``).
+
+First call (section "first call on a new stack", run by default, ``--no-first`` skips it): for every
+stack, ``tm_core.clear_caches()`` then one ``tm_core.lobes`` of one direction (mu = 0.5) per model,
+tmx and tm6 alternately, best CPU time of ``--first-repeat`` (default 5) repeats; printed per stack
+with its component count K (non-null components) and, over the K = 3 stacks and over all of them,
+the median and max against the targets.
+
+Growth (``--growth``): warm tmx and tm6 ``lobes`` per direction (1e4 directions) on stacks of
+1, 2, 4, 8, 16 and 32 pairs (rough coat + absorbing medium) over a rough conductor (K = 3 to 65),
+with the set-up's CPU time; "linear" means the per-direction time divided by K stays flat.
 
 For each of the 13 stacks of ``examples/validation/`` (read with
 ``service.commands._common.load_stack``) and batches of 1, 1024 and 100 000 incident cosines spread
@@ -36,9 +53,10 @@ pays beyond start-up.
 
 Peak memory is the ``tracemalloc`` peak of one call on 1e5 directions: tm6, tmx warm and tmx cold.
 
-Target: tmx within 2x of tm6 on the same batch. A verdict is printed per batch size and
-case for the summed times ("total") and for every stack ("each"); ``--strict`` exits 1 if a total
-is missed. ``--json PATH`` writes a summary (``-``: to stdout, the tables then go to stderr).
+Targets of the warm and cold cases: warm no slower than tm6 (``WARM_TARGET``), cold within
+``TARGET`` of it, on the same batch. A verdict is printed per batch size and case for the summed
+times ("total") and for every stack ("each"); ``--strict`` exits 1 if a total or a first-call
+target is missed. ``--json PATH`` writes a summary (``-``: to stdout, the tables then go to stderr).
 """
 
 from __future__ import annotations
@@ -68,7 +86,15 @@ MODES = ("warm", "cold", "cold-all", "fresh")
 #: The cases run by default ("fresh", a new Python process per call, is opt-in: ~1 min more).
 DEFAULT_MODES = ("warm", "cold", "cold-all")
 MODELS = ("tm6", "tmx")
+#: Cold cases: tmx within this factor of tm6 on the same batch.
 TARGET = 2.0
+#: Warm case: tmx no slower than tm6 on the same batch.
+WARM_TARGET = 1.0
+#: The first call on a new 3-component stack: median and max over the suite, CPU ms.
+FIRST_MEDIAN_MS = 10.0
+FIRST_MAX_MS = 25.0
+#: Pairs (rough coat + medium) over a conductor of the ``--growth`` stacks: K = 2 pairs + 1.
+GROWTH_PAIRS = (1, 2, 4, 8, 16, 32)
 #: Default repeats (best of) per case and batch size.
 REPEATS = {"warm": {1: 21, 1024: 11, 100_000: 3}, "cold": {1: 5, 1024: 5, 100_000: 3},
            "fresh": {1: 3, 1024: 3, 100_000: 2}}
@@ -121,6 +147,11 @@ def prepare(mode: str, model: str) -> None:
     if mode == "cold-all":
         clear_tables()
     gc.collect()
+
+
+def mode_target(mode: str) -> float:
+    """The tmx / tm6 target of a case: warm no slower, cold within ``TARGET``."""
+    return WARM_TARGET if mode == "warm" else TARGET
 
 
 def cosines(n: int) -> np.ndarray:
@@ -227,6 +258,13 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--stacks", nargs="+", default=None,
                     help="only the stacks whose name contains one of these")
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc peaks")
+    ap.add_argument("--no-first", action="store_true",
+                    help="skip the first call on a new stack (tm_core.clear_caches() first)")
+    ap.add_argument("--first-repeat", type=int, default=5, metavar="N",
+                    help="repeats (best of) of each first call (default 5)")
+    ap.add_argument("--growth", action="store_true",
+                    help="also the warm per-direction cost against the component count "
+                    "(K = 3 to 65; about 1 min)")
     ap.add_argument("--json", metavar="PATH", help="write a JSON summary (- for stdout)")
     ap.add_argument("--strict", action="store_true", help="exit 1 if a total misses the target")
     ap.add_argument("--fit", action="store_true",
@@ -264,6 +302,7 @@ def _time_mode(mode: str, args: argparse.Namespace, stacks: dict, files: dict,
     tot = f"{'TOTAL (sum)':28s}"
     worst = f"{'worst stack ratio':28s}"
     verdicts: dict = {}
+    target = mode_target(mode)
     for n in args.batches:
         per = res[n]
         s6 = sum(v["tm6"] for v in per.values())
@@ -275,8 +314,8 @@ def _time_mode(mode: str, args: argparse.Namespace, stacks: dict, files: dict,
         verdicts[n] = {
             "tm6_total_s": s6, "tmx_total_s": sx, "ratio_total": sx / s6,
             "ratio_min": min(ratios.values()), "ratio_max": ratios[wk], "worst_stack": wk,
-            "stacks_over_target": sorted(k for k, r in ratios.items() if r > TARGET),
-            "met_total": sx / s6 <= TARGET, "met_each": ratios[wk] <= TARGET,
+            "stacks_over_target": sorted(k for k, r in ratios.items() if r > target),
+            "met_total": sx / s6 <= target, "met_each": ratios[wk] <= target, "target": target,
         }
     say("-" * len(head))
     say(tot)
@@ -286,18 +325,19 @@ def _time_mode(mode: str, args: argparse.Namespace, stacks: dict, files: dict,
 
 def _report_targets(args: argparse.Namespace, verdicts: dict, say: Say) -> None:
     say()
-    say(f"target: tmx within {TARGET:g}x of tm6 on the same batch (total = ratio of the summed "
-        f"times; each = every stack)")
+    say(f"targets: warm tmx no slower than tm6 ({WARM_TARGET:g}x), cold cases within {TARGET:g}x, "
+        f"on the same batch (total = ratio of the summed times; each = every stack)")
     for mode in args.modes:
         for n in args.batches:
             v = verdicts[mode][n]
+            target = v["target"]
             over = len(v["stacks_over_target"])
             each = "met" if v["met_each"] else f"MISSED ({over} stacks over)"
             say(f"  {mode:8s} n={n:<7d} total {v['ratio_total']:6.2f}  "
                 f"{'met' if v['met_total'] else 'MISSED':6s}  each: "
                 f"{v['ratio_min']:.2f}..{v['ratio_max']:.2f} {each}")
             if not (v["met_total"] and v["met_each"]):
-                say(f"    why: tmx over {TARGET:g}x of tm6 on "
+                say(f"    why: tmx over {target:g}x of tm6 on "
                     + ", ".join(v["stacks_over_target"][:4])
                     + (" ..." if over > 4 else "")
                     + f" (slowest {v['ratio_max']:.2f}x; see the per-stack table above)")
@@ -322,6 +362,132 @@ def _setup_costs(args: argparse.Namespace, res: dict, stacks: dict, say: Say) ->
             f"{med * 1e3:.1f} ms, max {setup[mode][wk] * 1e3:.1f} ms ({wk}); tm6 at n={n}: "
             f"median {med6 * 1e3:.2f} ms")
     return setup
+
+
+def components(stack) -> int:
+    """K: the stack's non-null components (what the per-direction pass iterates over)."""
+    return sum(not c.is_null for c in stack.components())
+
+
+def first_call(stack, model: str, repeat: int, clear: Callable[[], None]) -> float:
+    """Best CPU time of one ``lobes`` call of one direction after ``clear()``."""
+    mu = np.array([0.5])
+    best = np.inf
+    for _ in range(repeat):
+        clear()
+        gc.collect()
+        t0 = CLOCK()
+        tm_core.lobes(stack, mu, model=_model(model))
+        best = min(best, CLOCK() - t0)
+    return best
+
+
+def clear_stack_level() -> None:
+    """Only the per-stack caches of tmx (the ordinate system, the class model's nodes): the
+    per-parameter-set quadratures stay, as tabulated ones would be."""
+    ordinates._system.cache_clear()
+    tmx._shape_nodes.cache_clear()
+
+
+def _first_calls(stacks: dict, repeat: int, say: Say) -> dict:
+    """The first call on a new stack (``tm_core.clear_caches()``): per stack and the targets."""
+    say()
+    say(f"== first call on a new stack (tm_core.clear_caches() before each; 1 direction; best of "
+        f"{repeat}) ==")
+    say(f"{'stack':28s} {'K':>2s} {'tmx ms':>8s} {'tm6 ms':>8s} {'ratio':>6s} "
+        f"{'tmx ms, per-parameter quadratures kept':>40s}")
+    res: dict = {}
+    for name, stack in stacks.items():
+        tm_core.lobes(stack, np.array([0.5]), model=_model("tmx"))  # imports, tables loaded
+        t = {m: first_call(stack, m, repeat, tm_core.clear_caches)
+             for m in (MODELS if len(res) % 2 == 0 else MODELS[::-1])}
+        t["tmx_stack_level"] = first_call(stack, "tmx", repeat, clear_stack_level)
+        t["K"] = components(stack)
+        res[name] = t
+        say(f"{name:28s} {t['K']:2d} {t['tmx'] * 1e3:8.1f} {t['tm6'] * 1e3:8.2f} "
+            f"{t['tmx'] / t['tm6']:6.1f} {t['tmx_stack_level'] * 1e3:40.1f}")
+    verdict: dict = {}
+    for label, sel in (("K = 3", [v for v in res.values() if v["K"] == 3]),
+                       ("all", list(res.values()))):
+        if not sel:
+            continue
+        times = [v["tmx"] * 1e3 for v in sel]
+        kept = [v["tmx_stack_level"] * 1e3 for v in sel]
+        med, mx = statistics.median(times), max(times)
+        verdict[label] = {"n": len(sel), "median_ms": med, "max_ms": mx,
+                          "median_kept_ms": statistics.median(kept), "max_kept_ms": max(kept),
+                          "tm6_median_ms": statistics.median(v["tm6"] * 1e3 for v in sel)}
+        say(f"  {label:6s} ({len(sel):2d} stacks): tmx median {med:.1f} ms, max {mx:.1f} ms "
+            f"(tm6 median {verdict[label]['tm6_median_ms']:.2f} ms); per-parameter quadratures "
+            f"kept: median {verdict[label]['median_kept_ms']:.1f}, max "
+            f"{verdict[label]['max_kept_ms']:.1f} ms")
+    v3 = verdict.get("K = 3")
+    if v3:
+        ok_med, ok_max = v3["median_ms"] <= FIRST_MEDIAN_MS, v3["max_ms"] <= FIRST_MAX_MS
+        v3["met"] = ok_med and ok_max
+        say(f"  target (K = 3): median <= {FIRST_MEDIAN_MS:g} ms "
+            f"{'met' if ok_med else 'MISSED'}, max <= {FIRST_MAX_MS:g} ms "
+            f"{'met' if ok_max else 'MISSED'}")
+        if not v3["met"]:
+            say("    why: the per-parameter-set quadratures (each rough interface's and base's "
+                "VNDF quadrature, each medium's HG phase matrices, the class model's curves) are "
+                "computed for every new stack; with them kept the call is the 'kept' column")
+    return {"stacks": res, "summary": verdict}
+
+
+def growth_stack(pairs: int) -> tm_core.Stack:
+    """``pairs`` x (rough coat, absorbing medium) over a rough conductor: K = 2 pairs + 1
+    components (alternating indices: an index-matched coat would be no coat)."""
+    from tm_core.stack import Conductor, Dielectric, Medium
+
+    layers: list = []
+    for j in range(pairs):
+        layers += [Dielectric(1.5 if j % 2 == 0 else 1.3, 0.2),
+                   Medium(0.3, 0.5, (0.05, 0.1, 0.2), 0.5)]
+    return tm_core.Stack((*layers, Conductor((0.2, 0.9, 1.1), (3.0, 2.4, 2.2), 0.2)))
+
+
+def _growth(say: Say, n: int = 10_000, repeat: int = 3) -> dict:
+    """Warm per-direction cost against the component count K, tmx and tm6, and tmx's set-up."""
+    say()
+    say(f"== growth in components: warm lobes per direction ({n} directions, best of {repeat}) ==")
+    say(f"{'stack':24s} {'K':>3s} {'set-up s':>9s} {'tmx us/dir':>11s} {'/K':>7s} "
+        f"{'tm6 us/dir':>11s} {'/K':>7s}")
+    mu = cosines(n)
+    out: dict = {}
+    for pairs in GROWTH_PAIRS:
+        stack = growth_stack(pairs)
+        k = components(stack)
+        tm_core.clear_caches()
+        t0 = CLOCK()
+        tm_core.lobes(stack, mu[:1], model=_model("tmx"))
+        setup = CLOCK() - t0
+        row = {"K": k, "setup_s": setup}
+        for m in MODELS:
+            tm_core.lobes(stack, mu, model=_model(m))
+            best = np.inf
+            for _ in range(repeat):
+                gc.collect()
+                t0 = CLOCK()
+                tm_core.lobes(stack, mu, model=_model(m))
+                best = min(best, CLOCK() - t0)
+            row[m] = best / n * 1e6
+        out[f"{pairs} pairs"] = row
+        say(f"{f'{pairs} x (coat + medium)':24s} {k:3d} {setup:9.3f} {row['tmx']:11.2f} "
+            f"{row['tmx'] / k:7.3f} {row['tm6']:11.2f} {row['tm6'] / k:7.3f}")
+    first, last = out[f"{GROWTH_PAIRS[0]} pairs"], out[f"{GROWTH_PAIRS[-1]} pairs"]
+    kr = last["K"] / first["K"]
+    for m in MODELS:
+        g = last[m] / first[m]
+        say(f"  {m}: per-direction time x{g:.1f} from K = {first['K']} to {last['K']} "
+            f"(linear: x{kr:.1f}; quadratic: x{kr * kr:.0f})")
+    lin = last["tmx"] / first["tmx"] <= 2.0 * kr
+    say(f"  target: tmx per direction linear in K (within 2x of x{kr:.1f}): "
+        f"{'met' if lin else 'MISSED'}")
+    if not lin:
+        say("    why: the beam pass keeps every partial stack's reflectance per direction (K x K "
+            "values), so its work grows with K^2")
+    return {"rows": out, "linear_met": lin}
 
 
 def _memory(stacks: dict, say: Say) -> dict:
@@ -380,11 +546,13 @@ def main(argv: list[str] | None = None) -> int:
     res: dict = {}
     verdicts: dict = {}
     cpu0 = CLOCK()
+    first = {} if args.no_first else _first_calls(stacks, args.first_repeat, say)
     for mode in args.modes:
         res[mode], verdicts[mode] = _time_mode(mode, args, stacks, files, say)
     _report_targets(args, verdicts, say)
     setup = _setup_costs(args, res, stacks, say)
     mem = {} if args.no_memory else _memory(stacks, say)
+    grow = _growth(say) if args.growth else {}
     load1 = os.getloadavg()
     code1 = git_state()
     if code1 != code0:  # modules are imported once, but say that the tree moved during the run
@@ -405,6 +573,9 @@ def main(argv: list[str] | None = None) -> int:
             "times_s": {mode: {str(n): per for n, per in r.items()} for mode, r in res.items()},
             "summary": {mode: {str(n): v for n, v in r.items()} for mode, r in verdicts.items()},
             "peak_mib_1e5": mem, "tmx_setup_s": setup, "result_mismatches": MISMATCHES,
+            "first_call": first, "growth": grow,
+            "targets": {"first_median_ms": FIRST_MEDIAN_MS, "first_max_ms": FIRST_MAX_MS,
+                        "warm_ratio": WARM_TARGET, "cold_ratio": TARGET},
         }
         text = json.dumps(summary, indent=1, sort_keys=True)
         if args.json == "-":
@@ -412,6 +583,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             Path(args.json).write_text(text + "\n")
     missed = any(not v["met_total"] for r in verdicts.values() for v in r.values())
+    missed = missed or not first.get("summary", {}).get("K = 3", {}).get("met", True)
     return 1 if (missed and args.strict) else 0
 
 

@@ -90,6 +90,46 @@ def test_sample_vndf_returns_visible_unit_normals():
     assert np.all(np.sum(wi * h, axis=-1) >= -1e-12)
 
 
+def _sample_vndf_vector_form(wi, alpha, u1, u2):
+    """The sampler in its textbook vector form on the full batch (stretch, normalise, sample the
+    cap, unstretch, normalise), with np.linalg.norm: the reference of the test below."""
+    a = np.maximum(np.asarray(alpha, dtype=float), 1e-4)[..., None]
+    batch = np.broadcast_shapes(wi.shape[:-1], a.shape[:-1], np.shape(u1), np.shape(u2))
+    wi = np.broadcast_to(wi, batch + (3,))
+    scale = np.concatenate([np.broadcast_to(a, batch + (2,)), np.ones(batch + (1,))], axis=-1)
+    v = wi * scale
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    ws = np.divide(v, n, out=np.zeros_like(v), where=n > 0)
+    phi = 2.0 * np.pi * np.asarray(u1)
+    z = (1.0 - np.asarray(u2)) * (1.0 + ws[..., 2]) - ws[..., 2]
+    sin_t = np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
+    h = (np.stack([sin_t * np.cos(phi), sin_t * np.sin(phi), z], axis=-1) + ws) * scale
+    h[..., 2] = np.maximum(h[..., 2], 0.0)
+    n = np.linalg.norm(h, axis=-1, keepdims=True)
+    return np.divide(h, n, out=np.zeros_like(h), where=n > 0)
+
+
+def test_sample_vndf_and_normalize_equal_their_vector_forms_bit_for_bit():
+    """The component-wise sampler (each term on its operands' own broadcast shape) and
+    normalize give the vector form's bits: on a flat batch with per-sample alpha, on a product
+    grid of uniforms broadcast against the directions (as the ordinate quadrature calls it),
+    for a direction along the normal and for zero vectors."""
+    rng = np.random.default_rng(5)
+    wi = normalize(rng.normal(size=(500, 3)) * [1, 1, 0] + [0, 0, 0.05])
+    wi[:, 2] = np.abs(wi[:, 2])
+    alpha, u1, u2 = rng.uniform(0.0, 1.0, 500), rng.uniform(size=500), rng.uniform(size=500)
+    cases = [(wi, alpha, u1, u2),
+             (wi[:40, None, None], np.asarray(0.2), u1[:8, None], u2[None, :30]),
+             (np.array([0.0, 0.0, 1.0]), 1e-5, u1, u2),
+             (np.zeros((4, 3)), 0.3, u1[:4], u2[:4])]
+    for args in cases:
+        np.testing.assert_array_equal(sample_vndf(*args), _sample_vndf_vector_form(*args))
+    v = rng.normal(size=(300, 3))
+    v[:3] = 0.0
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    np.testing.assert_array_equal(normalize(v), np.divide(v, n, out=np.zeros_like(v), where=n > 0))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(("mu", "alpha"), [(1.0, 0.3), (0.5, 0.1), (0.5, 0.8), (0.087, 0.5)])
 def test_sample_vndf_matches_vndf_pdf_chi2(mu, alpha):

@@ -43,6 +43,7 @@ from scipy import integrate
 
 from tm_core import mc
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
+from tm_core.kernels.ggx import sample_vndf, smith_g1
 from tm_core.kernels.hg import hg_phase
 from tm_core.models import ordinates, tmx
 from tm_core.stack import Conductor, Dielectric, Medium, Stack
@@ -198,6 +199,56 @@ def _rough_albedo_errors(alpha, n_a, n_b):
         assert np.all(RR.sum(0) + TT.sum(0) <= 1.0 + 1e-12)
         out.append((eta, np.abs(RR.sum(0)[::3] - r).max(), np.abs(TT.sum(0)[::3] - t).max()))
     return out
+
+
+def test_bins_equal_the_binary_search():
+    """_bins (a uniform look-up table and comparisons with the neighbouring edges) gives the
+    binary search's bins at random invariants, at every edge and the floats on either side of it,
+    at 0 and at the region's index; the grids include ones whose cells hold several edges and
+    ones that fall back to the search (9 and 33 distinct indices)."""
+    rng = np.random.default_rng(3)
+    looked_up = 0
+    many = tuple(1.0 + 0.1 * k for k in range(9))
+    for breaks in ((1.0,), (1.0, 1.5), (1.0, 1.33, 1.5, 1.8), many, (0.5, 1.0, 3.9),
+                   tuple(1.0 + 0.05 * k for k in range(33))):
+        for n_segment in (2, 16, 24):
+            g = ordinates.grid(breaks, n_segment)
+            for n in breaks:
+                m = g.count(n)
+                looked_up += ordinates._bin_lookup(g, m) is not None
+                e = g.edges[:m + 1]
+                s = np.clip(np.concatenate([rng.uniform(0.0, n, 5000), e, np.nextafter(e, 0.0),
+                                            np.nextafter(e, 9.0), [0.0, n]]), 0.0, n)
+                want = np.minimum(np.searchsorted(g.edges[1:m], s, side="right"), m - 1)
+                np.testing.assert_array_equal(ordinates._bins(g, m, s), want)
+    assert looked_up >= 20  # the look-up path, not only the fallback, was tested
+
+
+def test_vndf_scatter_equals_the_flat_quadrature():
+    """The quadrature sampled on the product grid of its uniforms (cached visible normals, the
+    refraction by components) equals the same quadrature on the flat list of nodes with the
+    vector forms, to rounding."""
+    mu = ordinates.grid((1.0, 1.5), 16).mu(1.5)
+    u1, u2, q = ordinates.vndf_uniforms(ordinates.N_VNDF)
+    for alpha, eta in ((0.2, 1.5), (0.2, 1 / 1.5), (0.05, 1.33), (0.7, 0.6)):
+        wi = np.stack([np.sqrt(1 - np.maximum(mu, 1e-6) ** 2), 0 * mu, np.maximum(mu, 1e-6)],
+                      axis=-1)[:, None, :]
+        h = sample_vndf(np.broadcast_to(wi, (mu.size, q.size, 3)), np.asarray(alpha),
+                                  np.broadcast_to(u1, (mu.size, q.size)),
+                                  np.broadcast_to(u2, (mu.size, q.size)))
+        c = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
+        fr = fresnel_dielectric(c, eta)
+        yr_z = 2.0 * c * h[..., 2] - wi[..., 2]
+        cos_t = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
+        yt = -wi / eta + (c / eta - cos_t)[..., None] * h
+        yt_z = yt[..., 2] / np.linalg.norm(yt, axis=-1)
+        g1r = smith_g1(np.abs(yr_z), np.asarray(alpha))
+        g1t = smith_g1(np.abs(yt_z), np.asarray(alpha))
+        w_r = np.where(yr_z > 1e-7, fr * g1r, 0.0) * q
+        w_t = np.where((yt_z < -1e-7) & (fr < 1.0), (1.0 - fr) * g1t, 0.0) * q
+        want = (np.clip(np.abs(yr_z), 0, 1), w_r, np.clip(np.abs(yt_z), 0, 1), w_t)
+        for got, ref in zip(ordinates.vndf_scatter(mu, alpha, eta), want, strict=True):
+            np.testing.assert_allclose(got, ref, rtol=1e-13, atol=1e-16)
 
 
 @pytest.mark.parametrize("alpha, n_a, n_b", ROUGH)
