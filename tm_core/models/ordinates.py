@@ -419,7 +419,8 @@ def _phase(gg: float, n: float, g: Grid) -> tuple[np.ndarray, np.ndarray]:
          * np.sqrt(np.maximum(1.0 - c * c, 0.0)) * cos_phi).reshape(mu.size, -1)
     s = _s_of(np.clip(np.abs(z), 0.0, 1.0), n)
     down = (z > 0) / float(z.shape[1])
-    return _deposit(g, mu.size, s, down), _deposit(g, mu.size, s, 1.0 / z.shape[1] - down)
+    both = _deposit(g, mu.size, s, np.stack([down, 1.0 / z.shape[1] - down]))  # one binning
+    return both[0], both[1]
 
 
 #: Smallest optical depth of a thin slab of a channel that shares its slices with a thicker one:
