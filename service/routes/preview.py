@@ -1,25 +1,31 @@
 """``POST /v1/preview``: a PNG of the stack on a sphere, model and exported network side by side.
 
 The picture is the CLI's ``layertm preview``: both come from the operation
-:func:`service.operations.preview.preview`. Size, samples per pixel and their product are capped
-(``Limits.max_preview_*``), and the cost estimated from the stack as well
-(:mod:`service.cost`, by :func:`service.routes._common.run_cpu`: the model's set-up, the
-network's fit, pixels x samples x components) must fit in ``Limits.request_seconds``, else 422
-before any work. The defaults are smaller than the CLI's for
-the same reason (:data:`SIZE`, :data:`SPP`).
+:func:`service.operations.preview.preview`, with the same defaults: ``spp`` null (absent) is the
+filtered render (noise-free), ``spp`` N the Monte Carlo reference with N samples per pixel.
+Size, samples per pixel and their product are capped (``Limits.max_preview_*``), and the cost
+estimated from the stack as well (:mod:`service.cost`, by
+:func:`service.routes._common.run_cpu`: the model's set-up, the network's fit, pixels x
+(samples + 2) x components) must fit in ``Limits.request_seconds``, else 422 before any work.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
-from pydantic import Field, StrictBool, model_validator
+from pydantic import Field, StrictBool, WithJsonSchema, model_validator
 from pydantic_core import PydanticCustomError
 
 import tm_core
-from service.operations.defaults import DEFAULT_MAX_LOBES, DEFAULT_SEED, PREVIEW_ENV, PREVIEW_LIGHT
+from service.operations.defaults import (
+    DEFAULT_MAX_LOBES,
+    DEFAULT_SEED,
+    PREVIEW_ENV,
+    PREVIEW_LIGHT,
+    PREVIEW_SIZE,
+)
 from service.operations.preview import ENVIRONMENTS
 from service.operations.preview import preview as render_preview  # the route is named preview
 from service.routes._common import (
@@ -45,12 +51,18 @@ if TYPE_CHECKING:
     Environment = str
 else:
     Environment = Literal[ENVIRONMENTS]
-#: Default side of the sphere, pixels: half the CLI's, so that the default request is well
-#: inside the budget (``size^2 x spp`` = a quarter of ``Limits.max_preview_work``).
-SIZE = 256
-#: Default environment samples per pixel (the CLI's default, 64, would need the whole budget
-#: at 256 pixels).
-SPP = 16
+#: Default side of the sphere, pixels (the CLI's).
+SIZE = PREVIEW_SIZE
+
+
+#: ``spp`` when given: an Integer in [1, max_preview_spp]. The JSON Schema is stated, because
+#: pydantic writes the bounds of a validated integer inside a union as non-standard "ge"/"le"
+#: keys (which neither schemathesis nor a client reads).
+SamplesPerPixel = Annotated[
+    Integer,
+    Field(ge=1, le=LIMITS.max_preview_spp),
+    WithJsonSchema({"type": "integer", "minimum": 1, "maximum": LIMITS.max_preview_spp}),
+]
 
 
 class PreviewRequest(RequestModel):
@@ -61,10 +73,11 @@ class PreviewRequest(RequestModel):
         SIZE, ge=8, le=LIMITS.max_preview_size,
         description=f"Sphere side in pixels (8 to {LIMITS.max_preview_size}).",
     )  # fmt: skip
-    spp: Integer = Field(
-        SPP, ge=1, le=LIMITS.max_preview_spp,
-        description=f"Environment samples per pixel (1 to {LIMITS.max_preview_spp}; size^2 x spp "
-        f"<= {LIMITS.max_preview_work}).",
+    spp: SamplesPerPixel | None = Field(
+        None,
+        description="null (the default): the filtered render, noise-free, as `layertm preview` "
+        "draws it by default; N: the Monte Carlo reference with N environment samples per "
+        f"pixel (1 to {LIMITS.max_preview_spp}; size^2 x spp <= {LIMITS.max_preview_work}).",
     )  # fmt: skip
     light: tuple[Angle, Number] | None = Field(
         PREVIEW_LIGHT,
@@ -73,7 +86,8 @@ class PreviewRequest(RequestModel):
     )
     env: Environment = Field(PREVIEW_ENV, description="Environment: studio (the default: a "
                              "photographic studio with softboxes), sky, or uniform (a furnace).")
-    seed: Seed = Field(DEFAULT_SEED, ge=0, le=SEED_MAX, description="Seed of the samples.")
+    seed: Seed = Field(DEFAULT_SEED, ge=0, le=SEED_MAX,
+                       description="Seed of the samples (with spp).")
     model: Model = Field(
         DEFAULT_MODEL,
         description="Model rendered on the left and fitted for the network on the right. "
@@ -89,7 +103,7 @@ class PreviewRequest(RequestModel):
 
     @model_validator(mode="after")
     def _work_budget(self) -> PreviewRequest:
-        work = self.size * self.size * self.spp
+        work = self.size * self.size * (self.spp or 0)
         if work > LIMITS.max_preview_work:
             msg = (
                 f"size^2 x spp = {work} is over the preview budget {LIMITS.max_preview_work} "
@@ -106,7 +120,7 @@ def render_png(
     size: int,
     light: tuple[float, float] | None,
     env: str,
-    spp: int,
+    spp: int | None,
     seed: int,
     model: str,
     network: bool,
@@ -134,7 +148,8 @@ def render_png(
 )
 async def preview(body: PreviewRequest, request: Request) -> Response:
     """The stack on a sphere under a directional light and an environment, rendered with the
-    model (left) and the exported lobe network (right), as `layertm preview` draws it."""
+    model (left) and the exported lobe network (right), as `layertm preview` draws it:
+    filtered by default, the Monte Carlo reference with `spp`."""
     stack = core_stack(body.stack, body.model)
     light = None if body.light is None else (float(body.light[0]), float(body.light[1]))
     png = await run_cpu(

@@ -1,4 +1,5 @@
-"""POST /v1/preview: a valid PNG of the requested size, deterministic, with its limits named."""
+"""POST /v1/preview: a valid PNG of the requested size, deterministic, with its limits named;
+without ``spp`` the CLI's filtered render, byte for byte."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from fastapi.testclient import TestClient
 
 from service import pictures
 from service.app import create_app
+from service.operations.preview import preview
+from service.schema import StackSpec
 from service.settings import LIMITS, Settings
 
 STACK = {
@@ -72,3 +75,19 @@ def test_preview_rejects_a_bad_stack_with_the_cli_message(client):
     r = client.post("/v1/preview", json={"stack": bad, "size": 16, "spp": 1})
     assert r.status_code == 422
     assert {"loc": "stack.layers[0].g", "msg": "must be in (-1, 1)"} in r.json()["detail"]
+
+
+def test_without_spp_the_preview_is_the_clis_filtered_render(client):
+    want, img = preview(StackSpec.model_validate(STACK).to_core(), size=24)
+    assert img.stats.method == "filtered"
+    for body in ({"stack": STACK, "size": 24}, {"stack": STACK, "size": 24, "spp": None}):
+        r = client.post("/v1/preview", json=body)
+        assert r.status_code == 200, r.text
+        assert r.content == want             # the same PNG bytes as `layertm preview`
+
+
+@pytest.mark.parametrize("spp", [0, -1, 1.5, "8"])
+def test_a_bad_spp_is_named(client, spp):
+    r = client.post("/v1/preview", json={"stack": STACK, "size": 16, "spp": spp})
+    assert r.status_code == 422, r.text
+    assert any(d["loc"] == "spp" for d in r.json()["detail"]), r.json()
