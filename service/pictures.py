@@ -1,4 +1,5 @@
 """Pictures of a material: a sphere preview rendered with a BRDF (lobe plots: service.lobe_plot).
+(~650 lines: the two sources of a sphere, a stack and a baked material, share its scene.)
 
 The renderer is plain vectorised NumPy: an orthographic camera looks down -z at a unit sphere;
 every pixel inside the disc is one shading point with its own tangent frame. Two ways to light
@@ -266,6 +267,14 @@ class _Scene(NamedTuple):
     light: tuple[float, float] | None
     env_scale: float
 
+    @staticmethod
+    def check(size: int, env: str) -> None:
+        """ValueError naming ``size`` (< 8) or ``env`` (not one of ``ENVIRONMENTS``)."""
+        if size < 8:
+            raise ValueError(f"size: must be >= 8, got {size}")
+        if env not in ENVIRONMENTS:
+            raise ValueError(f"env: must be one of {ENVIRONMENTS}, got {env!r}")
+
     @classmethod
     def of(cls, size: int, env: str, light: tuple[float, float] | None) -> _Scene:
         mask, n, t, b = sphere_frames(size)
@@ -349,12 +358,9 @@ def render_sphere(
     -------
     SphereImage with linear radiance (size, size, 3); pixels outside the sphere are BACKGROUND.
     """
-    if size < 8:
-        raise ValueError(f"size: must be >= 8, got {size}")
     if spp is not None and spp < 1:
         raise ValueError(f"spp: must be >= 1, got {spp}")
-    if env not in ENVIRONMENTS:
-        raise ValueError(f"env: must be one of {ENVIRONMENTS}, got {env!r}")
+    _Scene.check(size, env)
     if spp is None and network is not None and network.parts is None:
         raise ValueError("spp: a network without lobe parts can only be rendered sampled")
     stats = RenderStats(samples_per_pixel=spp or 0, method="filtered" if spp is None else "sampled")
@@ -439,10 +445,7 @@ def render_baked(
     """
     from usd_export.bake import pointwise
 
-    if size < 8:
-        raise ValueError(f"size: must be >= 8, got {size}")
-    if env not in ENVIRONMENTS:
-        raise ValueError(f"env: must be one of {ENVIRONMENTS}, got {env!r}")
+    _Scene.check(size, env)
     if light is not None and env != "studio":
         raise ValueError(f"env: a baked material is previewed in the studio, or in {env} "
                          "without a light (its directional light needs the BSDF per pixel)")
