@@ -10,10 +10,11 @@ coordinates (u, v) as arrays (:mod:`usd_export.bake.pointwise` evaluates them).
 
 The look-up follows MaterialX's ``image`` node:
 
-* uv (0, 0) is the image's lower-left corner (the MaterialX specification; the shader
-  generators' ``mx_transform_uv_vflip`` variant maps v onto image libraries whose first row is
-  the top, as OpenEXR's is). Texel (row r, column c) of the file (row 0 at the top) has its
-  centre at u = (c + 0.5) / W, v = 1 - (r + 0.5) / H;
+* uv (0, 0) is the image's lower-left corner (the MaterialX specification; MaterialXView
+  loads images top row first, as OpenEXR stores them, and generates with
+  ``fileTextureVerticalFlip``, i.e. ``mx_transform_uv_vflip``: v -> 1 - v). Texel (row r,
+  column c) of the file (row 0 at the top) has its centre at u = (c + 0.5) / W,
+  v = 1 - (r + 0.5) / H;
 * ``filtertype`` linear (the default): bilinear between the four nearest texel centres;
   closest: the texel under (u, v); cubic is refused;
 * ``uaddressmode`` / ``vaddressmode``: clamp (what the bake writes: edge texels extend),
