@@ -85,7 +85,8 @@ class BakedError(ValueError):
 class MapLookup:
     """One ``image`` node as it is sampled.
 
-    texels : (H, W, n) float64, row 0 at the top of the file; n the image type's channels
+    texels : (H, W, n) float32 (the bake's maps are float32 or half), row 0 at the top of the
+        file; n the image type's channels
     uaddress, vaddress : address modes (``ADDRESS_MODES``)
     closest : True for ``filtertype`` closest, False for linear
     default : (n,) the node's ``default`` (used by address mode constant)
@@ -120,7 +121,7 @@ def sample_map(lookup: MapLookup, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     y = (1.0 - np.asarray(v, dtype=float)) * h
     if lookup.closest:
         out = t[_address(np.floor(y).astype(int), h, lookup.vaddress),
-                _address(np.floor(x).astype(int), w, lookup.uaddress)]
+                _address(np.floor(x).astype(int), w, lookup.uaddress)].astype(float)
     else:
         x0, y0 = np.floor(x - 0.5), np.floor(y - 0.5)
         fx, fy = (x - 0.5 - x0)[:, None], (y - 0.5 - y0)[:, None]
@@ -426,17 +427,18 @@ class _Reader:
 
 
 def _channels_for(channels: Mapping[str, np.ndarray], n: int, fail: Any) -> np.ndarray:
-    """(H, W, n) texels of an image read as ``n`` channels (RGBA order; a one-channel file
-    gives its channel to a float image)."""
+    """(H, W, n) float32 texels of an image read as ``n`` channels (RGBA order; a one-channel
+    file gives its channel to a float image). A float32 or half map loses nothing; a 32-bit
+    integer channel keeps 24 bits."""
     names = list(channels)
     if len(names) == 1 and n == 1:
-        return channels[names[0]][..., None]
+        return channels[names[0]][..., None].astype(np.float32)
     want = ("R", "G", "B", "A")[:n] if n > 1 else ("R",)
     missing = [c for c in want if c not in channels]
     if missing:
         raise fail(f"has channels {', '.join(sorted(names))}; the image reads "
                    f"{', '.join(want)}")
-    return np.stack([channels[c] for c in want], axis=-1)
+    return np.stack([channels[c].astype(np.float32) for c in want], axis=-1)
 
 
 def _numbers(value: Any) -> tuple[float, ...]:
