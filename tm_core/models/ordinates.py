@@ -622,9 +622,9 @@ def _interp(g: Grid, n: float, s0: np.ndarray):
 
 
 def _at(table: np.ndarray, w) -> np.ndarray:
-    """table (K, C, m) at the interpolation weights ``w`` of N directions -> (K, N, C)."""
+    """table (K, m, C) at the interpolation weights ``w`` of N directions -> (K, N, C)."""
     k0, k1, t = w
-    return np.swapaxes(table[..., k0] * (1.0 - t) + table[..., k1] * t, -1, -2)
+    return table[:, k0] * (1.0 - t)[:, None] + table[:, k1] * t[:, None]
 
 
 #: Relative leak added to the diagonal of every (I - loop) matrix: ordinates that are totally
@@ -707,8 +707,9 @@ def _per_segment(n_segment: int, n_indices: int) -> int:
 class _System(NamedTuple):
     """The direction-independent part for a stack: the grid, the non-null components on it
     (``ops``), their shed tables (A, B, A_T of :func:`_importance`, a medium's per unit of
-    collided beam), the column sums of the top's scattered transmission (``t_sum``), which
-    components are active and how many there are."""
+    collided beam, stored (K, m, C): ordinates before channels, so that a gather at the
+    directions' ordinates is contiguous), the column sums of the top's scattered transmission
+    (``t_sum``, (1, m, C)), which components are active and how many there are."""
 
     grid: Grid
     ops: list[_Op]
@@ -742,15 +743,23 @@ def _system(stack: Stack, microfacet: str, n_segment: int) -> _System:
             Bj = B[j]
             if Bj is not None:
                 B[j] = Bj * inv[None]
-    t_sum = ops[0].T_s.sum(axis=-2) if ops[0].T_s is not None else None
-    return _System(g, ops, A, B, A_T, t_sum, active, len(comps))
+    t_sum = ops[0].T_s.sum(axis=-2)[None] if ops[0].T_s is not None else None
+
+    def lay(x: np.ndarray) -> np.ndarray:  # (..., C, m) -> (..., m, C), contiguous, read-only
+        out = np.ascontiguousarray(np.swapaxes(x, -1, -2))
+        out.setflags(write=False)
+        return out
+
+    return _System(g, ops, [lay(a) for a in A], [None if b is None else lay(b) for b in B],
+                   lay(A_T), None if t_sum is None else lay(t_sum), active, len(comps))
 
 
 def _directions(system: _System, s0: np.ndarray, top: tuple[np.ndarray, np.ndarray] | None,
                 n_ch: int, microfacet: str) -> np.ndarray:
     """The per-direction part for beams at invariants ``s0`` (N,): the beam by scalar adding,
     for every partial stack c at once (axis 0), and its sheds through the importance tables.
-    Returns (N, K, C)."""
+    Component j contributes to the partial stacks c >= j only (its tables are 0 for c < j, the
+    beam below it is 0 for c <= j), so each step works on those. Returns (N, K, C)."""
     g, ops, A, B, A_T, t_sum = (system.grid, system.ops, system.A, system.B, system.A_T,
                                 system.t_sum)
     K, N = len(ops), s0.size
@@ -758,38 +767,46 @@ def _directions(system: _System, s0: np.ndarray, top: tuple[np.ndarray, np.ndarr
     c0 = ops[0].comp
     if top is not None and c0.kind != "medium" and c0.alpha < NEAR_SMOOTH_ALPHA:
         beams[0] = (top[0], top[1]) + beams[0][2:]  # a (near-)smooth top: the beam takes (r0, t0)
-    last = np.arange(K)[:, None, None]  # partial stack c ends at component c
+    weights: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def interp(n: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # one per region index
+        if n not in weights:
+            weights[n] = _interp(g, n, s0)
+        return weights[n]
+
     with np.errstate(divide="ignore", invalid="ignore"):
-        rho = [np.zeros((K, N, n_ch))] * (K + 1)  # beam reflectance of the stack j..c from above
+        # beam reflectance of the stack j..c from above, for the partial stacks c (0 for c < j)
+        rho = [np.zeros((K, N, n_ch)) for _ in range(K + 1)]
         for j in range(K - 1, -1, -1):
             r, t, rb, tb = beams[j]
+            below = rho[j + 1][j:]
             # 1 - rb rho = 0: the beam between two total reflectors, which it cannot have
             # entered (the numerator is 0 there)
-            new = r + positive_ratio(tb * rho[j + 1] * t, 1.0 - rb * rho[j + 1])
-            rho[j] = np.where(last >= j, new, 0.0)
-        R = rho[0].copy()  # (K, N, C): the beam escaping specularly
-        D = np.ones((K, N, n_ch))  # beam flux arriving at component j from above
+            rho[j][j:] = r + positive_ratio(tb * below * t, 1.0 - rb * below)
+        R = rho[0]  # (K, N, C): the beam escaping specularly, then the sheds added
+        D = np.ones((K, N, n_ch))  # beam flux arriving at component j from above (for c >= j)
         for j in range(K):
             r, t, rb, tb = beams[j]
-            D_next = positive_ratio(t * D, 1.0 - rb * rho[j + 1])
-            w_a = _interp(g, ops[j].n_a, s0)
+            D_next = positive_ratio(t * D[j + 1:], 1.0 - rb * rho[j + 1][j + 1:])
+            w_a = interp(ops[j].n_a)
             if j == 0 and top is not None and ops[0].R_s.any():
                 # the rough top's first interaction with its exact albedos: reflection escapes,
                 # the transmitted shed keeps its interpolated distribution, scaled to t0
                 r0, t0 = top
                 R += r0[None]
                 if t_sum is not None:
-                    ts = _at(t_sum[None], w_a)[0]
+                    ts = _at(t_sum, w_a)[0]
                     scale = positive_ratio(t0, ts, 1e-12)
                     R += scale[None] * _at(A_T, w_a)
             else:
                 coll = 1.0 - t if ops[j].comp.kind == "medium" else 1.0
-                R += D * coll * _at(A[j], w_a)
+                R[j:] += D[j:] * coll * _at(A[j][j:], w_a)
             Bj = B[j]
             if Bj is not None:  # j < K - 1: the beam coming back up to j from below
                 coll = 1.0 - tb if ops[j].comp.kind == "medium" else 1.0
-                R += rho[j + 1] * D_next * coll * _at(Bj, _interp(g, ops[j].n_b, s0))
-            D = D_next
+                R[j + 1:] += (rho[j + 1][j + 1:] * D_next * coll
+                              * _at(Bj[j + 1:], interp(ops[j].n_b)))
+            D[j + 1:] = D_next
     return np.moveaxis(R, 0, 1)
 
 
