@@ -143,7 +143,7 @@ def test_layertm_preview_of_a_bake(tiny_bake, tmp_path, capsys):
 def test_bad_input_is_one_line_exit_2_and_no_png(case, tiny_bake, tmp_path, capsys):
     target, extra = tiny_bake, []
     expected = {
-        "not_a_bake": "not a baked material folder (no material.mtlx in it)",
+        "not_a_bake": "is a directory, but not a baked material folder (no material.mtlx in it)",
         "missing_map": "image 'lobe0_roughness_image': maps/lobe0.roughness.exr: no such file",
         "spp": "--spp: does not apply to a baked material",
         "sky_light": "--env sky: a baked material is previewed with a light in the studio",

@@ -203,7 +203,8 @@ def read_baked(path: str | Path) -> BakedMaterial:
     if p.is_dir():
         doc_path = p / MATERIAL_FILE
         if not doc_path.is_file():
-            raise BakedError(f"{p}: not a baked material folder (no {MATERIAL_FILE} in it)")
+            raise BakedError(f"{p}: is a directory, but not a baked material folder (no "
+                             f"{MATERIAL_FILE} in it)")
     elif p.suffix.lower() == ".mtlx":
         if not p.is_file():
             raise BakedError(f"{p}: no such file")
