@@ -16,14 +16,17 @@ from PIL import Image
 
 from service import pictures
 from service.cli import main
+from service.commands._common import load_stack
 from service.operations.preview import preview_baked
 from tests.usd_export import bakes
 from tm_core import Conductor, Stack
 from tm_core.presets import preset
+from usd_export import fit_stack
 from usd_export.bake import exr_bytes
 from usd_export.bake.read import read_baked
 
 SIZE = 48
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 #: Any stack: its model sphere is not compared, only the network's beside it.
 GOLD = Stack((Conductor(*preset("gold"), 0.2),), name="gold")
 
@@ -48,6 +51,17 @@ def test_a_constant_bake_is_the_preview_of_its_network(tmp_path):
     want = _network_sphere(bakes.COATED)
     # float32 maps: the inputs agree to 6e-8 relative
     np.testing.assert_allclose(baked, want, rtol=2e-5, atol=1e-7)
+
+
+def test_a_stacks_export_in_constant_maps_is_its_networks_preview(tmp_path):
+    # convert's network of examples/coated_gold.json, every numeric input read from a map
+    net = fit_stack(load_stack(str(EXAMPLES / "coated_gold.json"))).network
+    planes = bakes.every_input(net)
+    folder = bakes.write_folder(tmp_path, planes, net)
+    mat = read_baked(folder)
+    assert len(mat.inputs) == len(planes) and mat.network.topology == net.topology
+    baked, _, _ = _baked_sphere(folder)
+    np.testing.assert_allclose(baked, _network_sphere(net), rtol=2e-5, atol=1e-7)
 
 
 def test_a_step_map_shows_each_halfs_network(tmp_path):

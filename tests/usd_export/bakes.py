@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from usd_export.bake import exr_bytes
-from usd_export.material import MaterialSpec, TextureRef
+from usd_export.material import MaterialSpec, TextureRef, node_inputs
 from usd_export.materialx import to_mtlx_bytes
 from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Network
 
@@ -85,3 +85,16 @@ def step(left: Network = COATED, right: Network = COATED_B, size: tuple[int, int
         for c in range(size[1]):
             nets[r, c] = left if c < size[1] // 2 else right
     return planes_of(nets, size)
+
+
+def every_input(net: Network, size: tuple[int, int] = (8, 8)) -> dict:
+    """Maps holding ``net``'s value of every numeric input of every node (colours, floats and
+    the roughness, whose one channel is written as (alpha, alpha)), the same at every texel."""
+    out = {}
+    for node, iname, mtype, val in node_inputs(net):
+        if mtype == "color3":
+            out[(node, iname)] = np.broadcast_to(np.asarray(val, dtype=float), size + (3,))
+        elif mtype == "float" or (mtype == "vector2" and iname == "roughness"):
+            first = val[0] if isinstance(val, tuple) else val
+            out[(node, iname)] = np.full(size, float(first))
+    return out
