@@ -64,6 +64,7 @@ from __future__ import annotations
 import argparse
 import functools
 import gc
+import inspect
 import json
 import os
 import statistics
@@ -382,11 +383,22 @@ def first_call(stack, model: str, repeat: int, clear: Callable[[], None]) -> flo
     return best
 
 
+def _per_stack(fn) -> bool:
+    """Whether a cached function is keyed by a whole stack (its first parameter is ``stack``)."""
+    params = list(inspect.signature(fn.__wrapped__).parameters)
+    return bool(params) and params[0] == "stack"
+
+
+#: The per-stack caches among ``TMX_CACHES`` (the ordinate system, the class model's nodes, the
+#: fit's nodes and the angular solution); the rest are per parameter set (quadratures, curves).
+STACK_CACHES = [fn for fn in TMX_CACHES if _per_stack(fn)]
+
+
 def clear_stack_level() -> None:
-    """Only the per-stack caches of tmx (the ordinate system, the class model's nodes): the
-    per-parameter-set quadratures stay, as tabulated ones would be."""
-    ordinates._system.cache_clear()
-    tmx._shape_nodes.cache_clear()
+    """Only the per-stack caches (``STACK_CACHES``): the per-parameter-set quadratures stay, as
+    tabulated ones would be."""
+    for fn in STACK_CACHES:
+        fn.cache_clear()
 
 
 def _first_calls(stacks: dict, repeat: int, say: Say) -> dict:
@@ -540,6 +552,8 @@ def main(argv: list[str] | None = None) -> int:
     say(f"code: {code0}; BLAS threads: {blas_threads()}")
     names = ", ".join(f"{f.__module__.split('.')[-1]}.{f.__name__}" for f in TMX_CACHES)
     say(f"tmx caches cleared in 'cold': {names}")
+    per_stack = ", ".join(f"{f.__module__.split('.')[-1]}.{f.__name__}" for f in STACK_CACHES)
+    say(f"per-stack caches (cleared alone in the first call's 'kept' column): {per_stack}")
     say("'cold-all' also clears the tables' caches (tables.clear_caches()) before every call of "
         "both models")
 
