@@ -50,6 +50,8 @@ __all__ = ["register", "run"]
 
 #: Largest ``--size`` (pixels): a bound on the memory of one picture, not a quality limit.
 MAX_SIZE = 4096
+#: Smallest ``--size`` of a picture (the renderer's own limit).
+MIN_SIZE = 8
 #: Seconds before the progress bar appears (quick renders print nothing).
 PROGRESS_DELAY = 1.0
 
@@ -161,6 +163,8 @@ def _run_baked(args: argparse.Namespace) -> int:
         if given:
             raise CLIError(f"{option}: does not apply to a baked material ({args.stack}: its "
                            "network is read from its files and rendered filtered)")
+    if args.size < MIN_SIZE:
+        raise CLIError(f"--size: at least {MIN_SIZE}, got {args.size}")
     light = None if args.no_light else args.light
     if light is not None and args.env != "studio":
         raise CLIError(f"--env {args.env}: a baked material is previewed with a light in the "
@@ -171,6 +175,8 @@ def _run_baked(args: argparse.Namespace) -> int:
                                      exposure=args.exposure, progress=bar)
     except BakedError as e:
         raise CLIError(str(e)) from None
+    except ValueError as e:  # a network the per-pixel evaluation does not take, named
+        raise CLIError(f"{args.stack}: {e}") from None
     write_atomic(args.output, png)
     st = img.stats
     print(f"wrote {args.output}: {st.pixels} pixels of the baked material in {st.total_s:.2f} s "

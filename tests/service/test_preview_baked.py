@@ -24,6 +24,7 @@ from tm_core.presets import preset
 from usd_export import fit_stack
 from usd_export.bake import exr_bytes
 from usd_export.bake.read import read_baked
+from usd_export.network import DielectricBsdf, GSLobe, Layer, Network
 
 SIZE = 48
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -179,3 +180,17 @@ def test_bad_input_is_one_line_exit_2_and_no_png(case, tiny_bake, tmp_path, caps
     assert len(err) == 1 and "Traceback" not in err[0], err
     assert expected in err[0], err[0]
     assert not png.exists()
+
+
+def test_a_layout_not_evaluated_per_pixel_and_a_tiny_size_are_one_line(tmp_path, capsys):
+    lobe = GSLobe((0.5, 0.4, 0.3), (0.1, 0.1, 0.1), 5.0, 0.3)
+    nested = Network(Layer(DielectricBsdf(1.5, 0.1), Layer(DielectricBsdf(1.4, 0.2), lobe)))
+    folder = bakes.write_folder(tmp_path / "nested", {("lobe2", "color0"): np.ones((4, 4, 3))},
+                                nested)
+    png = tmp_path / "p.png"
+    for args, expected in (([str(folder)], f"{folder}: network: only generalized_schlick_bsdf and oren_nayar"),
+                           ([str(folder), "--size", "4"], "--size: at least 8, got 4")):
+        assert main(["preview", *args, "-o", str(png)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expected in err[0], err
+        assert not png.exists()
