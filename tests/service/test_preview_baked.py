@@ -188,7 +188,8 @@ def test_a_layout_not_evaluated_per_pixel_and_a_tiny_size_are_one_line(tmp_path,
     folder = bakes.write_folder(tmp_path / "nested", {("lobe2", "color0"): np.ones((4, 4, 3))},
                                 nested)
     png = tmp_path / "p.png"
-    for args, expected in (([str(folder)], f"{folder}: network: only generalized_schlick_bsdf and oren_nayar"),
+    layout = f"{folder}: network: only generalized_schlick_bsdf and oren_nayar"
+    for args, expected in (([str(folder)], layout),
                            ([str(folder), "--size", "4"], "--size: at least 8, got 4")):
         assert main(["preview", *args, "-o", str(png)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
