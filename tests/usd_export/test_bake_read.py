@@ -14,6 +14,8 @@ from usd_export import network as nw
 from usd_export.bake import exr_bytes
 from usd_export.bake.pointwise import GSLobePoints, leaf_albedos, points_of
 from usd_export.bake.read import BakedError, MapLookup, read_baked, sample_map
+from usd_export.material import MaterialSpec, TextureRef
+from usd_export.materialx import to_mtlx_bytes
 
 MU_NODES = np.linspace(0.02, 1.0, 25)
 
@@ -177,3 +179,19 @@ def test_what_is_not_a_baked_material_is_named(tmp_path):
     (folder / "material.mtlx").write_text("<materialx version='1.38'><nodegraph")
     with pytest.raises(BakedError, match="not a readable MaterialX document"):
         read_baked(folder)
+
+
+def test_extract_and_convert_chains_read_the_named_channel(tmp_path):
+    # one RGB map drives a float input through extract (G) and the coat's vector2 roughness
+    # through extract + convert (B), as usd_export.materialx writes one channel of several
+    (tmp_path / "maps").mkdir()
+    r, g, b = np.full((4, 4), 0.9), np.full((4, 4), 0.6), np.full((4, 4), 0.2)
+    (tmp_path / "maps" / "rgb.exr").write_bytes(exr_bytes({"R": r, "G": g, "B": b}, tile=4))
+    textures = {("lobe1", "weight"): TextureRef("maps/rgb.exr", "G"),
+                ("lobe0", "roughness"): TextureRef("maps/rgb.exr", "B")}
+    spec = MaterialSpec("chains", bakes.COATED, {}, None, textures)
+    (tmp_path / "material.mtlx").write_bytes(to_mtlx_bytes([spec]))
+    text = (tmp_path / "material.mtlx").read_text()
+    assert "<extract" in text and "<convert" in text
+    pts = read_baked(tmp_path).points(np.array([0.3]), np.array([0.6]))
+    assert pts[1].weight[0] == pytest.approx(0.6) and pts[0].alpha[0] == pytest.approx(0.2)
