@@ -179,6 +179,6 @@ def _run_baked(args: argparse.Namespace) -> int:
         raise CLIError(f"{args.stack}: {e}") from None
     write_atomic(args.output, png)
     st = img.stats
-    print(f"wrote {args.output}: {st.pixels} pixels of the baked material in {st.total_s:.2f} s "
+    print(f"wrote {args.output}: {st.pixels} pixels of {args.stack} in {st.total_s:.2f} s "
           f"({100 * st.brdf_share:.0f}% in the per-pixel maps and albedos)", file=sys.stderr)
     return 0

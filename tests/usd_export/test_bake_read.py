@@ -195,3 +195,26 @@ def test_extract_and_convert_chains_read_the_named_channel(tmp_path):
     assert "<extract" in text and "<convert" in text
     pts = read_baked(tmp_path).points(np.array([0.3]), np.array([0.6]))
     assert pts[1].weight[0] == pytest.approx(0.6) and pts[0].alpha[0] == pytest.approx(0.2)
+
+
+def test_an_exported_mtlx_previews_and_an_openpbr_one_is_named(tmp_path):
+    spec = MaterialSpec("plain", bakes.COATED, {}, None, {})
+    (tmp_path / "plain.mtlx").write_bytes(to_mtlx_bytes([spec]))
+    mat = read_baked(tmp_path / "plain.mtlx")
+    assert mat.inputs == () and mat.map_size is None
+    assert mat.network.topology == bakes.COATED.topology
+    for got, want in zip(mat.network.leaves, bakes.COATED.leaves, strict=True):
+        back_of = {n: v for n, _, v in got.inputs()}
+        for name, mtype, value in want.inputs():        # MaterialX holds float32 values
+            if mtype == "string":
+                assert back_of[name] == value
+                continue
+            back = back_of[name]
+            np.testing.assert_allclose(np.asarray(back, dtype=float),
+                                       np.asarray(value, dtype=float), rtol=1e-7, err_msg=name)
+    doc = (tmp_path / "plain.mtlx").read_text().replace('category="surface"', "")
+    (tmp_path / "other.mtlx").write_text(doc.replace("<surface ", "<standard_surface ")
+                                         .replace("</surface>", "</standard_surface>"))
+    with pytest.raises(BakedError, match="its surfaceshader is 'standard_surface', not "
+                                         "'surface'"):
+        read_baked(tmp_path / "other.mtlx")

@@ -244,7 +244,9 @@ class _Reader:
         shader = mat.getInput("surfaceshader")
         surface = shader.getConnectedNode() if shader is not None else None
         if surface is None or surface.getCategory() != "surface":
-            raise self.fail(f"material {self.name!r}: its surfaceshader is not a 'surface' node")
+            what = "not connected" if surface is None else repr(surface.getCategory())
+            raise self.fail(f"material {self.name!r}: its surfaceshader is {what}, not "
+                            "'surface' over a BSDF network (what the lobe target writes)")
         bsdf = surface.getInput("bsdf")
         if bsdf is None:
             raise self.fail(f"surface {surface.getName()!r}: no bsdf input")
