@@ -218,3 +218,12 @@ def test_an_exported_mtlx_previews_and_an_openpbr_one_is_named(tmp_path):
     with pytest.raises(BakedError, match="its surfaceshader is 'standard_surface', not "
                                          "'surface'"):
         read_baked(tmp_path / "other.mtlx")
+
+
+def test_negative_colours_are_clamped_as_materialx_does():
+    lobe = nw.GSLobe((0.5, 0.0, 0.2), (0.1, 0.0, 0.1), 5.0, 0.3)
+    mu = np.array([0.5, 0.9])
+    neg = points_of(lobe, 2, {"color0": np.array([[0.5, -0.3, 0.2]] * 2)})
+    got = leaf_albedos(nw.Network(lobe), [neg], mu, MU_NODES).albedo
+    want = leaf_albedos(nw.Network(lobe), [points_of(lobe, 2)], mu, MU_NODES).albedo
+    np.testing.assert_array_equal(got, want)

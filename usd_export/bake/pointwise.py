@@ -318,8 +318,10 @@ def _lobe_albedo(pts: GSLobePoints, nodes: np.ndarray, i: np.ndarray, t: np.ndar
             table[where] = mom * scale
     axes = [a_ax, p_ax, *coat_axes]
     one = np.ones(pts.alpha.size)
-    lo = energy_from_moments(_corners(table, i, axes), one, pts.color0, pts.color90)
-    hi = energy_from_moments(_corners(table, i + 1, axes), one, pts.color0, pts.color90)
+    # colours clamped at 0 as the GLSL does (a baked map may hold -1e-35)
+    c0, c90 = np.maximum(pts.color0, 0.0), np.maximum(pts.color90, 0.0)
+    lo = energy_from_moments(_corners(table, i, axes), one, c0, c90)
+    hi = energy_from_moments(_corners(table, i + 1, axes), one, c0, c90)
     live = (pts.weight >= EPS)[:, None]
     return np.where(live, pts.weight[:, None] * _lerp_mu(lo, hi, t), 0.0)
 
