@@ -497,8 +497,8 @@ def _growth(say: Say, n: int = 10_000, repeat: int = 3) -> dict:
     say(f"  target: tmx per direction linear in K (within 2x of x{kr:.1f}): "
         f"{'met' if lin else 'MISSED'}")
     if not lin:
-        say("    why: the beam pass keeps every partial stack's reflectance per direction (K x K "
-            "values), so its work grows with K^2")
+        say("    why: the beam pass keeps every partial stack's reflectance per direction and "
+            "reads a table per (component, partial stack): K (K + 1) / 2 values, work ~K^2")
     return {"rows": out, "linear_met": lin}
 
 
