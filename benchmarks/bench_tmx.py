@@ -1,5 +1,7 @@
 """Cost of ``model="tmx"`` against ``model="tm6"``: first call on a new stack, warm and cold calls.
 
+(Over 600 lines: one benchmark whose cases share the stacks, the cache clearing and the report.)
+
 Run: ``.venv/bin/python benchmarks/bench_tmx.py --blas-threads 1 [--repeat N] [--json PATH|-]
 [--strict]``
 
