@@ -14,7 +14,7 @@ TextureRef(path, channel), MaterialSpec; materialx.to_mtlx_bytes, usd.to_usd_byt
     The writers, for a caller with its own network (the bake): ``MaterialSpec.textures`` maps
     ``(node_name, input_name)`` to an image that replaces the input's constant.
 fit_stack(stack, max_lobes=DEFAULT_MAX_LOBES, model=DEFAULT_MODEL, *, materialx=...,
-          topology=None) -> MaterialFit
+          topology=None, groups=None) -> MaterialFit
     Only the fit, with its errors (``usd_export.pipeline``).
 network.evaluate / network.albedo
     NumPy evaluator of the exported network as MaterialX GLSL renders it (the measuring stick).

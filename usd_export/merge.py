@@ -35,7 +35,8 @@ from usd_export.fit import (
     theta_weights,
 )
 
-__all__ = ["ALIKE_LOG_ALPHA", "NEGLIGIBLE", "ZERO", "merge_targets", "topology_groups"]
+__all__ = ["ALIKE_LOG_ALPHA", "NEGLIGIBLE", "ZERO", "given_groups", "merge_targets",
+           "topology_groups"]
 
 #: A lobe whose energy never exceeds this (any channel, any angle) is merged into a neighbour
 #: with the same retro flag.
@@ -125,6 +126,38 @@ def merge_targets(targets: Sequence[LobeTarget], max_lobes: int = DEFAULT_MAX_LO
         assert pair is not None  # >= 2 groups, finite positive costs (fit_lobes checks)
         merge(pair)
     return groups
+
+
+def given_groups(targets: Sequence[LobeTarget], members: Sequence[Sequence[int]],
+                 retro: Sequence[bool], theta_deg: np.ndarray = FIT_THETA_DEG
+                 ) -> list[LobeTarget]:
+    """The groups ``members`` (model lobe indices, e.g. another stack's ``MaterialFit.groups``)
+    of ``targets``, merged as :func:`merge_targets` merges them, with retro flags ``retro``.
+
+    No decision is taken: each group is the sum of its members' energies and the energy-weighted
+    mean of their roughness curves (the same for neighbouring stacks). A target in no group is
+    left out (the merge drops lobes whose energy never exceeds ``ZERO``); an index that is not a
+    target is ignored; a group with no target left is black.
+    """
+    if len(members) != len(retro):
+        raise ValueError(f"groups: {len(members)} groups for {len(retro)} lobes")
+    by_index = {t.members[0]: t for t in targets if len(t.members) == 1}
+    like = targets[0] if targets else None
+    out = []
+    for group, flag in zip(members, retro, strict=True):
+        parts = [by_index[j] for j in sorted(group) if j in by_index]
+        if not parts:
+            if like is None:
+                raise ValueError("groups: the stack has no lobes to fit")
+            out.append(LobeTarget(np.zeros_like(like.energy), np.ones_like(like.alpha), flag,
+                                  tuple(group)))
+            continue
+        merged = parts[0]
+        for part in parts[1:]:
+            merged = _merge_two(merged, part, theta_deg)
+        out.append(LobeTarget(merged.energy, merged.alpha, flag, tuple(sorted(group)),
+                              merged.fixed_alpha))
+    return out
 
 
 #: Roughness centres of the topology-constrained groups (:func:`topology_groups`): n groups of

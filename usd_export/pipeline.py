@@ -3,8 +3,8 @@
 :func:`fit_stack` runs the model on the fit angles, refuses non-finite lobes, writes a
 dielectric top interface as a neutral ``dielectric_bsdf`` coat, turns the other lobes into
 targets (one per model lobe: its directional albedo per angle, its roughness per angle, its
-retro flag), merges them (:func:`usd_export.merge.merge_targets`; or splits them into a given
-topology, :func:`usd_export.merge.topology_groups`), fits each group under the coat
+retro flag), merges them (:func:`usd_export.merge.merge_targets`; or, into a given topology,
+takes given groups, :func:`usd_export.merge.given_groups`), fits each group under the coat
 (:func:`usd_export.fit.fit_targets`), layers the coat over their sum, and measures the result
 with the NumPy evaluator of the exported network (:mod:`usd_export.network`); the errors are
 rounded to 4 significant digits:
@@ -36,12 +36,12 @@ from usd_export import network, versions
 from usd_export.fit import (
     DEFAULT_MAX_LOBES,
     FIT_THETA_DEG,
-    FIXED_EXPONENT,
+    FLAT_EXPONENT,
     LobeTarget,
     fit_targets,
     round_sig,
 )
-from usd_export.merge import merge_targets, topology_groups
+from usd_export.merge import given_groups, merge_targets, topology_groups
 from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Leaf, Network
 from usd_export.versions import DEFAULT_MATERIALX
 
@@ -52,7 +52,8 @@ __all__ = ["BRDF_THETA_I_DEG", "FitErrors", "MaterialFit", "brdf_grid", "fit_lob
 #: balance (``usd_export.fit``); None fits every lobe on its own. Measured on the examples and
 #: the validation suite with tmx, the coat layered (mean over stacks of the max albedo error at
 #: 0-89 / 0-80 deg, BRDF rel. L1): 0.02 -> 0.063 / 0.020, 0.116; 0.05 -> 0.065 / 0.021, 0.114;
-#: 0.3 -> 0.069 / 0.022, 0.111. Smaller follows the total albedo more closely; larger keeps each
+#: 0.3 -> 0.069 / 0.022, 0.111 (measured with the grid-scan fit before the local search).
+#: Smaller follows the total albedo more closely; larger keeps each
 #: lobe closer to its own model lobe (its share of the BRDF's shape).
 BALANCE: float | None = 0.05
 #: Incident polar angles (degrees) of the BRDF error grid.
@@ -283,17 +284,27 @@ def _plan(lobes: Lobes, max_lobes: int, materialx: str) -> _Plan:
     return _Plan(coat, targets[1:], targets[0].energy, network.albedo(Network(coat), mu))
 
 
-def _base_groups(plan: _Plan, max_lobes: int, topology: tuple[object, ...] | None
-                 ) -> list[LobeTarget]:
-    """The groups fitted under the coat: merged to the budget, or the ones ``topology`` needs."""
+def _base_groups(plan: _Plan, max_lobes: int, topology: tuple[object, ...] | None,
+                 groups: tuple[tuple[int, ...], ...] | None) -> list[LobeTarget]:
+    """The groups fitted under the coat: merged to the budget; with ``topology``, the given
+    ``groups`` (the coat's first when layered), else the merge's if they have the topology's
+    shape, else the soft split (:func:`usd_export.merge.topology_groups`)."""
     budget = max_lobes - (plan.coat is not None)
     if topology is None:
         return merge_targets(plan.targets, budget)
-    return topology_groups(plan.targets, _base_shape(plan, topology))
+    shape = _base_shape(plan, topology)
+    if groups is not None:
+        return given_groups(plan.targets, groups[1:] if plan.coat is not None else groups,
+                            shape)
+    merged = merge_targets(plan.targets, budget)
+    if tuple(g.retro for g in merged) == shape:
+        return merged
+    return topology_groups(plan.targets, shape)
 
 
 def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE,
-              materialx: str = DEFAULT_MATERIALX, topology: tuple[object, ...] | None = None
+              materialx: str = DEFAULT_MATERIALX, topology: tuple[object, ...] | None = None,
+              groups: tuple[tuple[int, ...], ...] | None = None
               ) -> tuple[Network, np.ndarray, list[tuple[int, ...]], float]:
     """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)) into a network.
 
@@ -314,7 +325,7 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         raise ValueError("topology: the stack's top interface "
                          + ("is not a dielectric coat" if plan.coat is None else "is a coat")
                          + ", unlike the stack the topology came from")
-    groups = _base_groups(plan, max_lobes, topology)
+    parts = _base_groups(plan, max_lobes, topology, groups)
     mu = np.cos(np.radians(FIT_THETA_DEG))
     offset = None
     leaves: list[Leaf] = []
@@ -328,18 +339,17 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         per.append(np.broadcast_to(coat_albedo, plan.coat_energy.shape))
         members.append((0,))
         own = float(np.abs(offset).max())
-        if not groups:  # a coat over black: keep a black base so the layer has two inputs
-            groups = [LobeTarget(np.zeros_like(plan.coat_energy), np.ones(mu.size), False, ())]
-    fitted = fit_targets(groups, balance=balance, under=plan.coat, offset=offset,
-                         fixed=topology is not None)
-    for (lb, e), g in zip(fitted, groups, strict=True):
+        if not parts:  # a coat over black: keep a black base so the layer has two inputs
+            parts = [LobeTarget(np.zeros_like(plan.coat_energy), np.ones(mu.size), False, ())]
+    fitted = fit_targets(parts, balance=balance, under=plan.coat, offset=offset)
+    for (lb, e), g in zip(fitted, parts, strict=True):
         leaves.append(GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro,
                              lb.weight))
         per.append(e)
         members.append(g.members)
         own = max(own, float(np.abs(e - g.energy).max()) if e.size else 0.0)
     if not leaves:  # a black stack: one black lobe keeps the network valid
-        leaves = [GSLobe((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), FIXED_EXPONENT, 1.0, False)]
+        leaves = [GSLobe((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), FLAT_EXPONENT, 1.0, False)]
         per = [np.zeros((mu.size, lobes.n_channels))]
         members = [()]
     if plan.coat is not None:
@@ -366,7 +376,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
               timings: dict[str, float] | None = None,
               clock: Callable[[], float] = time.perf_counter,
               balance: float | None = BALANCE, *, materialx: str = DEFAULT_MATERIALX,
-              topology: tuple[object, ...] | None = None) -> MaterialFit:
+              topology: tuple[object, ...] | None = None,
+              groups: tuple[tuple[int, ...], ...] | None = None) -> MaterialFit:
     """Fit ``stack`` (module docstring) and measure the errors.
 
     ``model``: the ``tm_core`` model whose lobes are fitted (default ``tm_core.api.DEFAULT_MODEL``,
@@ -377,13 +388,16 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     lobes.
 
     ``topology`` (a ``MaterialFit.topology``): fit into exactly that tree of nodes (only the
-    values change; ``max_lobes`` is then ignored). The model's lobes are assigned to the tree's
-    lobes by their order in the model (which depends on the stack's layer structure, not on its
-    values), every lobe keeps node weight 1 and Schlick exponent 5, and the colours are least
-    squares from a fixed start: values vary smoothly with the stack's parameters, with no merge
-    decision or grid choice that could flip between neighbouring stacks (the bake's
-    interpolation). ValueError if the stack's structure does not fit the tree (a coat
-    expected and missing, or the reverse).
+    values change; ``max_lobes`` is then ignored). ``groups`` (a ``MaterialFit.groups`` of the
+    stack the topology came from): the model lobes behind each leaf, merged as given, so no
+    merge decision is taken (the bake passes its centre's). Without ``groups``, the merge's
+    groups if they have the topology's shape, else a soft split of the lobes between the
+    tree's leaves (``merge.topology_groups``). The fit itself is the same as without
+    ``topology``: continuous in the stack's parameters (no grid choice, no switch between
+    solvers; ``usd_export.fit``), so with fixed groups neighbouring stacks get neighbouring
+    values (the bake's interpolation), and ``fit_stack(s, topology=f.topology,
+    groups=f.groups)`` of ``f = fit_stack(s)`` is ``f``. ValueError if the stack's structure
+    does not fit the tree (a coat expected and missing, or the reverse).
 
     ``timings``, if given, receives the seconds spent in "model" (the model's lobes and
     albedo), "fit" (targets, merging, fitting) and "measure" (the BRDF error grid), added to
@@ -397,7 +411,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     ValueError
         ``max_lobes`` not an integer >= 1 (the one check of it on the way to the fitter),
         ``balance`` negative or not finite, ``materialx`` unknown, a ``topology`` the stack does
-        not fit, a channel count other than 1 or 3, or a stack the model rejects.
+        not fit, ``groups`` without a topology or not one per leaf of it, a channel count
+        other than 1 or 3, or a stack the model rejects.
     FloatingPointError
         The model returned a non-finite energy or roughness (:func:`fit_lobes`).
     """
@@ -410,6 +425,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
         raise ValueError(f"max_lobes: must be an integer >= 1, got {max_lobes!r}")
     if topology is not None and not (isinstance(topology, tuple) and topology):
         raise ValueError(f"topology: must be a MaterialFit.topology, got {topology!r}")
+    if groups is not None and topology is None:
+        raise ValueError("groups: only with a topology (the groups of its leaves)")
     from tm_core import bsdf
 
     lap = _Clock(timings, clock)
@@ -417,7 +434,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     lobes = tm_core.lobes(stack, mu, model=model)
     albedo_model = np.asarray(bsdf.albedo(lobes), dtype=float)          # (M, C)
     lap.lap("model")
-    net, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance, materialx, topology)
+    net, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance, materialx, topology,
+                                            groups)
     lap.lap("fit")
     if topology is not None and net.topology != topology:
         raise ValueError("topology: the stack does not fit the given tree of nodes")

@@ -130,19 +130,23 @@ def test_a_coated_stack_exports_a_neutral_dielectric_coat_layered_over_the_rest(
 
 def test_topology_fit_writes_the_given_tree_and_varies_smoothly():
     from usd_export import fit_stack
+    from usd_export.bake import solve as grid_solve
 
     ref = fit_stack(_coated())
+    # one fitting path: a stack fitted into its own tree and groups is its free fit
+    assert fit_stack(_coated(), topology=ref.topology, groups=ref.groups).network == ref.network
     thick = [0.2, 0.21, 0.22, 0.23, 0.24]
-    fits = [fit_stack(_coated(thickness=t), topology=ref.topology) for t in thick]
-    assert all(f.topology == ref.topology for f in fits)
-    # every input value of every leaf, along the sweep: second differences small next to the
-    # first ones (no jump between neighbouring stacks)
-    vals = np.array([[float(x) for lf in f.network.leaves for _, _, v in lf.inputs()
-                      if not isinstance(v, (bool, str))
-                      for x in (v if isinstance(v, tuple) else (v,))] for f in fits])
-    d1, d2 = np.diff(vals, axis=0), np.diff(vals, n=2, axis=0)
-    assert np.abs(d2).max() <= 0.2 * np.abs(d1).max() + 1e-6
-    again = fit_stack(_coated(thickness=0.22), topology=ref.topology)
+    fits = [fit_stack(_coated(thickness=t), topology=ref.topology, groups=ref.groups)
+            for t in thick]
+    assert all(f.topology == ref.topology and f.groups == ref.groups for f in fits)
+    # what the bake needs: the blend of neighbouring fits' parameters is the fit between them
+    # (albedo within the bake's tolerance 0.0025 at 0-85 deg; a jump would show here)
+    mu = np.cos(np.radians(grid_solve.CHECK_THETA_DEG))
+    for a, mid, b in zip(fits, fits[1:], fits[2:], strict=False):  # consecutive triples
+        vec = 0.5 * (grid_solve.leaf_vector(a.network) + grid_solve.leaf_vector(b.network))
+        blend = grid_solve.with_leaf_vector(ref.network, vec)
+        assert np.abs(nw.albedo(blend, mu) - nw.albedo(mid.network, mu)).max() <= 0.0025
+    again = fit_stack(_coated(thickness=0.22), topology=ref.topology, groups=ref.groups)
     assert again.network == fits[2].network   # deterministic
     with pytest.raises(ValueError, match="topology"):
         import tm_core
@@ -151,13 +155,33 @@ def test_topology_fit_writes_the_given_tree_and_varies_smoothly():
         fit_stack(bare, topology=ref.topology)
 
 
+def test_given_groups_merge_their_members_like_the_merge():
+    ts = [_flat(0.04, 0.05, i=0, fixed=0.05), _flat(0.5, 0.3, i=1), _flat(0.3, 0.32, i=2),
+          _flat(1e-9, 0.9, i=3)]
+    merged = merge.merge_targets(ts, max_lobes=8)
+    again = merge.given_groups(ts, [g.members for g in merged], [g.retro for g in merged])
+    for g, h in zip(merged, again, strict=True):
+        assert g.members == h.members and g.retro == h.retro
+        np.testing.assert_allclose(h.energy, g.energy, rtol=1e-12)
+        np.testing.assert_allclose(h.alpha, g.alpha, rtol=1e-12)
+    # a group whose members are absent here is black; a wrong count is refused
+    assert merge.given_groups(ts, [(7,)], [False])[0].peak == 0.0
+    with pytest.raises(ValueError, match="groups"):
+        merge.given_groups(ts, [(0,), (1,)], [False])
+
+
 def test_exported_exponents_stay_where_float32_agrees_with_float64():
     # every exponent the fitter can choose lies in EXPONENT_RANGE, where the Schlick weight
     # (1 - V.H)^p moves by less than 1e-3 of the lobe's colour scale when V.H carries float32
     # rounding (1.2e-7: a dot product of normalised float32 vectors), down to 1 - V.H = 1e-7
     # (0.03 deg from back-scatter); the old floor 0.078 did not (the issue's moire)
     lo, hi = fit.EXPONENT_RANGE
-    assert lo <= fit.EXPONENTS.min() and fit.EXPONENTS.max() <= hi
+    # the search clips the exponent to the range: targets that want p < 1 (a lobe whose
+    # Fresnel rises late) or p > 40 get the bounds
+    late = _target(GSLobe((0.1,) * 3, (0.9,) * 3, 0.3, 0.3))
+    early = _target(GSLobe((0.1,) * 3, (0.9,) * 3, 80.0, 0.3))
+    got = [lb.exponent for lb, _ in fit.fit_targets([late, early])]
+    assert all(lo <= p <= hi for p in got) and got[0] == lo
     one_minus_x = np.geomspace(1e-7, 1.0, 400)
 
     def worst(p: float) -> float:
@@ -172,8 +196,9 @@ def test_exported_exponents_stay_where_float32_agrees_with_float64():
 # --- fit quality on the examples (measured; moved here from test_convert.py) ----------------
 
 FIT_MODELS = ("tmx", "tm6")
-#: Measured with this fitter (default max_lobes 8, materialx 1.38) as (albedo rms, albedo max
-#: over 0-89 deg, albedo max over 0-80 deg, BRDF relative L1); the bounds are 25 % above.
+#: Measured with this fitter (default max_lobes 8, materialx 1.38; the local (weight, exponent)
+#: search and the ridged balance) as (albedo rms, albedo max over 0-89 deg, albedo max over
+#: 0-80 deg, BRDF relative L1); the bounds are 25 % above.
 #: `layertm convert examples/NAME.json -o x.usda [--model tm6]` prints the first, second and
 #: fourth. The worst albedo errors sit at 86-89 deg: MaterialX's layer scales what is under the
 #: coat by the coat's throughput at the view direction only, so no lobe under it falls towards
@@ -181,16 +206,16 @@ FIT_MODELS = ("tmx", "tm6")
 #: compensation (its fitted E_ss, 0.92 at 85 deg for a smooth coat) adds up to 0.047 to the
 #: coat's own reflection there (docs/export.md, "The fit").
 MEASURED = {
-    ("tmx", "coated_gold"): (0.02206, 0.1104, 0.0201, 0.04648),
-    ("tmx", "dusty_gold"): (0.02635, 0.1174, 0.0468, 0.09274),
-    ("tmx", "lacquered_copper"): (0.02255, 0.1162, 0.0263, 0.06819),
-    ("tmx", "pigmented_aluminium"): (0.01074, 0.04181, 0.0139, 0.08512),
-    ("tmx", "two_coat_chromium"): (0.01157, 0.05186, 0.0089, 0.07332),
-    ("tm6", "coated_gold"): (0.01955, 0.07894, 0.0262, 0.08042),
-    ("tm6", "dusty_gold"): (0.01496, 0.06631, 0.0164, 0.1593),
-    ("tm6", "lacquered_copper"): (0.01928, 0.07528, 0.0231, 0.1141),
-    ("tm6", "pigmented_aluminium"): (0.02071, 0.08028, 0.0387, 0.1352),
-    ("tm6", "two_coat_chromium"): (0.02908, 0.08553, 0.0429, 0.09575),
+    ("tmx", "coated_gold"): (0.02173, 0.1072, 0.0189, 0.04651),
+    ("tmx", "dusty_gold"): (0.01937, 0.08543, 0.0203, 0.08457),
+    ("tmx", "lacquered_copper"): (0.02275, 0.1176, 0.0251, 0.06823),
+    ("tmx", "pigmented_aluminium"): (0.01101, 0.04235, 0.0128, 0.07888),
+    ("tmx", "two_coat_chromium"): (0.01329, 0.05942, 0.00506, 0.05726),
+    ("tm6", "coated_gold"): (0.01883, 0.07731, 0.0263, 0.08032),
+    ("tm6", "dusty_gold"): (0.01451, 0.06381, 0.0176, 0.1567),
+    ("tm6", "lacquered_copper"): (0.01884, 0.07168, 0.0231, 0.114),
+    ("tm6", "pigmented_aluminium"): (0.01876, 0.07245, 0.0334, 0.123),
+    ("tm6", "two_coat_chromium"): (0.03759, 0.1103, 0.0599, 0.1188),
 }
 #: The acceptance target of the exported albedo: within this of the model at every angle.
 ALBEDO_TARGET = 0.005
@@ -236,7 +261,8 @@ def test_example_meets_the_albedo_target(model, name, example_fits):
 
 @pytest.mark.parametrize("model", FIT_MODELS)
 def test_a_bare_conductor_meets_the_energy_target(model):
-    # one lobe; measured albedo max 0.0092 (60 deg), BRDF L1 0.0078 (alpha 0.05). The smooth
+    # one lobe (its colours by Lawson rounds); measured albedo max 0.0092 (60 deg), BRDF L1
+    # 0.0078 (alpha 0.05). The smooth
     # one (alpha 0) misses by 0.064 at 89 deg (Schlick's grazing curve; MaterialX's E_ss fit).
     import tm_core
     from usd_export import fit_stack

@@ -6,7 +6,11 @@ costs ~0.1 s CPU, so fitting every texel of a 1024 x 1024 map would take a day; 
 
 1. the stack at the centre of the parameter ranges is fitted freely; its network's topology
    T (``MaterialFit.topology``) is the topology of the whole surface (no per-texel lobe counts:
-   no seams where a merge decision would flip);
+   no seams where a merge decision would flip), and its groups G (``MaterialFit.groups``: the
+   model lobes behind each leaf) are every fit's, ``fit_stack(..., topology=T, groups=G)``:
+   the same fit as ``convert``'s, continuous in the parameters; a texel whose own ``convert``
+   merges the same lobes gets the network ``convert`` would write for it, up to the
+   interpolation;
 2. each parameter axis gets nodes ``linspace(lo, hi, 2**j + 1)``, refined (j = 1, 2, ...) until
    fits in T at the midpoints between nodes (the other parameters at their centres) agree with
    the interpolant of the nodes within ``tolerance / K``, or a refinement fails to halve that
@@ -180,8 +184,8 @@ def input_vector(entries: Sequence[tuple[str, str, str, Any]]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class FitJob:
-    """One fit of the bake (a picklable task): the stack at ``point``, in ``topology`` (None:
-    the free fit that chooses the topology)."""
+    """One fit of the bake (a picklable task): the stack at ``point``, in ``topology`` with the
+    model lobes ``groups`` behind its leaves (None: the free fit that chooses both)."""
 
     base: tm_core.Stack
     params: tuple[Parameter, ...]
@@ -190,29 +194,32 @@ class FitJob:
     max_lobes: int = DEFAULT_MAX_LOBES
     model: str = tm_core.api.DEFAULT_MODEL
     materialx: str = DEFAULT_MATERIALX
+    groups: tuple[tuple[int, ...], ...] | None = None
 
 
 @dataclass(frozen=True)
 class FitResult:
     """What a fit task returns: the network, its topology, its flat leaf vector, its
-    UsdPreviewSurface fallback as a vector (:func:`preview_vector`) and the CPU seconds spent
-    in "model" (solving), "fit" and "measure" (fitting)."""
+    UsdPreviewSurface fallback as a vector (:func:`preview_vector`), the CPU seconds spent
+    in "model" (solving), "fit" and "measure" (fitting), and its groups."""
 
     network: Network
     topology: Any
     leaves: np.ndarray
     preview: np.ndarray
     timings: dict[str, float]
+    groups: tuple[tuple[int, ...], ...] = ()
 
 
 def _fit_stack(job: FitJob, timings: dict[str, float]) -> Any:
-    """``usd_export.fit_stack`` of the job's stack, in its topology."""
+    """``usd_export.fit_stack`` of the job's stack, in its topology and groups."""
     from usd_export.pipeline import fit_stack
 
     kwargs: dict[str, Any] = {"timings": timings, "clock": time.process_time,
                               "materialx": job.materialx}
     if job.topology is not None:
         kwargs["topology"] = job.topology
+        kwargs["groups"] = job.groups
     stack = stack_at(job.base, job.params, job.point)
     return fit_stack(stack, max_lobes=job.max_lobes, model=job.model, **kwargs)
 
@@ -226,7 +233,7 @@ def fit_point(job: FitJob) -> FitResult:
     if job.topology is not None and topology != job.topology:
         raise RuntimeError(f"internal error: fit_stack(topology=T) returned another topology "
                            f"at {job.point}")
-    return FitResult(net, topology, leaf_vector(net), preview_vector(fit), timings)
+    return FitResult(net, topology, leaf_vector(net), preview_vector(fit), timings, fit.groups)
 
 
 #: The UsdPreviewSurface inputs a bake maps: (input, type, width), in the preview vector's order.
@@ -493,14 +500,14 @@ def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
     timings: dict[str, float] = {}
     params = tuple(params)
 
-    def make(topology: Any) -> Callable[[tuple[float, ...]], FitJob]:
-        return lambda p: FitJob(base, params, p, topology, max_lobes, model, materialx)
+    def make(topology: Any, groups: Any = None) -> Callable[[tuple[float, ...]], FitJob]:
+        return lambda p: FitJob(base, params, p, topology, max_lobes, model, materialx, groups)
 
     centre = tuple(float(_axis_nodes(a, b, 1)[1]) for a, b in zip(lo, hi, strict=True))
     free = _Fits(make(None), run_all, timings)
     free.ensure([centre])
     ref = free.done[centre]
-    fits = _Fits(make(ref.topology), run_all, timings)
+    fits = _Fits(make(ref.topology, ref.groups), run_all, timings)
     share = tolerance / max(1, len(params))
     levels = refine_axes(fits, ref.network, lo, hi, share, max_fits)
     previous = np.inf
