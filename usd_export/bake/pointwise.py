@@ -63,7 +63,7 @@ __all__ = ["AXIS_NODES", "DielectricPoints", "GSLobePoints", "LeafPoints", "Oren
 #: Table nodes per varying roughness (equally spaced in log alpha), exponent or index (equally
 #: spaced) over the points' range. At 9, per-point albedos are within 8e-4 of each point's own
 #: network with a coat alpha of 0.05-0.3, lobe alphas of 0.1-0.4 and 0.4-1 and exponents of
-#: 2-6 (tests/usd_export/test_bake_read.py); the sum over the leaves within 3.2e-4 at 40
+#: 2-6 (tests/usd_export/test_bake_read.py); the sum over the leaves within 4.7e-4 at 40
 #: pixels of the example bake's preview (examples/textured).
 AXIS_NODES = 9
 
