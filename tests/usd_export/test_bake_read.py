@@ -227,3 +227,14 @@ def test_negative_colours_are_clamped_as_materialx_does():
     got = leaf_albedos(nw.Network(lobe), [neg], mu, MU_NODES).albedo
     want = leaf_albedos(nw.Network(lobe), [points_of(lobe, 2)], mu, MU_NODES).albedo
     np.testing.assert_array_equal(got, want)
+
+
+def test_an_image_input_away_from_its_default_is_refused(tmp_path):
+    folder = bakes.write_folder(tmp_path, bakes.constant())
+    doc = (folder / "material.mtlx").read_text()
+    tag = '<input name="vaddressmode" type="string" value="clamp" />'
+    assert tag in doc
+    (folder / "material.mtlx").write_text(doc.replace(
+        tag, tag + '<input name="frameoffset" type="integer" value="3" />', 1))
+    with pytest.raises(BakedError, match="input 'frameoffset' = '3' is not read by the preview"):
+        read_baked(folder)

@@ -382,16 +382,30 @@ class _Reader:
                             "channels")
         return lookup, pick
 
+    def check_image_defaults(self, img: Any) -> None:
+        """Refuse an image input of ``_IMAGE_DEFAULTS`` set away from its default (the data
+        library's, or no scale / offset for ``uv_scale`` / ``uv_offset``)."""
+        from usd_export.materialx import data_library
+
+        nodedef = data_library().getNodeDef(f"ND_image_{img.getType()}")
+        identity = {"uv_scale": "1, 1", "uv_offset": "0, 0"}
+        for iname in _IMAGE_DEFAULTS:
+            inp = img.getInput(iname)
+            if inp is None:
+                continue
+            spec = nodedef.getActiveInput(iname) if nodedef is not None else None
+            default = spec.getValueString() if spec is not None else identity.get(iname, "")
+            if inp.getConnectedNode() is not None or not _same_value(inp.getValueString(),
+                                                                      default):
+                raise self.fail(f"image {img.getName()!r}: input {iname!r} = "
+                                f"{inp.getValueString()!r} is not read by the preview (only "
+                                f"its default {default!r})")
+
     def image(self, img: Any) -> MapLookup:
         name = img.getName()
         if name in self.lookups:
             return self.lookups[name]
-        for iname in _IMAGE_DEFAULTS:
-            inp = img.getInput(iname)
-            if inp is not None and inp.getConnectedNode() is None and inp.getValueString() \
-                    not in ("", "0", "1, 1", "1.0, 1.0", "0, 0", "0.0, 0.0", "constant"):
-                raise self.fail(f"image {name!r}: input {iname!r} = {inp.getValueString()!r} "
-                                "is not read by the preview")
+        self.check_image_defaults(img)
         cs = img.getColorSpace() or img.getInput("file").getColorSpace() or ""
         doc_cs = img.getDocument().getColorSpace() or ""
         if cs not in RAW_COLORSPACES and cs != doc_cs:
@@ -427,6 +441,14 @@ class _Reader:
                            default.astype(float))
         self.lookups[name] = lookup
         return lookup
+
+
+def _same_value(a: str, b: str) -> bool:
+    """Two MaterialX value strings equal as numbers ("1, 1" == "1.0, 1.0") or as text."""
+    try:
+        return [float(x) for x in a.split(",")] == [float(x) for x in b.split(",")]
+    except ValueError:
+        return a.strip() == b.strip()
 
 
 def _channels_for(channels: Mapping[str, np.ndarray], n: int, fail: Any) -> np.ndarray:
