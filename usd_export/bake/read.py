@@ -313,12 +313,14 @@ class _Reader:
         return self.make_leaf(n, cat, values)
 
     def check_defaults(self, n: Any, cat: str, values: Mapping[str, Any], nodedef: Any) -> None:
+        """Refuse a leaf input of ``_AT_DEFAULT`` away from its default, and an anisotropic
+        constant roughness."""
         for iname in _AT_DEFAULT:
             if iname in _FIELDS[cat] or nodedef.getActiveInput(iname) is None:
                 continue
             default = nodedef.getActiveInput(iname).getValueString()
             inp = n.getInput(iname)
-            if inp is not None and inp.getValueString() != default:
+            if inp is not None and not _same_value(inp.getValueString(), default):
                 if iname == "scatter_mode" and inp.getValueString() == "R":
                     continue
                 raise self.fail(f"node {n.getName()!r}: input {iname!r} = "
