@@ -114,7 +114,17 @@ class MappedInput:
 
 
 def sample_map(lookup: MapLookup, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """The image node's value at texture coordinates ``u``, ``v`` (P,), as (P, n) float64."""
+    """The image node's value at texture coordinates ``u``, ``v`` (P,), as (P, n) float64.
+
+    Examples
+    --------
+    A map of one row and two columns: texel centres at u = 0.25 and 0.75, bilinear between.
+
+    >>> ramp = np.array([[[0.0], [1.0]]], dtype=np.float32)
+    >>> lk = MapLookup(Path("ramp.exr"), ramp, "clamp", "clamp", False, np.zeros(1))
+    >>> sample_map(lk, np.array([0.1, 0.25, 0.5, 0.75]), np.full(4, 0.5))[:, 0]
+    array([0. , 0. , 0.5, 1. ])
+    """
     t = lookup.texels
     h, w = t.shape[:2]
     x = np.asarray(u, dtype=float) * w
