@@ -219,6 +219,16 @@ def leaf_albedos(net: Network, points: Sequence[LeafPoints], cos_theta: np.ndarr
     ------
     ValueError
         A layout other than those evaluated, or ``points`` that do not match the leaves.
+
+    Examples
+    --------
+    One grey lobe whose roughness differs at three points, seen at normal incidence:
+
+    >>> lobe = GSLobe((0.9,), (0.1,), 5.0, 0.3)
+    >>> pts = [points_of(lobe, 3, {"alpha": np.array([0.1, 0.3, 0.6])})]
+    >>> out = leaf_albedos(Network(lobe), pts, np.ones(3), np.linspace(0.02, 1.0, 25))
+    >>> out.albedo.shape, out.alpha[:, 0].tolist()
+    ((3, 1, 3), [0.1, 0.3, 0.6])
     """
     coat = _coat_of(net)
     leaves = net.leaves
