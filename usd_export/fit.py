@@ -161,22 +161,12 @@ def representative_alpha(target: LobeTarget, theta_deg: np.ndarray = FIT_THETA_D
 # The colours of a lobe, for given moments: least squares, asymmetric, minimax
 # ---------------------------------------------------------------------------------------------
 
-def _phi(c0: np.ndarray, c90: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Monomials phi = (c0, c90, c0^2, c0 c90, c90^2, 1) (..., 6, 1) and d phi / d c (..., 6, 2)."""
+def _phi(c0: np.ndarray, c90: np.ndarray) -> np.ndarray:
+    """Monomials phi = (c0, c90, c0^2, c0 c90, c90^2, 1) (..., 6, 1)."""
     phi = np.empty(c0.shape + (6, 1))
     phi[..., 0, 0], phi[..., 1, 0], phi[..., 2, 0] = c0, c90, c0 * c0
     phi[..., 3, 0], phi[..., 4, 0], phi[..., 5, 0] = c0 * c90, c90 * c90, 1.0
-    jac = np.zeros(c0.shape + (6, 2))
-    jac[..., 0, 0] = jac[..., 1, 1] = 1.0
-    jac[..., 2, 0], jac[..., 3, 0] = 2.0 * c0, c90
-    jac[..., 3, 1], jac[..., 4, 1] = c0, 2.0 * c90
-    return phi, jac
-
-
-def _sse(G: np.ndarray, c0: np.ndarray, c90: np.ndarray) -> np.ndarray:
-    """Weighted sum of squared residuals phi^T G phi (..., C)."""
-    phi, _ = _phi(c0, c90)
-    return (np.swapaxes(phi, -1, -2) @ (G @ phi))[..., 0, 0]
+    return phi
 
 
 def _design(mom: np.ndarray, k: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -221,8 +211,13 @@ def _solve_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarr
     c0 = np.zeros(G.shape[:-2])
     c90 = np.zeros(G.shape[:-2])
     f_cur = G[..., 5, 5]                                                    # SSE at c = 0
+    phi = _phi(c0[None], c90[None])[0]
+    jac = np.zeros(c0.shape + (6, 2))                      # d phi / d c: only 4 entries vary
+    jac[..., 0, 0] = jac[..., 1, 1] = 1.0
+    steps = np.array((1.0, 0.35)).reshape((2,) + (1,) * c0.ndim)
     for _ in range(iters + 1):
-        phi, jac = _phi(c0, c90)
+        jac[..., 2, 0], jac[..., 3, 0] = 2.0 * c0, c90
+        jac[..., 3, 1], jac[..., 4, 1] = c0, 2.0 * c90
         jt = np.swapaxes(jac, -1, -2)
         g = (jt @ (G @ phi))[..., 0]                                        # (..., C, 2)
         h = jt @ (G @ jac)                                                  # (..., C, 2, 2)
@@ -233,20 +228,22 @@ def _solve_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarr
         det = np.where(det > 0, det, TINY)
         d0, d9 = (a11 * g0 - a01 * g9) / det, (a00 * g9 - a01 * g0) / det
         # Backtracking over a few step lengths (the compensation term makes the problem
-        # strongly nonlinear for small node weights): keep the best projected candidate.
-        best0, best9 = c0, c90
-        best_f = f_cur
-        for t in (1.0, 0.35):
-            t0 = np.clip(c0 - t * d0, 0.0, upper)
-            t9 = np.clip(c90 - t * d9, 0.0, upper)
-            f = _sse(G, t0, t9)
-            better = f < best_f
-            best0, best9 = np.where(better, t0, best0), np.where(better, t9, best9)
-            best_f = np.minimum(f, best_f)
-        c0, c90, f_cur = best0, best9, best_f
+        # strongly nonlinear for small node weights): keep the best projected candidate. Both
+        # candidates are evaluated in one stacked product (each one's value as on its own).
+        t0 = np.clip(c0 - steps * d0, 0.0, upper)
+        t9 = np.clip(c90 - steps * d9, 0.0, upper)
+        phis = _phi(t0, t9)
+        f = (np.swapaxes(phis, -1, -2) @ (G @ phis))[..., 0, 0]
+        better = f[0] < f_cur
+        best0, best9 = np.where(better, t0[0], c0), np.where(better, t9[0], c90)
+        best_phi = np.where(better[..., None, None], phis[0], phi)
+        best_f = np.minimum(f[0], f_cur)
+        better = f[1] < best_f
+        c0, c90 = np.where(better, t0[1], best0), np.where(better, t9[1], best9)
+        phi = np.where(better[..., None, None], phis[1], best_phi)
+        f_cur = np.minimum(f[1], best_f)
     rmax = None
     if want_max:
-        phi, _ = _phi(c0, c90)
         rmax = np.abs((Ut @ phi)[..., 0]).max(-1)
     return c0, c90, rmax, f_cur
 
@@ -462,38 +459,46 @@ def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90
     m0, m1, m2, m3, m4 = (mom[..., i, None] for i in range(5))               # (K, M, 1)
     kk, w = k[..., None], wt[:, None, None]
     eye = np.arange(kn)
+    eye2 = np.arange(2 * kn)
     smu = np.sqrt(BALANCE_RIDGE * m)
     zs = np.empty((cn, 2 * kn))                                               # the start
     zs[:, 0::2], zs[:, 1::2] = np.clip(c0, 0.0, 1.0).T, np.clip(c90, 0.0, 1.0).T
 
-    def parts(zf: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Per-lobe albedo (K, M, C) and its derivatives in a and b, for the flat variables."""
+    def albedo(zf: np.ndarray) -> np.ndarray:
+        """Per-lobe albedo (K, M, C) for the flat variables."""
         z = zf.reshape(cn, 2 * kn)
         a, b = z[:, 0::2].T[:, None, :], z[:, 1::2].T[:, None, :]
-        ej = w * (a * m0 + b * m1 + kk * (a * a * m2 + 2 * a * b * m3 + b * b * m4))
-        return ej, w * (m0 + 2 * kk * (a * m2 + b * m3)), w * (m1 + 2 * kk * (a * m3 + b * m4))
+        return w * (a * m0 + b * m1 + kk * (a * a * m2 + 2 * a * b * m3 + b * b * m4))
 
     def fun(zf: np.ndarray) -> np.ndarray:
         """Per channel: the sum's error (M), each lobe's own (K M), the ridge (2K)."""
-        ej = parts(zf)[0]
+        ej = albedo(zf)
         r_tot = (ej.sum(0) - etot).T                                         # (C, M)
         r_ind = np.moveaxis(sq * (ej - e), -1, 0).reshape(cn, kn * m)
         return np.concatenate([r_tot, r_ind, smu * (zf.reshape(cn, -1) - zs)], -1).ravel()
 
+    # The Jacobian is block-diagonal over the channels, each block (M + K M + 2K, 2K): the
+    # sum's rows, each lobe's own rows (nonzero in its two columns only), the constant ridge.
+    # A template holds the zeros and the ridge; each call copies it and fills the rest by index.
+    rn = m + kn * m + 2 * kn
+    template = np.zeros((cn, rn, cn, 2 * kn))
+    ch = np.arange(cn)
+    template[ch[:, None], m + kn * m + eye2[None], ch[:, None], eye2[None]] = smu
+    c3, l3, m3i = ch[:, None, None], eye[None, :, None], np.arange(m)[None, None, :]
+    own_rows = m + l3 * m + m3i                                               # (1, K, M)
+    c2, r2 = ch[:, None], np.arange(m)[None, :]
+
     def jac(zf: np.ndarray) -> np.ndarray:
         """Block-diagonal (C (M + K M + 2K), C 2K), columns (a_0, b_0, a_1, ...) per channel."""
-        _, da, db = parts(zf)
-        jt = np.empty((cn, m, 2 * kn))
-        jt[..., 0::2] = np.moveaxis(da, -1, 0).transpose(0, 2, 1)
-        jt[..., 1::2] = np.moveaxis(db, -1, 0).transpose(0, 2, 1)
-        ji = np.zeros((cn, kn, m, 2 * kn))
-        ji[:, eye, :, 2 * eye] = np.moveaxis(sq * da, -1, 0).transpose(1, 0, 2)
-        ji[:, eye, :, 2 * eye + 1] = np.moveaxis(sq * db, -1, 0).transpose(1, 0, 2)
-        ridge = np.broadcast_to(smu * np.eye(2 * kn), (cn, 2 * kn, 2 * kn))
-        blocks = np.concatenate([jt, ji.reshape(cn, kn * m, 2 * kn), ridge], 1)
-        rn = blocks.shape[1]
-        full = np.zeros((cn, rn, cn, 2 * kn))
-        full[np.arange(cn), :, np.arange(cn), :] = blocks
+        z = zf.reshape(cn, 2 * kn)
+        a, b = z[:, 0::2].T[:, None, :], z[:, 1::2].T[:, None, :]
+        da = w * (m0 + 2 * kk * (a * m2 + b * m3))                           # (K, M, C)
+        db = w * (m1 + 2 * kk * (a * m3 + b * m4))
+        full = template.copy()
+        full[c2, r2, c2, 0::2] = da.transpose(2, 1, 0)                       # (C, M, K)
+        full[c2, r2, c2, 1::2] = db.transpose(2, 1, 0)
+        full[c3, own_rows, c3, 2 * l3] = (sq * da).transpose(2, 0, 1)
+        full[c3, own_rows, c3, 2 * l3 + 1] = (sq * db).transpose(2, 0, 1)
         return full.reshape(cn * rn, cn * 2 * kn)
 
     res = least_squares(fun, zs.ravel(), jac=jac, bounds=(0.0, 1.0), method="trf",
