@@ -374,12 +374,13 @@ def _minimax_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, upper: np.nda
 
 
 def _search_cost(hist: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarray,
-                 w: np.ndarray, p: np.ndarray) -> np.ndarray:
+                 w: np.ndarray, p: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Least-squares energy error (K, S), summed over channels, of the best colours of S
-    (weight, exponent) candidates per lobe, w and p (K, S), on binned moments."""
+    (weight, exponent) candidates per lobe, on binned moments: weights w (K, S), exponents
+    p[:, cols] (p (K, P) the distinct ones, whose moments are computed once each)."""
     kn, m = k.shape
     h = hist.reshape(kn, m, -1)
-    mom = h[:, None] @ _basis(p, h.shape[-1])                                  # (K, S, M, 5)
+    mom = (h[:, None] @ _basis(p, h.shape[-1]))[:, cols]                       # (K, S, M, 5)
     ww = w[:, :, None]
     _, _, _, sse = _solve_colors(mom, k[:, None, :] / ww, e[:, None], omega,
                                  iters=SEARCH_COLOR_ITERS, upper=ww, want_max=False)
@@ -403,13 +404,14 @@ def _weight_and_exponent(hist: np.ndarray, k: np.ndarray, e: np.ndarray, peak: n
     t = np.array([-1.0, 0.0, 1.0])
     pattern = np.stack(np.meshgrid(t, t, indexing="ij"), -1).reshape(-1, 2)    # (9, 2)
     mid = 4                                                                    # (0, 0)
+    cols = np.arange(9) % 3        # the exponent of pattern point i is that of point i % 3
     rows = np.arange(kn)
     z, half = start, np.full(kn, SEARCH_STEP)
     ridge = SEARCH_RIDGE * e.shape[-1]
     for _ in range(SEARCH_ROUNDS):
         pts = np.clip(z[:, None] + half[:, None, None] * pattern[None], lo[:, None], hi[:, None])
         f = (_search_cost(hist, k, e, omega, pk[:, None] * np.exp(pts[..., 0]),
-                          np.exp(pts[..., 1]))
+                          np.exp(pts[:, :3, 1]), cols)
              + ridge * np.sum((pts - start[:, None]) ** 2, -1))
         best = np.argmin(f, axis=-1)
         stay = f[rows, best] >= f[:, mid]
@@ -418,7 +420,8 @@ def _weight_and_exponent(hist: np.ndarray, k: np.ndarray, e: np.ndarray, peak: n
     # Below the pattern's resolution: the vertex of the parabola through the three costs along
     # each axis at the last centre (so the result moves continuously, not in steps of it).
     pts = np.clip(z[:, None] + half[:, None, None] * pattern[None], lo[:, None], hi[:, None])
-    f = (_search_cost(hist, k, e, omega, pk[:, None] * np.exp(pts[..., 0]), np.exp(pts[..., 1]))
+    f = (_search_cost(hist, k, e, omega, pk[:, None] * np.exp(pts[..., 0]),
+                      np.exp(pts[:, :3, 1]), cols)
          + ridge * np.sum((pts - start[:, None]) ** 2, -1))
     for axis, (i_lo, i_hi) in enumerate(((1, 7), (3, 5))):
         f0, fm, fp = f[:, mid], f[:, i_lo], f[:, i_hi]
