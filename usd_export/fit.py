@@ -463,6 +463,7 @@ def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90
     kk, w = k[..., None], wt[:, None, None]
     eye = np.arange(kn)
     eye2 = np.arange(2 * kn)
+    rn = m + kn * m + 2 * kn                       # rows of one channel's residual block
     smu = np.sqrt(BALANCE_RIDGE * m)
     zs = np.empty((cn, 2 * kn))                                               # the start
     zs[:, 0::2], zs[:, 1::2] = np.clip(c0, 0.0, 1.0).T, np.clip(c90, 0.0, 1.0).T
@@ -476,14 +477,15 @@ def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90
     def fun(zf: np.ndarray) -> np.ndarray:
         """Per channel: the sum's error (M), each lobe's own (K M), the ridge (2K)."""
         ej = albedo(zf)
-        r_tot = (ej.sum(0) - etot).T                                         # (C, M)
-        r_ind = np.moveaxis(sq * (ej - e), -1, 0).reshape(cn, kn * m)
-        return np.concatenate([r_tot, r_ind, smu * (zf.reshape(cn, -1) - zs)], -1).ravel()
+        out = np.empty((cn, rn))
+        out[:, :m] = (ej.sum(0) - etot).T                                    # (C, M)
+        out[:, m:m + kn * m] = (sq * (ej - e)).transpose(2, 0, 1).reshape(cn, kn * m)
+        out[:, m + kn * m:] = smu * (zf.reshape(cn, -1) - zs)
+        return out.ravel()
 
     # The Jacobian is block-diagonal over the channels, each block (M + K M + 2K, 2K): the
     # sum's rows, each lobe's own rows (nonzero in its two columns only), the constant ridge.
     # A template holds the zeros and the ridge; each call copies it and fills the rest by index.
-    rn = m + kn * m + 2 * kn
     template = np.zeros((cn, rn, cn, 2 * kn))
     ch = np.arange(cn)
     template[ch[:, None], m + kn * m + eye2[None], ch[:, None], eye2[None]] = smu
