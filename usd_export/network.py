@@ -390,6 +390,11 @@ def evaluate(net: Network | Sequence[GSLobe], wi: np.ndarray, wo: np.ndarray) ->
     wi : (..., 3) unit vectors   direction to the viewer (MaterialX V), local frame, z = normal
     wo : (..., 3) unit vectors   direction to the light (MaterialX L); broadcasts with ``wi``
 
+    Every numeric input of a leaf (weight, alpha / roughness, exponent, ior: a number or an
+    array broadcasting with the directions' leading shape (...); colours: (C,) or (..., C)) may
+    vary per point, e.g. a baked material's inputs at each pixel; numbers give the same bits as
+    ever. ``retro`` is one boolean per leaf.
+
     Returns
     -------
     (..., C) ndarray   0 where either direction is below the horizon; C the largest channel
@@ -433,9 +438,20 @@ class _Dirs:
         return self._flipped
 
 
-def _microfacet(d: _Dirs, alpha: float) -> np.ndarray:
+def _per_point(value: object) -> np.ndarray:
+    """A leaf's scalar input as a float array: 0-d for a number, else per point (broadcasting
+    with the directions' leading shape)."""
+    return np.asarray(value, dtype=float)
+
+
+def _alpha(value: object) -> np.ndarray:
+    """A leaf's GGX roughness clamped like GLSL, to [EPS, 1] (0-d or per point)."""
+    return np.clip(_per_point(value), EPS, 1.0)
+
+
+def _microfacet(d: _Dirs, alpha: float | np.ndarray) -> np.ndarray:
     """D G2 / (4 N.V) of ``mx_ggx_NDF`` and ``mx_ggx_smith_G2`` (alpha clamped like GLSL)."""
-    a = float(np.clip(alpha, EPS, 1.0))
+    a = _alpha(alpha)
     return _ndf(d.cos_h, a) * _g2(d.cos_l, d.cos_v, a) / (4.0 * d.cos_v)
 
 
@@ -444,53 +460,71 @@ def _gs_direct(lb: GSLobe, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
     d = d.flipped() if lb.retro else d
     c0 = np.maximum(np.asarray(lb.color0, dtype=float), 0.0)
     c90 = np.maximum(np.asarray(lb.color90, dtype=float), 0.0)
-    a = float(np.clip(lb.alpha, EPS, 1.0))
-    f = schlick(d.cos_vh, c0, c90, np.asarray(lb.exponent, dtype=float))
+    a = _alpha(lb.alpha)
+    w = _per_point(lb.weight)
+    f = schlick(d.cos_vh, c0, c90, _per_point(lb.exponent))
     comp = compensation(d.cos_v, a, f)
-    resp = (lb.weight * _microfacet(d, a))[..., None] * f * comp
+    resp = (w * _microfacet(d, a))[..., None] * f * comp
     ea, eb = _ess_ab(d.cos_v, a)
     dir_albedo = (c0 * ea[..., None] + c90 * eb[..., None]) * comp
     # The GLSL averages the three channels (dot with 1/3); a grey lobe's one channel is that.
-    return resp, 1.0 - lb.weight * dir_albedo.mean(axis=-1, keepdims=True)
+    return resp, 1.0 - w[..., None] * dir_albedo.mean(axis=-1, keepdims=True)
 
 
 def ior_to_f0(ior: float) -> float:
     """``mx_ior_to_f0``: ((n - 1) / (n + 1))^2, the normal-incidence reflectance of index n."""
-    return float(((ior - 1.0) / (ior + 1.0)) ** 2)
+    return float(_f0_of(ior))
+
+
+def _f0_of(ior: float | np.ndarray) -> np.ndarray:
+    """:func:`ior_to_f0` of a 0-d or per-point index (the one formula)."""
+    n = _per_point(ior)
+    if n.ndim == 0:  # in Python floats, as it always was (bit for bit)
+        return np.asarray(((float(n) - 1.0) / (float(n) + 1.0)) ** 2)
+    return np.square((n - 1.0) / (n + 1.0))
 
 
 def _dielectric_direct(lb: DielectricBsdf, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
     """``mx_dielectric_bsdf`` in reflection: response and throughput, (..., 1) each (neutral)."""
-    a = float(np.clip(lb.alpha, EPS, 1.0))
-    f = fresnel_dielectric(d.cos_vh, np.asarray(lb.ior, dtype=float))[..., None]
+    a = _alpha(lb.alpha)
+    w = _per_point(lb.weight)
+    f = fresnel_dielectric(d.cos_vh, _per_point(lb.ior))[..., None]
     comp = compensation(d.cos_v, a, f)
-    resp = (lb.weight * _microfacet(d, a))[..., None] * f * comp
+    resp = (w * _microfacet(d, a))[..., None] * f * comp
     ea, eb = _ess_ab(d.cos_v, a)
-    dir_albedo = (ior_to_f0(lb.ior) * ea + eb)[..., None] * comp
-    return resp, 1.0 - lb.weight * dir_albedo
+    dir_albedo = (_f0_of(lb.ior) * ea + eb)[..., None] * comp
+    return resp, 1.0 - w[..., None] * dir_albedo
 
 
 def _oren_nayar_direct(lb: OrenNayarBsdf, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
     """``mx_oren_nayar_diffuse_bsdf`` (energy_compensation false): response; throughput 0."""
     s = d.cos_lv - d.cos_l * d.cos_v
     stinv = np.where(s > 0.0, s / np.maximum(d.cos_l, d.cos_v), 0.0)
-    sigma2 = float(lb.roughness) ** 2
+    sigma = _per_point(lb.roughness)
+    sigma2 = float(sigma) ** 2 if sigma.ndim == 0 else np.square(sigma)
     a = 1.0 - 0.5 * (sigma2 / (sigma2 + 0.33))
     b = 0.45 * sigma2 / (sigma2 + 0.09)
     color = np.asarray(lb.color, dtype=float)
-    resp = ((a + b * stinv) * lb.weight * d.cos_l / np.pi)[..., None] * color
+    resp = ((a + b * stinv) * _per_point(lb.weight) * d.cos_l / np.pi)[..., None] * color
     return resp, np.zeros(resp.shape[:-1] + (1,))
 
 
 def _leaf_direct(leaf: Leaf, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
-    if leaf.weight < EPS:  # the GLSL returns the initial BSDF: no response, throughput 1
-        z = np.zeros(d.cos_v.shape + (1,))
+    """A leaf's response and throughput; its inputs numbers or per-point arrays (evaluate)."""
+    weight = _per_point(leaf.weight)
+    if weight.ndim == 0 and weight < EPS:  # the GLSL returns the initial BSDF: no response,
+        z = np.zeros(d.cos_v.shape + (1,))  # throughput 1
         return z, z + 1.0
     if isinstance(leaf, GSLobe):
-        return _gs_direct(leaf, d)
-    if isinstance(leaf, DielectricBsdf):
-        return _dielectric_direct(leaf, d)
-    return _oren_nayar_direct(leaf, d)
+        resp, thr = _gs_direct(leaf, d)
+    elif isinstance(leaf, DielectricBsdf):
+        resp, thr = _dielectric_direct(leaf, d)
+    else:
+        resp, thr = _oren_nayar_direct(leaf, d)
+    if weight.ndim == 0:
+        return resp, thr
+    off = (weight < EPS)[..., None]
+    return np.where(off, 0.0, resp), np.where(off, 1.0, thr)
 
 
 def _direct(node: Node, d: _Dirs, only: int | None, counter: list[int]

@@ -194,3 +194,36 @@ def test_layer_scales_the_base_by_the_tops_throughput():
     np.testing.assert_allclose(thr, np.broadcast_to(thr[..., :1], thr.shape), rtol=1e-6)
     assert 1 - 0.044 < thr[0, 0] < 1 - 0.040
     assert nw.albedo(nw.Network(smooth), 1.0)[0] == pytest.approx(0.04, abs=1e-3)
+
+
+def _per_point_net(lobe_alpha, weight, c0, c90, exponent, ior, coat_alpha, sigma, color,
+                   retro):
+    return nw.Network(nw.Layer(
+        nw.DielectricBsdf(ior, coat_alpha, weight),
+        nw.Add((GSLobe(c0, c90, exponent, lobe_alpha, retro, weight),
+                nw.OrenNayarBsdf(color, sigma, weight)))))
+
+
+@pytest.mark.parametrize("retro", [False, True])
+def test_per_point_inputs_equal_one_evaluation_per_point(retro):
+    # N parameter sets as arrays (scalars (N,), colours (N, 3)), each point its own directions,
+    # equal N scalar evaluations; weights 0 and below EPS included (the GLSL's early return).
+    n = 64
+    rng = np.random.default_rng(7)
+    wi, wo = rng.normal(size=(2, n, 3))
+    wi[:, 2], wo[:, 2] = np.abs(wi[:, 2]), wo[:, 2]   # some lights below the horizon
+    wi /= np.linalg.norm(wi, axis=-1, keepdims=True)
+    wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+    cols = {"lobe_alpha": rng.uniform(1e-3, 1.2, n), "weight": rng.uniform(0.0, 1.0, n),
+            "c0": rng.uniform(-0.1, 1.0, (n, 3)), "c90": rng.uniform(0.0, 1.0, (n, 3)),
+            "exponent": rng.uniform(1.0, 8.0, n), "ior": rng.uniform(1.05, 2.5, n),
+            "coat_alpha": rng.uniform(0.0, 0.6, n), "sigma": rng.uniform(0.0, 1.5, n),
+            "color": rng.uniform(0.0, 1.0, (n, 3))}
+    cols["weight"][:3] = (0.0, 1e-9, 1.0)
+    got = nw.evaluate(_per_point_net(retro=retro, **cols), wi, wo)
+    for i in range(n):
+        one = {k: tuple(v[i]) if v.ndim == 2 else float(v[i]) for k, v in cols.items()}
+        want = nw.evaluate(_per_point_net(retro=retro, **one), wi[i], wo[i])
+        # (a dead network's one channel, as the scalar evaluation gives it, is grey)
+        np.testing.assert_allclose(got[i], np.broadcast_to(want, (3,)), rtol=1e-13, atol=1e-300)
+    assert (got[:2] == 0).all() and (got[wo[:, 2] <= 0] == 0).all() and (got > 0).any()
