@@ -23,7 +23,8 @@ from which the coefficients here were taken. What drives each model's cost:
   direction pair;
 * a conversion (``/v1/convert``) adds the lobe network's fit, per component (the OpenPBR
   target: its own fit, about 2 s per component); a preview the
-  network's fit and pixels x samples x the lobes of the stack;
+  network's fit, 0.1 s per picture (environment, view transform, caption) and pixels x
+  samples x the lobes of the stack, the filtered render (no samples) counted as 2 samples;
 * a Monte Carlo job stops itself at its own deadline (``seconds``), so it is estimated at no
   more than that: paths x (a few us + 15 us per layer).
 """
@@ -152,8 +153,14 @@ _FIT_COMPONENT = 0.014
 # 0.13-1.87 s per component measured on the five examples and a bare conductor (1-5 components,
 # one BLAS thread, load 1)
 _OPENPBR_COMPONENT = 2.0
-# a preview picture: per pixel x (samples + 2) x component (2 and 64 components: 6.6e-7, 5.8e-7)
+# a preview picture: per pixel x (samples + 2) x component (2 and 64 components: 6.6e-7, 5.8e-7),
+# plus a fixed part per picture; the filtered render (spp 0) costs as 2 samples. Measured on the
+# previews of coated_gold, dusty_gold and two_coat_chromium at 64 and 256 px, filtered and 4 spp,
+# with and without the network (best of 2, load 1-2): the filtered ones were estimated at
+# 0.36-1.0x of their CPU time without these two terms, all 24 at 0.91-2.3x (median 1.6) with them
 _PIXEL_SAMPLE = 7e-7
+_PREVIEW_BASE = 0.1
+_FILTERED_SAMPLES = 2
 # Monte Carlo: per path, and per path x layer
 _MC_PATH = 5e-6
 _MC_PATH_LAYER = 1.5e-5
@@ -207,9 +214,12 @@ def estimate(work: Work) -> Estimate:
         parts.append((fit, "stack", "with its lobe network"))
     if work.pixels:
         pictures = 2 if work.network else 1
-        render = _PIXEL_SAMPLE * work.pixels * (work.spp + 2) * sc.components * pictures
+        samples = work.spp or _FILTERED_SAMPLES
+        render = (_PIXEL_SAMPLE * work.pixels * (samples + 2) * sc.components + _PREVIEW_BASE
+                  ) * pictures
         side = math.isqrt(work.pixels)
-        parts.append((render, "spp", f"as a preview of {side}^2 pixels x {work.spp} samples"))
+        how = f"{work.spp} samples" if work.spp else "filtered"
+        parts.append((render, "spp", f"as a preview of {side}^2 pixels x {how}"))
     seconds = setup + sum(p[0] for p in parts)
     loc = "model" if work.model == "angular" else "stack"
     if parts:

@@ -230,6 +230,8 @@ def test_the_estimate_bounds_the_measured_cpu_time() -> None:
         (lobes_json, {"theta_deg": [2.0 * i for i in range(32)]}, deep(4, 8, shift)),
         (albedo_json, {"theta_deg": [0.0, 45.0]}, deep(8, 16, shift)),
         (brdf_json, {"theta_i_deg": 30.0, "wo_deg": [(10.0, 180.0)] * 512}, deep(2, 6, shift)),
+        (render_png, {"size": 64, "light": None, "env": "studio", "spp": None, "seed": 0,
+                      "model": "tmx", "network": False, "max_lobes": 8}, deep(1, 2, shift)),
     ]
     small = parse_stack(json.dumps(SMALL))
     for fn, kw, _ in cases:  # imports and tables of each function (a CPU slot has them), not
