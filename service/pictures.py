@@ -1,5 +1,5 @@
 """Pictures of a material: a sphere preview rendered with a BRDF (lobe plots: service.lobe_plot).
-(~650 lines: the two sources of a sphere, a stack and a baked material, share its scene.)
+(~720 lines: the two sources of a sphere, a stack and a baked material, share its scene.)
 
 The renderer is plain vectorised NumPy: an orthographic camera looks down -z at a unit sphere;
 every pixel inside the disc is one shading point with its own tangent frame. Two ways to light
@@ -19,6 +19,7 @@ it (the environments and the display transform: :mod:`service.look`):
   with wo_k drawn by the model's own ``sample`` (so ``weight = f cos / p``), N samples per pixel
   from a seeded generator. The exported network is rendered with the *same* samples and pdf
   (only its f differs), so the two images share their noise and the difference shows the fit.
+  A baked material has no model: its samples come from its own leaves (:func:`_sampled_baked`).
 
 In the ``studio`` environment the light is the key softbox (``light`` places it); in ``sky`` and
 ``uniform`` it is a directional light, evaluated exactly with f.
@@ -429,27 +430,32 @@ def render_baked(
     size: int = 256,
     light: tuple[float, float] | None = PREVIEW_LIGHT,
     env: str = PREVIEW_ENV,
+    spp: int | None = None,
+    seed: int = DEFAULT_SEED,
     progress: ProgressFn | None = None,
 ) -> tuple[SphereImage, np.ndarray]:
     """Render a baked material on a UV sphere (:func:`sphere_uv`): every pixel shaded with the
-    network at its own (u, v), the filtered render (its ``model`` image is the material's).
+    network at its own (u, v) (the ``model`` image is the material's).
 
     Every input read from a map is looked up per pixel as MaterialX's image node does
-    (:mod:`usd_export.bake.read`), each leaf's albedo evaluated per pixel
-    (:func:`usd_export.bake.pointwise.leaf_albedos`) and spread over the pre-filtered
-    environment like an exported network's. A directional light (``sky`` / ``uniform`` with
-    ``light``) would need the network's BSDF per pixel, which is not evaluated: ValueError.
+    (:mod:`usd_export.bake.read`). The directional light of ``sky`` / ``uniform`` is f cos of
+    the pixel's own network (:func:`usd_export.bake.pointwise.network_at`,
+    :func:`usd_export.network.evaluate`). The environment (the studio's key softbox included):
+    ``spp=None`` filtered, each leaf's albedo per pixel
+    (:func:`usd_export.bake.pointwise.leaf_albedos`) spread like an exported network's; ``spp=N``
+    the Monte Carlo reference with N samples per pixel from the pixel's own leaves
+    (:func:`_sampled_baked`).
 
     Returns the image and the (N, 3) albedo at normal incidence of the material at the
     centres of a ``SURFACE_GRID`` x ``SURFACE_GRID`` grid over the whole uv square.
     """
     from usd_export.bake import pointwise
+    from usd_export.network import evaluate as mx_evaluate
 
+    if spp is not None and spp < 1:
+        raise ValueError(f"spp: must be >= 1, got {spp}")
     _Scene.check(size, env)
-    if light is not None and env != "studio":
-        raise ValueError(f"env: a baked material is previewed in the studio, or in {env} "
-                         "without a light (its directional light needs the BSDF per pixel)")
-    stats = RenderStats(method="filtered")
+    stats = RenderStats(samples_per_pixel=spp or 0, method="filtered" if spp is None else "sampled")
     t0 = time.perf_counter()
     scene = _Scene.of(size, env, light)
     stats.pixels = n_px = int(scene.mask.sum())
@@ -460,22 +466,89 @@ def render_baked(
     pts = material.points(np.concatenate([u, gu]), np.concatenate([v, gv]))
     cos = np.concatenate([scene.wi[:, 2], np.ones(gu.size)])
     alb = pointwise.leaf_albedos(material.network, pts, cos, _NET_MU)
-    stats.brdf_s = time.perf_counter() - tb
     parts = LobeParts(alb.albedo[:n_px], alb.alpha[:n_px], alb.retro)
-    steps = parts.albedo.shape[1]
-    done = [0]
+    px = np.zeros((n_px, 3))
+    lit = scene.directional()
+    net = None
+    if lit is not None or spp is not None:
+        net = pointwise.network_at(material.network, material.points(u, v))
+    if lit is not None and net is not None:
+        px += LIGHT_IRRADIANCE * mx_evaluate(net, scene.wi, lit[0])
+    stats.brdf_s = time.perf_counter() - tb
     if progress is not None:
         progress(0.5)  # the maps and the per-pixel albedos: about half of the time
 
-    def tick() -> None:
-        done[0] += 1
+    def part_done(fraction: float) -> None:
         if progress is not None:
-            progress(0.5 + 0.5 * done[0] / steps)
+            progress(0.5 + 0.5 * fraction)
 
-    px = scene.filtered(parts, tick)
+    if spp is None:
+        steps, done = parts.albedo.shape[1], [0]
+
+        def tick() -> None:
+            done[0] += 1
+            part_done(done[0] / steps)
+
+        px += scene.filtered(parts, tick)
+    elif net is not None:
+        px += _sampled_baked(scene, net, parts, spp, seed, part_done)
     stats.total_s = time.perf_counter() - t0
     img = SphereImage(model=scene.image(px), network=None, mask=scene.mask, stats=stats)
     return img, alb.albedo[n_px:].sum(axis=1)
+
+
+#: Share of a baked material's samples drawn cosine-weighted whatever its leaves (a defensive
+#: floor: a pixel's leaves may all be dim, or a glossy lobe's VNDF miss its diffuse neighbour).
+BAKED_COSINE_SHARE = 0.1
+
+
+def _sampled_baked(scene: _Scene, net: Any, parts: LobeParts, spp: int, seed: int,
+                   progress: ProgressFn) -> np.ndarray:
+    """Monte Carlo environment light (P, 3) of a baked material's per-pixel network ``net``.
+
+    The sampler is the stack preview's on the network's own leaves: per pixel, leaf j is picked
+    with probability proportional to its albedo there (channel mean, ``parts``) and a reflected
+    direction drawn from its GGX visible normals (:func:`tm_core.kernels.ggx.sample_vndf`; a
+    retroreflective leaf about the mirrored view; a diffuse leaf cosine-weighted), mixed with a
+    ``BAKED_COSINE_SHARE`` of cosine-weighted draws. The estimate is f cos L_env / p with p the
+    mixture's density (one-sample multiple importance sampling, unbiased); a draw below the
+    horizon counts 0. N samples per pixel from a generator seeded with ``seed``.
+    """
+    from tm_core.kernels import ggx
+    from usd_export.network import evaluate as mx_evaluate
+
+    n_px, k = parts.alpha.shape
+    share = parts.albedo.mean(axis=-1)                                       # (P, K)
+    total = share.sum(axis=1, keepdims=True)
+    share = np.where(total > 0, share / np.where(total > 0, total, 1.0), 1.0 / k)
+    share = (1.0 - BAKED_COSINE_SHARE) * share
+    glossy = parts.alpha < 1.0            # leaves spread as GGX (a diffuse leaf has alpha 1)
+    cosine = BAKED_COSINE_SHARE + np.where(glossy, 0.0, share).sum(axis=1)   # (P,)
+    share = np.where(glossy, share, 0.0)
+    views = [ggx.flip(scene.wi) if parts.retro[j] else scene.wi for j in range(k)]
+    cdf = np.cumsum(np.concatenate([share, cosine[:, None]], axis=1), axis=1)
+    out = np.zeros((n_px, 3))
+    rng = np.random.default_rng(seed)
+    for s in range(spp):  # a loop over samples per pixel; every pixel is in each array op
+        u = rng.random((n_px, 3))
+        pick = np.minimum((u[:, :1] > cdf).sum(axis=1), k)                 # k: cosine
+        r, phi = np.sqrt(u[:, 1]), 2.0 * np.pi * u[:, 2]
+        wo = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1.0 - u[:, 1])], axis=-1)
+        for j in range(k):
+            rows = np.flatnonzero(pick == j)
+            if rows.size:
+                h = ggx.sample_vndf(views[j][rows], parts.alpha[rows, j], u[rows, 1], u[rows, 2])
+                wo[rows] = ggx.reflect(views[j][rows], h)
+        pdf = cosine * np.maximum(wo[:, 2], 0.0) / np.pi
+        for j in range(k):
+            pdf = pdf + share[:, j] * ggx.reflection_pdf(views[j], wo, parts.alpha[:, j])
+        radiance = environment_radiance(scene.env, np.einsum("pk,pkj->pj", wo, scene.frame),
+                                        scene.env_scale, scene.light)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where((pdf > 0)[:, None], mx_evaluate(net, scene.wi, wo) / pdf[:, None], 0.0)
+        out += w * radiance
+        progress((s + 1) / spp)
+    return out / spp
 
 
 def baked_preview_png(
@@ -484,6 +557,8 @@ def baked_preview_png(
     size: int = PREVIEW_SIZE,
     light: tuple[float, float] | None = PREVIEW_LIGHT,
     env: str = PREVIEW_ENV,
+    spp: int | None = None,
+    seed: int = DEFAULT_SEED,
     exposure: float = EXPOSURE,
     progress: ProgressFn | None = None,
 ) -> tuple[bytes, SphereImage]:
@@ -494,7 +569,8 @@ def baked_preview_png(
 
     from usd_export.names import sanitize
 
-    img, a0 = render_baked(material, size=size, light=light, env=env, progress=progress)
+    img, a0 = render_baked(material, size=size, light=light, env=env, spp=spp, seed=seed,
+                           progress=progress)
     try:
         model = str(json.loads(material.provenance).get("model", ""))
     except (ValueError, AttributeError):
@@ -510,7 +586,8 @@ def baked_preview_png(
 
     lines = (
         f"{sanitize(material.name, 'material')}   {what}",
-        f"albedo(0\u00b0) {rgb(lo)} to {rgb(hi)}   {env}, filtered, {look.view_name()}",
+        f"albedo(0\u00b0) {rgb(lo)} to {rgb(hi)}   {env}, "
+        f"{'filtered' if spp is None else f'{spp} spp'}, {look.view_name()}",
     )
     return _compose_png([(img.model, label)], lines, size, exposure), img
 

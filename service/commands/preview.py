@@ -9,7 +9,9 @@ with N samples per pixel drawn through the model's ``sample``/``pdf``.
 
 A baked material (``layertm bake``'s folder OUT/, or a ``.mtlx`` file): one UV sphere (u around
 the equator, v pole to pole, the seam at the back) whose every pixel is shaded with the network
-at its (u, v), read back from the files as a MaterialX renderer reads them; filtered only.
+at its (u, v), read back from the files as a MaterialX renderer reads them; filtered, or
+``--spp N`` sampled from each pixel's own leaves; a directional light is f cos of each pixel's
+network.
 
 Pixels go through OpenColorIO's ACES 1.0 SDR view (:mod:`service.look`). A progress bar
 appears on stderr after a second.
@@ -69,7 +71,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "instead. Given a bake's folder OUT/ (or a .mtlx file) instead of a stack, renders one "
         "UV-mapped sphere (u around the equator, v pole to pole, the seam at the back) whose "
         "every pixel is shaded with the baked network at its (u, v), the maps looked up as "
-        "MaterialX's image node does (filtered only: no --spp, --model, --max-lobes). Pixels "
+        "MaterialX's image node does (--spp N samples each pixel's own leaves; no --model, "
+        "--max-lobes). Pixels "
         "go through OpenColorIO's ACES 1.0 SDR view transform.",
         epilog="examples: layertm preview examples/dusty_gold.json -o dusty_gold.png; "
         "layertm bake examples/textured/dusty_gold_textured.json -o out/ && "
@@ -156,23 +159,20 @@ def _run_baked(args: argparse.Namespace) -> int:
     from usd_export import write_atomic
     from usd_export.bake.read import BakedError
 
-    for given, option in ((args.spp is not None, "--spp"),
-                          (args.model != DEFAULT_MODEL, "--model"),
+    for given, option in ((args.model != DEFAULT_MODEL, "--model"),
                           (args.max_lobes != DEFAULT_MAX_LOBES, "--max-lobes"),
                           (args.model_only, "--model-only")):
         if given:
             raise CLIError(f"{option}: does not apply to a baked material ({args.stack}: its "
-                           "network is read from its files and rendered filtered)")
+                           "network is read from its files)")
     if args.size < MIN_SIZE:
         raise CLIError(f"--size: at least {MIN_SIZE}, got {args.size}")
     light = None if args.no_light else args.light
-    if light is not None and args.env != "studio":
-        raise CLIError(f"--env {args.env}: a baked material is previewed with a light in the "
-                       "studio only (or add --no-light)")
     try:
         with ProgressBar("preview", enabled=not args.quiet, delay=PROGRESS_DELAY) as bar:
             png, img = preview_baked(args.stack, size=args.size, light=light, env=args.env,
-                                     exposure=args.exposure, progress=bar)
+                                     spp=args.spp, seed=args.seed, exposure=args.exposure,
+                                     progress=bar)
     except BakedError as e:
         raise CLIError(str(e)) from None
     except ValueError as e:  # a network the per-pixel evaluation does not take, named

@@ -83,18 +83,21 @@ def preview_baked(
     size: int = PREVIEW_SIZE,
     light: tuple[float, float] | None = PREVIEW_LIGHT,
     env: str = PREVIEW_ENV,
+    spp: int | None = None,
+    seed: int = DEFAULT_SEED,
     exposure: float = EXPOSURE,
     progress: Callable[[float], None] | None = None,
 ) -> tuple[bytes, pictures.SphereImage]:
-    """The PNG bytes and the linear image of a baked material's preview (filtered only).
+    """The PNG bytes and the linear image of a baked material's preview.
 
-    ``path`` is a bake's folder (its ``material.mtlx``) or a ``.mtlx`` document; a directional
-    light is available in the studio only (``env`` sky or uniform need ``light=None``).
-    Raises ``usd_export.bake.read.BakedError`` (a ValueError naming the file) for what cannot
-    be read, ValueError for the environment and the light.
+    ``path`` is a bake's folder (its ``material.mtlx``) or a ``.mtlx`` document; ``light``,
+    ``env``, ``spp`` and ``seed`` as for :func:`preview` (sampled: from each pixel's own
+    leaves, :func:`service.pictures.render_baked`). Raises ``usd_export.bake.read.BakedError``
+    (a ValueError naming the file) for what cannot be read, ValueError for a layout the
+    per-pixel evaluation does not take, the size, the environment or ``spp``.
     """
     from usd_export.bake.read import read_baked
 
     material = read_baked(path)
-    return pictures.baked_preview_png(material, size=size, light=light, env=env,
-                                      exposure=exposure, progress=progress)
+    return pictures.baked_preview_png(material, size=size, light=light, env=env, spp=spp,
+                                      seed=seed, exposure=exposure, progress=progress)

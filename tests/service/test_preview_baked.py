@@ -25,6 +25,7 @@ from usd_export import fit_stack
 from usd_export.bake import exr_bytes
 from usd_export.bake.read import read_baked
 from usd_export.network import DielectricBsdf, GSLobe, Layer, Network
+from usd_export.network import albedo as network_albedo
 
 SIZE = 48
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -32,15 +33,15 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 GOLD = Stack((Conductor(*preset("gold"), 0.2),), name="gold")
 
 
-def _network_sphere(net) -> np.ndarray:
-    img = pictures.render_sphere(GOLD, size=SIZE, network=pictures.network_of(net, "n"))
+def _network_sphere(net, **scene) -> np.ndarray:
+    img = pictures.render_sphere(GOLD, size=SIZE, network=pictures.network_of(net, "n"), **scene)
     assert img.network is not None
     return img.network
 
 
-def _baked_sphere(folder: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _baked_sphere(folder: Path, **scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The baked sphere (linear) and the (u, v) of every pixel inside it."""
-    img, _ = pictures.render_baked(read_baked(folder), size=SIZE)
+    img, _ = pictures.render_baked(read_baked(folder), size=SIZE, **scene)
     _, n, _, _ = pictures.sphere_frames(SIZE)
     u, v = pictures.sphere_uv(n)
     return img.model, u, v
@@ -78,6 +79,36 @@ def test_a_step_map_shows_each_halfs_network(tmp_path):
     np.testing.assert_allclose(px[right], right_net[right], rtol=2e-5, atol=1e-7)
     # and the two halves' networks do differ visibly (the test can fail)
     assert np.abs(left_net - right_net).mean() > 0.02
+
+
+@pytest.mark.parametrize("env", ["sky", "uniform"])
+def test_a_step_map_under_a_directional_light_shows_each_halfs_network(env, tmp_path):
+    # the light is f cos of every pixel's own network (per-pixel inputs in network.evaluate)
+    folder = bakes.write_folder(tmp_path, bakes.step())
+    baked, u, _ = _baked_sphere(folder, env=env, light=(40.0, 30.0))
+    mask = pictures.sphere_frames(SIZE)[0]
+    nets = [_network_sphere(n, env=env, light=(40.0, 30.0))[mask]
+            for n in (bakes.COATED, bakes.COATED_B)]
+    left, right = u < 3.5 / 8, u > 4.5 / 8
+    np.testing.assert_allclose(baked[mask][left], nets[0][left], rtol=2e-5, atol=1e-7)
+    np.testing.assert_allclose(baked[mask][right], nets[1][right], rtol=2e-5, atol=1e-7)
+    # the light shows: brighter than the environment alone
+    alone, _, _ = _baked_sphere(folder, env=env, light=None)
+    assert (baked[mask] - alone[mask]).max() > 0.5
+
+
+def test_a_sampled_bake_in_the_white_furnace_is_its_albedo(tmp_path):
+    # uniform radiance 1, no light: each pixel's mean is its network's directional albedo;
+    # each half's mean over its pixels within 4 standard errors (pixels independent, seeded)
+    folder = bakes.write_folder(tmp_path, bakes.step())
+    baked, u, _ = _baked_sphere(folder, env="uniform", light=None, spp=32, seed=5)
+    mask, n, _, _ = pictures.sphere_frames(SIZE)
+    mu = np.maximum(n[:, 2], 1e-4)
+    for half, net in ((u < 3.5 / 8, bakes.COATED), (u > 4.5 / 8, bakes.COATED_B)):
+        diff = baked[mask][half] - network_albedo(net, mu[half])
+        err = diff.std(axis=0) / np.sqrt(half.sum())
+        assert (np.abs(diff.mean(axis=0)) < 4 * err).all(), (diff.mean(axis=0), err)
+        assert (err < 0.01).all()
 
 
 def test_a_one_texel_marker_lands_where_materialx_puts_it(tmp_path):
@@ -144,6 +175,10 @@ def test_layertm_preview_of_a_bake(tiny_bake, tmp_path, capsys):
     assert "wrote" in capsys.readouterr().err
     assert main(["preview", str(tiny_bake / "material.mtlx"), "-o", str(png), "--size", "64",
                  "--quiet"]) == 0
+    # a directional light in the sky and the sampled reference, end to end
+    assert main(["preview", str(tiny_bake), "-o", str(png), "--size", "16", "--env", "sky",
+                 "--spp", "4", "--quiet"]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
     # the step is visible: the smooth coat's half and the rough coat's half differ
     img, _ = pictures.render_baked(read_baked(tiny_bake), size=64)
     mask, n, _, _ = pictures.sphere_frames(64)
@@ -154,14 +189,13 @@ def test_layertm_preview_of_a_bake(tiny_bake, tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", ["not_a_bake", "missing_map", "spp", "sky_light"])
+@pytest.mark.parametrize("case", ["not_a_bake", "missing_map", "model"])
 def test_bad_input_is_one_line_exit_2_and_no_png(case, tiny_bake, tmp_path, capsys):
     target, extra = tiny_bake, []
     expected = {
         "not_a_bake": "is a directory, but not a baked material folder (no material.mtlx in it)",
         "missing_map": "image 'lobe0_roughness_image': maps/lobe0.roughness.exr: no such file",
-        "spp": "--spp: does not apply to a baked material",
-        "sky_light": "--env sky: a baked material is previewed with a light in the studio",
+        "model": "--model: does not apply to a baked material",
     }[case]
     if case == "not_a_bake":
         target = tmp_path / "empty"
@@ -170,10 +204,8 @@ def test_bad_input_is_one_line_exit_2_and_no_png(case, tiny_bake, tmp_path, caps
         target = tmp_path / "copy"
         shutil.copytree(tiny_bake, target)
         (target / "maps" / "lobe0.roughness.exr").unlink()
-    elif case == "spp":
-        extra = ["--spp", "4"]
     else:
-        extra = ["--env", "sky"]
+        extra = ["--model", "belcour"]
     png = tmp_path / "p.png"
     assert main(["preview", str(target), "-o", str(png), "--size", "16", *extra]) == 2
     err = capsys.readouterr().err.strip().splitlines()

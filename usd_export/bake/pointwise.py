@@ -28,12 +28,17 @@ network), so that a network whose inputs are the same at every point gives that 
 leaf albedos (:func:`usd_export.network.leaf_albedos`) to float rounding. The table costs
 O(len(mu_nodes) x product of the axes' nodes) quadratures per leaf, independent of P.
 
+:func:`network_at` gives the network of P points itself (every leaf's inputs arrays over the
+points), which :func:`usd_export.network.evaluate` takes for f cos(theta_o) per point (a
+directional light, a Monte Carlo sample per pixel).
+
 Layouts evaluated: a leaf, an ``add`` of leaves, and a ``layer`` of a ``dielectric_bsdf`` over
 either (the layouts ``usd_export`` writes); others raise ValueError.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple, TypeAlias
 
@@ -48,6 +53,7 @@ from usd_export.network import (
     Layer,
     Leaf,
     Network,
+    Node,
     OrenNayarBsdf,
     compensation,
     energy_from_moments,
@@ -58,7 +64,7 @@ from usd_export.network import (
 from usd_export.network import leaf_albedos as network_leaf_albedos
 
 __all__ = ["AXIS_NODES", "DielectricPoints", "GSLobePoints", "LeafPoints", "OrenNayarPoints",
-           "PointAlbedos", "leaf_albedos", "points_of"]
+           "PointAlbedos", "leaf_albedos", "network_at", "points_of"]
 
 #: Table nodes per varying roughness (equally spaced in log alpha), exponent or index (equally
 #: spaced) over the points' range. At 9, per-point albedos are within 8e-4 of each point's own
@@ -128,6 +134,31 @@ def points_of(leaf: Leaf, n: int, values: Mapping[str, np.ndarray] | None = None
     if given:
         raise ValueError(f"values: {type(leaf).__name__} has no field {sorted(given)[0]!r}")
     return out
+
+
+def network_at(net: Network, points: Sequence[LeafPoints]) -> Network:
+    """``net`` with every leaf's inputs replaced by its arrays over P points (one LeafPoints per
+    leaf, depth first): for :func:`usd_export.network.evaluate` with directions (P, 3).
+
+    Any layout is rebuilt (its leaves' fields then hold (P,) and (P, C) arrays, not numbers:
+    such a network is for evaluation, not for writing). ValueError if ``points`` do not match
+    the leaves.
+    """
+    leaves = net.leaves
+    _check_points(leaves, points)
+    it = iter(points)
+
+    def rebuild(node: Node) -> Node:
+        if isinstance(node, Layer):
+            return Layer(rebuild(node.top), rebuild(node.base))
+        if isinstance(node, Add):
+            return Add(tuple(rebuild(p) for p in node.parts))
+        pts = next(it)
+        # the fields hold arrays here (evaluate broadcasts them), hence **dict of Any
+        fields: dict[str, object] = {k: v for k, v in pts._asdict().items() if k != "retro"}
+        return dataclasses.replace(node, **fields)  # type: ignore[arg-type]  # arrays, see above
+
+    return Network(rebuild(net.root))
 
 
 class PointAlbedos(NamedTuple):
@@ -232,10 +263,7 @@ def leaf_albedos(net: Network, points: Sequence[LeafPoints], cos_theta: np.ndarr
     """
     coat = _coat_of(net)
     leaves = net.leaves
-    if len(points) != len(leaves) or any(
-            not isinstance(p, _POINTS_OF[type(lf)]) for p, lf in zip(points, leaves, strict=False)):
-        raise ValueError(f"points: need one LeafPoints of the leaf's kind per leaf "
-                         f"({len(leaves)})")
+    _check_points(leaves, points)
     mu = np.asarray(cos_theta, dtype=float).reshape(-1)
     nodes = np.asarray(mu_nodes, dtype=float)
     m = np.clip(mu, nodes[0], nodes[-1])
@@ -262,6 +290,14 @@ def leaf_albedos(net: Network, points: Sequence[LeafPoints], cos_theta: np.ndarr
         albedos.append(np.broadcast_to(alb, alb.shape[:1] + (3,)) if alb.shape[1] == 1 else alb)
     retro = np.array([isinstance(p, GSLobePoints) and p.retro for p in points], dtype=bool)
     return PointAlbedos(np.stack(albedos, axis=1), np.stack(alphas, axis=1), retro)
+
+
+def _check_points(leaves: Sequence[Leaf], points: Sequence[LeafPoints]) -> None:
+    """ValueError unless ``points`` holds one LeafPoints of each leaf's kind, in order."""
+    if len(points) != len(leaves) or any(
+            not isinstance(p, _POINTS_OF[type(lf)]) for p, lf in zip(points, leaves, strict=False)):
+        raise ValueError(f"points: need one LeafPoints of the leaf's kind per leaf "
+                         f"({len(leaves)})")
 
 
 #: The LeafPoints type of each leaf type.
