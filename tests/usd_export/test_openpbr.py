@@ -156,6 +156,17 @@ def test_a_stack_without_a_conductor_base_is_refused() -> None:
         fit_openpbr(stack)
 
 
+def test_a_black_stack_fits_with_finite_errors() -> None:
+    # an opaque absorber over the metal and no interface on top: the model's BRDF is zero, so
+    # the relative BRDF errors are 0 (as the lobe target's), not a division by zero (the
+    # service runs the fit with divide/invalid/over raising: it answered 422 to a valid stack)
+    black = tm_core.Stack((tm_core.Medium(10.0, 0.0, 1e5), tm_core.Conductor(GOLD[0], GOLD[1])))
+    with np.errstate(divide="raise", over="raise", invalid="raise"):
+        errors = fit_openpbr(black, "tmx").errors
+    assert (errors.brdf_rel_l1, errors.brdf_rel_l2) == (0.0, 0.0)
+    assert np.isfinite(errors.albedo_max)
+
+
 # ---------------------------------------------------------------- the files
 
 BARE = tm_core.Stack((tm_core.Conductor(GOLD[0], GOLD[1], 0.3),), name="bare gold")

@@ -306,8 +306,11 @@ def _errors(s: OpenPBRSurface, albedo_export: np.ndarray, albedo_model: np.ndarr
     got = _channels(surface.evaluate(s, wi, wo), c)
     w = weight[..., None]
     with np.errstate(over="ignore", invalid="ignore"):
-        l2 = float(np.sqrt(np.sum(w * (got - ref) ** 2) / np.sum(w * ref**2)))
-    l1 = float(np.sum(w * np.abs(got - ref)) / np.sum(w * np.abs(ref)))
+        num2, den2 = float(np.sum(w * (got - ref) ** 2)), float(np.sum(w * ref**2))
+    num1, den1 = float(np.sum(w * np.abs(got - ref))), float(np.sum(w * np.abs(ref)))
+    # a black stack (nothing under a coat, or no light back at all): 0, as the lobe target's
+    l2 = float(np.sqrt(num2 / den2)) if den2 > 0 else 0.0
+    l1 = num1 / den1 if den1 > 0 else 0.0
     diff = albedo_export - albedo_model
     i_max = int(np.argmax(np.abs(diff).max(axis=-1)))
     return FitErrors(
