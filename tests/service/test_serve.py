@@ -183,9 +183,10 @@ def test_serve_closes_a_connection_that_sends_its_headers_too_slowly(server) -> 
     assert 0.9 <= elapsed < 3, elapsed
     # and a client that sends its request in time is served, on the same server
     assert httpx.get(srv.url + "/healthz", timeout=5).status_code == 200
-    # also when the answer takes longer than the read timeout (a cold stack with 40 distinct
-    # indices: ~2 s), with "Connection: close" (h11 state MUST_CLOSE, not DONE)
-    layers = [{"type": "dielectric", "ior": 1.2 + 0.013 * i, "alpha": 0.2} for i in range(40)]
+    # also when the answer takes longer than the read timeout (a cold stack with 63 distinct
+    # indices: ~2 s of CPU; 40 took 0.7 s once tmx's set-up got faster), with
+    # "Connection: close" (h11 state MUST_CLOSE, not DONE)
+    layers = [{"type": "dielectric", "ior": 1.2 + 0.013 * i, "alpha": 0.2} for i in range(63)]
     deep = {"name": "deep", "layers": [*layers, STACK["layers"][-1]]}
     t0 = time.monotonic()
     r = httpx.post(srv.url + "/v1/lobes", json={"stack": deep, "theta_deg": [0, 30]},
