@@ -131,15 +131,19 @@ class Estimate:
     bounded: bool = False
 
 
-# tmx: least upper bound of the measured cold jobs (bench_cost.py --fit), in seconds
-_TMX_BASE = 0.051
+# tmx: the least upper bound of the measured cold jobs (bench_cost.py --fit) x 1.15 (its terms; the
+# per-component term is not fitted), in seconds,
+# refitted after tmx's set-up got 1.6-1.9x faster (the previous law was 2.5-8x its jobs). At load 1
+# the 34 bench jobs are then estimated at 1.18-7.4x (median 1.95); the 1.15 leaves room for a busy
+# machine, which inflates CPU time (up to 1.5-2x when the other core is busy)
+_TMX_BASE = 0.032
 _TMX_COMPONENT = 0.008  # per active component, whatever the ordinates (63 smooth coats: 1.55 s)
-_TMX_ROUGH = 0.024  # per rough interface x (ordinates / 64)^2
-_TMX_SMOOTH = 0.011  # per smooth interface x (ordinates / 64)^2
-_TMX_MEDIUM = 0.035  # per medium x (ordinates / 64)^2
-_TMX_PARTIAL = 0.271  # x (components / 64)^2
-_TMX_ANGLE = 9.2e-5  # per angle x component
-_TMX_DIRECTION = 9e-6  # per outgoing direction x component (4096 x 64: 1.2-2.3 s)
+_TMX_ROUGH = 0.014  # per rough interface x (ordinates / 64)^2
+_TMX_SMOOTH = 0.0085  # per smooth interface x (ordinates / 64)^2
+_TMX_MEDIUM = 0.01  # per medium x (ordinates / 64)^2
+_TMX_PARTIAL = 0.2  # x (components / 64)^2
+_TMX_ANGLE = 3.8e-5  # per angle x component
+_TMX_DIRECTION = 1.3e-6  # per outgoing direction x component (4096 x 64: 1.3-3.4 s)
 # tm6 and belcour (one set of coefficients: the larger of the two)
 _TM6_BASE = 0.022
 _TM6_ANGLE = 1e-4  # per angle x component (31 coat+medium pairs, 256 angles: 0.78-1.6 s)
@@ -147,8 +151,8 @@ _TM6_DIRECTION = 3.5e-6  # per outgoing direction x component
 # angular: per direction pair (table look-up and cosine series; docs/angular.md)
 _ANGULAR_PAIR = 1e-5
 # the lobe network's fit (convert, preview)
-_FIT_BASE = 0.052
-_FIT_COMPONENT = 0.014
+_FIT_BASE = 0.018
+_FIT_COMPONENT = 0.0076
 # the OpenPBR target's fit (convert with target openpbr), per component: the least upper bound of
 # 0.13-1.87 s per component measured on the five examples and a bare conductor (1-5 components,
 # one BLAS thread, load 1)
