@@ -103,6 +103,47 @@ def test_the_interpolant_is_exact_for_multilinear_data_and_never_overshoots():
     np.testing.assert_array_equal(f[:: (f.shape[0] - 1) // 4, 0], step[:, 0])
 
 
+def test_a_lobe_that_trades_weight_for_colour_interpolates_its_energy():
+    # two fits of one lobe, (weight 0.6, colour 1) and (weight 1, colour 0.6): the same energy.
+    # Weight and colour interpolated apart give 0.8 x 0.8 = 0.64 between them; as products,
+    # weight x colour stays 0.6, and the colour stays within the nodes' colours
+    lobe = network.GSLobe(color0=(1.0, 0.5, 0.2), color90=(1.0, 1.0, 1.0), exponent=5.0,
+                          alpha=0.3, weight=0.6)
+    net = network.Network(network.Layer(network.DielectricBsdf(ior=1.5, alpha=0.1), lobe))
+    pairs = grid_solve.weighted_colours(net)
+    vec = grid_solve.leaf_vector(net)
+    weight = pairs[0][1]
+    assert sorted(c for c, _ in pairs) == list(range(weight - 8, weight - 2))  # 6 colours
+    other = vec.copy()
+    other[weight], other[weight - 8] = 1.0, 0.6        # color0's R: weight 1, colour 0.6
+    axes = (np.array([0.0, 1.0]),)
+    values = np.stack([vec, other])
+    for p, energy in (((), 0.64), (pairs, 0.6)):
+        fine_axes, fine = grid_solve.upsample(axes, values, p)
+        mid = grid_solve.interpolate(fine_axes, fine, np.array([[0.5]]), p)[:, 0]
+        assert mid[weight] * mid[weight - 8] == pytest.approx(energy, abs=1e-12)
+        assert 0.6 <= mid[weight - 8] <= 1.0
+    # between a node without the lobe (weight 0) and one with it, the colour is that node's
+    zero = vec.copy()
+    zero[weight] = 0.0
+    fine_axes, fine = grid_solve.upsample(axes, np.stack([zero, other]), pairs)
+    mid = grid_solve.interpolate(fine_axes, fine, np.array([[0.3]]), pairs)[:, 0]
+    assert mid[weight - 8] == pytest.approx(0.6, abs=1e-12)
+    assert mid[weight] == pytest.approx(0.3, abs=1e-12)
+    # on cubic (PCHIP) axes too, every colour between the nodes stays within the nodes' range
+    rng = np.random.default_rng(3)
+    nodes = np.tile(vec, (7, 5, 1))
+    nodes[..., weight] = rng.uniform(0.0, 1.0, (7, 5))
+    nodes[..., weight - 8:weight - 2] = rng.uniform(0.2, 0.9, (7, 5, 6))
+    grid_axes = (np.linspace(0.0, 1.0, 7), np.linspace(0.0, 1.0, 5))
+    fine_axes, fine = grid_solve.upsample(grid_axes, nodes, pairs)
+    got = grid_solve.interpolate(fine_axes, fine, rng.uniform(0.0, 1.0, (2, 400)), pairs)
+    colours = got[weight - 8:weight - 2]
+    per_column = nodes[..., weight - 8:weight - 2].reshape(-1, 6)
+    assert (colours >= per_column.min(axis=0)[:, None] - 1e-12).all()
+    assert (colours <= per_column.max(axis=0)[:, None] + 1e-12).all()
+
+
 def test_stack_at_sets_one_channel_or_all_and_leaf_vectors_round_trip():
     s = grid_solve.stack_at(DUSTY_GOLD, [Parameter.from_path("layers[1].sigma_a[2]"),
                                          Parameter.from_path("layers[1].sigma_s"),
@@ -186,9 +227,10 @@ def test_a_baked_texel_matches_its_own_stack_fitted_in_the_bakes_topology(baked)
     assert _worst_albedo_difference(out, result, topology=True) <= 0.0025
 
 
-@pytest.mark.xfail(strict=True, reason="measured bound 0.0098 at thickness 0.375, absorption "
-                   "0.45 (a lobe's exponent leaves its floor 1 within 0.15 of thickness there, "
-                   "a 9 x 5 grid does not resolve it; the texels above are within 0.0025)")
+@pytest.mark.xfail(strict=True, reason="measured bound 0.0134 at thickness 0.375, absorption "
+                   "0.45 (a lobe's exponent leaves its floor 1 and its color90 reaches 0 within "
+                   "0.15 of thickness there, a 9 x 5 grid does not resolve the kinks; the "
+                   "texels above are within 0.0025)")
 def test_the_bakes_measured_interpolation_bound_is_within_its_tolerance(baked):
     _, result = baked
     assert result.interpolation_error <= 0.0025

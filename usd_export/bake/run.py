@@ -18,6 +18,7 @@ state afresh. Texel (row, column) of every map is texel (row, column) of the par
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -54,7 +55,7 @@ __all__ = ["DEFAULT_TILE", "BakeResult", "MapInfo", "ParameterMap", "bake", "gri
 DEFAULT_TILE = 256
 STATE = ".bake"
 #: Version of the state folder's layout (a change starts the state afresh).
-STATE_VERSION = 1
+STATE_VERSION = 2  # 2: colours interpolated as colour x weight (tiles of 1 differ)
 
 Progress = Callable[[float], None]
 
@@ -128,6 +129,7 @@ class _Varying:
 
     entries: tuple[tuple[str, str, str, int], ...]
     columns: tuple[np.ndarray, ...]
+    pairs: grid_solve.Pairs = ()  # (colour, weight) positions, interpolated as products
 
     @property
     def all_columns(self) -> np.ndarray:
@@ -169,8 +171,35 @@ def _varying(grid: Grid) -> tuple[tuple[np.ndarray, ...], np.ndarray, _Varying]:
         start += w
     varying = _Varying(tuple(out), tuple(cols))
     coarse = values[:, varying.all_columns].reshape(grid.leaves.shape[:-1] + (-1,))
-    fine_axes, fine = grid_solve.upsample(grid.axes, coarse)
-    return fine_axes, fine, varying
+    pairs = _written_pairs(grid, flat[0], varying.all_columns)
+    fine_axes, fine = grid_solve.upsample(grid.axes, coarse, pairs)
+    return fine_axes, fine, dataclasses.replace(varying, pairs=pairs)
+
+
+def _written_pairs(grid: Grid, leaves: np.ndarray, columns: np.ndarray) -> grid_solve.Pairs:
+    """The grid's (colour, weight) leaf pairs as positions among the varying inputs ``columns``
+    of the written input vector, found by moving each leaf field alone: each written component
+    is a copy of one leaf field. A colour whose weight does not vary is left out (its product
+    interpolates as the colour itself)."""
+    ref = grid_solve.input_vector(node_inputs(grid_solve.with_leaf_vector(grid.template, leaves)))
+
+    def copies(i: int) -> list[int]:
+        moved = leaves.copy()
+        moved[i] = leaves[i] + 0.0625
+        got = grid_solve.input_vector(node_inputs(grid_solve.with_leaf_vector(grid.template,
+                                                                              moved)))
+        where = np.flatnonzero(got != ref)
+        if not np.all(got[where] == moved[i]):
+            raise ValueError(f"internal error: leaf field {i} is written other than as a copy")
+        return [int(x) for x in where]
+
+    position = {int(col): j for j, col in enumerate(columns)}
+    out: list[tuple[int, int]] = []
+    for colour, weight in grid.pairs:
+        weights = [position[x] for x in copies(weight) if x in position]
+        if weights:
+            out += [(position[x], weights[0]) for x in copies(colour) if x in position]
+    return tuple(out)
 
 
 # ---------------------------------------------------------------------------- tiles
@@ -184,11 +213,12 @@ class TileJob:
     axes: tuple[np.ndarray, ...]
     values: np.ndarray          # (n..., Dv) the varying inputs at the grid nodes
     points: np.ndarray          # (K, th, tw) parameter values of the tile's texels
+    pairs: grid_solve.Pairs = ()  # colours held as colour x weight in ``values``
 
 
 def tile_values(job: TileJob) -> np.ndarray:
     """The tile's varying input values, (Dv, th, tw) float32 (a Dask task)."""
-    return interpolate(job.axes, job.values, job.points).astype(np.float32)
+    return interpolate(job.axes, job.values, job.points, job.pairs).astype(np.float32)
 
 
 def _npy(a: np.ndarray) -> bytes:
@@ -303,11 +333,12 @@ def grid_from_bytes(data: bytes, template: Network, n_axes: int) -> Grid:
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         axes = tuple(np.array(z[f"axis{k}"]) for k in range(n_axes))
         leaves = np.array(z["leaves"])
-        fine_axes, fine = grid_solve.upsample(axes, leaves)
+        pairs = grid_solve.weighted_colours(template)
+        fine_axes, fine = grid_solve.upsample(axes, leaves, pairs)
         return Grid(axes, leaves, np.array(z["previews"]), fine_axes, fine, template,
                     float(z["error"][0]),
                     tuple(float(x) for x in z["error_at"]), int(z["counts"][0]),
-                    int(z["counts"][1]), {})
+                    int(z["counts"][1]), {}, pairs)
 
 
 def _checked_maps(maps: Sequence[ParameterMap], size: tuple[int, int] | None
@@ -464,7 +495,7 @@ def _bake(stack: tm_core.Stack, maps: list[ParameterMap], out: Path, size: tuple
             done.add((ty, tx))
         else:
             todo.append(TileJob((ty, tx), fine_axes, sub,
-                                np.ascontiguousarray(points[window])))
+                                np.ascontiguousarray(points[window]), varying.pairs))
     reused = len(done)
     report("tiles", reused, len(indices))
 

@@ -14,16 +14,17 @@ costs ~0.1 s CPU, so fitting every texel of a 1024 x 1024 map would take a day; 
 2. each parameter axis gets nodes ``linspace(lo, hi, 2**j + 1)``, refined (j = 1, 2, ...) until
    fits in T at the midpoints between nodes (the other parameters at their centres) agree with
    the interpolant of the nodes within ``tolerance / K``, or a refinement fails to halve that
-   error (the fits jump there: more nodes would not help), or ``max_fits`` would be exceeded
-   (:func:`refine_axes`);
-3. the stacks on the product grid of those nodes are fitted in T (:func:`fit_grid`); a texel's
-   node inputs are the multilinear interpolation of the grid's (:func:`interpolate`);
+   error while only one midpoint is over (a jump in the fits: more nodes would not help), or
+   ``max_fits`` would be exceeded (:func:`refine_axes`);
+3. the stacks on the product grid of those nodes are fitted in T; a texel's node inputs are
+   the multilinear interpolation of the grid's upsampled nodes (:func:`upsample`,
+   :func:`interpolate`), each leaf's colours as colour x weight (:func:`weighted_colours`);
 4. the interpolation error is measured, not assumed: the fits in T at cell centres (the points
    farthest from the nodes; every cell for small grids, else the corner cells and a fixed-seed
    sample) are compared with the interpolated networks, by their directional albedo at
    ``CHECK_THETA_DEG`` (0-85 deg) (:func:`measure_error`). While the bound exceeds
-   ``tolerance`` (and halves with each round, within ``max_fits``), every axis is refined once
-   more and the grid fitted again.
+   ``tolerance`` (and halves with each round, within ``max_fits``), the axis most to blame at
+   the worst cell (:func:`_blame`) is refined once more and the grid fitted again.
 
 The fits are independent given T, so they run as one batch of tasks through ``run_all`` (local,
 or a Dask cluster: :mod:`usd_export.bake.engine`). What is interpolated is a flat vector: the
@@ -174,6 +175,62 @@ def with_leaf_vector(template: Network, vector: np.ndarray) -> Network:
     return net
 
 
+#: (colour index, weight index) pairs of a flat vector: each colour component is interpolated as
+#: colour x weight and divided by the interpolated weight (:func:`upsample`, :func:`interpolate`).
+Pairs = tuple[tuple[int, int], ...]
+
+
+def weighted_colours(template: Network) -> Pairs:
+    """The (colour, weight) index pairs of ``template``'s leaf vector: every colour component
+    (``color0``, ``color90``, ``color``) of a leaf, with that leaf's ``weight``.
+
+    A leaf's energy is linear in weight x colour (``usd_export.network.energy_from_moments``),
+    and where two nodes' fits trade one for the other (a lobe at weight 0.6 with colour 1
+    beside the same lobe at weight 1 with colour 0.6), interpolating the two separately mixes
+    them into a darker lobe than either; their product interpolates the energy.
+    """
+    out: list[tuple[int, int]] = []
+    i = 0
+    for leaf in template.leaves:
+        weight: int | None = None
+        colours: list[int] = []
+        for f in dataclasses.fields(leaf):
+            v = getattr(leaf, f.name)
+            if isinstance(v, (bool, str)):
+                continue
+            n = len(v) if isinstance(v, tuple) else 1
+            if f.name == "weight":
+                weight = i
+            elif f.name in ("color0", "color90", "color"):
+                colours += range(i, i + n)
+            i += n
+        if weight is not None:
+            out += [(c, weight) for c in colours]
+    return tuple(out)
+
+
+def _to_products(values: np.ndarray, pairs: Pairs) -> np.ndarray:
+    """``values`` (..., D) with each paired colour times its weight."""
+    if not pairs:
+        return values
+    out = np.array(values, dtype=float)
+    c, w = (np.array(x, dtype=np.intp) for x in zip(*pairs, strict=True))
+    out[..., c] = out[..., c] * out[..., w]
+    return out
+
+
+def _from_products(products: np.ndarray, pairs: Pairs, axis: int = -1) -> np.ndarray:
+    """The colours of ``products`` (paired colours times weights along ``axis``) divided by
+    their interpolated weights; 0 where the weight is 0 (a lobe that is not there)."""
+    if not pairs:
+        return products
+    out = np.moveaxis(np.array(products, dtype=float), axis, -1)
+    c, w = (np.array(x, dtype=np.intp) for x in zip(*pairs, strict=True))
+    weight = out[..., w]
+    out[..., c] = np.divide(out[..., c], weight, out=np.zeros_like(weight), where=weight > 0)
+    return np.moveaxis(out, -1, axis)
+
+
 def input_vector(entries: Sequence[tuple[str, str, str, Any]]) -> np.ndarray:
     """The numeric values of written inputs ``(node, input, type, value)``, flattened."""
     return np.array(_numbers(value for _, _, _, value in entries), dtype=float)
@@ -263,6 +320,8 @@ class Grid:
     fine_axes, fine_leaves          the interpolant: the nodes upsampled by shape-preserving
                                     cubics (:func:`upsample`), read multilinearly
     template : Network              the centre's network (booleans, strings, the tree)
+    pairs : Pairs                   the leaf vector's (colour, weight) pairs, interpolated as
+                                    products (:func:`weighted_colours`; fine_leaves holds them)
     error : float                   max albedo difference at the checked cell centres
     error_at : tuple of float       the parameter point of that maximum
     checks : int                    cell centres checked
@@ -281,11 +340,12 @@ class Grid:
     checks: int
     fits: int
     timings: dict[str, float]
+    pairs: Pairs = ()
 
     def network_at(self, point: Sequence[float]) -> Network:
         """The interpolated network at one parameter point."""
         vec = interpolate(self.fine_axes, self.fine_leaves,
-                          np.asarray(point, dtype=float)[:, None])
+                          np.asarray(point, dtype=float)[:, None], self.pairs)
         return with_leaf_vector(self.template, vec[:, 0])
 
 
@@ -293,10 +353,14 @@ class Grid:
 FINE = 33
 
 
-def upsample(axes: Sequence[np.ndarray], values: np.ndarray
+def upsample(axes: Sequence[np.ndarray], values: np.ndarray, pairs: Pairs = ()
              ) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
     """The node values on a finer grid (at most ``FINE`` nodes per axis, the old nodes among
     them), by piecewise cubic Hermite interpolation (PCHIP) along each axis in turn.
+
+    With ``pairs``, each paired colour is interpolated as colour x weight: the fine grid holds
+    those products (read them with :func:`interpolate` and the same ``pairs``), each colour
+    kept within its range over the nodes.
 
     PCHIP is third-order accurate on smooth data and never overshoots: where a node input is
     flat and then starts to move (a lobe weight leaving 0), the interpolant stays within the
@@ -307,7 +371,8 @@ def upsample(axes: Sequence[np.ndarray], values: np.ndarray
     from scipy.interpolate import PchipInterpolator
 
     fine_axes = []
-    out = np.asarray(values, dtype=float)
+    values = np.asarray(values, dtype=float)
+    out = _to_products(values, pairs)
     for k, ax in enumerate(axes):
         if ax.size < 2:
             fine_axes.append(ax)
@@ -317,7 +382,17 @@ def upsample(axes: Sequence[np.ndarray], values: np.ndarray
         fine[::factor] = ax
         out = PchipInterpolator(ax, out, axis=k)(fine) if ax.size > 2 else _lerp(ax, out, fine, k)
         fine_axes.append(fine)
+    if pairs:  # the colours between the nodes' extremes, so a multilinear read stays there too
+        flat = values.reshape(-1, values.shape[-1])
+        colours = np.clip(_from_products(out, pairs), flat.min(axis=0), flat.max(axis=0))
+        out = _to_products(np.where(_paired(values.shape[-1], pairs), colours, out), pairs)
     return tuple(fine_axes), out
+
+
+def _paired(width: int, pairs: Pairs) -> np.ndarray:
+    mask = np.zeros(width, dtype=bool)
+    mask[[c for c, _ in pairs]] = True
+    return mask
 
 
 def _lerp(ax: np.ndarray, values: np.ndarray, x: np.ndarray, axis: int) -> np.ndarray:
@@ -328,12 +403,15 @@ def _lerp(ax: np.ndarray, values: np.ndarray, x: np.ndarray, axis: int) -> np.nd
     return np.asarray(a + (b - a) * t, dtype=float)
 
 
-def interpolate(axes: Sequence[np.ndarray], values: np.ndarray, points: np.ndarray
-                ) -> np.ndarray:
+def interpolate(axes: Sequence[np.ndarray], values: np.ndarray, points: np.ndarray,
+                pairs: Pairs = ()) -> np.ndarray:
     """Multilinear interpolation of node ``values`` (n_1, ..., n_K, D) at ``points`` (K, ...).
 
     Points outside an axis are clamped to it. Returns (D, ...) float64. The corners are
     summed in a fixed order, so the result does not depend on how the points are split.
+    With ``pairs``, ``values`` holds paired colours as colour x weight (:func:`upsample`'s
+    fine grid) and the result the colours: a weighted mean of the corners' colours, with the
+    corners' weights in the weights.
     """
     pts = np.asarray(points, dtype=float)
     shape = pts.shape[1:]
@@ -363,7 +441,7 @@ def interpolate(axes: Sequence[np.ndarray], values: np.ndarray, points: np.ndarr
             where.append(where_lo[k] + up)
         if not skip:
             out += values[tuple(where)].T * w
-    return out.reshape((values.shape[-1],) + shape)
+    return _from_products(out, pairs, axis=0).reshape((values.shape[-1],) + shape)
 
 
 def albedo_check(net: Network) -> np.ndarray:
@@ -423,6 +501,7 @@ def refine_axes(fits: _Fits, template: Network, lo: Sequence[float], hi: Sequenc
     along the axis (the others at their centres) differ from the interpolant of the nodes by
     more than ``tolerance``, and the product grid stays within ``max_fits``."""
     k_count = len(lo)
+    pairs = weighted_colours(template)
     centre = tuple(float(_axis_nodes(a, b, 1)[1]) for a, b in zip(lo, hi, strict=True))
     levels = [1] * k_count
     last: dict[int, float] = {}
@@ -436,16 +515,20 @@ def refine_axes(fits: _Fits, template: Network, lo: Sequence[float], hi: Sequenc
         for k in open_axes:
             nodes = _axis_nodes(lo[k], hi[k], levels[k])
             mids = _axis_nodes(lo[k], hi[k], levels[k] + 1)[1::2]
-            axes, vals = upsample((nodes,), fits.leaves([_line(centre, k, x) for x in nodes]))
-            interp = interpolate(axes, vals, mids[None, :])
-            worst = max(_error(template, interp[:, i], fits.done[_line(centre, k, x)])
-                        for i, x in enumerate(mids))
+            axes, vals = upsample((nodes,), fits.leaves([_line(centre, k, x) for x in nodes]),
+                                  pairs)
+            interp = interpolate(axes, vals, mids[None, :], pairs)
+            errors = sorted(_error(template, interp[:, i], fits.done[_line(centre, k, x)])
+                            for i, x in enumerate(mids))
+            worst = errors[-1]
             bigger = [2**n + 1 for n in levels]
             bigger[k] = 2 ** (levels[k] + 1) + 1
             # Halving the spacing divides a smooth interpolant's error by 4-8; an error that
-            # does not even halve is a jump in the fits, which more nodes do not remove.
+            # does not even halve is a jump in the fits, which more nodes do not remove. A jump
+            # is one cell, though: while another cell is over too, the axis is refined anyway.
             converging = k not in last or worst < CONVERGING * last[k]
-            if (worst > tolerance and converging and levels[k] < MAX_LEVEL
+            others_over = len(errors) > 1 and errors[-2] > tolerance
+            if (worst > tolerance and (converging or others_over) and levels[k] < MAX_LEVEL
                     and np.prod(bigger) <= max_fits):
                 levels[k] += 1
                 still.append(k)
@@ -481,10 +564,30 @@ def measure_error(fits: _Fits, fine_axes: Sequence[np.ndarray], fine: np.ndarray
     the point of the max; the number of points checked."""
     points = _cell_centres(coarse)
     fits.ensure(points)
-    vecs = interpolate(fine_axes, fine, np.array(points).T)
+    vecs = interpolate(fine_axes, fine, np.array(points).T, weighted_colours(template))
     errors = [_error(template, vecs[:, i], fits.done[p]) for i, p in enumerate(points)]
     i = int(np.argmax(errors))
     return errors[i], points[i], len(points)
+
+
+def _blame(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.ndarray],
+           fine: np.ndarray, template: Network, where: tuple[float, ...]) -> list[int]:
+    """The axes, most to blame first, for the error at the cell centre ``where``: along axis k
+    the interpolant is checked at the middles of the cell's edges in k (k at the centre, the
+    other parameters at the cell's nodes: 2**(K - 1) fits), where only axis k interpolates."""
+    lower = [int(np.clip(np.searchsorted(ax, x) - 1, 0, ax.size - 2))
+             for ax, x in zip(axes, where, strict=True)]
+    scores = []
+    for k in range(len(axes)):
+        corners = [[float(axes[j][lower[j]]), float(axes[j][lower[j] + 1])] if j != k
+                   else [where[k]] for j in range(len(axes))]
+        points = [tuple(p) for p in np.stack(np.meshgrid(*corners, indexing="ij"), -1)
+                  .reshape(-1, len(axes)).tolist()]
+        fits.ensure(points)
+        vecs = interpolate(fine_axes, fine, np.array(points).T, weighted_colours(template))
+        scores.append(max(_error(template, vecs[:, i], fits.done[p])
+                          for i, p in enumerate(points)))
+    return sorted(range(len(axes)), key=lambda k: -scores[k])
 
 
 def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
@@ -509,6 +612,7 @@ def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
     ref = free.done[centre]
     fits = _Fits(make(ref.topology, ref.groups), run_all, timings)
     share = tolerance / max(1, len(params))
+    pairs = weighted_colours(ref.network)
     levels = refine_axes(fits, ref.network, lo, hi, share, max_fits)
     previous = np.inf
     while True:
@@ -518,13 +622,19 @@ def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
         fits.ensure(points)
         shape = tuple(ax.size for ax in axes)
         values = fits.leaves(points).reshape(shape + (-1,))
-        fine_axes, fine = upsample(axes, values)
+        fine_axes, fine = upsample(axes, values, pairs)
         error, where, checks = measure_error(fits, fine_axes, fine, axes, ref.network)
-        bigger = [min(n + 1, MAX_LEVEL) for n in levels]
-        if (error <= tolerance or bigger == levels or error >= CONVERGING * previous
-                or np.prod([2**n + 1 for n in bigger]) > max_fits):
+        if error <= tolerance or error >= CONVERGING * previous:
+            break
+        bigger = None
+        for k in _blame(fits, axes, fine_axes, fine, ref.network, where):
+            trial = [n + (i == k) for i, n in enumerate(levels)]
+            if trial[k] <= MAX_LEVEL and np.prod([2**n + 1 for n in trial]) <= max_fits:
+                bigger = trial
+                break
+        if bigger is None:
             break
         levels, previous = bigger, error
     previews = fits.previews(points).reshape(shape + (-1,))
     return Grid(axes, values, previews, fine_axes, fine, ref.network, error, where, checks,
-                len(fits.done) + 1, timings)
+                len(fits.done) + 1, timings, pairs)
