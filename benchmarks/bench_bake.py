@@ -6,9 +6,12 @@ and its blue absorption vary) at --size 1024 and 2048, in this process (``worker
 (the model), fitting (fit + measure), checking (the interpolation error), interpolating the
 tiles and writing the maps and documents; the targets: 1024^2 in <= 60 s CPU; doubling the
 resolution costs mostly interpolation and writing (the grid, hence the fits, does not depend on
-the size).
+the size). Then the interpolation error's distribution: ``--cells N`` (default 60) of the first
+bake's grid cell centres (the points farthest from the nodes, fixed seed), each fitted in the
+bake's topology and compared with the interpolated network (albedo at 0-85 deg), against the
+tolerance (0.0025) the bake's own bound is held to; these fits are not in the timings.
 
-    .venv/bin/python benchmarks/bench_bake.py [--sizes 1024 2048]
+    .venv/bin/python benchmarks/bench_bake.py [--sizes 1024 2048] [--cells 60]
 """
 
 from __future__ import annotations
@@ -20,8 +23,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from service.operations.bake import bake_spec
+import numpy as np
+
+from service.operations.bake import bake_spec, textured_stack
 from service.schema import parse_spec
+from usd_export.bake import solve as grid_solve
+from usd_export.bake.run import grid_from_bytes
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "textured" / "dusty_gold_textured.json"
@@ -37,16 +44,46 @@ def run(size: int, folder: Path) -> tuple[float, dict[str, float], object]:
     return time.process_time() - t0, result.timings, result
 
 
+def cell_errors(out: Path, count: int) -> np.ndarray:
+    """Albedo errors (max over 0-85 deg and channels) of the interpolant at ``count`` cell
+    centres of the bake in ``out`` (its state's grid), against fits of those stacks in the
+    bake's topology and groups (the centre's free fit, as the bake made them)."""
+    textured = textured_stack(parse_spec(EXAMPLE.read_bytes()), EXAMPLE.parent, "tmx")
+    params = tuple(m.parameter for m in textured.maps)
+    data = (out / ".bake" / "grid.npz").read_bytes()
+    with np.load(out / ".bake" / "grid.npz") as z:
+        axes = [np.array(z[f"axis{k}"]) for k in range(len(params))]
+    centre = tuple(float(0.5 * (ax[0] + ax[-1])) for ax in axes)
+    ref = grid_solve.fit_point(grid_solve.FitJob(textured.stack, params, centre, None))
+    grid = grid_from_bytes(data, ref.network, len(params))
+    mids = [0.5 * (ax[1:] + ax[:-1]) for ax in axes]
+    mesh = np.stack(np.meshgrid(*mids, indexing="ij"), -1).reshape(-1, len(mids))
+    rng = np.random.default_rng(1)
+    picked = mesh[rng.choice(len(mesh), size=min(count, len(mesh)), replace=False)]
+    errors = []
+    for point in picked:
+        p = tuple(float(x) for x in point)
+        fit = grid_solve.fit_point(grid_solve.FitJob(textured.stack, params, p, ref.topology,
+                                                     groups=ref.groups))
+        errors.append(float(np.abs(grid_solve.albedo_check(grid.network_at(p))
+                                   - grid_solve.albedo_check(fit.network)).max()))
+    return np.array(errors)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1024, 2048])
+    ap.add_argument("--cells", type=int, default=60, help="cell centres to check (0: none)")
     args = ap.parse_args()
     load = os.getloadavg()[0]
     rows = []
+    errors = np.zeros(0)
     with tempfile.TemporaryDirectory() as tmp:
         for size in args.sizes:
             total, timings, result = run(size, Path(tmp))
             rows.append((size, total, timings, result))
+            if size == args.sizes[0] and args.cells > 0:
+                errors = cell_errors(Path(tmp) / f"out{size}", args.cells)
             shutil.rmtree(Path(tmp) / f"out{size}")
     print(f"bake of {EXAMPLE.relative_to(ROOT)} (3 varying fields), in this process; "
           f"load average {load:.1f} at the start")
@@ -67,7 +104,12 @@ def main() -> None:
                          for p in ("interpolating", "writing"))
         print(f"{size}^2 / {base[0]}^2: {total / base[1]:.2f}x the CPU; of the extra "
               f"{extra:.1f} s, {size_bound:.1f} s is interpolating and writing")
-
+    if args.cells > 0:
+        tol = grid_solve.DEFAULT_TOLERANCE
+        print(f"interpolation error at {errors.size} cell centres of the {args.sizes[0]}^2 grid: "
+              f"median {np.median(errors):.4f}, 90 % {np.quantile(errors, 0.9):.4f}, max "
+              f"{errors.max():.4f}; within the tolerance {tol:g}: {(errors <= tol).sum()} of "
+              f"{errors.size}")
 
 if __name__ == "__main__":
     main()
