@@ -192,6 +192,6 @@ def run(args: argparse.Namespace) -> int:
     if result.interpolation_error > args.tolerance:
         print(f"note: the error bound {result.interpolation_error:.2g} is over --tolerance "
               f"{args.tolerance:g}: the refinement stopped at --max-fits {args.max_fits} or "
-              "where more nodes did not halve the error (the fits jump there)",
+              "where splitting did not reduce the error (the fits jump there)",
               file=sys.stderr)
     return 0

@@ -86,11 +86,24 @@ def test_png_texels_are_scaled_to_unit_range_and_16_bit_colour_is_refused(tmp_pa
 # --------------------------------------------------------------------------- interpolation
 
 
+def test_an_interval_is_a_jump_after_two_splits_that_kept_its_error():
+    history: grid_solve.History = {}
+    assert grid_solve._stalled(history, (0, 0.0, 1.0), 0.01) == 0        # never split
+    m = grid_solve._split(history, 0, 0.0, 1.0, 0.01, 0)
+    assert m == 0.5 and history[(0, 0.0, 0.5)] == history[(0, 0.5, 1.0)] == (0.01, 0)
+    assert grid_solve._stalled(history, (0, 0.0, 0.5), 0.004) == 0        # a curve: reduced
+    assert grid_solve._stalled(history, (0, 0.0, 0.5), 0.009) == 1        # once: not yet
+    grid_solve._split(history, 0, 0.0, 0.5, 0.009, 1)
+    assert grid_solve._stalled(history, (0, 0.0, 0.25), 0.0085) is None   # twice: a jump
+    assert grid_solve._stalled(history, (0, 0.25, 0.5), 0.005) == 0
+
+
 def test_the_interpolant_is_exact_for_multilinear_data_and_never_overshoots():
-    axes = (np.linspace(0.0, 1.0, 5), np.linspace(-1.0, 2.0, 3))
+    axes = (np.array([0.0, 0.1, 0.15, 0.5, 1.0]), np.linspace(-1.0, 2.0, 3))  # uneven too
     a, b = np.meshgrid(*axes, indexing="ij")
     bilinear = np.stack([1.0 + 2.0 * a - b + 0.5 * a * b, a * 0 + 3.0], -1)
     fine_axes, fine = grid_solve.upsample(axes, bilinear)
+    assert set(axes[0]) <= set(fine_axes[0]) and np.all(np.diff(fine_axes[0]) > 0)
     pts = np.random.default_rng(1).uniform([0.0, -1.0], [1.0, 2.0], (50, 2)).T
     got = grid_solve.interpolate(fine_axes, fine, pts)
     want = 1.0 + 2.0 * pts[0] - pts[1] + 0.5 * pts[0] * pts[1]
@@ -203,14 +216,15 @@ def _centre_groups() -> tuple[tuple[int, ...], ...]:
     return usd_export.fit_stack(stack).groups
 
 
-def _worst_albedo_difference(out: Path, result, topology: bool) -> float:
-    """Max albedo difference (0-85 deg, any channel) of the baked texels vs their own stacks'
-    fits: in the bake's topology, or (``topology`` False) as ``convert`` exports them."""
+def _worst_albedo_difference(out: Path, result, topology: bool,
+                             texels: list[tuple[int, int]] = TEXELS) -> float:
+    """Max albedo difference (0-85 deg, any channel) of the baked ``texels`` vs their own
+    stacks' fits: in the bake's topology, or (``topology`` False) as ``convert`` exports them."""
     grid = _interpolant(out, result)
     params = [m.parameter for m in _maps()]
     mu = np.cos(np.radians(grid_solve.CHECK_THETA_DEG))
     worst = 0.0
-    for r, c in TEXELS:
+    for r, c in texels:
         point = _texel_point(r, c)
         stack = grid_solve.stack_at(DUSTY_GOLD, params, point)
         kwargs = ({"topology": grid.template.topology, "groups": _centre_groups()} if topology
@@ -227,10 +241,10 @@ def test_a_baked_texel_matches_its_own_stack_fitted_in_the_bakes_topology(baked)
     assert _worst_albedo_difference(out, result, topology=True) <= 0.0025
 
 
-@pytest.mark.xfail(strict=True, reason="measured bound 0.0134 at thickness 0.375, absorption "
+@pytest.mark.xfail(strict=True, reason="measured bound 0.0048 at thickness 0.431, absorption "
                    "0.45 (a lobe's exponent leaves its floor 1 and its color90 reaches 0 within "
-                   "0.15 of thickness there, a 9 x 5 grid does not resolve the kinks; the "
-                   "texels above are within 0.0025)")
+                   "0.15 of thickness there; --max-fits 45 leaves 3 nodes between 0.3 and 0.45; "
+                   "the texels above are within 0.0025)")
 def test_the_bakes_measured_interpolation_bound_is_within_its_tolerance(baked):
     _, result = baked
     assert result.interpolation_error <= 0.0025
@@ -238,9 +252,11 @@ def test_the_bakes_measured_interpolation_bound_is_within_its_tolerance(baked):
 
 def test_a_baked_texel_matches_the_export_of_its_own_stack(baked):
     # issue 15's acceptance: convert's own export of each texel's stack (its own topology and
-    # merge, chosen freely), corners of the ranges included
+    # merge, chosen freely), on every texel of the bake, the corners of the ranges among them
+    # (measured: 0.0026 at most; ~20 s)
     out, result = baked
-    assert _worst_albedo_difference(out, result, topology=False) <= 0.005
+    every = [(r, c) for r in range(N) for c in range(N)]
+    assert _worst_albedo_difference(out, result, topology=False, texels=every) <= 0.005
 
 
 def test_the_mtlx_validates_and_the_usda_resolves_its_maps_after_moving(baked, tmp_path):

@@ -11,11 +11,12 @@ costs ~0.1 s CPU, so fitting every texel of a 1024 x 1024 map would take a day; 
    the same fit as ``convert``'s, continuous in the parameters; a texel whose own ``convert``
    merges the same lobes gets the network ``convert`` would write for it, up to the
    interpolation;
-2. each parameter axis gets nodes ``linspace(lo, hi, 2**j + 1)``, refined (j = 1, 2, ...) until
-   fits in T at the midpoints between nodes (the other parameters at their centres) agree with
-   the interpolant of the nodes within ``tolerance / K``, or a refinement fails to halve that
-   error while only one midpoint is over (a jump in the fits: more nodes would not help), or
-   ``max_fits`` would be exceeded (:func:`refine_axes`);
+2. each parameter axis starts at (lo, centre, hi); an interval is split at its middle while the
+   fit there (the other parameters at their centres) differs from the interpolant of the
+   axis's nodes by more than ``tolerance / K``, unless it is at the finest spacing or two
+   splits in a row did not reduce its error (a jump in the fits: more nodes would not help),
+   the worst first, within half of ``max_fits`` (:func:`refine_axes`): uneven nodes, dense
+   where the fits bend;
 3. the stacks on the product grid of those nodes are fitted in T; a texel's node inputs are
    the multilinear interpolation of the grid's upsampled nodes (:func:`upsample`,
    :func:`interpolate`), each leaf's colours as colour x weight (:func:`weighted_colours`);
@@ -23,8 +24,9 @@ costs ~0.1 s CPU, so fitting every texel of a 1024 x 1024 map would take a day; 
    farthest from the nodes; every cell for small grids, else the corner cells and a fixed-seed
    sample) are compared with the interpolated networks, by their directional albedo at
    ``CHECK_THETA_DEG`` (0-85 deg) (:func:`measure_error`). While the bound exceeds
-   ``tolerance`` (and halves with each round, within ``max_fits``), the axis most to blame at
-   the worst cell (:func:`_blame`) is refined once more and the grid fitted again.
+   ``tolerance``, the interval of the worst cell along the axis most to blame there
+   (:func:`_blame`) is split, with the same rules, within ``max_fits``
+   (:func:`_next_split`); a sampled bound is then measured again on an independent sample.
 
 The fits are independent given T, so they run as one batch of tasks through ``run_all`` (local,
 or a Dask cluster: :mod:`usd_export.bake.engine`). What is interpolated is a flat vector: the
@@ -36,6 +38,7 @@ maps); the writers' inputs are affine in the leaf fields, so both interpolate al
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import re
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -71,12 +74,37 @@ CHECK_THETA_DEG = np.arange(0.0, 86.0, 5.0)
 #: Default bound on the interpolation error (albedo, any angle 0-85 deg and channel): half of
 #: the 0.005 a baked texel may differ from its own export, the rest left to the fit itself.
 DEFAULT_TOLERANCE = 0.0025
-#: Finest axis: 2**MAX_LEVEL + 1 nodes.
-MAX_LEVEL = 4
+#: Finest node spacing: an axis's range / 2**MAX_LEVEL.
+MAX_LEVEL = 5
 #: Cell centres checked at most (all of them below this; else corners and a sample).
 MAX_CHECKS = 24
-#: A refinement that leaves more than this share of the error stops (a jump, not a curve).
-CONVERGING = 0.5
+#: An interval split twice in a row without its error falling under this share of its parent's
+#: is not split again: a jump in the fits, not a curve or a kink (halving the spacing divides a
+#: smooth interpolant's error by 4-8 and a kink's by about 2; a jump's stays). Once is not
+#: enough: a feature narrower than the interval keeps its error until a node is close to it.
+JUMP_RATIO = 0.8
+
+
+#: For each interval split from another, (axis, start, end): the error that split its parent
+#: and how many splits in a row have not reduced it (:func:`_stalled`).
+History = dict[tuple[int, float, float], tuple[float, int]]
+
+
+def _stalled(history: History, key: tuple[int, float, float], error: float) -> int | None:
+    """Splits in a row that have not reduced the error of interval ``key`` (with ``error`` now),
+    or None if that makes it a jump (two in a row)."""
+    before = history.get(key)
+    if before is None or error < JUMP_RATIO * before[0]:
+        return 0
+    return None if before[1] >= 1 else before[1] + 1
+
+
+def _split(history: History, k: int, a: float, b: float, error: float, stalled: int) -> float:
+    m = 0.5 * (a + b)
+    history[(k, a, m)] = history[(k, m, b)] = (error, stalled)
+    return m
+#: The worst checked cells tried for the next split, each costing K 2**(K - 1) fits once.
+SPLIT_TRIES = 4
 #: Default bound on the grid's fits (a 3-parameter bake: up to 9 x 9 x 5 nodes; ~0.1 s each).
 DEFAULT_MAX_FITS = 405
 
@@ -378,8 +406,8 @@ def upsample(axes: Sequence[np.ndarray], values: np.ndarray, pairs: Pairs = ()
             fine_axes.append(ax)
             continue
         factor = max(1, (FINE - 1) // (ax.size - 1))
-        fine = np.linspace(ax[0], ax[-1], (ax.size - 1) * factor + 1)
-        fine[::factor] = ax
+        fine = np.concatenate([np.linspace(ax[i], ax[i + 1], factor + 1)[:-1]
+                               for i in range(ax.size - 1)] + [ax[-1:]])
         out = PchipInterpolator(ax, out, axis=k)(fine) if ax.size > 2 else _lerp(ax, out, fine, k)
         fine_axes.append(fine)
     if pairs:  # the colours between the nodes' extremes, so a multilinear read stays there too
@@ -469,6 +497,7 @@ class _Fits:
                  timings: dict[str, float]) -> None:
         self.make, self.run_all, self.timings = make, run_all, timings
         self.done: dict[tuple[float, ...], FitResult] = {}
+        self._albedos: dict[tuple[float, ...], np.ndarray] = {}
 
     def ensure(self, points: Sequence[tuple[float, ...]]) -> None:
         new = list(dict.fromkeys(p for p in points if p not in self.done))
@@ -483,62 +512,89 @@ class _Fits:
     def previews(self, points: Sequence[tuple[float, ...]]) -> np.ndarray:
         return np.stack([self.done[p].preview for p in points])
 
+    def albedo(self, point: tuple[float, ...]) -> np.ndarray:
+        """:func:`albedo_check` of the fit at ``point`` (made once: a check may come back)."""
+        if point not in self._albedos:
+            self._albedos[point] = albedo_check(self.done[point].network)
+        return self._albedos[point]
+
 
 def _line(centre: tuple[float, ...], k: int, x: float) -> tuple[float, ...]:
     return centre[:k] + (float(x),) + centre[k + 1:]
 
 
-def _error(template: Network, vector: np.ndarray, fitted: FitResult) -> float:
-    """Albedo difference of the interpolated network and the fitted one (only the checked
-    points pay for the albedo: ~0.04 s each)."""
-    return float(np.abs(albedo_check(with_leaf_vector(template, vector))
-                        - albedo_check(fitted.network)).max())
+def _error(template: Network, vector: np.ndarray, fitted: np.ndarray) -> float:
+    """Albedo difference of the interpolated network and the fit whose :func:`albedo_check` is
+    ``fitted`` (only the checked points pay for the albedo: ~0.02 s each)."""
+    return float(np.abs(albedo_check(with_leaf_vector(template, vector)) - fitted).max())
+
+
+def _finest(lo: float, hi: float) -> float:
+    return (hi - lo) / 2**MAX_LEVEL * (1.0 + 1e-9)
+
+
+def _interval(ax: np.ndarray, x: float) -> tuple[float, float]:
+    i = int(np.clip(np.searchsorted(ax, x) - 1, 0, ax.size - 2))
+    return float(ax[i]), float(ax[i + 1])
 
 
 def refine_axes(fits: _Fits, template: Network, lo: Sequence[float], hi: Sequence[float],
-                tolerance: float, max_fits: int) -> list[int]:
-    """The level of each axis (2**level + 1 nodes): refined while the fits at the midpoints
-    along the axis (the others at their centres) differ from the interpolant of the nodes by
-    more than ``tolerance``, and the product grid stays within ``max_fits``."""
+                tolerance: float, max_fits: int) -> list[np.ndarray]:
+    """The nodes of each axis, refined where the fits bend. Each axis starts at (lo, centre,
+    hi); in rounds, the fit at the middle of every interval (the other parameters at their
+    centres) is compared with the interpolant of the axis's nodes, and an interval is split
+    there if they differ by more than ``tolerance``, unless it is as narrow as the range /
+    2**MAX_LEVEL or its error is at least ``JUMP_RATIO`` of the interval it was split from (a
+    jump). The worst intervals are split first while the product grid stays within
+    ``max_fits``."""
     k_count = len(lo)
     pairs = weighted_colours(template)
     centre = tuple(float(_axis_nodes(a, b, 1)[1]) for a, b in zip(lo, hi, strict=True))
-    levels = [1] * k_count
-    last: dict[int, float] = {}
-    open_axes = list(range(k_count))
-    while open_axes:
-        points: list[tuple[float, ...]] = []
-        for k in open_axes:
-            points += [_line(centre, k, x) for x in _axis_nodes(lo[k], hi[k], levels[k] + 1)]
-        fits.ensure(points)
-        still = []
-        for k in open_axes:
-            nodes = _axis_nodes(lo[k], hi[k], levels[k])
-            mids = _axis_nodes(lo[k], hi[k], levels[k] + 1)[1::2]
-            axes, vals = upsample((nodes,), fits.leaves([_line(centre, k, x) for x in nodes]),
-                                  pairs)
-            interp = interpolate(axes, vals, mids[None, :], pairs)
-            errors = sorted(_error(template, interp[:, i], fits.done[_line(centre, k, x)])
-                            for i, x in enumerate(mids))
-            worst = errors[-1]
-            bigger = [2**n + 1 for n in levels]
-            bigger[k] = 2 ** (levels[k] + 1) + 1
-            # Halving the spacing divides a smooth interpolant's error by 4-8; an error that
-            # does not even halve is a jump in the fits, which more nodes do not remove. A jump
-            # is one cell, though: while another cell is over too, the axis is refined anyway.
-            converging = k not in last or worst < CONVERGING * last[k]
-            others_over = len(errors) > 1 and errors[-2] > tolerance
-            if (worst > tolerance and (converging or others_over) and levels[k] < MAX_LEVEL
-                    and np.prod(bigger) <= max_fits):
-                levels[k] += 1
-                still.append(k)
-            last[k] = worst
-        open_axes = still
-    return levels
+    axes = [_axis_nodes(a, b, 1) for a, b in zip(lo, hi, strict=True)]
+    history: History = {}
+    measured: set[tuple[int, float, float]] = set()
+    while True:
+        todo = [(k, float(a), float(b)) for k in range(k_count)
+                for a, b in zip(axes[k][:-1], axes[k][1:], strict=True)
+                if (k, float(a), float(b)) not in measured]
+        if not todo:
+            break
+        fits.ensure([_line(centre, k, x) for k in range(k_count) for x in axes[k]]
+                    + [_line(centre, k, 0.5 * (a + b)) for k, a, b in todo])
+        candidates = []
+        for k in sorted({k for k, _, _ in todo}):
+            mine = [(a, b) for j, a, b in todo if j == k]
+            mids = np.array([0.5 * (a + b) for a, b in mine])
+            line_axes, vals = upsample((axes[k],), fits.leaves([_line(centre, k, x)
+                                                                 for x in axes[k]]), pairs)
+            interp = interpolate(line_axes, vals, mids[None, :], pairs)
+            for i, (a, b) in enumerate(mine):
+                measured.add((k, a, b))
+                e = _error(template, interp[:, i], fits.albedo(_line(centre, k, mids[i])))
+                stalled = _stalled(history, (k, a, b), e)
+                if e > tolerance and stalled is not None and b - a > _finest(lo[k], hi[k]):
+                    candidates.append((e, k, a, b, stalled))
+        sizes = [ax.size for ax in axes]
+        chosen = []
+        for e, k, a, b, stalled in sorted(candidates, reverse=True):
+            trial = sizes.copy()
+            trial[k] += 1
+            if np.prod(trial) <= max_fits:
+                sizes = trial
+                chosen.append((e, k, a, b, stalled))
+        if not chosen:
+            break
+        for e, k, a, b, stalled in chosen:
+            axes[k] = np.sort(np.append(axes[k], _split(history, k, a, b, e, stalled)))
+    return axes
 
 
-def _cell_centres(axes: Sequence[np.ndarray]) -> list[tuple[float, ...]]:
-    """Cell centres to check: all if at most MAX_CHECKS, else the corner cells and a sample."""
+def _cell_centres(axes: Sequence[np.ndarray], seed: int = 0) -> list[tuple[float, ...]]:
+    """Cell centres to check: all if at most MAX_CHECKS, else the corner cells and a sample.
+
+    The sample is the cells whose centres hash lowest (SHA-256 of ``seed`` and the centre's
+    coordinates): a cell keeps its rank when other cells are split, so a refinement round
+    re-checks the same cells (their fits are made) and the new ones that rank among them."""
     mids = [0.5 * (ax[1:] + ax[:-1]) if ax.size > 1 else ax for ax in axes]
     shape = tuple(m.size for m in mids)
     total = int(np.prod(shape))
@@ -549,25 +605,26 @@ def _cell_centres(axes: Sequence[np.ndarray]) -> list[tuple[float, ...]]:
             tuple((c >> k & 1) * (n - 1) for k, n in enumerate(shape)), shape))
             for c in range(2 ** len(shape))})
         rest = np.setdiff1d(np.arange(total), corners)
-        rng = np.random.default_rng(0)
-        extra = rng.choice(rest, size=max(0, min(rest.size, MAX_CHECKS - len(corners))),
-                           replace=False)
+        grid = np.stack(np.meshgrid(*mids, indexing="ij"), -1).reshape(total, -1)
+        salt = seed.to_bytes(8, "little")
+        rank = [hashlib.sha256(salt + grid[i].tobytes()).digest() for i in rest]
+        extra = rest[np.argsort(rank, kind="stable")[:max(0, MAX_CHECKS - len(corners))]]
         flat = np.sort(np.concatenate([corners, extra]).astype(int))
     return [tuple(float(mids[k][i]) for k, i in enumerate(np.unravel_index(f, shape)))
             for f in flat]
 
 
 def measure_error(fits: _Fits, fine_axes: Sequence[np.ndarray], fine: np.ndarray,
-                  coarse: Sequence[np.ndarray], template: Network
-                  ) -> tuple[float, tuple[float, ...], int]:
-    """Max albedo difference, interpolant vs fit, at the checked centres of the coarse cells;
-    the point of the max; the number of points checked."""
-    points = _cell_centres(coarse)
+                  coarse: Sequence[np.ndarray], template: Network, seed: int = 0
+                  ) -> list[tuple[float, tuple[float, ...]]]:
+    """Albedo difference, interpolant vs fit, at the checked centres of the coarse cells (the
+    sample drawn with ``seed`` when there are more than MAX_CHECKS), with the point: the
+    largest first."""
+    points = _cell_centres(coarse, seed)
     fits.ensure(points)
     vecs = interpolate(fine_axes, fine, np.array(points).T, weighted_colours(template))
-    errors = [_error(template, vecs[:, i], fits.done[p]) for i, p in enumerate(points)]
-    i = int(np.argmax(errors))
-    return errors[i], points[i], len(points)
+    errors = [_error(template, vecs[:, i], fits.albedo(p)) for i, p in enumerate(points)]
+    return sorted(zip(errors, points, strict=True), key=lambda t: -t[0])
 
 
 def _blame(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.ndarray],
@@ -585,9 +642,34 @@ def _blame(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.ndarr
                   .reshape(-1, len(axes)).tolist()]
         fits.ensure(points)
         vecs = interpolate(fine_axes, fine, np.array(points).T, weighted_colours(template))
-        scores.append(max(_error(template, vecs[:, i], fits.done[p])
+        scores.append(max(_error(template, vecs[:, i], fits.albedo(p))
                           for i, p in enumerate(points)))
     return sorted(range(len(axes)), key=lambda k: -scores[k])
+
+
+def _next_split(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.ndarray],
+                fine: np.ndarray, template: Network,
+                checked: Sequence[tuple[float, tuple[float, ...]]],
+                history: History, tolerance: float,
+                max_fits: int, lo: Sequence[float], hi: Sequence[float]
+                ) -> tuple[int, float, float, float, int] | None:
+    """The interval to split next (axis, its ends, the error that asks for it): the worst
+    checked cell over ``tolerance``, along the axis most to blame there that can still be
+    split (not a jump, not at the finest spacing, within ``max_fits``); None if there is none."""
+    sizes = [ax.size for ax in axes]
+    if all(np.prod(sizes) // n * (n + 1) > max_fits for n in sizes):
+        return None  # no room for one more node on any axis: no blame fits either
+    for e, where in checked[:SPLIT_TRIES]:
+        if e <= tolerance:
+            return None
+        for k in _blame(fits, axes, fine_axes, fine, template, where):
+            a, b = _interval(axes[k], where[k])
+            stalled = _stalled(history, (k, a, b), e)
+            if stalled is None or b - a <= _finest(lo[k], hi[k]) or np.prod(sizes) // sizes[k] * (
+                    sizes[k] + 1) > max_fits:
+                continue
+            return k, a, b, e, stalled
+    return None
 
 
 def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
@@ -613,28 +695,27 @@ def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
     fits = _Fits(make(ref.topology, ref.groups), run_all, timings)
     share = tolerance / max(1, len(params))
     pairs = weighted_colours(ref.network)
-    levels = refine_axes(fits, ref.network, lo, hi, share, max_fits)
-    previous = np.inf
+    axes = tuple(refine_axes(fits, ref.network, lo, hi, share, max_fits // 2))
+    history: History = {}
     while True:
-        axes = tuple(_axis_nodes(a, b, n) for a, b, n in zip(lo, hi, levels, strict=True))
         mesh = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
         points = [tuple(float(x) for x in p) for p in mesh]
         fits.ensure(points)
         shape = tuple(ax.size for ax in axes)
         values = fits.leaves(points).reshape(shape + (-1,))
         fine_axes, fine = upsample(axes, values, pairs)
-        error, where, checks = measure_error(fits, fine_axes, fine, axes, ref.network)
-        if error <= tolerance or error >= CONVERGING * previous:
+        checked = measure_error(fits, fine_axes, fine, axes, ref.network)
+        split = _next_split(fits, axes, fine_axes, fine, ref.network, checked, history,
+                            tolerance, max_fits, lo, hi)
+        if split is None:
             break
-        bigger = None
-        for k in _blame(fits, axes, fine_axes, fine, ref.network, where):
-            trial = [n + (i == k) for i, n in enumerate(levels)]
-            if trial[k] <= MAX_LEVEL and np.prod([2**n + 1 for n in trial]) <= max_fits:
-                bigger = trial
-                break
-        if bigger is None:
-            break
-        levels, previous = bigger, error
+        k, a, b, e, stalled = split
+        m = _split(history, k, a, b, e, stalled)
+        axes = tuple(np.sort(np.append(ax, m)) if j == k else ax for j, ax in enumerate(axes))
+    if np.prod([ax.size - 1 for ax in axes]) > MAX_CHECKS:
+        # the splits went where the checks were: the bound comes from an independent sample
+        checked = measure_error(fits, fine_axes, fine, axes, ref.network, seed=1)
+    error, where = checked[0]
     previews = fits.previews(points).reshape(shape + (-1,))
-    return Grid(axes, values, previews, fine_axes, fine, ref.network, error, where, checks,
-                len(fits.done) + 1, timings, pairs)
+    return Grid(axes, values, previews, fine_axes, fine, ref.network, error, where,
+                len(checked), len(fits.done) + 1, timings, pairs)
