@@ -377,7 +377,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
               clock: Callable[[], float] = time.perf_counter,
               balance: float | None = BALANCE, *, materialx: str = DEFAULT_MATERIALX,
               topology: tuple[object, ...] | None = None,
-              groups: tuple[tuple[int, ...], ...] | None = None) -> MaterialFit:
+              groups: tuple[tuple[int, ...], ...] | None = None,
+              brdf_errors: bool = True) -> MaterialFit:
     """Fit ``stack`` (module docstring) and measure the errors.
 
     ``model``: the ``tm_core`` model whose lobes are fitted (default ``tm_core.api.DEFAULT_MODEL``,
@@ -404,7 +405,9 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     any values already there, measured with ``clock`` (e.g. ``time.process_time`` for CPU time).
     ``balance``: weight of each lobe's own energy error in the joint colour balance
     (``usd_export.fit``); smaller follows the total albedo more closely and lets energy move
-    between lobes; None or 0 fits each lobe on its own.
+    between lobes; None or 0 fits each lobe on its own. ``brdf_errors`` False skips the BRDF
+    error grid (``errors.brdf_rel_l2`` and ``brdf_rel_l1`` are then NaN; the fit is the same):
+    the bake, which never reports them, saves ~15 % of a fit.
 
     Raises
     ------
@@ -442,7 +445,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     albedo_export = per_lobe.sum(axis=0)
     diff = albedo_export - albedo_model
     i_max = int(np.argmax(np.abs(diff).max(axis=-1)))
-    l2, l1 = _brdf_errors(stack, net, model, lobes.n_channels)
+    l2, l1 = (_brdf_errors(stack, net, model, lobes.n_channels) if brdf_errors
+              else (float("nan"), float("nan")))
     lap.lap("measure")
     errors = FitErrors(
         albedo_rms=float(round_sig(np.sqrt(np.mean(diff**2)), 4)),

@@ -298,3 +298,18 @@ def test_retroreflective_lobes_only_where_the_materialx_version_has_them():
                for lf in portable.network.leaves)
     with pytest.raises(ValueError, match="materialx"):
         fit_stack(stack, materialx="1.37")
+
+
+def test_fit_stack_without_the_brdf_errors_is_the_same_fit():
+    # the bake skips the BRDF error grid: the network, albedos and albedo errors are unchanged
+    import tm_core
+    from usd_export import fit_stack
+
+    stack = tm_core.Stack((tm_core.Dielectric(1.5, 0.2),
+                           tm_core.Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), 0.1)))
+    full, quick = fit_stack(stack), fit_stack(stack, brdf_errors=False)
+    assert quick.network == full.network
+    np.testing.assert_array_equal(quick.albedo_export, full.albedo_export)
+    assert quick.errors.albedo_max == full.errors.albedo_max
+    assert np.isnan(quick.errors.brdf_rel_l1) and np.isnan(quick.errors.brdf_rel_l2)
+    assert np.isfinite(full.errors.brdf_rel_l1)

@@ -301,7 +301,7 @@ def _fit_stack(job: FitJob, timings: dict[str, float]) -> Any:
     from usd_export.pipeline import fit_stack
 
     kwargs: dict[str, Any] = {"timings": timings, "clock": time.process_time,
-                              "materialx": job.materialx}
+                              "materialx": job.materialx, "brdf_errors": False}
     if job.topology is not None:
         kwargs["topology"] = job.topology
         kwargs["groups"] = job.groups
