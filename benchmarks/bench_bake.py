@@ -10,8 +10,11 @@ the size). Then the interpolation error's distribution: ``--cells N`` (default 6
 bake's grid cell centres (the points farthest from the nodes, fixed seed), each fitted in the
 bake's topology and compared with the interpolated network (albedo at 0-85 deg), against the
 tolerance (0.0025) the bake's own bound is held to; these fits are not in the timings.
+``--texels N`` (default 0: ~0.1 s each) also compares N random texels of the first bake with
+``convert``'s own export of each texel's stack (its own topology: issue 15's acceptance
+measure, target 0.005).
 
-    .venv/bin/python benchmarks/bench_bake.py [--sizes 1024 2048] [--cells 60]
+    .venv/bin/python benchmarks/bench_bake.py [--sizes 1024 2048] [--cells 60] [--texels 400]
 """
 
 from __future__ import annotations
@@ -22,13 +25,16 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+import usd_export
 from service.operations.bake import bake_spec, textured_stack
 from service.schema import parse_spec
+from usd_export import network
 from usd_export.bake import solve as grid_solve
-from usd_export.bake.run import grid_from_bytes
+from usd_export.bake.run import grid_from_bytes, resample
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "textured" / "dusty_gold_textured.json"
@@ -44,10 +50,10 @@ def run(size: int, folder: Path) -> tuple[float, dict[str, float], object]:
     return time.process_time() - t0, result.timings, result
 
 
-def cell_errors(out: Path, count: int) -> np.ndarray:
-    """Albedo errors (max over 0-85 deg and channels) of the interpolant at ``count`` cell
-    centres of the bake in ``out`` (its state's grid), against fits of those stacks in the
-    bake's topology and groups (the centre's free fit, as the bake made them)."""
+def _baked_grid(out: Path) -> tuple[Any, Any, grid_solve.Grid, grid_solve.FitResult]:
+    """The example's textured stack, its parameters, the grid of the bake in ``out`` (its
+    state file) and the centre's free fit (the template, topology and groups, as the bake made
+    it)."""
     textured = textured_stack(parse_spec(EXAMPLE.read_bytes()), EXAMPLE.parent, "tmx")
     params = tuple(m.parameter for m in textured.maps)
     data = (out / ".bake" / "grid.npz").read_bytes()
@@ -55,8 +61,15 @@ def cell_errors(out: Path, count: int) -> np.ndarray:
         axes = [np.array(z[f"axis{k}"]) for k in range(len(params))]
     centre = tuple(float(0.5 * (ax[0] + ax[-1])) for ax in axes)
     ref = grid_solve.fit_point(grid_solve.FitJob(textured.stack, params, centre, None))
-    grid = grid_from_bytes(data, ref.network, len(params))
-    mids = [0.5 * (ax[1:] + ax[:-1]) for ax in axes]
+    return textured, params, grid_from_bytes(data, ref.network, len(params)), ref
+
+
+def cell_errors(out: Path, count: int) -> np.ndarray:
+    """Albedo errors (max over 0-85 deg and channels) of the interpolant at ``count`` cell
+    centres of the bake in ``out``, against fits of those stacks in the bake's topology and
+    groups."""
+    textured, params, grid, ref = _baked_grid(out)
+    mids = [0.5 * (ax[1:] + ax[:-1]) for ax in grid.axes]
     mesh = np.stack(np.meshgrid(*mids, indexing="ij"), -1).reshape(-1, len(mids))
     rng = np.random.default_rng(1)
     picked = mesh[rng.choice(len(mesh), size=min(count, len(mesh)), replace=False)]
@@ -70,20 +83,42 @@ def cell_errors(out: Path, count: int) -> np.ndarray:
     return np.array(errors)
 
 
+def texel_errors(out: Path, size: int, count: int) -> np.ndarray:
+    """Albedo errors of ``count`` random texels of the bake in ``out`` (maps resampled to
+    ``size`` as the bake did) against ``convert``'s export of each texel's own stack."""
+    textured, params, grid, _ = _baked_grid(out)
+    maps = [resample(m.values, (size, size)) for m in textured.maps]
+    rng = np.random.default_rng(7)
+    mu = np.cos(np.radians(grid_solve.CHECK_THETA_DEG))
+    errors = []
+    for i in rng.choice(size * size, size=min(count, size * size), replace=False):
+        r, c = divmod(int(i), size)
+        p = tuple(float(m[r, c]) for m in maps)
+        own = usd_export.fit_stack(grid_solve.stack_at(textured.stack, params, p)).network
+        errors.append(float(np.abs(network.albedo(grid.network_at(p), mu)
+                                   - network.albedo(own, mu)).max()))
+    return np.array(errors)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1024, 2048])
     ap.add_argument("--cells", type=int, default=60, help="cell centres to check (0: none)")
+    ap.add_argument("--texels", type=int, default=0,
+                    help="random texels to compare with their own exports (0: none)")
     args = ap.parse_args()
     load = os.getloadavg()[0]
     rows = []
     errors = np.zeros(0)
+    texels = np.zeros(0)
     with tempfile.TemporaryDirectory() as tmp:
         for size in args.sizes:
             total, timings, result = run(size, Path(tmp))
             rows.append((size, total, timings, result))
             if size == args.sizes[0] and args.cells > 0:
                 errors = cell_errors(Path(tmp) / f"out{size}", args.cells)
+            if size == args.sizes[0] and args.texels > 0:
+                texels = texel_errors(Path(tmp) / f"out{size}", size, args.texels)
             shutil.rmtree(Path(tmp) / f"out{size}")
     print(f"bake of {EXAMPLE.relative_to(ROOT)} (3 varying fields), in this process; "
           f"load average {load:.1f} at the start")
@@ -110,6 +145,12 @@ def main() -> None:
               f"median {np.median(errors):.4f}, 90 % {np.quantile(errors, 0.9):.4f}, max "
               f"{errors.max():.4f}; within the tolerance {tol:g}: {(errors <= tol).sum()} of "
               f"{errors.size}")
+    if args.texels > 0:
+        print(f"{texels.size} texels of the {args.sizes[0]}^2 bake vs convert's export of "
+              f"their own stacks: median {np.median(texels):.4f}, 90 % "
+              f"{np.quantile(texels, 0.9):.4f}, max {texels.max():.4f}; within 0.005 (the "
+              f"target): {(texels <= 0.005).sum()} of {texels.size}")
+
 
 if __name__ == "__main__":
     main()

@@ -287,7 +287,7 @@ class _State:
 # ---------------------------------------------------------------------------- the bake
 
 
-def _resample(values: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def resample(values: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Bilinear resampling of an (H, W) map to ``size`` = (W', H'), texel centres aligned."""
     h, w = values.shape
     width, height = size
@@ -358,7 +358,7 @@ def _checked_maps(maps: Sequence[ParameterMap], size: tuple[int, int] | None
         if not np.isfinite(v).all():
             r, c = (int(x) for x in np.argwhere(~np.isfinite(v))[0])
             raise ValueError(f"{m.parameter.path}: texel (row {r}, column {c}) is not finite")
-        out.append(ParameterMap(m.parameter, _resample(v, out_size)))
+        out.append(ParameterMap(m.parameter, resample(v, out_size)))
     return out, out_size
 
 
