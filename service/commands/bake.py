@@ -83,7 +83,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    "--max-fits is reached")
     p.add_argument("--max-fits", type=positive_int, default=DEFAULT_MAX_FITS, metavar="N",
                    help=f"at most N fits on the grid (default {DEFAULT_MAX_FITS}, ~0.1 s of "
-                   "CPU each)")
+                   "CPU each); the error checks add fits off the grid, about a third more")
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(handler=run)
