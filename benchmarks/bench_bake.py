@@ -15,6 +15,7 @@ tolerance (0.0025) the bake's own bound is held to; these fits are not in the ti
 measure, target 0.005).
 
     .venv/bin/python benchmarks/bench_bake.py [--sizes 1024 2048] [--cells 60] [--texels 400]
+                                              [--max-fits N]
 """
 
 from __future__ import annotations
@@ -42,11 +43,11 @@ TARGET_S = 60.0
 PHASES = ("solving", "fitting", "checking", "interpolating", "writing")
 
 
-def run(size: int, folder: Path) -> tuple[float, dict[str, float], object]:
+def run(size: int, folder: Path, max_fits: int) -> tuple[float, dict[str, float], object]:
     spec = parse_spec(EXAMPLE.read_bytes())
     t0 = time.process_time()
     result = bake_spec(spec, EXAMPLE.parent, folder / f"out{size}", size=(size, size),
-                       workers=1)
+                       workers=1, max_fits=max_fits)
     return time.process_time() - t0, result.timings, result
 
 
@@ -59,7 +60,7 @@ def _baked_grid(out: Path) -> tuple[Any, Any, grid_solve.Grid, grid_solve.FitRes
     data = (out / ".bake" / "grid.npz").read_bytes()
     with np.load(out / ".bake" / "grid.npz") as z:
         axes = [np.array(z[f"axis{k}"]) for k in range(len(params))]
-    centre = tuple(float(0.5 * (ax[0] + ax[-1])) for ax in axes)
+    centre = tuple(float(np.linspace(ax[0], ax[-1], 3)[1]) for ax in axes)  # as the bake
     ref = grid_solve.fit_point(grid_solve.FitJob(textured.stack, params, centre, None))
     return textured, params, grid_from_bytes(data, ref.network, len(params)), ref
 
@@ -104,6 +105,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1024, 2048])
     ap.add_argument("--cells", type=int, default=60, help="cell centres to check (0: none)")
+    ap.add_argument("--max-fits", type=int, default=grid_solve.DEFAULT_MAX_FITS,
+                    help="the bake's --max-fits (default: the bake's default)")
     ap.add_argument("--texels", type=int, default=0,
                     help="random texels to compare with their own exports (0: none)")
     args = ap.parse_args()
@@ -113,7 +116,7 @@ def main() -> None:
     texels = np.zeros(0)
     with tempfile.TemporaryDirectory() as tmp:
         for size in args.sizes:
-            total, timings, result = run(size, Path(tmp))
+            total, timings, result = run(size, Path(tmp), args.max_fits)
             rows.append((size, total, timings, result))
             if size == args.sizes[0] and args.cells > 0:
                 errors = cell_errors(Path(tmp) / f"out{size}", args.cells)

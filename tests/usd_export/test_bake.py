@@ -98,6 +98,52 @@ def test_an_interval_is_a_jump_after_two_splits_that_kept_its_error():
     assert grid_solve._stalled(history, (0, 0.25, 0.5), 0.005) == 0
 
 
+def _kinked_fits(kink: float):
+    """A run_all whose 'fits' are a one-lobe network with color0 R = 0.2 + max(0, x - kink)
+    at parameter point (x, y) (y changes nothing): a kink in x, the grid's y axis flat."""
+    lobe = network.GSLobe(color0=(0.2, 0.3, 0.4), color90=(1.0, 1.0, 1.0), exponent=5.0,
+                          alpha=0.3)
+    template = network.Network(lobe)
+
+    def fit(job: grid_solve.FitJob) -> grid_solve.FitResult:
+        x = job.point[0]
+        net = network.Network(network.GSLobe(color0=(0.2 + max(0.0, x - kink), 0.3, 0.4),
+                                             color90=(1.0, 1.0, 1.0), exponent=5.0, alpha=0.3))
+        return grid_solve.FitResult(net, template.topology, grid_solve.leaf_vector(net),
+                                    np.zeros(7), {})
+
+    return lambda fn, items: [fit(job) for job in items]
+
+
+def test_the_refinement_puts_nodes_at_a_kink_and_none_on_a_flat_axis():
+    params = (Parameter.from_path("layers[1].thickness"), Parameter.from_path("layers[1].g"))
+    run_all = _kinked_fits(0.37)
+    grid = grid_solve.solve(DUSTY_GOLD, params, [0.0, 0.0], [1.0, 1.0], run_all=run_all,
+                            max_fits=60)
+    x, y = grid.axes
+    assert y.tolist() == [0.0, 0.5, 1.0]                  # nothing varies along y: no splits
+    gaps = np.diff(x)
+    finest = np.flatnonzero(gaps == gaps.min())
+    assert np.all(np.abs(x[finest] - 0.37) < 0.07)        # the finest intervals at the kink
+    assert gaps[0] >= 0.25                                # flat to the left: left sparse
+    # and it interpolates better than even nodes as many, along a line through the kink
+    even = np.linspace(0.0, 1.0, x.size)
+    nodes = run_all(None, [grid_solve.FitJob(DUSTY_GOLD, params, (float(v), 0.0), None)
+                           for v in even])
+    fine_axes, fine = grid_solve.upsample((even,), np.stack([r.leaves for r in nodes]))
+    line = np.linspace(0.2, 0.6, 41)
+    truth = run_all(None, [grid_solve.FitJob(DUSTY_GOLD, params, (float(v), 0.25), None)
+                           for v in line])
+
+    def worst(vectors: np.ndarray) -> float:
+        return max(float(np.abs(grid_solve.albedo_check(grid_solve.with_leaf_vector(
+            grid.template, v)) - grid_solve.albedo_check(t.network)).max())
+            for v, t in zip(vectors, truth, strict=True))
+
+    uneven = np.stack([grid_solve.leaf_vector(grid.network_at((float(v), 0.25))) for v in line])
+    assert worst(uneven) < 0.5 * worst(grid_solve.interpolate(fine_axes, fine, line[None]).T)
+
+
 def test_the_interpolant_is_exact_for_multilinear_data_and_never_overshoots():
     axes = (np.array([0.0, 0.1, 0.15, 0.5, 1.0]), np.linspace(-1.0, 2.0, 3))  # uneven too
     a, b = np.meshgrid(*axes, indexing="ij")
@@ -241,10 +287,10 @@ def test_a_baked_texel_matches_its_own_stack_fitted_in_the_bakes_topology(baked)
     assert _worst_albedo_difference(out, result, topology=True) <= 0.0025
 
 
-@pytest.mark.xfail(strict=True, reason="measured bound 0.0048 at thickness 0.431, absorption "
-                   "0.45 (a lobe's exponent leaves its floor 1 and its color90 reaches 0 within "
-                   "0.15 of thickness there; --max-fits 45 leaves 3 nodes between 0.3 and 0.45; "
-                   "the texels above are within 0.0025)")
+@pytest.mark.xfail(strict=True, reason="measured bound 0.0041 at thickness 0.431, absorption "
+                   "0.2 (a lobe's exponent leaves its floor 1 and its color90 reaches 0 within "
+                   "0.15 of thickness there: the thickness nodes gather at 0.375-0.45, at the "
+                   "finest spacing the refinement allows; every texel is within 0.0025)")
 def test_the_bakes_measured_interpolation_bound_is_within_its_tolerance(baked):
     _, result = baked
     assert result.interpolation_error <= 0.0025
@@ -253,7 +299,7 @@ def test_the_bakes_measured_interpolation_bound_is_within_its_tolerance(baked):
 def test_a_baked_texel_matches_the_export_of_its_own_stack(baked):
     # issue 15's acceptance: convert's own export of each texel's stack (its own topology and
     # merge, chosen freely), on every texel of the bake, the corners of the ranges among them
-    # (measured: 0.0026 at most; ~20 s)
+    # (measured: 0.0025 at most; ~20 s)
     out, result = baked
     every = [(r, c) for r in range(N) for c in range(N)]
     assert _worst_albedo_difference(out, result, topology=False, texels=every) <= 0.005

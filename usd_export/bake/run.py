@@ -559,7 +559,9 @@ def _write_documents(out: Path, grid: Grid, varying: _Varying, infos: Sequence[M
     from usd_export.usd import to_usd_bytes
     from usd_export.versions import at_least, document_version
 
-    centre = tuple(ax.size // 2 for ax in grid.axes)
+    # the node at the centre of each range (a node from the start; the axes are uneven)
+    centre = tuple(int(np.argmin(np.abs(ax - np.linspace(ax[0], ax[-1], 3)[1])))
+                   for ax in grid.axes)
     net = grid_solve.with_leaf_vector(grid.template, grid.leaves[centre])
     pv = grid.previews[centre]
     preview = PreviewParams((float(pv[0]), float(pv[1]), float(pv[2])),

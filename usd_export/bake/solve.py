@@ -544,9 +544,9 @@ def refine_axes(fits: _Fits, template: Network, lo: Sequence[float], hi: Sequenc
     hi); in rounds, the fit at the middle of every interval (the other parameters at their
     centres) is compared with the interpolant of the axis's nodes, and an interval is split
     there if they differ by more than ``tolerance``, unless it is as narrow as the range /
-    2**MAX_LEVEL or its error is at least ``JUMP_RATIO`` of the interval it was split from (a
-    jump). The worst intervals are split first while the product grid stays within
-    ``max_fits``."""
+    2**MAX_LEVEL or it is a jump (:func:`_stalled`: two splits in a row that each kept at least
+    ``JUMP_RATIO`` of the error). The worst intervals are split first while the product grid
+    stays within ``max_fits``."""
     k_count = len(lo)
     pairs = weighted_colours(template)
     centre = tuple(float(_axis_nodes(a, b, 1)[1]) for a, b in zip(lo, hi, strict=True))
@@ -628,10 +628,12 @@ def measure_error(fits: _Fits, fine_axes: Sequence[np.ndarray], fine: np.ndarray
 
 
 def _blame(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.ndarray],
-           fine: np.ndarray, template: Network, where: tuple[float, ...]) -> list[int]:
-    """The axes, most to blame first, for the error at the cell centre ``where``: along axis k
-    the interpolant is checked at the middles of the cell's edges in k (k at the centre, the
-    other parameters at the cell's nodes: 2**(K - 1) fits), where only axis k interpolates."""
+           fine: np.ndarray, template: Network, where: tuple[float, ...]
+           ) -> list[tuple[int, float]]:
+    """The axes with their errors, most to blame first, for the error at the cell centre
+    ``where``: along axis k the interpolant is checked at the middles of the cell's edges in k
+    (k at the centre, the other parameters at the cell's nodes: 2**(K - 1) fits), where only
+    axis k interpolates; the axis's error is the largest there."""
     lower = [int(np.clip(np.searchsorted(ax, x) - 1, 0, ax.size - 2))
              for ax, x in zip(axes, where, strict=True)]
     scores = []
@@ -644,7 +646,7 @@ def _blame(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.ndarr
         vecs = interpolate(fine_axes, fine, np.array(points).T, weighted_colours(template))
         scores.append(max(_error(template, vecs[:, i], fits.albedo(p))
                           for i, p in enumerate(points)))
-    return sorted(range(len(axes)), key=lambda k: -scores[k])
+    return sorted(enumerate(scores), key=lambda t: -t[1])
 
 
 def _next_split(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.ndarray],
@@ -655,14 +657,17 @@ def _next_split(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.
                 ) -> tuple[int, float, float, float, int] | None:
     """The interval to split next (axis, its ends, the error that asks for it): the worst
     checked cell over ``tolerance``, along the axis most to blame there that can still be
-    split (not a jump, not at the finest spacing, within ``max_fits``); None if there is none."""
+    split (its edges' error over ``tolerance``, not a jump, not at the finest spacing, within
+    ``max_fits``); None if there is none."""
     sizes = [ax.size for ax in axes]
     if all(np.prod(sizes) // n * (n + 1) > max_fits for n in sizes):
         return None  # no room for one more node on any axis: no blame fits either
     for e, where in checked[:SPLIT_TRIES]:
         if e <= tolerance:
             return None
-        for k in _blame(fits, axes, fine_axes, fine, template, where):
+        for k, blamed in _blame(fits, axes, fine_axes, fine, template, where):
+            if blamed <= tolerance:
+                break  # the axes left interpolate well along the cell's edges: none to split
             a, b = _interval(axes[k], where[k])
             stalled = _stalled(history, (k, a, b), e)
             if stalled is None or b - a <= _finest(lo[k], hi[k]) or np.prod(sizes) // sizes[k] * (
@@ -713,8 +718,12 @@ def solve(base: tm_core.Stack, params: Sequence[Parameter], lo: Sequence[float],
         m = _split(history, k, a, b, e, stalled)
         axes = tuple(np.sort(np.append(ax, m)) if j == k else ax for j, ax in enumerate(axes))
     if np.prod([ax.size - 1 for ax in axes]) > MAX_CHECKS:
-        # the splits went where the checks were: the bound comes from an independent sample
-        checked = measure_error(fits, fine_axes, fine, axes, ref.network, seed=1)
+        # the splits went where the checks were: an independent sample too, and the bound is
+        # the worst of both (the corner cells are in both)
+        seen = {p: e for e, p in checked}
+        seen.update((p, e) for e, p in measure_error(fits, fine_axes, fine, axes, ref.network,
+                                                     seed=1))
+        checked = sorted(((e, p) for p, e in seen.items()), key=lambda t: -t[0])
     error, where = checked[0]
     previews = fits.previews(points).reshape(shape + (-1,))
     return Grid(axes, values, previews, fine_axes, fine, ref.network, error, where,
