@@ -84,7 +84,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--max-fits", type=positive_int, default=DEFAULT_MAX_FITS, metavar="N",
                    help=f"at most N fits on the grid (default {DEFAULT_MAX_FITS}, ~0.1 s of "
                    "CPU each); the error checks and the refinement's trials add fits off the grid "
-                   "(a third more on the example's bake; 100 in all for --max-fits 45 on a small "
+                   "(a third more on the example's bake; 69 in all for --max-fits 45 on a small "
                    "one)")
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
