@@ -631,18 +631,17 @@ def _blame(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.ndarr
            fine: np.ndarray, template: Network, where: tuple[float, ...]
            ) -> list[tuple[int, float]]:
     """The axes with their errors, most to blame first, for the error at the cell centre
-    ``where``: along axis k the interpolant is checked at the middles of the cell's edges in k
-    (k at the centre, the other parameters at the cell's nodes: 2**(K - 1) fits), where only
-    axis k interpolates; the axis's error is the largest there."""
+    ``where``: along axis k the interpolant is checked at the middles of two opposite edges of
+    the cell in k (k at the centre, the other parameters all at the cell's lower nodes, or all
+    at its upper ones: 2 fits; every edge for two parameters), where only axis k interpolates;
+    the axis's error is the larger there."""
     lower = [int(np.clip(np.searchsorted(ax, x) - 1, 0, ax.size - 2))
              for ax, x in zip(axes, where, strict=True)]
+    edges = [[tuple(where[j] if j == k else float(axes[j][lower[j] + side])
+                    for j in range(len(axes))) for side in (0, 1)] for k in range(len(axes))]
+    fits.ensure([p for pair in edges for p in pair])
     scores = []
-    for k in range(len(axes)):
-        corners = [[float(axes[j][lower[j]]), float(axes[j][lower[j] + 1])] if j != k
-                   else [where[k]] for j in range(len(axes))]
-        points = [tuple(p) for p in np.stack(np.meshgrid(*corners, indexing="ij"), -1)
-                  .reshape(-1, len(axes)).tolist()]
-        fits.ensure(points)
+    for points in edges:
         vecs = interpolate(fine_axes, fine, np.array(points).T, weighted_colours(template))
         scores.append(max(_error(template, vecs[:, i], fits.albedo(p))
                           for i, p in enumerate(points)))
