@@ -59,3 +59,30 @@ def test_a_killed_worker_s_tasks_are_recomputed_and_the_bytes_match_a_local_bake
     assert {"material.mtlx", "material.usda"} <= set(files)
     assert sum(f.startswith("maps/") for f in files) == len(local.maps) > 0
     assert _digests(tmp_path / "dask") == files
+
+
+@pytest.mark.slow
+def test_a_sampled_uneven_bake_writes_the_same_bytes_on_a_cluster(tmp_path):
+    # two parameters and more cells than MAX_CHECKS: the hashed check sample, the second,
+    # independent sample and the splits at the worst cells all take part (15 x 3 nodes, 28
+    # cells, 97 fits in this process); the cluster runs the same tasks in its own order
+    from distributed import Client, LocalCluster
+
+    from usd_export.bake import solve as grid_solve
+
+    y, x = np.mgrid[0:16, 0:16] / 15.0
+    maps = [ParameterMap(Parameter.from_path("layers[1].thickness"), 0.3 + 1.2 * x),
+            ParameterMap(Parameter.from_path("layers[1].sigma_a[2]"), 0.1 + 0.4 * y**2)]
+    local = bake(STACK, maps, tmp_path / "local", tile=16, workers=1, max_fits=80)
+    assert int(np.prod([n - 1 for n in local.grid_shape])) > grid_solve.MAX_CHECKS
+    with np.load(tmp_path / "local" / ".bake" / "grid.npz") as z:
+        assert np.ptp(np.diff(z["axis0"])) > 0           # the thickness nodes are uneven
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        client.wait_for_workers(2)
+        remote = bake(STACK, maps, tmp_path / "dask", tile=16, max_fits=80,
+                      engine=OnDask(client, "test cluster"))
+    assert (remote.grid_shape, remote.fits, remote.checks) == (local.grid_shape, local.fits,
+                                                               local.checks)
+    assert remote.interpolation_error == local.interpolation_error
+    assert _digests(tmp_path / "dask") == _digests(tmp_path / "local")
