@@ -1,4 +1,6 @@
 """The solve of a bake: one topology, fits on a grid over the varying parameters, interpolation.
+(~730 lines: the grid's refinement, its interpolant and the error check are one algorithm, each
+step reading the others' state.)
 
 A textured stack is a base ``tm_core.Stack`` and K varying parameters (:class:`Parameter`: a
 field of one layer, a channel of it or all its channels), each with a per-texel map. A fit
