@@ -407,7 +407,7 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     (``usd_export.fit``); smaller follows the total albedo more closely and lets energy move
     between lobes; None or 0 fits each lobe on its own. ``brdf_errors`` False skips the BRDF
     error grid (``errors.brdf_rel_l2`` and ``brdf_rel_l1`` are then NaN; the fit is the same):
-    the bake, which never reports them, saves ~15 % of a fit.
+    the bake, which never reports them, saves that grid's 8-9 ms per fit (docs/export.md).
 
     Raises
     ------

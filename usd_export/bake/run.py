@@ -19,6 +19,7 @@ state afresh. Texel (row, column) of every map is texel (row, column) of the par
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -183,7 +184,8 @@ def _written_pairs(grid: Grid, leaves: np.ndarray, columns: np.ndarray) -> grid_
     interpolates as the colour itself)."""
     ref = grid_solve.input_vector(node_inputs(grid_solve.with_leaf_vector(grid.template, leaves)))
 
-    def copies(i: int) -> list[int]:
+    @functools.cache
+    def copies(i: int) -> list[int]:  # a weight serves all its leaf's colours: moved once
         moved = leaves.copy()
         moved[i] = leaves[i] + 0.0625
         got = grid_solve.input_vector(node_inputs(grid_solve.with_leaf_vector(grid.template,

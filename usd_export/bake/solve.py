@@ -28,7 +28,8 @@ costs ~0.1 s CPU, so fitting every texel of a 1024 x 1024 map would take a day; 
    ``CHECK_THETA_DEG`` (0-85 deg) (:func:`measure_error`). While the bound exceeds
    ``tolerance``, the interval of the worst cell along the axis most to blame there
    (:func:`_blame`) is split, with the same rules, within ``max_fits``
-   (:func:`_next_split`); a sampled bound is then measured again on an independent sample.
+   (:func:`_next_split`); a sampled check is joined by an independent sample, and the bound is
+   the worst of both.
 
 The fits are independent given T, so they run as one batch of tasks through ``run_all`` (local,
 or a Dask cluster: :mod:`usd_export.bake.engine`). What is interpolated is a flat vector: the
@@ -637,10 +638,9 @@ def _blame(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.ndarr
     the cell in k (k at the centre, the other parameters all at the cell's lower nodes, or all
     at its upper ones: 2 fits; every edge for two parameters), where only axis k interpolates;
     the axis's error is the larger there."""
-    lower = [int(np.clip(np.searchsorted(ax, x) - 1, 0, ax.size - 2))
-             for ax, x in zip(axes, where, strict=True)]
-    edges = [[tuple(where[j] if j == k else float(axes[j][lower[j] + side])
-                    for j in range(len(axes))) for side in (0, 1)] for k in range(len(axes))]
+    cell = [_interval(ax, x) for ax, x in zip(axes, where, strict=True)]
+    edges = [[tuple(where[j] if j == k else cell[j][side] for j in range(len(axes)))
+              for side in (0, 1)] for k in range(len(axes))]
     fits.ensure([p for pair in edges for p in pair])
     scores = []
     for points in edges:
