@@ -16,13 +16,15 @@ angle; a MaterialX network has constants. Each exported lobe (one model lobe or 
   carries the coat's throughput at each quadrature node, so it is the albedo that reaches the
   viewer through MaterialX's layer. The energy model is quadratic in the colours (comp contains
   F); w < 1 with brighter colours lets the compensation keep a dim rough lobe's albedo flat in
-  mu. (w, exponent) come from a local search from a fixed start (one per lobe, shared by the
-  channels), the colours are solved per channel by Gauss-Newton (:func:`fit_targets`);
+  mu. (w, exponent) are the soft minimum of the error over a fixed grid (one per lobe, shared
+  by the channels), the colours are solved per channel by Gauss-Newton from both corners of
+  their box (:func:`fit_targets`);
 * then (``balance``) all lobes' colours are re-solved together so that their *sum* (plus the
   coat's difference to its model lobe, ``offset``) follows the model's total albedo, each lobe
   held near its own target with weight lam (:func:`_balance`).
 
-Every step is continuous in the targets, so one fit serves ``convert`` and the bake (which
+Every step is continuous in the targets (but for the colours' choice between two equally good
+solutions, :func:`_solve_colors`), so one fit serves ``convert`` and the bake (which
 interpolates fits made on a grid of stacks). The parameters are rounded to ``SIG_DIGITS``
 significant digits before the albedo that is reported is computed, so the reported albedo is the
 one of the parameters written. docs/export.md (sections 11, 12) describes what the exported
@@ -65,19 +67,25 @@ FIT_THETA_DEG = np.r_[np.arange(0.0, 89.0, 2.0), 89.0]
 #: to 0.132.
 EXPONENT_RANGE = (1.0, 40.0)
 #: The search of each lobe's node weight w and Schlick exponent p (:func:`_weight_and_exponent`)
-#: in z = (log(w / peak), log p), peak the target's largest energy: from the start
-#: ``SEARCH_START`` (w = 1, p = 1), a 3 x 3 pattern of half-width ``SEARCH_STEP`` moves to its
-#: best point, or halves when the centre is best, ``SEARCH_ROUNDS`` times (resolution 0.5 / 2^k
-#: in log). A local search from a fixed start follows one minimum as the targets move, where a
-#: grid scan jumps between grid nodes. The cost is the least-squares energy error of the best
-#: colours plus ``SEARCH_RIDGE`` (per channel) times |z - start|^2, which picks the point
-#: nearest the start where the error is flat in w or p (a sharp lobe whose compensation is
-#: negligible: its weight is irrelevant), so that neighbouring stacks get neighbouring values.
-SEARCH_START = (1.0, 1.0)
-SEARCH_STEP = 0.5
-SEARCH_ROUNDS = 12
-SEARCH_RIDGE = 1e-6
-#: Colour iterations per cost evaluation of the search (Gauss-Newton from c = 0).
+#: in z = (log(w / peak), log p), peak the target's largest energy, w in [peak, 1], p in
+#: ``EXPONENT_RANGE``: the cost (the least-squares energy error of the best colours) on a
+#: ``SEARCH_GRID`` of (w, p) nodes even in z; z = their soft minimum, the mean of the nodes
+#: weighted by exp(-(f - f_min) / T), T = ``SEARCH_TEMPERATURE`` (f_min + ``SEARCH_FLOOR`` per
+#: channel); then ``SEARCH_POLISH`` damped Newton steps along each axis (:func:`_polish_step`).
+#: Each step is continuous in the targets: where two minima trade places the soft minimum moves
+#: from one to the other over a range of stacks, where an argmin or a local search from a fixed
+#: start (used before) jumps, and where the error is flat in w or p (a sharp lobe, whose
+#: weight hardly matters) it takes the middle of the flat range. Measured on the bake's example
+#: (`examples/textured/dusty_gold_textured.json`, 65 stacks along the coat's roughness, the
+#: others at their middles): the local search's largest second difference of the exported
+#: albedo was 0.023 (a jump at alpha 0.285-0.288), this search's 0.002 (the model's 0.0008);
+#: along the dust's thickness 0.013 and 0.009 (where an exponent leaves its floor fast).
+SEARCH_GRID = (9, 12)
+SEARCH_TEMPERATURE = 0.1
+SEARCH_FLOOR = 1e-8
+SEARCH_POLISH = 6
+POLISH_DAMPING = 0.25
+#: Colour iterations per cost evaluation of the search (Gauss-Newton from each corner).
 SEARCH_COLOR_ITERS = 3
 #: Lawson rounds of the colours of a lobe fitted alone (a bare conductor: no coat, one lobe):
 #: the largest albedo error over the angles, not the mean square, made small.
@@ -180,8 +188,8 @@ def _design(mom: np.ndarray, k: np.ndarray, e: np.ndarray) -> np.ndarray:
 
 
 def _solve_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarray,
-                  iters: int = 10, upper: np.ndarray | float = 1.0,
-                  scale: np.ndarray | None = None, want_max: bool = True
+                  iters: int = 10, upper: np.ndarray | float = 1.0, want_max: bool = True,
+                  corners: tuple[bool, ...] = (False, True)
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
     """Least-squares c0, c90 in [0, upper] for E(c) = c0 m0 + c90 m1 + k (c0^2 m2 + 2 c0 c90 m3
     + c90^2 m4).
@@ -192,60 +200,94 @@ def _solve_colors(mom: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarr
     The residual is linear in the monomials phi(c) = (c0, c90, c0^2, c0 c90, c90^2, 1), r_m =
     U_m . phi, so the weighted sum of squares is phi^T G phi with the 6 x 6 Gram matrix
     G = sum_m w_m U_m U_m^T, computed once; Gauss-Newton steps (gradient J^T G phi, normal matrix
-    J^T G J, J = d phi / d c) then cost nothing per angle. The first step from c = 0 is the exact
-    solve of the uncompensated (linear) model. Steps are projected onto the box [0, upper]^2
-    (``upper`` broadcasts to (..., C)), with
-    a tiny ridge towards c90 = c0 so that an exponent the data cannot see leaves a constant
-    weight. ``scale`` (..., 6), optional, rescales the monomials (the node-weight scan: the
-    compensation columns 2-4 scale by 1 / w, so G_w = D_w G D_w). Returns c0, c90 (..., C), the
-    largest absolute residual over the angles (..., C; None unless ``want_max``, which needs
-    no ``scale``) and the weighted sum of squares (..., C).
+    J^T G J, J = d phi / d c) then cost nothing per angle. Steps are projected onto the box
+    [0, upper]^2 (``upper`` broadcasts to (..., C)), with a tiny ridge towards c90 = c0 so that
+    an exponent the data cannot see leaves a constant weight.
+
+    The problem is not convex (the compensation is quadratic in the colours), so ``iters`` steps
+    are taken from each of ``corners`` (False: c = 0, where the first step is the exact solve
+    of the uncompensated, linear model; True: c = upper) and the smaller error is kept,
+    element by element. One start alone can slide into another local minimum as the targets
+    change, and its error then jumps; the best of both corners jumps only where two minima
+    are equally good. Returns c0, c90 (..., C), the largest absolute residual over the angles
+    (..., C; None unless ``want_max``) and the weighted sum of squares (..., C).
     """
     U = _design(mom, k, e)                                                  # (..., M, C, 6)
     W = np.broadcast_to(omega[:, None] if omega.ndim == 1 else omega, U.shape[:-1])
     Ut = np.moveaxis(U, -3, -2)                                             # (..., C, M, 6)
     G = np.swapaxes(Ut * np.moveaxis(W, -2, -1)[..., None], -1, -2) @ Ut    # (..., C, 6, 6)
-    if scale is not None:
-        G = np.asarray(G * scale[..., None, :, None] * scale[..., None, None, :])
     lam = 1e-8 * float(np.mean(W.sum(-2)))
-    c0 = np.zeros(G.shape[:-2])
-    c90 = np.zeros(G.shape[:-2])
-    f_cur = G[..., 5, 5]                                                    # SSE at c = 0
-    phi = _phi(c0[None], c90[None])[0]
-    jac = np.zeros(c0.shape + (6, 2))                      # d phi / d c: only 4 entries vary
-    jac[..., 0, 0] = jac[..., 1, 1] = 1.0
-    steps = np.array((1.0, 0.35)).reshape((2,) + (1,) * c0.ndim)
-    for _ in range(iters + 1):
-        jac[..., 2, 0], jac[..., 3, 0] = 2.0 * c0, c90
-        jac[..., 3, 1], jac[..., 4, 1] = c0, 2.0 * c90
-        jt = np.swapaxes(jac, -1, -2)
-        g = (jt @ (G @ phi))[..., 0]                                        # (..., C, 2)
-        h = jt @ (G @ jac)                                                  # (..., C, 2, 2)
-        d = c0 - c90
-        g0, g9 = g[..., 0] + lam * d, g[..., 1] - lam * d
-        a00, a01, a11 = h[..., 0, 0] + lam, h[..., 0, 1] - lam, h[..., 1, 1] + lam
-        det = a00 * a11 - a01 * a01
-        det = np.where(det > 0, det, TINY)
-        d0, d9 = (a11 * g0 - a01 * g9) / det, (a00 * g9 - a01 * g0) / det
-        # Backtracking over a few step lengths (the compensation term makes the problem
-        # strongly nonlinear for small node weights): keep the best projected candidate. Both
-        # candidates are evaluated in one stacked product (each one's value as on its own).
-        t0 = np.clip(c0 - steps * d0, 0.0, upper)
-        t9 = np.clip(c90 - steps * d9, 0.0, upper)
-        phis = _phi(t0, t9)
-        f = (np.swapaxes(phis, -1, -2) @ (G @ phis))[..., 0, 0]
-        better = f[0] < f_cur
-        best0, best9 = np.where(better, t0[0], c0), np.where(better, t9[0], c90)
-        best_phi = np.where(better[..., None, None], phis[0], phi)
-        best_f = np.minimum(f[0], f_cur)
-        better = f[1] < best_f
-        c0, c90 = np.where(better, t0[1], best0), np.where(better, t9[1], best9)
-        phi = np.where(better[..., None, None], phis[1], best_phi)
-        f_cur = np.minimum(f[1], best_f)
+    best: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    for corner in corners:
+        got = _descend(G, lam, upper, iters, corner)
+        if best is None:
+            best = got
+        else:
+            win = got[3] < best[3]
+            best = (np.where(win, got[0], best[0]), np.where(win, got[1], best[1]),
+                    np.where(win[..., None, None], got[2], best[2]),
+                    np.minimum(got[3], best[3]))
+    assert best is not None, "corners is empty"
+    c0, c90, phi, f_cur = best
     rmax = None
     if want_max:
         rmax = np.abs((Ut @ phi)[..., 0]).max(-1)
     return c0, c90, rmax, f_cur
+
+
+def _descend(G: np.ndarray, lam: float, upper: np.ndarray | float, iters: int,
+             from_upper: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Projected Gauss-Newton of :func:`_solve_colors` on the Gram matrices G (..., C, 6, 6)
+    from c = 0 or c = upper: (c0, c90, phi (..., C, 6, 1), weighted sum of squares).
+
+    Per step, one product G [phi | J] gives the gradient J^T G phi and the normal matrix
+    J^T G J, and one product G [phi_1 | phi_2] the errors phi_j^T G phi_j of both candidates."""
+    c0 = np.zeros(G.shape[:-2])
+    if from_upper:
+        c0 = c0 + upper
+    c90 = c0.copy()
+    x = np.zeros(c0.shape + (6, 3))                # [phi | d phi / d c]: only 6 entries vary
+    x[..., 5, 0] = x[..., 0, 1] = x[..., 1, 2] = 1.0
+    cand = np.zeros(c0.shape + (6, 2))             # the candidates' phi, side by side
+    cand[..., 5, :] = 1.0
+
+    def fill_phi(out: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
+        out[..., 0], out[..., 1], out[..., 2] = a, b, a * a
+        out[..., 3], out[..., 4] = a * b, b * b
+
+    fill_phi(x[..., 0], c0, c90)
+    f_cur = np.einsum("...i,...ij,...j->...", x[..., 0], G, x[..., 0])       # SSE at the start
+    steps = np.array((1.0, 0.35)).reshape((2,) + (1,) * c0.ndim)
+    for _ in range(iters + 1):
+        x[..., 2, 1], x[..., 3, 1] = 2.0 * c0, c90
+        x[..., 3, 2], x[..., 4, 2] = c0, 2.0 * c90
+        gx = G @ x                                                          # (..., C, 6, 3)
+        g0 = np.einsum("...i,...i->...", x[..., 1], gx[..., 0])
+        g9 = np.einsum("...i,...i->...", x[..., 2], gx[..., 0])
+        h00 = np.einsum("...i,...i->...", x[..., 1], gx[..., 1])
+        h01 = np.einsum("...i,...i->...", x[..., 1], gx[..., 2])
+        h11 = np.einsum("...i,...i->...", x[..., 2], gx[..., 2])
+        d = c0 - c90
+        g0, g9 = g0 + lam * d, g9 - lam * d
+        a00, a01, a11 = h00 + lam, h01 - lam, h11 + lam
+        det = a00 * a11 - a01 * a01
+        det = np.where(det > 0, det, TINY)
+        d0, d9 = (a11 * g0 - a01 * g9) / det, (a00 * g9 - a01 * g0) / det
+        # Backtracking over a few step lengths (the compensation term makes the problem
+        # strongly nonlinear for small node weights): keep the best projected candidate.
+        t0 = np.clip(c0 - steps * d0, 0.0, upper)
+        t9 = np.clip(c90 - steps * d9, 0.0, upper)
+        fill_phi(cand[..., 0], t0[0], t9[0])
+        fill_phi(cand[..., 1], t0[1], t9[1])
+        f = np.einsum("...ij,...ij->...j", cand, G @ cand)                  # (..., C, 2)
+        better = f[..., 0] < f_cur
+        best0, best9 = np.where(better, t0[0], c0), np.where(better, t9[0], c90)
+        best_f = np.minimum(f[..., 0], f_cur)
+        better = f[..., 1] < best_f
+        c0, c90 = np.where(better, t0[1], best0), np.where(better, t9[1], best9)
+        f_cur = np.minimum(f[..., 1], best_f)
+        fill_phi(x[..., 0], c0, c90)
+    return c0, c90, x[..., 0][..., None].copy(), f_cur
 
 
 # ---------------------------------------------------------------------------------------------
@@ -293,17 +335,17 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     albedo flat in mu (with w = 1 it would follow c Ess(mu), rising towards grazing).
 
     All targets are fitted in one vectorised pass: one quadrature (``network.vndf_quadrature``)
-    of K lobes x M angles; the node weight and the exponent by a local search from a fixed
-    start (:func:`_weight_and_exponent`); then, with exact moments, the colours by least
-    squares. Every step is a continuous function of the targets (no grid choice, no switch
-    between solvers), so neighbouring stacks get neighbouring parameters (the bake interpolates
-    them, docs/export.md section 12). Parameters are rounded to ``SIG_DIGITS`` significant
-    digits (the exponent to 4) before the final albedo is computed, so that albedo is the one
-    of the parameters actually written; a lobe whose two colours round to within 1e-5 of each
-    other is written with color90 = color0 and exponent ``FLAT_EXPONENT``. Colours have the
-    targets' channel count C. With ``balance`` (the weight lam of the per-lobe terms) and more
-    than one target or an ``offset``, the colours are finally re-solved jointly so that the
-    lobes' sum follows the summed targets (:func:`_balance`).
+    of K lobes x M angles; the node weight and the exponent as a soft minimum over a fixed
+    grid (:func:`_weight_and_exponent`); then, with exact moments, the colours by least
+    squares. Every step is a continuous function of the targets (no argmin over a grid, no
+    switch between solvers), so neighbouring stacks get neighbouring parameters (the bake
+    interpolates them, docs/export.md section 12). Parameters are rounded to ``SIG_DIGITS``
+    significant digits (the exponent to 4) before the final albedo is computed, so that albedo
+    is the one of the parameters actually written; a lobe whose two colours round to within
+    1e-5 of each other is written with color90 = color0 and exponent ``FLAT_EXPONENT``.
+    Colours have the targets' channel count C. With ``balance`` (the weight lam of the
+    per-lobe terms) and more than one target or an ``offset``, the colours are finally
+    re-solved jointly so that the lobes' sum follows the summed targets (:func:`_balance`).
 
     ``under``: the neutral node every lobe is layered under (the coat); the lobes' albedos are
     then those that reach the viewer through it, ``network.vndf_quadrature(..., under=)``.
@@ -377,7 +419,11 @@ def _search_cost(hist: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarr
                  w: np.ndarray, p: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Least-squares energy error (K, S), summed over channels, of the best colours of S
     (weight, exponent) candidates per lobe, on binned moments: weights w (K, S), exponents
-    p[:, cols] (p (K, P) the distinct ones, whose moments are computed once each)."""
+    p[:, cols] (p (K, P) the distinct ones, whose moments are computed once each).
+
+    The colours come from both corners of their box (:func:`_solve_colors`): the smallest
+    error over the box is a continuous function of the candidate and the targets, and so is
+    the best of two descents wherever neither slides into another minimum."""
     kn, m = k.shape
     h = hist.reshape(kn, m, -1)
     mom = (h[:, None] @ _basis(p, h.shape[-1]))[:, cols]                       # (K, S, M, 5)
@@ -389,48 +435,74 @@ def _search_cost(hist: np.ndarray, k: np.ndarray, e: np.ndarray, omega: np.ndarr
 
 def _weight_and_exponent(hist: np.ndarray, k: np.ndarray, e: np.ndarray, peak: np.ndarray,
                          omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One node weight and one Schlick exponent per lobe, (K,) each: the pattern search of
-    ``SEARCH_START`` etc. (their comment), all lobes at once.
+    """One node weight and one Schlick exponent per lobe, (K,) each, all lobes at once.
+
+    In z = (log(w / peak), log p), over the box of w in [peak, 1], p in ``EXPONENT_RANGE``:
+
+    1. the cost f (:func:`_search_cost`) on the fixed ``SEARCH_GRID`` of the box (even in z);
+       z = the soft minimum, the mean of the nodes weighted by exp(-(f - f_min) / T),
+       T = ``SEARCH_TEMPERATURE`` (f_min + ``SEARCH_FLOOR`` per channel);
+    2. ``SEARCH_POLISH`` rounds of a damped Newton step along each axis
+       (:func:`_polish_step`), from the costs at a centre and +- h along each axis; the
+       centre is z moved inside the box by h (so that a point on a bound sees the cost on
+       both sides), and z moves to it only as far as the parabola is trusted (so that a point
+       on a bound stays there where the cost only falls towards it); h starts at half the
+       grid's spacing and halves each round. Near a minimum it is Newton's step; where the
+       cost is flat or concave (between two minima) it does not move, so it does not pick
+       one of them.
+
+    Every step is a continuous function of the targets (module docstring, ``SEARCH_GRID``).
 
     hist : (K*M, B) binned quadrature (:func:`_histograms`); k : (K, M); e : (K, M, C) targets;
-    peak : (K,) the targets' largest energies (the weight ranges over [peak, 1]); omega : (M,).
+    peak : (K,) the targets' largest energies; omega : (M,).
     """
     kn = k.shape[0]
     pk = np.clip(peak, 1e-6, 1.0)
     lo = np.stack([np.zeros(kn), np.full(kn, np.log(EXPONENT_RANGE[0]))], -1)   # (K, 2)
     hi = np.stack([np.log(1.0 / pk), np.full(kn, np.log(EXPONENT_RANGE[1]))], -1)
-    start = np.clip(np.stack([hi[:, 0] + np.log(SEARCH_START[0]),
-                              np.full(kn, np.log(SEARCH_START[1]))], -1), lo, hi)
-    t = np.array([-1.0, 0.0, 1.0])
-    pattern = np.stack(np.meshgrid(t, t, indexing="ij"), -1).reshape(-1, 2)    # (9, 2)
-    mid = 4                                                                    # (0, 0)
-    cols = np.arange(9) % 3        # the exponent of pattern point i is that of point i % 3
-    rows = np.arange(kn)
-    z, half = start, np.full(kn, SEARCH_STEP)
-    ridge = SEARCH_RIDGE * e.shape[-1]
-    for _ in range(SEARCH_ROUNDS):
-        pts = np.clip(z[:, None] + half[:, None, None] * pattern[None], lo[:, None], hi[:, None])
-        f = (_search_cost(hist, k, e, omega, pk[:, None] * np.exp(pts[..., 0]),
-                          np.exp(pts[:, :3, 1]), cols)
-             + ridge * np.sum((pts - start[:, None]) ** 2, -1))
-        best = np.argmin(f, axis=-1)
-        stay = f[rows, best] >= f[:, mid]
-        z = np.where(stay[:, None], pts[:, mid], pts[rows, best])
-        half = np.where(stay, 0.5 * half, half)
-    # Below the pattern's resolution: the vertex of the parabola through the three costs along
-    # each axis at the last centre (so the result moves continuously, not in steps of it).
-    pts = np.clip(z[:, None] + half[:, None, None] * pattern[None], lo[:, None], hi[:, None])
-    f = (_search_cost(hist, k, e, omega, pk[:, None] * np.exp(pts[..., 0]),
-                      np.exp(pts[:, :3, 1]), cols)
-         + ridge * np.sum((pts - start[:, None]) ** 2, -1))
-    for axis, (i_lo, i_hi) in enumerate(((1, 7), (3, 5))):
-        f0, fm, fp = f[:, mid], f[:, i_lo], f[:, i_hi]
-        den = fm - 2.0 * f0 + fp
-        ok = (den > 0) & (fm >= f0) & (fp >= f0)
-        off = np.where(ok, 0.5 * (fm - fp) / np.where(ok, den, 1.0), 0.0)
-        z[:, axis] = np.clip(z[:, axis] + np.clip(off, -1.0, 1.0) * half, lo[:, axis],
-                             hi[:, axis])
+    n_w, n_p = SEARCH_GRID
+    u = np.stack(np.meshgrid(np.linspace(0.0, 1.0, n_w), np.linspace(0.0, 1.0, n_p),
+                             indexing="ij"), -1).reshape(-1, 2)                # (S, 2)
+    pts = lo[:, None] + u[None] * (hi - lo)[:, None]                           # (K, S, 2)
+    f = _search_cost(hist, k, e, omega, pk[:, None] * np.exp(pts[..., 0]),
+                     np.exp(pts[:, :n_p, 1]), np.arange(n_w * n_p) % n_p)
+    fmin = np.maximum(f.min(-1, keepdims=True), 0.0)
+    soft = np.exp(-(f - fmin) / (SEARCH_TEMPERATURE * (fmin + SEARCH_FLOOR * e.shape[-1])))
+    z = np.einsum("ks,ksd->kd", soft, pts) / soft.sum(-1)[:, None]
+    h = 0.5 * (hi - lo) / (np.array(SEARCH_GRID) - 1.0)                        # (K, 2)
+    # the centre, then -h and +h along w, then along p; the exponents' columns: 0, -h, +h
+    cross = np.array([[0.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+    for _ in range(SEARCH_POLISH):
+        # the stencil's centre is moved inside the box by its half-width, so that a point on a
+        # bound (the soft minimum often is: p = 1, w = 1) sees the cost on both sides of it
+        hh = np.minimum(h, 0.5 * (hi - lo))
+        mid = np.clip(z, lo + hh, hi - hh)
+        q = mid[:, None] + hh[:, None] * cross[None]
+        f = _search_cost(hist, k, e, omega, pk[:, None] * np.exp(q[..., 0]),
+                         np.exp(q[:, [0, 3, 4], 1]), np.array([0, 0, 0, 1, 2]))
+        for axis, (i_lo, i_hi) in enumerate(((1, 2), (3, 4))):
+            trust, step = _polish_step(f[:, i_lo], f[:, 0], f[:, i_hi])
+            # from z towards the stencil's centre as far as the parabola is trusted, then its
+            # step: a point on a bound stays there when the cost only falls towards it
+            moved = z[:, axis] + trust * (mid[:, axis] - z[:, axis]) + step * hh[:, axis]
+            z[:, axis] = np.clip(moved, lo[:, axis], hi[:, axis])
+        h = 0.5 * h
     return pk * np.exp(z[:, 0]), np.exp(z[:, 1])
+
+
+def _polish_step(fm: np.ndarray, f0: np.ndarray, fp: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The polish along one axis, from the costs at -h, 0, +h of the stencil's centre: the
+    trust c^2 / (c^2 + d^2) in [0, 1] of the parabola through them and the step (f- - f+) / 2
+    * c / (c^2 + d^2) in units of h, clipped to [-1, 1], with the curvature
+    c = max(f- - 2 f0 + f+, 0) and d = ``POLISH_DAMPING`` (|f- - f0| + |f+ - f0|). Where
+    c >> d (near a minimum) the trust is 1 and the step Newton's, to the parabola's vertex;
+    both shrink to 0 where the cost is concave (between two minima), flat, or a slope with
+    little curvature, so the polish never picks one of two minima. Continuous in the costs."""
+    curv = np.maximum(fm - 2.0 * f0 + fp, 0.0)
+    damp = POLISH_DAMPING * (np.abs(fm - f0) + np.abs(fp - f0))
+    den = curv * curv + damp * damp + TINY
+    return curv * curv / den, np.clip(0.5 * (fm - fp) * curv / den, -1.0, 1.0)
 
 
 def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90: np.ndarray,

@@ -283,15 +283,13 @@ def _worst_albedo_difference(out: Path, result, topology: bool,
 
 def test_a_baked_texel_matches_its_own_stack_fitted_in_the_bakes_topology(baked):
     # the interpolation error, on texels at the four corners of the parameter ranges and inside
+    # (measured: 0.0008 at most)
     out, result = baked
     assert _worst_albedo_difference(out, result, topology=True) <= 0.0025
 
 
-@pytest.mark.xfail(strict=True, reason="measured bound 0.0041 at thickness 0.431, absorption "
-                   "0.2 (a lobe's exponent leaves its floor 1 and its color90 reaches 0 within "
-                   "0.15 of thickness there: the thickness nodes gather at 0.375-0.45, at the "
-                   "finest spacing the refinement allows; every texel is within 0.0025)")
 def test_the_bakes_measured_interpolation_bound_is_within_its_tolerance(baked):
+    # measured 0.0023 (every cell checked); 0.0040 with the finest spacing at range / 32
     _, result = baked
     assert result.interpolation_error <= 0.0025
 
@@ -299,7 +297,7 @@ def test_the_bakes_measured_interpolation_bound_is_within_its_tolerance(baked):
 def test_a_baked_texel_matches_the_export_of_its_own_stack(baked):
     # issue 15's acceptance: convert's own export of each texel's stack (its own topology and
     # merge, chosen freely), on every texel of the bake, the corners of the ranges among them
-    # (measured: 0.0025 at most; ~20 s)
+    # (measured: 0.0016 at most; ~20 s)
     out, result = baked
     every = [(r, c) for r in range(N) for c in range(N)]
     assert _worst_albedo_difference(out, result, topology=False, texels=every) <= 0.005

@@ -18,12 +18,25 @@ def _target(lobe: GSLobe, alpha=None, retro=None, members=(0,), fixed=None) -> f
     return fit.LobeTarget(e, a, lobe.retro if retro is None else retro, members, fixed)
 
 
+#: The soft-minimum search gives up some exactness for continuity: where the best weight is
+#: on its bound 1 and the error falls towards it along a slope (not a parabola), its damped
+#: polish stops short (measured; the local search before it recovered both within 2.4e-4).
+_SHORT = "the soft-minimum search stops short of a weight on its bound 1: measured "
+
+
 @pytest.mark.parametrize("lobe", [
-    GSLobe((0.04, 0.04, 0.04), (1.0, 1.0, 1.0), 5.0, 0.1),
+    pytest.param(GSLobe((0.04, 0.04, 0.04), (1.0, 1.0, 1.0), 5.0, 0.1), marks=pytest.mark.xfail(
+        strict=True, reason=_SHORT + "1.3e-3 (w 0.991, p 4.95)")),
     GSLobe((0.9, 0.6, 0.3), (0.95, 0.8, 0.6), 3.0, 0.3),
     GSLobe((0.2, 0.1, 0.05), (0.02, 0.01, 0.0), 1.5, 1.0, True),
     GSLobe((0.5, 0.5, 0.5), (0.5, 0.5, 0.5), 5.0, 0.6),
-    GSLobe((0.7, 0.3, 0.1), (0.1, 0.05, 0.0), 1.2, 1e-4),  # exponents start at 1 (fit.py)
+    GSLobe((0.7, 0.3, 0.1), (0.1, 0.05, 0.0), 1.2, 1e-4),  # exponents >= 1 (EXPONENT_RANGE)
+    # exponents just above the floor: the polish's stencil is moved inside the box, so a soft
+    # minimum on p = 1 still sees the cost above it (with a clipped stencil: 5e-3 at p 1.08)
+    GSLobe((0.7, 0.3, 0.1), (0.1, 0.05, 0.0), 1.08, 0.1),
+    GSLobe((0.7, 0.3, 0.1), (0.1, 0.05, 0.0), 1.15, 0.1),
+    pytest.param(GSLobe((0.7, 0.3, 0.1), (0.1, 0.05, 0.0), 1.15, 0.4), marks=pytest.mark.xfail(
+        strict=True, reason=_SHORT + "2.7e-3 (w 0.788, p 1.07)")),
 ])
 def test_fit_recovers_the_energy_of_a_representable_lobe(lobe):
     got, energy = fit.fit_target(_target(lobe))
@@ -155,6 +168,33 @@ def test_topology_fit_writes_the_given_tree_and_varies_smoothly():
         fit_stack(bare, topology=ref.topology)
 
 
+def test_the_fit_has_no_jump_where_a_local_search_had_one():
+    # The bake's example stack at the middle of its three fields, its coat's roughness moved
+    # across 0.2846-0.2884, where the (weight, exponent) local search of the previous release
+    # moved to another minimum: every lobe changed at once and the exported albedo at 0 deg
+    # fell 0.746 -> 0.721: the largest second difference of the exported albedo along this
+    # path was 0.0225. The model's is 3.9e-4 here, the soft-minimum search's 8.9e-4.
+    import tm_core
+    from usd_export import fit_stack
+    from usd_export.bake import solve as grid_solve
+
+    def dusty(alpha: float) -> tm_core.Stack:
+        return tm_core.Stack((
+            tm_core.Dielectric(1.5, alpha),
+            tm_core.Medium(1.1, (0.755,) * 3, (0.0, 0.1, 0.35), 0.9),
+            tm_core.Conductor((0.18, 0.54, 1.36), (3.42, 2.23, 1.86), 0.05)))
+
+    ref = fit_stack(dusty(0.173), brdf_errors=False)
+    mu = np.cos(np.radians(grid_solve.CHECK_THETA_DEG))
+    alphas = np.linspace(0.276, 0.296, 9)
+    alb = np.array([nw.albedo(fit_stack(dusty(a), topology=ref.topology, groups=ref.groups,
+                                        brdf_errors=False).network, mu) for a in alphas])
+    model = np.array([tm_core.albedo(dusty(a), mu, model="tmx") for a in alphas])
+    second = lambda x: np.abs(x[2:] - 2.0 * x[1:-1] + x[:-2]).max()  # noqa: E731
+    assert second(model) < 1e-3
+    assert second(alb) <= 2e-3
+
+
 def test_given_groups_merge_their_members_like_the_merge():
     ts = [_flat(0.04, 0.05, i=0, fixed=0.05), _flat(0.5, 0.3, i=1), _flat(0.3, 0.32, i=2),
           _flat(1e-9, 0.9, i=3)]
@@ -196,9 +236,9 @@ def test_exported_exponents_stay_where_float32_agrees_with_float64():
 # --- fit quality on the examples (measured; moved here from test_convert.py) ----------------
 
 FIT_MODELS = ("tmx", "tm6")
-#: Measured with this fitter (default max_lobes 8, materialx 1.38; the local (weight, exponent)
-#: search and the ridged balance) as (albedo rms, albedo max over 0-89 deg, albedo max over
-#: 0-80 deg, BRDF relative L1); the bounds are 25 % above.
+#: Measured with this fitter (default max_lobes 8, materialx 1.38; the soft-minimum (weight,
+#: exponent) search and the ridged balance) as (albedo rms, albedo max over 0-89 deg, albedo
+#: max over 0-80 deg, BRDF relative L1); the bounds are 25 % above.
 #: `layertm convert examples/NAME.json -o x.usda [--model tm6]` prints the first, second and
 #: fourth. The worst albedo errors sit at 86-89 deg: MaterialX's layer scales what is under the
 #: coat by the coat's throughput at the view direction only, so no lobe under it falls towards
@@ -206,16 +246,16 @@ FIT_MODELS = ("tmx", "tm6")
 #: compensation (its fitted E_ss, 0.92 at 85 deg for a smooth coat) adds up to 0.047 to the
 #: coat's own reflection there (docs/export.md, "The fit").
 MEASURED = {
-    ("tmx", "coated_gold"): (0.02173, 0.1072, 0.0189, 0.04651),
-    ("tmx", "dusty_gold"): (0.01937, 0.08543, 0.0203, 0.08457),
-    ("tmx", "lacquered_copper"): (0.02275, 0.1176, 0.0251, 0.06823),
-    ("tmx", "pigmented_aluminium"): (0.01101, 0.04235, 0.0128, 0.07888),
-    ("tmx", "two_coat_chromium"): (0.01329, 0.05942, 0.00506, 0.05726),
-    ("tm6", "coated_gold"): (0.01883, 0.07731, 0.0263, 0.08032),
-    ("tm6", "dusty_gold"): (0.01451, 0.06381, 0.0176, 0.1567),
-    ("tm6", "lacquered_copper"): (0.01884, 0.07168, 0.0231, 0.114),
-    ("tm6", "pigmented_aluminium"): (0.01876, 0.07245, 0.0334, 0.123),
-    ("tm6", "two_coat_chromium"): (0.03759, 0.1103, 0.0599, 0.1188),
+    ("tmx", "coated_gold"): (0.02202, 0.109, 0.0199, 0.04696),
+    ("tmx", "dusty_gold"): (0.01986, 0.08643, 0.0215, 0.0846),
+    ("tmx", "lacquered_copper"): (0.02261, 0.1165, 0.0257, 0.0684),
+    ("tmx", "pigmented_aluminium"): (0.01087, 0.04245, 0.0127, 0.07658),
+    ("tmx", "two_coat_chromium"): (0.0122, 0.05572, 0.00567, 0.0506),
+    ("tm6", "coated_gold"): (0.01911, 0.07827, 0.0264, 0.08024),
+    ("tm6", "dusty_gold"): (0.01479, 0.06485, 0.0171, 0.1563),
+    ("tm6", "lacquered_copper"): (0.0191, 0.07372, 0.0231, 0.114),
+    ("tm6", "pigmented_aluminium"): (0.01998, 0.07838, 0.0375, 0.1225),
+    ("tm6", "two_coat_chromium"): (0.02924, 0.08758, 0.042, 0.09911),
 }
 #: The acceptance target of the exported albedo: within this of the model at every angle.
 ALBEDO_TARGET = 0.005
@@ -261,8 +301,8 @@ def test_example_meets_the_albedo_target(model, name, example_fits):
 
 @pytest.mark.parametrize("model", FIT_MODELS)
 def test_a_bare_conductor_meets_the_energy_target(model):
-    # one lobe (its colours by Lawson rounds); measured albedo max 0.0092 (60 deg), BRDF L1
-    # 0.0078 (alpha 0.05). The smooth
+    # one lobe (its colours by Lawson rounds); measured albedo max 0.0094 (60 deg), BRDF L1
+    # 0.0079 (alpha 0.05). The smooth
     # one (alpha 0) misses by 0.064 at 89 deg (Schlick's grazing curve; MaterialX's E_ss fit).
     import tm_core
     from usd_export import fit_stack

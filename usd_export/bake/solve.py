@@ -77,8 +77,12 @@ CHECK_THETA_DEG = np.arange(0.0, 86.0, 5.0)
 #: Default bound on the interpolation error (albedo, any angle 0-85 deg and channel): half of
 #: the 0.005 a baked texel may differ from its own export, the rest left to the fit itself.
 DEFAULT_TOLERANCE = 0.0025
-#: Finest node spacing: an axis's range / 2**MAX_LEVEL.
-MAX_LEVEL = 5
+#: Finest node spacing: an axis's range / 2**MAX_LEVEL. Measured on the test bake
+#: (tests/usd_export/test_bake.py: dusty gold, thickness 0.3-1.5 and blue absorption 0.1-0.5,
+#: ``max_fits`` 45), where one lobe's exponent and colour reach their bounds within 0.02 of
+#: thickness: 5 (range / 32) stopped at bound 0.0040 (76 fits), 6 reaches 0.0023, within the
+#: tolerance (86 fits); the three-field benchmark makes the same 508 fits with either.
+MAX_LEVEL = 6
 #: Cell centres checked at most (all of them below this; else corners and a sample).
 MAX_CHECKS = 24
 #: An interval split twice in a row without its error falling under this share of its parent's
