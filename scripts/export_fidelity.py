@@ -1,0 +1,103 @@
+"""The exported material against its model: export errors, and the fit's continuity.
+
+The figures of docs/export.md, section 11, and of the fit's continuity along a textured stack's
+fields (docs/export.md section 11, docs/bake.md section 6):
+
+    .venv/bin/python scripts/export_fidelity.py table
+    .venv/bin/python scripts/export_fidelity.py continuity \
+        examples/textured/dusty_gold_textured.json
+
+``table``: every stack of examples/*.json and examples/validation/*.json through
+``usd_export.fit_stack`` (tmx, default options); per stack the largest |exported albedo - model
+albedo| over RGB at 0-89, 0-80 and 0-60 deg and the BRDF relative L1 / L2; then the means over
+the stacks (about 3 s of CPU).
+
+``continuity``: along each varying field of a textured stack (the others at the middle of
+their ranges), ``--points`` stacks evenly spaced over the field's range, each fitted in the
+topology and groups of the stack at the middle of all ranges (as the bake fits them); prints
+the largest second difference of the exported albedo (0-85 deg, any channel) and of the
+model's, and where the exported one exceeds ``--flag``. A jump in the fit shows as a second
+difference far above the model's (about 10 s of CPU per field at 65 points).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+import tm_core
+import usd_export
+from service.operations.bake import textured_stack
+from service.schema import parse_spec, parse_stack
+from usd_export import network
+from usd_export.bake import solve
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def table() -> None:
+    files = (sorted((ROOT / "examples").glob("*.json"))
+             + sorted((ROOT / "examples" / "validation").glob("*.json")))
+    print(f"{'stack':32s} {'0-89':>7s} {'0-80':>7s} {'0-60':>7s} {'L1':>7s} {'L2':>7s}")
+    rows = []
+    for path in files:
+        fit = usd_export.fit_stack(parse_stack(path.read_bytes()))
+        diff = np.abs(fit.albedo_export - fit.albedo_model).max(-1)
+        th = fit.theta_deg
+        rows.append((diff.max(), diff[th <= 80].max(), diff[th <= 60].max(),
+                     fit.errors.brdf_rel_l1, fit.errors.brdf_rel_l2))
+        print(f"{path.stem:32s} " + " ".join(f"{v:7.4f}" for v in rows[-1]))
+    mean = np.mean(rows, axis=0)
+    print(f"{'mean of ' + str(len(rows)) + ' stacks':32s} " + " ".join(f"{v:7.4f}" for v in mean))
+
+
+def _second(x: np.ndarray) -> np.ndarray:
+    """Largest |second difference| over everything but the first axis, (n - 2,)."""
+    d2 = np.abs(x[2:] - 2.0 * x[1:-1] + x[:-2])
+    return d2.reshape(d2.shape[0], -1).max(-1)
+
+
+def continuity(file: Path, points: int, flag: float) -> None:
+    textured = textured_stack(parse_spec(file.read_bytes()), file.parent, "tmx")
+    params = tuple(m.parameter for m in textured.maps)
+    lo = [float(m.values.min()) for m in textured.maps]
+    hi = [float(m.values.max()) for m in textured.maps]
+    mid = tuple(0.5 * (a + b) for a, b in zip(lo, hi, strict=True))
+    ref = usd_export.fit_stack(solve.stack_at(textured.stack, params, mid), brdf_errors=False)
+    mu = np.cos(np.radians(solve.CHECK_THETA_DEG))
+    for k, param in enumerate(params):
+        xs = np.linspace(lo[k], hi[k], points)
+        stacks = [solve.stack_at(textured.stack, params, mid[:k] + (float(x),) + mid[k + 1:])
+                  for x in xs]
+        exported = np.array([network.albedo(usd_export.fit_stack(
+            s, topology=ref.topology, groups=ref.groups, brdf_errors=False).network, mu)
+            for s in stacks])
+        model = np.array([tm_core.albedo(s, mu, model="tmx") for s in stacks])
+        d2, m2 = _second(exported), _second(model)
+        where = ", ".join(f"{xs[i + 1]:.4g}: {d2[i]:.4f}" for i in np.nonzero(d2 > flag)[0])
+        print(f"{param.path} over [{lo[k]:.4g}, {hi[k]:.4g}], {points} stacks: largest second "
+              f"difference of the exported albedo {d2.max():.4f} at {xs[int(d2.argmax()) + 1]:.4g}"
+              f" (median {np.median(d2):.5f}), the model's {m2.max():.4f}; over {flag}: "
+              f"{where or 'none'}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    sub.add_parser("table", help="the 18 stacks' export errors and their means")
+    c = sub.add_parser("continuity", help="second differences along a textured stack's fields")
+    c.add_argument("file", type=Path, help="a textured stack (JSON with texture references)")
+    c.add_argument("--points", type=int, default=65, help="stacks per field (default 65)")
+    c.add_argument("--flag", type=float, default=0.002,
+                   help="list the points whose second difference exceeds this (default 0.002)")
+    args = ap.parse_args()
+    if args.command == "table":
+        table()
+    else:
+        continuity(args.file, args.points, args.flag)
+
+
+if __name__ == "__main__":
+    main()
