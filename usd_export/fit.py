@@ -80,6 +80,10 @@ EXPONENT_RANGE = (1.0, 40.0)
 #: others at their middles): the local search's largest second difference of the exported
 #: albedo was 0.023 (a jump at alpha 0.285-0.288), this search's 0.002 (the model's 0.0008);
 #: along the dust's thickness 0.013 and 0.009 (where an exponent leaves its floor fast).
+#: Measured alternatives: a 7 x 10 grid recovers representable lobes only to 2e-2; T = 0.3
+#: raises the 18 stacks' mean BRDF rel. L2 from 0.202 to 0.225; a 2-D Newton polish with a
+#: trust region recovers every representable lobe tested within 5e-4 but makes the fit steeper
+#: (the bake benchmark's texels within 0.005 of their own exports: 317 of 400, against 384).
 SEARCH_GRID = (9, 12)
 SEARCH_TEMPERATURE = 0.1
 SEARCH_FLOOR = 1e-8
