@@ -173,7 +173,7 @@ def test_the_fit_has_no_jump_where_a_local_search_had_one():
     # across 0.2846-0.2884, where the (weight, exponent) local search of the previous release
     # moved to another minimum: every lobe changed at once and the exported albedo at 0 deg
     # fell 0.746 -> 0.721: the largest second difference of the exported albedo along this
-    # path was 0.0225. The model's is 3.9e-4 here, the soft-minimum search's 8.9e-4.
+    # path was 0.0225. The model's is 3.9e-4 here, the soft-minimum search's 9.8e-4.
     import tm_core
     from usd_export import fit_stack
     from usd_export.bake import solve as grid_solve
