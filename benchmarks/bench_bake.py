@@ -21,6 +21,7 @@ measure, target 0.005).
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import shutil
 import tempfile
@@ -58,7 +59,7 @@ def _baked_grid(out: Path) -> tuple[Any, Any, grid_solve.Grid, grid_solve.FitRes
     textured = textured_stack(parse_spec(EXAMPLE.read_bytes()), EXAMPLE.parent, "tmx")
     params = tuple(m.parameter for m in textured.maps)
     data = (out / ".bake" / "grid.npz").read_bytes()
-    with np.load(out / ".bake" / "grid.npz") as z:
+    with np.load(io.BytesIO(data)) as z:
         axes = [np.array(z[f"axis{k}"]) for k in range(len(params))]
     centre = tuple(float(np.linspace(ax[0], ax[-1], 3)[1]) for ax in axes)  # as the bake
     ref = grid_solve.fit_point(grid_solve.FitJob(textured.stack, params, centre, None))

@@ -90,6 +90,11 @@ MAX_CHECKS = 24
 #: smooth interpolant's error by 4-8 and a kink's by about 2; a jump's stays). Once is not
 #: enough: a feature narrower than the interval keeps its error until a node is close to it.
 JUMP_RATIO = 0.8
+#: The worst checked cells tried for the next split, each costing 2 K fits once (:func:`_blame`:
+#: the middles of two opposite cell edges per axis).
+SPLIT_TRIES = 4
+#: Default bound on the grid's fits (a 3-parameter bake: up to 9 x 9 x 5 nodes; ~0.1 s each).
+DEFAULT_MAX_FITS = 405
 
 
 #: For each interval split from another, (axis, start, end): the error that split its parent
@@ -110,10 +115,12 @@ def _split(history: History, k: int, a: float, b: float, error: float, stalled: 
     m = 0.5 * (a + b)
     history[(k, a, m)] = history[(k, m, b)] = (error, stalled)
     return m
-#: The worst checked cells tried for the next split, each costing K 2**(K - 1) fits once.
-SPLIT_TRIES = 4
-#: Default bound on the grid's fits (a 3-parameter bake: up to 9 x 9 x 5 nodes; ~0.1 s each).
-DEFAULT_MAX_FITS = 405
+
+
+def _room(sizes: Sequence[int], k: int, max_fits: int) -> bool:
+    """Whether the product grid of axes with ``sizes`` nodes stays within ``max_fits`` with one
+    more node on axis ``k``."""
+    return int(np.prod(sizes)) // sizes[k] * (sizes[k] + 1) <= max_fits
 
 _PATH = re.compile(r"^layers\[(\d+)\]\.([a-z_]+)(?:\[(\d)\])?$")
 
@@ -584,10 +591,8 @@ def refine_axes(fits: _Fits, template: Network, lo: Sequence[float], hi: Sequenc
         sizes = [ax.size for ax in axes]
         chosen = []
         for e, k, a, b, stalled in sorted(candidates, reverse=True):
-            trial = sizes.copy()
-            trial[k] += 1
-            if np.prod(trial) <= max_fits:
-                sizes = trial
+            if _room(sizes, k, max_fits):
+                sizes[k] += 1
                 chosen.append((e, k, a, b, stalled))
         if not chosen:
             break
@@ -665,7 +670,7 @@ def _next_split(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.
     split (its edges' error over ``tolerance``, not a jump, not at the finest spacing, within
     ``max_fits``); None if there is none."""
     sizes = [ax.size for ax in axes]
-    if all(np.prod(sizes) // n * (n + 1) > max_fits for n in sizes):
+    if not any(_room(sizes, k, max_fits) for k in range(len(sizes))):
         return None  # no room for one more node on any axis: no blame fits either
     for e, where in checked[:SPLIT_TRIES]:
         if e <= tolerance:
@@ -675,8 +680,7 @@ def _next_split(fits: _Fits, axes: Sequence[np.ndarray], fine_axes: Sequence[np.
                 break  # the axes left interpolate well along the cell's edges: none to split
             a, b = _interval(axes[k], where[k])
             stalled = _stalled(history, (k, a, b), e)
-            if stalled is None or b - a <= _finest(lo[k], hi[k]) or np.prod(sizes) // sizes[k] * (
-                    sizes[k] + 1) > max_fits:
+            if stalled is None or b - a <= _finest(lo[k], hi[k]) or not _room(sizes, k, max_fits):
                 continue
             return k, a, b, e, stalled
     return None
