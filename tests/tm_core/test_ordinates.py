@@ -46,6 +46,7 @@ from tm_core.kernels.fresnel import fresnel_conductor, fresnel_dielectric
 from tm_core.kernels.ggx import sample_vndf, smith_g1
 from tm_core.kernels.hg import hg_phase
 from tm_core.models import ordinates, tmx
+from tm_core.presets import PRESETS
 from tm_core.stack import Conductor, Dielectric, Medium, Stack
 
 #: Gold-like conductor (three channels).
@@ -285,6 +286,41 @@ def test_rough_conductor_albedo_against_brute_force(alpha):
         r, _ = brute_albedo(mu, alpha, lambda x, c=c: fresnel_conductor(x, eta[c], kappa[c]),
                             n=200)
         np.testing.assert_allclose(R[c].sum(0)[::3], r, atol=1.5e-3 if alpha < 0.2 else 6e-4)
+
+
+@pytest.mark.parametrize("ambient", [1.0, 1.5])
+def test_conductor_fresnel_at_nodes_matches_the_factor_per_point(ambient):
+    """A rough conductor's grid matrix and a near-smooth one's albedo curve, with the Fresnel
+    factor interpolated between the N_FRESNEL nodes of wi.h, against the same quadrature with
+    the factor at every point: within 2e-5 for every preset metal (measured: 8e-6 on the
+    matrices' albedos, 1.4e-5 on the curves, chromium under air; with nodes even in wi.h
+    instead of its square root the matrices' albedos were 7e-5 off)."""
+    g = ordinates.grid(tuple(sorted({1.0, ambient})), 16)
+    mu = g.mu(ambient)
+    for n, k in PRESETS.values():
+        eta, kappa = tuple(x / ambient for x in n), tuple(x / ambient for x in k)
+        assert ordinates._fresnel_nodes(eta, kappa) is not None
+        for alpha in (0.01, 0.05, 0.3, 1.0):
+            R, _ = ordinates._conductor.__wrapped__(alpha, eta, kappa, ambient, g)
+            yz, w = ordinates._conductor_scatter(mu, alpha, eta, kappa)
+            per_point = ordinates._deposit(g, mu.size, ambient * np.sqrt(1 - yz * yz), w)
+            np.testing.assert_allclose(R, per_point, rtol=0, atol=2e-5)
+            np.testing.assert_allclose(R.sum(1), per_point.sum(1), rtol=0, atol=2e-5)
+        for alpha in (0.001, 0.005):
+            _, w = ordinates._conductor_scatter(ordinates._CURVE_MU, alpha, eta, kappa)
+            np.testing.assert_allclose(ordinates._ss_conductor_curve.__wrapped__(alpha, eta, kappa),
+                                       w.sum(-1), rtol=0, atol=2e-5)
+
+
+def test_a_weak_absorber_keeps_the_fresnel_factor_per_point():
+    """kappa = 0 below the incident index: the factor's critical-angle kink is no polynomial
+    piece, so the nodes are refused and the matrix is the per-point quadrature's, exactly."""
+    eta, kappa = (0.6, 0.9), (0.0, 0.05)
+    assert ordinates._fresnel_nodes(eta, kappa) is None
+    g = ordinates.grid((1.0,), 16)
+    R, _ = ordinates._conductor.__wrapped__(0.2, eta, kappa, 1.0, g)
+    yz, w = ordinates._conductor_scatter(g.mu(1.0), 0.2, eta, kappa)
+    np.testing.assert_array_equal(R, ordinates._deposit(g, 16, np.sqrt(1 - yz * yz), w))
 
 
 @pytest.mark.parametrize("alpha, n_a, n_b", ROUGH)

@@ -322,8 +322,11 @@ def ss_curve(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
 def _ss_conductor_curve(alpha: float, eta: tuple[float, ...],
                         kappa: tuple[float, ...]) -> np.ndarray:
     """Single-scattering albedo (C, M) of a rough conductor on ``_CURVE_MU``."""
-    _, fr_g1 = _conductor_scatter(_CURVE_MU, alpha, eta, kappa)
-    return fr_g1.sum(axis=-1)
+    f = _fresnel_nodes(eta, kappa)
+    if f is None:
+        _, fr_g1 = _conductor_scatter(_CURVE_MU, alpha, eta, kappa)
+        return fr_g1.sum(axis=-1)
+    return f @ _curve_geometry(alpha).T
 
 
 def specular_albedos(kind: str, alpha: float, eta, kappa, mu: np.ndarray, microfacet: str):
@@ -384,27 +387,95 @@ def _interface(alpha: float, n_a: float, n_b: float, g: Grid, microfacet: str):
     return scattered, scattered
 
 
-def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
-    """Single-scattering rough conductor: leaving |cos| (M, Q) and weights F G1 (C, M, Q)
-    (quadrature weights included) for cosines ``mu`` (M,)."""
-    e, k = np.asarray(eta)[:, None, None], np.asarray(kappa)[:, None, None]
+def _conductor_terms(mu: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The index-free part of a rough conductor's single scattering for cosines ``mu`` (M,): the
+    leaving |cos| (M, Q), the weights G1 q (M, Q) (quadrature weights included) and wi.h (M, Q)."""
     wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
     yz = 2.0 * c * h[..., 2] - wi[..., 2]
     g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), np.asarray(alpha)), 0.0)
+    return np.clip(yz, 0.0, 1.0), g1 * q, c
+
+
+def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
+    """Single-scattering rough conductor: leaving |cos| (M, Q) and weights F G1 (C, M, Q)
+    (quadrature weights included) for cosines ``mu`` (M,), the Fresnel factor at every point."""
+    e, k = np.asarray(eta)[:, None, None], np.asarray(kappa)[:, None, None]
+    yz, g1q, c = _conductor_terms(mu, alpha)
     # the real-arithmetic Fresnel (equal to the complex form to a few 1e-16), per channel
-    return np.clip(yz, 0.0, 1.0), fresnel_conductor_real(c[None], e, k) * (g1 * q)[None]
+    return yz, fresnel_conductor_real(c[None], e, k) * g1q[None]
+
+
+#: A conductor's Fresnel factor depends on wi.h only. Its quadrature points' weights G1 q are
+#: therefore spread over ``N_FRESNEL`` nodes of wi.h (even in sqrt(wi.h), which follows the
+#: factor's fast change at grazing; linear weights between the two nodes around each point),
+#: once per roughness and grid, and the factor is evaluated at the nodes only: one product per
+#: index instead of a Fresnel factor per point and channel (5x less work for a rough base). It
+#: is used where the factor's largest second difference over the nodes is at most
+#: ``FRESNEL_D2_MAX`` (the interpolation error is about an eighth of it: <= 2.6e-5 for every
+#: preset metal under any ambient index from 1 to 2, where the largest is 2.1e-4, chromium under
+#: air); weak absorbers with a near-critical kink (kappa ~ 0, eta < 1) keep the Fresnel factor
+#: per point.
+N_FRESNEL = 257
+FRESNEL_D2_MAX = 8e-4
+_FRESNEL_U = np.linspace(0.0, 1.0, N_FRESNEL)
+
+
+def _fresnel_nodes(eta: tuple[float, ...], kappa: tuple[float, ...]) -> np.ndarray | None:
+    """The Fresnel factor (C, N_FRESNEL) at the nodes wi.h = u^2, or None where its linear
+    interpolant between them is not within tolerance (``FRESNEL_D2_MAX``)."""
+    f = fresnel_conductor_real(np.square(_FRESNEL_U)[None], np.asarray(eta)[:, None],
+                               np.asarray(kappa)[:, None])
+    return f if float(np.max(np.abs(np.diff(f, 2, axis=-1)))) <= FRESNEL_D2_MAX else None
+
+
+def _spread(cells: np.ndarray, c: np.ndarray, w: np.ndarray, n_cells: int) -> np.ndarray:
+    """(n_cells, N_FRESNEL): weights ``w`` of points in cells ``cells`` (ints < n_cells), each
+    split between the two Fresnel nodes around its wi.h = ``c`` (linear in sqrt(c))."""
+    t = np.sqrt(c) * (N_FRESNEL - 1)
+    k = np.minimum(t.astype(np.intp), N_FRESNEL - 2)
+    frac = t - k
+    idx = (cells * N_FRESNEL + k).ravel()
+    size = n_cells * N_FRESNEL
+    out = np.bincount(idx, weights=(w * (1.0 - frac)).ravel(), minlength=size)
+    out += np.bincount(idx + 1, weights=(w * frac).ravel(), minlength=size)
+    return out.reshape(n_cells, N_FRESNEL)
+
+
+@bounded_cache(maxsize=32)
+def _conductor_geometry(alpha: float, n_a: float, g: Grid) -> np.ndarray:
+    """(m * m, N_FRESNEL): a rough conductor's reflection weights on the grid (leaving ordinate
+    major, incident minor) spread over the Fresnel nodes; R = this @ F(nodes)."""
+    mu = g.mu(n_a)
+    yz, g1q, c = _conductor_terms(mu, alpha)
+    m = mu.size
+    cells = _bins(g, m, _s_of(yz, n_a)) * m + np.arange(m)[:, None]
+    return _spread(cells, c, g1q, m * m)
+
+
+@bounded_cache(maxsize=32)
+def _curve_geometry(alpha: float) -> np.ndarray:
+    """(M, N_FRESNEL): a rough conductor's albedo weights on ``_CURVE_MU`` spread over the
+    Fresnel nodes; the albedo curve = F(nodes) @ this.T."""
+    _, g1q, c = _conductor_terms(_CURVE_MU, alpha)
+    return _spread(np.broadcast_to(np.arange(_CURVE_MU.size)[:, None], c.shape), c, g1q,
+                   _CURVE_MU.size)
 
 
 @bounded_cache(maxsize=256)
 def _conductor(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...], n_a: float, g: Grid):
     """Grid reflection matrix (C, out, in) of the conductor base and its scattered part."""
     mu = g.mu(n_a)
+    m = mu.size
     if alpha < NEAR_SMOOTH_ALPHA:
         r, _ = specular_albedos("conductor", alpha, eta, kappa, mu, "ss")
-        R = r[:, None, :] * np.eye(mu.size)
+        R = r[:, None, :] * np.eye(m)
         return R, np.zeros_like(R)
-    yz, w = _conductor_scatter(mu, alpha, eta, kappa)
-    R = _deposit(g, mu.size, _s_of(yz, n_a), w)
+    f = _fresnel_nodes(eta, kappa)
+    if f is None:
+        yz, w = _conductor_scatter(mu, alpha, eta, kappa)
+        R = _deposit(g, m, _s_of(yz, n_a), w)
+    else:
+        R = np.ascontiguousarray((_conductor_geometry(alpha, n_a, g) @ f.T).T).reshape(-1, m, m)
     return R, R
 
 
