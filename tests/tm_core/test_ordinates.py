@@ -390,17 +390,17 @@ def _exact_reversed(mu, g):
 @pytest.mark.parametrize("n", [1.0, 1.5])
 def test_phase_matrix_split(gg, n):
     """Columns of P_same + P_reverse sum to 1; the reversed fraction of a collimated ordinate
-    equals the exact value within the quadrature error of N_HG x N_AZ = 96 x 24 midpoints
-    (measured <= 3.9e-3, from the azimuth midpoint rule on the step of the hemisphere
-    indicator) and tm_core.models.tmx.normal_backscatter (512 quantiles, exact azimuth fraction,
-    itself within 8e-4 of exact)."""
+    equals the exact value within 1e-5 (the azimuth exact, N_PHASE Gauss nodes in the HG
+    quantile: measured 2.7e-6; the former 96 x 24 midpoint points were 3.9e-3 off) and
+    tm_core.models.tmx.normal_backscatter (512 quantiles, exact azimuth fraction, itself within
+    8e-4 of exact)."""
     g = ordinates.grid((1.0, 1.5), 16)
     p_same, p_rev = ordinates._phase(gg, n, g)
     assert min(p_same.min(), p_rev.min()) >= 0.0
     np.testing.assert_allclose((p_same + p_rev).sum(0), 1.0, atol=1e-13)
     mu = g.mu(n)
     exact = _exact_reversed(mu[::4], gg)
-    np.testing.assert_allclose(p_rev.sum(0)[::4], exact, atol=5e-3)
+    np.testing.assert_allclose(p_rev.sum(0)[::4], exact, atol=1e-5)
     u, _ = tmx.normal_backscatter(mu, gg)
     np.testing.assert_allclose(p_rev.sum(0), u, atol=5e-3)
     if gg == 0.0:
@@ -416,22 +416,36 @@ def test_phase_matrix_split(gg, n):
 def test_isotropic_phase_moments(n):
     """g = 0: the scattered light is uniform in the vertical cosine z on [-1, 1] whatever the
     incidence, so each hemisphere's part has moments int_0^1 mu^p dmu / 2 = 1 / (2 (p + 1)).
-    Measured relative error of the 96 x 24 point rule binned to the ordinates: <= 3.5e-3 (p = 1),
-    7.1e-3 (p = 2), 1.2e-2 (p = 3); binning the exact distribution alone gives 1.5e-3."""
+    Measured relative error: <= 1.5e-3 (p = 1, 2, 3), that of binning the exact distribution to
+    the ordinates (the former 96 x 24 point rule: 3.5e-3, 7.1e-3, 1.2e-2)."""
     g = ordinates.grid((1.0, 1.5), 16)
     p_same, p_rev = ordinates._phase(0.0, n, g)
     mu = g.mu(n)
     for p in (1, 2):
         for P in (p_same, p_rev):
-            np.testing.assert_allclose(mu ** p @ P, 1.0 / (2 * (p + 1)), rtol=1e-2)
+            np.testing.assert_allclose(mu ** p @ P, 1.0 / (2 * (p + 1)), rtol=2e-3)
+
+
+@pytest.mark.parametrize("n", [1.0, 1.5])
+def test_isotropic_phase_matrix_is_each_bins_exact_share(n):
+    """g = 0: the leaving cosine is uniform on [-1, 1], so each bin receives half its width in
+    the region cosine, (z_k - z_(k+1)) / 2 with z_k = sqrt(1 - (s_k / n)^2) at its edges s_k,
+    whatever the input ordinate: within 2e-5 (measured 1.2e-5; the former 96 x 24 point rule
+    put single entries up to 238 % off in the narrow grazing bins)."""
+    g = ordinates.grid((1.0, 1.5), 16)
+    p_same, p_rev = ordinates._phase(0.0, n, g)
+    m = g.count(n)
+    z = np.sqrt(np.maximum(1.0 - np.square(g.edges[: m + 1] / n), 0.0))
+    share = 0.5 * (z[:-1] - z[1:])
+    for P in (p_same, p_rev):
+        np.testing.assert_allclose(P, np.broadcast_to(share[:, None], P.shape), rtol=0, atol=2e-5)
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "g = 0 phase matrix is not proportional to the bin weights: exact would be "
-    "P[k, i] = w_k / (2 n^2 mu_k) (w_k the bin's weight in s ds; then every moment is exact); "
-    "the 96 x 24 midpoint points per column binned into up to 32 bins of very unequal width give "
-    "single entries off by up to 87% (n = 1) and 238% (n = 1.5, the narrow grazing bins of the "
-    "second segment). Albedos move by < 5e-4 with 1024 x 256 points"))
+    "g = 0 phase matrix is not proportional to the bin weights: the moment-consistent value "
+    "would be P[k, i] = w_k / (2 n^2 mu_k) (w_k the bin's weight in s ds; then every moment is "
+    "exact); the matrix holds each bin's exact share (z_k - z_(k+1)) / 2, which differs from it "
+    "by up to 11.6% in the wide bins at the end of a segment (1 / z varies across them)"))
 @pytest.mark.parametrize("n", [1.0, 1.5])
 def test_isotropic_phase_matrix_is_the_bin_measure(n):
     g = ordinates.grid((1.0, 1.5), 16)

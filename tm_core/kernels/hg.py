@@ -15,10 +15,13 @@ __all__ = [
     "G_FIT_C",
     "G_FIT_P",
     "G_FLOOR",
+    "HG_ISOTROPIC",
     "backscatter_fraction_exact",
     "backscatter_fraction_fit",
     "ggx_to_hg",
+    "hg_cdf",
     "hg_phase",
+    "hg_quantile",
     "hg_to_ggx",
     "refract_asymmetry",
     "sample_hg",
@@ -30,6 +33,9 @@ G_FIT_A0 = 0.5
 G_FIT_P = 1.3
 #: alpha(g) floors g here: every g <= 0.2 maps to alpha = 1.
 G_FLOOR = 0.2
+#: Below this |g| the phase function is sampled (and its CDF taken) as isotropic: the inversion
+#: of the general form is 0/0 at g = 0.
+HG_ISOTROPIC = 1e-3
 
 
 def hg_phase(cos_theta: np.ndarray, g: np.ndarray | float) -> np.ndarray:
@@ -43,11 +49,31 @@ def sample_hg(g: np.ndarray | float, u: np.ndarray) -> np.ndarray:
     """Cosine (to the propagation direction) of an HG-distributed scattering direction."""
     g = np.asarray(g, dtype=float)
     u = np.asarray(u, dtype=float)
-    small = np.abs(g) < 1e-3  # nearly isotropic: the inversion below is 0/0 at g = 0
+    small = np.abs(g) < HG_ISOTROPIC  # nearly isotropic: the inversion below is 0/0 at g = 0
     gs = np.where(small, 1.0, g)
     s = (1.0 - gs * gs) / (1.0 - gs + 2.0 * gs * u)
     cos_hg = (1.0 + gs * gs - s * s) / (2.0 * gs)
     return np.clip(np.where(small, 1.0 - 2.0 * u, cos_hg), -1.0, 1.0)
+
+
+def hg_cdf(cos_theta: np.ndarray, g: float) -> np.ndarray:
+    """P(cos <= ``cos_theta``) of the HG scattering cosine (isotropic for |g| < HG_ISOTROPIC),
+    in a form without cancellation as g -> 0: (1 - g)(1 + c) / ((1 + g + s) s),
+    s = sqrt(1 + g^2 - 2 g c)."""
+    c = np.asarray(cos_theta, dtype=float)
+    if abs(g) < HG_ISOTROPIC:
+        return np.clip(0.5 * (1.0 + c), 0.0, 1.0)
+    s = np.sqrt(np.maximum(1.0 + g * g - 2.0 * g * c, 0.0))
+    return np.clip((1.0 - g) * (1.0 + c) / ((1.0 + g + s) * s), 0.0, 1.0)
+
+
+def hg_quantile(u: np.ndarray, g: float) -> np.ndarray:
+    """The inverse of :func:`hg_cdf`: :func:`sample_hg`'s map for |g| >= HG_ISOTROPIC (whose
+    isotropic branch runs the other way, 1 - 2u, which samples the same distribution)."""
+    u = np.asarray(u, dtype=float)
+    if abs(g) < HG_ISOTROPIC:
+        return np.clip(2.0 * u - 1.0, -1.0, 1.0)
+    return sample_hg(np.asarray(g, dtype=float), u)
 
 
 def ggx_to_hg(alpha: np.ndarray) -> np.ndarray:

@@ -66,7 +66,7 @@ import numpy as np
 from tm_core.cache import bounded_cache
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_conductor_real, fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA, sample_vndf, smith_g1
-from tm_core.kernels.hg import sample_hg
+from tm_core.kernels.hg import hg_cdf, hg_quantile
 from tm_core.models.common import DIRECTION_BLOCK, TINY, bounded_stack, positive_ratio
 from tm_core.stack import INDEX_MATCH_EPS, Component, Stack
 
@@ -94,10 +94,8 @@ N_SEGMENT = 16
 #: are narrower than an ordinate bin, and binning their grazing light to the neighbouring
 #: ordinates was 0.006-0.009 too dark at mu 0.005-0.02 (alpha 1e-3 to 3e-3).
 NEAR_SMOOTH_ALPHA = 0.01
-#: Quadrature sizes (per ordinate): VNDF uniforms per axis, HG quantiles, azimuths on [0, pi].
+#: Quadrature size (per ordinate): VNDF uniforms per axis.
 N_VNDF = 40
-N_HG = 96
-N_AZ = 24
 #: Largest optical depth per ordinate cosine of the thin slab that is exponentiated (0.5 keeps
 #: the generator's 1-norm times the thickness <= 1, as ``_expm_unit`` needs).
 THIN = 0.5
@@ -479,19 +477,55 @@ def _conductor(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...], n
     return R, R
 
 
+#: Gauss-Legendre nodes per threshold of the phase matrices' quadrature (:func:`_phase`), in
+#: tau on [0, 1] with u = (1 - cos(pi tau)) / 2 over the HG quantiles of the transition range.
+N_PHASE = 16
+_PX, _PW = np.polynomial.legendre.leggauss(N_PHASE)
+_PHASE_U = 0.5 * (1.0 - np.cos(0.5 * np.pi * (_PX + 1.0)))
+_PHASE_W = 0.25 * np.pi * np.sin(0.5 * np.pi * (_PX + 1.0)) * _PW
+
+
+def _below(t: np.ndarray, mu: np.ndarray, gg: float) -> np.ndarray:
+    """(M, T): the fraction of the light scattered (HG ``gg``) from a direction of cosine ``mu``
+    (M,) to the axis whose cosine to the axis is at most each threshold ``t`` (T,).
+
+    For a scattering angle Theta the leaving cosine is mu cos(Theta) + sin_i sin(Theta) cos(phi)
+    with phi uniform: all of it is above t or below t unless Theta lies between
+    |theta_t - theta_i| and min(theta_t + theta_i, 2 pi - theta_t - theta_i), and in between the
+    fraction below t is 1 - arccos(x) / pi, x = (t - mu cos Theta) / (sin_i sin Theta) (the
+    azimuth exactly). The HG mass of the two outer ranges is exact (:func:`hg_cdf`); the inner
+    one is a Gauss-Legendre rule in the HG quantile, substituted so that the square-root ends of
+    the fraction become smooth."""
+    th_i = np.arccos(np.clip(mu, -1.0, 1.0))[:, None]
+    th_t = np.arccos(np.clip(t, -1.0, 1.0))[None, :]
+    u_lo = hg_cdf(np.cos(np.minimum(th_t + th_i, 2.0 * np.pi - th_t - th_i)), gg)
+    u_hi = hg_cdf(np.cos(np.abs(th_t - th_i)), gg)
+    # the outer ranges: small Theta (u above u_hi) stays near the incidence, below t iff
+    # theta_i > theta_t; large Theta (u below u_lo) all below t iff theta_i + theta_t < pi
+    out = (th_i > th_t) * (1.0 - u_hi) + (th_i + th_t < np.pi) * u_lo
+    c = hg_quantile(u_lo[..., None] + (u_hi - u_lo)[..., None] * _PHASE_U, gg)  # (M, T, N)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = ((t[None, :, None] - mu[:, None, None] * c)
+             / (np.sqrt(1.0 - mu * mu)[:, None, None] * np.sqrt(np.maximum(1.0 - c * c, 0.0))))
+    frac = 1.0 - np.arccos(np.clip(np.nan_to_num(x, nan=0.0), -1.0, 1.0)) / np.pi
+    return out + (u_hi - u_lo) * (frac @ _PHASE_W)
+
+
 @bounded_cache(maxsize=128)
 def _phase(gg: float, n: float, g: Grid) -> tuple[np.ndarray, np.ndarray]:
     """Order-0 HG phase matrices of a region: (P_same, P_reverse) (out, in), the fractions of the
-    light scattered from a down ordinate that leave down / up (columns of the sum are 1)."""
+    light scattered from a down ordinate that leave down / up in each bin (columns of the sum
+    are 1): differences of :func:`_below` at the bins' edges in the leaving cosine, +-z_k for
+    the edges s_k (a bin's exact share, within ~1e-5 at ``N_PHASE`` nodes; negative rounding
+    of a tiny share is clipped and the column renormalised)."""
     mu = g.mu(n)
-    c = sample_hg(np.asarray(gg), (np.arange(N_HG) + 0.5) / N_HG)[None, :, None]  # to the beam
-    cos_phi = np.cos(np.pi * (np.arange(N_AZ) + 0.5) / N_AZ)[None, None, :]
-    z = (mu[:, None, None] * c + np.sqrt(1.0 - mu * mu)[:, None, None]
-         * np.sqrt(np.maximum(1.0 - c * c, 0.0)) * cos_phi).reshape(mu.size, -1)
-    s = _s_of(np.clip(np.abs(z), 0.0, 1.0), n)
-    down = (z > 0) / float(z.shape[1])
-    both = _deposit(g, mu.size, s, np.stack([down, 1.0 / z.shape[1] - down]))  # one binning
-    return both[0], both[1]
+    m = mu.size
+    z = np.sqrt(np.maximum(1.0 - np.square(g.edges[1:m] / n), 0.0))  # interior edges, descending
+    t = np.concatenate([z, [0.0], -z[::-1]])
+    cdf = np.concatenate([np.ones((m, 1)), _below(t, mu, gg), np.zeros((m, 1))], axis=1)
+    share = np.maximum(cdf[:, :-1] - cdf[:, 1:], 0.0)  # (in, 2m): down bins 0..m-1, up m-1..0
+    share /= share.sum(axis=1, keepdims=True)
+    return np.ascontiguousarray(share[:, :m].T), np.ascontiguousarray(share[:, m:][:, ::-1].T)
 
 
 #: Smallest optical depth of a thin slab of a channel that shares its slices with a thicker one:
