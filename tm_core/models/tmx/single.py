@@ -14,7 +14,8 @@ from tm_core.kernels.fresnel import fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA
 from tm_core.kernels.hg import sample_hg
 from tm_core.models import ordinates
-from tm_core.models.common import TINY, FgdFn
+from tm_core.models.common import FgdFn
+from tm_core.models.tmx import curves
 
 __all__ = [
     "MU_NODES",
@@ -29,9 +30,7 @@ __all__ = [
 ]
 
 #: Cosine nodes of the albedo curves on ``mu_grid()`` (dense at grazing).
-MU_NODES = 65
-#: VNDF uniforms per axis of the single-scattering quadrature on those nodes.
-N_U = 32
+MU_NODES = curves.MU_NODES
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
 _HEMI_MU = 0.5 * (_GL_X + 1.0)  # Gauss-Legendre nodes on (0, 1)
 _HEMI_W = 0.5 * _GL_W
@@ -43,16 +42,20 @@ def mu_grid() -> np.ndarray:
 
 
 @bounded_cache(maxsize=256)
-def _vndf_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`ordinates.vndf_scatter` on ``mu_grid()`` (``N_U`` uniforms per axis), shared by the
-    single-scattering albedos and the first-return statistics."""
-    return ordinates.vndf_scatter(mu_grid(), alpha, eta, n_u=N_U)
+def _computed(alpha: float, eta: float) -> np.ndarray:
+    """The four curves of :mod:`.curves` (4, MU_NODES) by their quadrature (where the table does
+    not serve them)."""
+    return curves.node_curves(alpha, eta)
 
 
 @bounded_cache(maxsize=256)
 def _ss_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
-    """(R_ss, T_ss) on ``mu_grid()`` (:func:`ordinates.ss_albedos`)."""
-    return ordinates.ss_albedos(_vndf_nodes(alpha, eta))
+    """(R_ss, T_ss) on ``mu_grid()``: the packaged table's (:func:`curves.lookup`), else their
+    quadrature (:func:`ordinates.ss_albedos`)."""
+    c = curves.lookup(alpha, eta)
+    if c is None:
+        c = _computed(alpha, eta)
+    return c[0], c[1]
 
 
 def hemispherical(values: np.ndarray) -> np.ndarray:
@@ -131,12 +134,13 @@ def return_statistics(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]
     """First return of light transmitted down by a rough coat and sent back up along the mirror
     of each refracted direction (a smooth base): per cosine node of ``mu_grid()``, the
     expectations over the single-scattering transmitted distribution of R_ss from below and of
-    R_ss in the escape cone."""
-    _, _, yt_z, w = _vndf_nodes(alpha, eta)
-    r_b, _ = ss_dielectric(yt_z, alpha, 1.0 / eta)
-    cone = yt_z > np.sqrt(max(1.0 - 1.0 / (eta * eta), 0.0))
-    den = np.maximum(w.sum(axis=1), TINY)
-    return (w * r_b).sum(1) / den, (w * r_b * cone).sum(1) / den
+    R_ss in the escape cone (:func:`curves.node_curves`; from the table for alpha >=
+    ``curves.RETURN_ALPHA_MIN``, below which they follow the critical-angle step of R_ss from
+    below too closely to interpolate)."""
+    c = curves.lookup(alpha, eta) if alpha >= curves.RETURN_ALPHA_MIN else None
+    if c is None:
+        c = _computed(alpha, eta)
+    return c[2], c[3]
 
 
 @bounded_cache(maxsize=64)
