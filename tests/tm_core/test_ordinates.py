@@ -392,8 +392,8 @@ def test_phase_matrix_split(gg, n):
     """Columns of P_same + P_reverse sum to 1; the reversed fraction of a collimated ordinate
     equals the exact value within 1e-5 (the azimuth exact, N_PHASE Gauss nodes in the HG
     quantile: measured 2.7e-6; the former 96 x 24 midpoint points were 3.9e-3 off) and
-    tm_core.models.tmx.normal_backscatter (512 quantiles, exact azimuth fraction, itself within
-    8e-4 of exact)."""
+    tm_core.models.tmx.normal_backscatter (the same fraction on its 65 cosine nodes, linearly
+    interpolated: within 1e-3, measured 5.1e-4 for g = 0.95)."""
     g = ordinates.grid((1.0, 1.5), 16)
     p_same, p_rev = ordinates._phase(gg, n, g)
     assert min(p_same.min(), p_rev.min()) >= 0.0
@@ -402,7 +402,7 @@ def test_phase_matrix_split(gg, n):
     exact = _exact_reversed(mu[::4], gg)
     np.testing.assert_allclose(p_rev.sum(0)[::4], exact, atol=1e-5)
     u, _ = tmx.normal_backscatter(mu, gg)
-    np.testing.assert_allclose(p_rev.sum(0), u, atol=5e-3)
+    np.testing.assert_allclose(p_rev.sum(0), u, atol=1e-3)
     if gg == 0.0:
         np.testing.assert_allclose(p_rev.sum(0), 0.5, atol=1e-13)
     # forward scattering keeps the light near its own ordinate: mean |cos| of the same-

@@ -225,12 +225,14 @@ def test_diffuse_base_message_names_the_model_and_what_works(model):
 
 
 def test_normal_backscatter_limits():
-    """Normal incidence: the exact HG back-hemisphere mass; grazing: one half."""
+    """Normal incidence: the exact HG back-hemisphere mass (to rounding: the azimuth is exact and
+    the mass outside the transition range is the HG CDF; the former 512-quantile rule was 2e-3
+    off); grazing: one half."""
     from tm_core.kernels.hg import backscatter_fraction_exact
 
     for g in (-0.5, 0.0, 0.6, 0.9):
         u, u_d = tmx.normal_backscatter(np.array([1.0, 0.0]), g)
-        assert abs(u[0] - backscatter_fraction_exact(g)) < 2e-3
+        assert abs(u[0] - backscatter_fraction_exact(g)) < 1e-12
         assert abs(u[1] - 0.5) < 1e-9
         assert min(0.5, u[0]) - 1e-9 <= u_d <= max(0.5, u[0]) + 1e-9
 

@@ -80,6 +80,7 @@ __all__ = [
     "grid",
     "partial_reflectances",
     "region_indices",
+    "scattered_below",
     "specular_albedos",
     "ss_albedos",
     "ss_curve",
@@ -485,7 +486,7 @@ _PHASE_U = 0.5 * (1.0 - np.cos(0.5 * np.pi * (_PX + 1.0)))
 _PHASE_W = 0.25 * np.pi * np.sin(0.5 * np.pi * (_PX + 1.0)) * _PW
 
 
-def _below(t: np.ndarray, mu: np.ndarray, gg: float) -> np.ndarray:
+def scattered_below(t: np.ndarray, mu: np.ndarray, gg: float) -> np.ndarray:
     """(M, T): the fraction of the light scattered (HG ``gg``) from a direction of cosine ``mu``
     (M,) to the axis whose cosine to the axis is at most each threshold ``t`` (T,).
 
@@ -515,14 +516,14 @@ def _below(t: np.ndarray, mu: np.ndarray, gg: float) -> np.ndarray:
 def _phase(gg: float, n: float, g: Grid) -> tuple[np.ndarray, np.ndarray]:
     """Order-0 HG phase matrices of a region: (P_same, P_reverse) (out, in), the fractions of the
     light scattered from a down ordinate that leave down / up in each bin (columns of the sum
-    are 1): differences of :func:`_below` at the bins' edges in the leaving cosine, +-z_k for
-    the edges s_k (a bin's exact share, within ~1e-5 at ``N_PHASE`` nodes; negative rounding
-    of a tiny share is clipped and the column renormalised)."""
+    are 1): differences of :func:`scattered_below` at the bins' edges in the leaving cosine,
+    +-z_k for the edges s_k (a bin's exact share, within ~1e-5 at ``N_PHASE`` nodes; negative
+    rounding of a tiny share is clipped and the column renormalised)."""
     mu = g.mu(n)
     m = mu.size
     z = np.sqrt(np.maximum(1.0 - np.square(g.edges[1:m] / n), 0.0))  # interior edges, descending
     t = np.concatenate([z, [0.0], -z[::-1]])
-    cdf = np.concatenate([np.ones((m, 1)), _below(t, mu, gg), np.zeros((m, 1))], axis=1)
+    cdf = np.concatenate([np.ones((m, 1)), scattered_below(t, mu, gg), np.zeros((m, 1))], axis=1)
     share = np.maximum(cdf[:, :-1] - cdf[:, 1:], 0.0)  # (in, 2m): down bins 0..m-1, up m-1..0
     share /= share.sum(axis=1, keepdims=True)
     return np.ascontiguousarray(share[:, :m].T), np.ascontiguousarray(share[:, m:][:, ::-1].T)
@@ -572,6 +573,12 @@ def _medium(sigma_s: tuple[float, ...], sigma_a: tuple[float, ...], gg: float, d
     eye = np.eye(m)
     if np.all(ss == 0.0):
         return np.zeros((ss.shape[0], m, m)), spec[:, None, :] * eye, spec
+    pairs = list(zip(sigma_s, sigma_a, strict=True))
+    distinct = list(dict.fromkeys(pairs))
+    if len(distinct) < len(pairs):  # channels with the same coefficients (a grey medium): once
+        one = _medium(tuple(x for x, _ in distinct), tuple(y for _, y in distinct), gg, d, n, g)
+        pick = [distinct.index(q) for q in pairs]
+        return one[0][pick], one[1][pick], one[2][pick]
     p_same, p_rev = _phase(gg, n, g)
     S = (ss / mu)[:, None, :]  # (C, 1, m): scales the input columns
     Sig = (st / mu)[:, None, :] * eye

@@ -12,7 +12,6 @@ import numpy as np
 from tm_core.cache import bounded_cache
 from tm_core.kernels.fresnel import fresnel_dielectric
 from tm_core.kernels.ggx import SMOOTH_ALPHA
-from tm_core.kernels.hg import sample_hg
 from tm_core.models import ordinates
 from tm_core.models.common import FgdFn
 from tm_core.models.tmx import curves
@@ -145,19 +144,12 @@ def return_statistics(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]
 
 @bounded_cache(maxsize=64)
 def _backscatter_table(g: float) -> tuple[np.ndarray, float]:
-    """u(mu) on ``mu_grid()`` and its mu-average (see :func:`normal_backscatter`)."""
-    n_xi = 512
-    xi = (np.arange(n_xi) + 0.5) / n_xi
-    c = sample_hg(np.asarray(g), xi)  # HG-distributed cosines to the beam, (X,)
-    mu = mu_grid()[:, None]
-    s = np.sqrt(np.maximum(1.0 - mu * mu, 0.0)) * np.sqrt(np.maximum(1.0 - c * c, 0.0))
-    # cos of the azimuth at which a scattered direction crosses the horizontal; s = 0 (a beam or
-    # a scattering direction along the normal): all or nothing, by the sign of mu c
-    cross = np.divide(mu * c, s, out=np.where(mu * c > 0, 2.0, -2.0) * np.ones_like(s), where=s > 0)
-    frac = np.arccos(np.clip(cross, -1.0, 1.0)) / np.pi  # azimuth fraction going upward
-    u = frac.mean(axis=1)
-    u_d = float(np.trapezoid(u, mu_grid()))
-    return u, u_d
+    """u(mu) on ``mu_grid()`` and its mu-average (see :func:`normal_backscatter`): the HG mass
+    scattered below the horizontal from a beam going down, :func:`ordinates.scattered_below` at
+    t = 0 (the azimuth exactly)."""
+    u = ordinates.scattered_below(np.zeros(1), mu_grid(), g)[:, 0]
+    u.setflags(write=False)
+    return u, float(np.trapezoid(u, mu_grid()))
 
 
 def normal_backscatter(mu: np.ndarray, g: float) -> tuple[np.ndarray, float]:
