@@ -5,7 +5,7 @@ Usage: ``.venv/bin/python scripts/make_interface_curves.py [--out PATH]``. Evalu
 ``curves.node_curves`` at every (alpha, eta) node of ``curves.grid_nodes()`` (on ``mu_grid()``
 for eta >= 1, on ``curves.lo_nodes(eta)`` below) and stores them as float32 (their quadrature is
 accurate to ~5e-4, float32 rounding adds < 1e-7). Deterministic: the same code gives the same
-bytes (fixed zip timestamps). About a minute of CPU.
+bytes (fixed zip timestamps). About 12 s of CPU.
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
+from tm_core.kernels import hg as hg_lib
 from tm_core.kernels.hg import (
     backscatter_fraction_exact,
     backscatter_fraction_fit,
@@ -132,3 +133,21 @@ def test_hg_to_ggx_exp_log_form_equals_pow_form():
     ref = hg.G_FIT_A0 * x ** (1.0 / hg.G_FIT_P)
     ref = np.clip(ref, 1e-4, 1.0)
     np.testing.assert_allclose(hg.hg_to_ggx(g), ref, rtol=1e-14, atol=0.0)
+
+
+@pytest.mark.parametrize("g", [-0.95, -1e-3, -5e-4, 0.0, 1e-9, 5e-4, 0.00099, 0.00101, 0.5, 0.95])
+def test_the_library_cdf_and_quantile_are_exact_at_every_g(g):
+    """hg.hg_cdf against the integral of the phase function (adaptive quadrature, and the local
+    closed form above where it does not cancel), hg.hg_quantile its inverse, both without a
+    branch at small |g| (the distribution is continuous in g: no jump at sample_hg's isotropic
+    threshold), and equal to sample_hg's map where that one is not isotropic."""
+    c = np.linspace(-1.0, 1.0, 201)
+    if abs(g) > 0.05:  # the closed form above cancels as g -> 0
+        np.testing.assert_allclose(hg_lib.hg_cdf(c, g), hg_cdf(c, g), rtol=0, atol=1e-13)
+    for x in (-0.5, 0.3, 0.9):
+        want = integrate.quad(lambda t: 2 * np.pi * hg_phase(t, g), -1, x)[0]
+        assert hg_lib.hg_cdf(x, g) == pytest.approx(want, abs=1e-12)
+    u = np.linspace(0.0, 1.0, 201)
+    np.testing.assert_allclose(hg_lib.hg_cdf(hg_lib.hg_quantile(u, g), g), u, rtol=0, atol=1e-12)
+    if abs(g) >= hg_lib.HG_ISOTROPIC:
+        np.testing.assert_allclose(hg_lib.hg_quantile(u, g), sample_hg(g, u), rtol=0, atol=1e-12)

@@ -302,12 +302,12 @@ def test_conductor_fresnel_at_nodes_matches_the_factor_per_point(ambient):
         assert ordinates._fresnel_nodes(eta, kappa) is not None
         for alpha in (0.01, 0.05, 0.3, 1.0):
             R, _ = ordinates._conductor.__wrapped__(alpha, eta, kappa, ambient, g)
-            yz, w = ordinates._conductor_scatter(mu, alpha, eta, kappa)
+            yz, w = ordinates._conductor_scatter_exact(mu, alpha, eta, kappa)
             per_point = ordinates._deposit(g, mu.size, ambient * np.sqrt(1 - yz * yz), w)
             np.testing.assert_allclose(R, per_point, rtol=0, atol=2e-5)
             np.testing.assert_allclose(R.sum(1), per_point.sum(1), rtol=0, atol=2e-5)
         for alpha in (0.001, 0.005):
-            _, w = ordinates._conductor_scatter(ordinates._CURVE_MU, alpha, eta, kappa)
+            _, w = ordinates._conductor_scatter_exact(ordinates._CURVE_MU, alpha, eta, kappa)
             np.testing.assert_allclose(ordinates._ss_conductor_curve.__wrapped__(alpha, eta, kappa),
                                        w.sum(-1), rtol=0, atol=2e-5)
 
@@ -319,7 +319,7 @@ def test_a_weak_absorber_keeps_the_fresnel_factor_per_point():
     assert ordinates._fresnel_nodes(eta, kappa) is None
     g = ordinates.grid((1.0,), 16)
     R, _ = ordinates._conductor.__wrapped__(0.2, eta, kappa, 1.0, g)
-    yz, w = ordinates._conductor_scatter(g.mu(1.0), 0.2, eta, kappa)
+    yz, w = ordinates._conductor_scatter_exact(g.mu(1.0), 0.2, eta, kappa)
     np.testing.assert_array_equal(R, ordinates._deposit(g, 16, np.sqrt(1 - yz * yz), w))
 
 
@@ -421,9 +421,52 @@ def test_isotropic_phase_moments(n):
     g = ordinates.grid((1.0, 1.5), 16)
     p_same, p_rev = ordinates._phase(0.0, n, g)
     mu = g.mu(n)
-    for p in (1, 2):
+    for p in (1, 2, 3):
         for P in (p_same, p_rev):
             np.testing.assert_allclose(mu ** p @ P, 1.0 / (2 * (p + 1)), rtol=2e-3)
+
+
+@pytest.mark.parametrize("gg", [-0.95, -0.3, 5e-4, 0.6, 0.99])
+def test_scattered_below_is_the_hg_mass_below_each_cosine(gg):
+    """ordinates.scattered_below(t, mu, g) against an adaptive quadrature over the scattering
+    cosine of the exact azimuth fraction below t (independent of its range splitting and Gauss
+    rule): within 2e-5 (measured 2.9e-6) for thresholds across [-1, 1] and cosines from grazing to
+    normal."""
+    mu = np.array([1e-3, 0.2, 0.55, 0.9, 1.0 - 1e-9])
+    t = np.array([-0.999, -0.6, -0.1, 0.0, 0.25, 0.7, 0.97])
+    got = ordinates.scattered_below(t, mu, gg)
+    for i, m in enumerate(mu):
+        sm = np.sqrt(1 - m * m)
+        for j, x in enumerate(t):
+            def f(c, m=m, sm=sm, x=x):
+                sc = np.sqrt(max(1 - c * c, 0.0))
+                if sm * sc == 0:
+                    frac = 1.0 if m * c <= x else 0.0
+                else:
+                    frac = 1.0 - np.arccos(np.clip((x - m * c) / (sm * sc), -1, 1)) / np.pi
+                return 2 * np.pi * hg_phase(c, gg) * frac
+            # the fraction's kinks: the scattering cosines cos(theta_t -+ theta_i)
+            th_i, th_t = np.arccos(m), np.arccos(x)
+            pts = sorted({float(np.cos(th_t - th_i)), float(np.cos(th_t + th_i)), 0.0})
+            want = integrate.quad(f, -1, 1, points=pts, limit=400, epsabs=1e-12)[0]
+            assert got[i, j] == pytest.approx(want, abs=2e-5), (m, x)
+
+
+@pytest.mark.parametrize("breaks", [(1.0,), (1.0, 1.5), (1.0, 1.33, 1.5, 2.0)])
+def test_phase_matrix_shares_need_no_clipping(breaks):
+    """The bin shares are differences of separately integrated fractions: they come out >= 0
+    (to 1e-9) on their own, so the clip in _phase changes nothing (a negative share would be a
+    bug there, not rounding)."""
+    g = ordinates.grid(breaks, 16)
+    for n in breaks:
+        mu = g.mu(n)
+        m = mu.size
+        z = np.sqrt(np.maximum(1.0 - np.square(g.edges[1:m] / n), 0.0))
+        t = np.concatenate([z, [0.0], -z[::-1]])
+        for gg in (-0.9, 0.0, 0.5, 0.95, 0.999):
+            cdf = np.concatenate([np.ones((m, 1)), ordinates.scattered_below(t, mu, gg),
+                                  np.zeros((m, 1))], axis=1)
+            assert np.diff(cdf, axis=1).max() <= 1e-9, (breaks, n, gg)
 
 
 @pytest.mark.parametrize("n", [1.0, 1.5])

@@ -33,8 +33,8 @@ G_FIT_A0 = 0.5
 G_FIT_P = 1.3
 #: alpha(g) floors g here: every g <= 0.2 maps to alpha = 1.
 G_FLOOR = 0.2
-#: Below this |g| the phase function is sampled (and its CDF taken) as isotropic: the inversion
-#: of the general form is 0/0 at g = 0.
+#: Below this |g| :func:`sample_hg` samples the phase function as isotropic: its inversion is 0/0
+#: at g = 0. (:func:`hg_cdf` and :func:`hg_quantile` are exact at every g.)
 HG_ISOTROPIC = 1e-3
 
 
@@ -57,23 +57,25 @@ def sample_hg(g: np.ndarray | float, u: np.ndarray) -> np.ndarray:
 
 
 def hg_cdf(cos_theta: np.ndarray, g: float) -> np.ndarray:
-    """P(cos <= ``cos_theta``) of the HG scattering cosine (isotropic for |g| < HG_ISOTROPIC),
-    in a form without cancellation as g -> 0: (1 - g)(1 + c) / ((1 + g + s) s),
-    s = sqrt(1 + g^2 - 2 g c)."""
+    """P(cos <= ``cos_theta``) of the HG scattering cosine, in a form without cancellation at any
+    g (g = 0 included): (1 - g)(1 + c) / ((1 + g + s) s), s = sqrt(1 + g^2 - 2 g c)."""
     c = np.asarray(cos_theta, dtype=float)
-    if abs(g) < HG_ISOTROPIC:
-        return np.clip(0.5 * (1.0 + c), 0.0, 1.0)
     s = np.sqrt(np.maximum(1.0 + g * g - 2.0 * g * c, 0.0))
-    return np.clip((1.0 - g) * (1.0 + c) / ((1.0 + g + s) * s), 0.0, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (1.0 - g) * (1.0 + c) / ((1.0 + g + s) * s)
+    return np.clip(np.nan_to_num(u, nan=1.0), 0.0, 1.0)
 
 
 def hg_quantile(u: np.ndarray, g: float) -> np.ndarray:
-    """The inverse of :func:`hg_cdf`: :func:`sample_hg`'s map for |g| >= HG_ISOTROPIC (whose
-    isotropic branch runs the other way, 1 - 2u, which samples the same distribution)."""
+    """The inverse of :func:`hg_cdf`, without cancellation at any g:
+    c = (2u(1 - g)(1 + g^2) + 2g u^2 (1 + g^2) - (1 - g)^2) / (1 - g + 2gu)^2 (the same map as
+    :func:`sample_hg` for |g| >= HG_ISOTROPIC, to ~1e-13; sample_hg, which the Monte Carlo
+    reference uses, is isotropic below)."""
     u = np.asarray(u, dtype=float)
-    if abs(g) < HG_ISOTROPIC:
-        return np.clip(2.0 * u - 1.0, -1.0, 1.0)
-    return sample_hg(np.asarray(g, dtype=float), u)
+    a = 1.0 + g * g
+    d = 1.0 - g + 2.0 * g * u
+    return np.clip((2.0 * u * (1.0 - g) * a + 2.0 * g * u * u * a - (1.0 - g) ** 2) / (d * d),
+                   -1.0, 1.0)
 
 
 def ggx_to_hg(alpha: np.ndarray) -> np.ndarray:

@@ -34,12 +34,14 @@ Components (each from both sides where light can arrive, in the microfacet conve
   arrival side, F(x.h) G1 of the leaving direction, uncorrelated Smith), integrated by a
   deterministic quadrature of the VNDF sampler's uniforms and binned by outgoing s;
   ``microfacet="conserving"`` rescales the transmission so that R + T = 1 per bin (TM6's 1 - FGD);
-* medium: the order-0 HG phase matrix (deterministic quadrature over HG quantiles and azimuth,
-  binned), the generator G = [[-S_t + P S_s, P' S_s], [-P' S_s, S_t - P S_s]] (S = sigma / mu per
-  bin) exponentiated over a thin slab and doubled to the thickness (adding of identical slabs,
-  no overflow at any optical depth);
+* medium: the order-0 HG phase matrix (each bin's share: the azimuth integrated exactly, a
+  Gauss rule in the HG quantile, :func:`scattered_below`), the generator
+  G = [[-S_t + P S_s, P' S_s], [-P' S_s, S_t - P S_s]] (S = sigma / mu per bin) exponentiated
+  over a thin slab and doubled to the thickness (adding of identical slabs, no overflow at any
+  optical depth);
 * conductor base: diagonal exact Fresnel (smooth), diagonal single-scattering albedo
-  (near-smooth) or single-scattering GGX (rough).
+  (near-smooth) or single-scattering GGX (rough; the Fresnel factor interpolated from nodes of
+  wi.h, ``N_FRESNEL``).
 
 The incident light is a collimated beam at s0 = n0 sin(theta_i), which is generally not an
 ordinate. It is carried exactly, as a *beam* (a flux with its own direction), through smooth
@@ -321,11 +323,8 @@ def ss_curve(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
 def _ss_conductor_curve(alpha: float, eta: tuple[float, ...],
                         kappa: tuple[float, ...]) -> np.ndarray:
     """Single-scattering albedo (C, M) of a rough conductor on ``_CURVE_MU``."""
-    f = _fresnel_nodes(eta, kappa)
-    if f is None:
-        _, fr_g1 = _conductor_scatter(_CURVE_MU, alpha, eta, kappa)
-        return fr_g1.sum(axis=-1)
-    return f @ _curve_geometry(alpha).T
+    _, fr_g1 = _conductor_scatter(_CURVE_MU, alpha, eta, kappa)
+    return fr_g1.sum(axis=-1)
 
 
 def specular_albedos(kind: str, alpha: float, eta, kappa, mu: np.ndarray, microfacet: str):
@@ -386,34 +385,15 @@ def _interface(alpha: float, n_a: float, n_b: float, g: Grid, microfacet: str):
     return scattered, scattered
 
 
-def _conductor_terms(mu: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The index-free part of a rough conductor's single scattering for cosines ``mu`` (M,): the
-    leaving |cos| (M, Q), the weights G1 q (M, Q) (quadrature weights included) and wi.h (M, Q)."""
-    wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
-    yz = 2.0 * c * h[..., 2] - wi[..., 2]
-    g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), np.asarray(alpha)), 0.0)
-    return np.clip(yz, 0.0, 1.0), g1 * q, c
-
-
-def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
-    """Single-scattering rough conductor: leaving |cos| (M, Q) and weights F G1 (C, M, Q)
-    (quadrature weights included) for cosines ``mu`` (M,), the Fresnel factor at every point."""
-    e, k = np.asarray(eta)[:, None, None], np.asarray(kappa)[:, None, None]
-    yz, g1q, c = _conductor_terms(mu, alpha)
-    # the real-arithmetic Fresnel (equal to the complex form to a few 1e-16), per channel
-    return yz, fresnel_conductor_real(c[None], e, k) * g1q[None]
-
-
-#: A conductor's Fresnel factor depends on wi.h only. Its quadrature points' weights G1 q are
-#: therefore spread over ``N_FRESNEL`` nodes of wi.h (even in sqrt(wi.h), which follows the
-#: factor's fast change at grazing; linear weights between the two nodes around each point),
-#: once per roughness and grid, and the factor is evaluated at the nodes only: one product per
-#: index instead of a Fresnel factor per point and channel (5x less work for a rough base). It
-#: is used where the factor's largest second difference over the nodes is at most
+#: A conductor's Fresnel factor depends on wi.h only, and the quadrature has a point per
+#: (ordinate, uniform) for every channel: the factor is evaluated at ``N_FRESNEL`` nodes of wi.h
+#: (even in sqrt(wi.h), which follows its fast change at grazing) per channel and interpolated
+#: linearly to the points, where its largest second difference over the nodes is at most
 #: ``FRESNEL_D2_MAX`` (the interpolation error is about an eighth of it: <= 2.6e-5 for every
-#: preset metal under any ambient index from 1 to 2, where the largest is 2.1e-4, chromium under
-#: air); weak absorbers with a near-critical kink (kappa ~ 0, eta < 1) keep the Fresnel factor
-#: per point.
+#: preset metal under any ambient index from 1 to 2, whose largest is 2.1e-4, chromium under air);
+#: weak absorbers with a near-critical kink (kappa ~ 0, eta < 1) keep the factor per point. Two
+#: gathers per point and channel instead of the real-arithmetic Fresnel factor: a near-smooth
+#: conductor's 129-node albedo curve (129 x 800 points, 3 channels) costs half as much.
 N_FRESNEL = 257
 FRESNEL_D2_MAX = 8e-4
 _FRESNEL_U = np.linspace(0.0, 1.0, N_FRESNEL)
@@ -427,54 +407,50 @@ def _fresnel_nodes(eta: tuple[float, ...], kappa: tuple[float, ...]) -> np.ndarr
     return f if float(np.max(np.abs(np.diff(f, 2, axis=-1)))) <= FRESNEL_D2_MAX else None
 
 
-def _spread(cells: np.ndarray, c: np.ndarray, w: np.ndarray, n_cells: int) -> np.ndarray:
-    """(n_cells, N_FRESNEL): weights ``w`` of points in cells ``cells`` (ints < n_cells), each
-    split between the two Fresnel nodes around its wi.h = ``c`` (linear in sqrt(c))."""
+def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
+    """Single-scattering rough conductor: leaving |cos| (M, Q) and weights F G1 (C, M, Q)
+    (quadrature weights included) for cosines ``mu`` (M,); the Fresnel factor interpolated from
+    ``N_FRESNEL`` nodes where that is within tolerance (:func:`_fresnel_nodes`), else per point
+    (:func:`_conductor_scatter_exact`)."""
+    f = _fresnel_nodes(tuple(map(float, eta)), tuple(map(float, kappa)))
+    if f is None:
+        return _conductor_scatter_exact(mu, alpha, eta, kappa)
+    wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
+    yz, g1q = _conductor_terms(wi, h, c, q, alpha)
     t = np.sqrt(c) * (N_FRESNEL - 1)
     k = np.minimum(t.astype(np.intp), N_FRESNEL - 2)
     frac = t - k
-    idx = (cells * N_FRESNEL + k).ravel()
-    size = n_cells * N_FRESNEL
-    out = np.bincount(idx, weights=(w * (1.0 - frac)).ravel(), minlength=size)
-    out += np.bincount(idx + 1, weights=(w * frac).ravel(), minlength=size)
-    return out.reshape(n_cells, N_FRESNEL)
+    return yz, (f[:, k] * (1.0 - frac) + f[:, k + 1] * frac) * g1q[None]
 
 
-@bounded_cache(maxsize=32)
-def _conductor_geometry(alpha: float, n_a: float, g: Grid) -> np.ndarray:
-    """(m * m, N_FRESNEL): a rough conductor's reflection weights on the grid (leaving ordinate
-    major, incident minor) spread over the Fresnel nodes; R = this @ F(nodes)."""
-    mu = g.mu(n_a)
-    yz, g1q, c = _conductor_terms(mu, alpha)
-    m = mu.size
-    cells = _bins(g, m, _s_of(yz, n_a)) * m + np.arange(m)[:, None]
-    return _spread(cells, c, g1q, m * m)
+def _conductor_scatter_exact(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
+    """:func:`_conductor_scatter` with the Fresnel factor at every point and channel."""
+    e, k = np.asarray(eta)[:, None, None], np.asarray(kappa)[:, None, None]
+    wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
+    yz, g1q = _conductor_terms(wi, h, c, q, alpha)
+    # the real-arithmetic Fresnel (equal to the complex form to a few 1e-16), per channel
+    return yz, fresnel_conductor_real(c[None], e, k) * g1q[None]
 
 
-@bounded_cache(maxsize=32)
-def _curve_geometry(alpha: float) -> np.ndarray:
-    """(M, N_FRESNEL): a rough conductor's albedo weights on ``_CURVE_MU`` spread over the
-    Fresnel nodes; the albedo curve = F(nodes) @ this.T."""
-    _, g1q, c = _conductor_terms(_CURVE_MU, alpha)
-    return _spread(np.broadcast_to(np.arange(_CURVE_MU.size)[:, None], c.shape), c, g1q,
-                   _CURVE_MU.size)
+def _conductor_terms(wi: np.ndarray, h: np.ndarray, c: np.ndarray, q: np.ndarray,
+                     alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """The index-free part of a rough conductor's single scattering from the visible normals:
+    the leaving |cos| (M, Q) and the weights G1 q (M, Q) (quadrature weights included)."""
+    yz = 2.0 * c * h[..., 2] - wi[..., 2]
+    g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), np.asarray(alpha)), 0.0)
+    return np.clip(yz, 0.0, 1.0), g1 * q
 
 
 @bounded_cache(maxsize=256)
 def _conductor(alpha: float, eta: tuple[float, ...], kappa: tuple[float, ...], n_a: float, g: Grid):
     """Grid reflection matrix (C, out, in) of the conductor base and its scattered part."""
     mu = g.mu(n_a)
-    m = mu.size
     if alpha < NEAR_SMOOTH_ALPHA:
         r, _ = specular_albedos("conductor", alpha, eta, kappa, mu, "ss")
-        R = r[:, None, :] * np.eye(m)
+        R = r[:, None, :] * np.eye(mu.size)
         return R, np.zeros_like(R)
-    f = _fresnel_nodes(eta, kappa)
-    if f is None:
-        yz, w = _conductor_scatter(mu, alpha, eta, kappa)
-        R = _deposit(g, m, _s_of(yz, n_a), w)
-    else:
-        R = np.ascontiguousarray((_conductor_geometry(alpha, n_a, g) @ f.T).T).reshape(-1, m, m)
+    yz, w = _conductor_scatter(mu, alpha, eta, kappa)
+    R = _deposit(g, mu.size, _s_of(yz, n_a), w)
     return R, R
 
 

@@ -11,18 +11,22 @@ on the cosine nodes of ``single.mu_grid()``, four curves (``CURVES``):
 
 :func:`node_curves` is the one definition of these curves. The generator
 (``scripts/make_interface_curves.py``) evaluates it at the nodes of a grid over
-``ALPHA_RANGE`` (log-uniform, ``N_ALPHA``) and eta in [``ETA_LO``, ``ETA_HI``] (log-uniform on
-each side of 1, ``N_ETA`` nodes each) and packages it; :func:`lookup` blends the four nodes
-around a query bilinearly (log alpha, log eta). For eta >= 1 a node's curves are stored on
-``mu_grid()`` itself. For eta < 1 (light from the denser side) they have a kink at the critical
-cosine mu_c = sqrt(1 - eta^2), which moves with eta: they are stored on ``N_LO`` nodes placed
-relative to it (:func:`lo_nodes`: mu_c in the middle, crowded on both sides of it), blended at
-equal relative position, and resampled onto ``mu_grid()`` at the query's own mu_c. Outside the
-grid's range the caller computes the curves (:func:`node_curves`).
+``ALPHA_RANGE`` (log-uniform, ``N_ALPHA``) and eta in [``ETA_LO``, ``ETA_HI``] (log-uniform in
+|eta - 1| on each side of 1, ``N_ETA`` nodes each) and packages it; :func:`lookup` interpolates
+the 4 x 4 nodes around a query cubically (in log alpha and log |eta - 1|). For eta >= 1 a
+node's curves are stored on ``mu_grid()`` itself. For eta < 1 (light from the denser side)
+they have a kink at the critical cosine mu_c = sqrt(1 - eta^2), which moves with eta: they are
+stored on ``N_LO`` nodes placed relative to it (:func:`lo_nodes`: mu_c in the middle, crowded
+on both sides of it), interpolated at equal relative position, and resampled onto
+``mu_grid()`` at the query's own mu_c. Outside the grid's range, within ``ETA_GAP`` of
+eta = 1 and for eta < 1 below ``LO_ALPHA_MIN`` it returns None and the caller computes the
+curves (:func:`node_curves`); the return statistics are read for eta > 1 only (where the class
+model uses them) and alpha >= ``RETURN_ALPHA_MIN`` (``single.return_statistics``).
 """
 
 from __future__ import annotations
 
+import warnings
 from functools import cache
 from importlib import resources
 
@@ -38,6 +42,8 @@ __all__ = [
     "ETA_GAP",
     "ETA_HI",
     "ETA_LO",
+    "LO_ALPHA_MIN",
+    "MU_NODES",
     "N_ALPHA",
     "N_ETA",
     "N_LO",
@@ -61,6 +67,11 @@ ALPHA_RANGE = (SMOOTH_ALPHA, 1.0)
 #: R_ss from below, and they change faster with alpha and eta than the grid resolves (measured
 #: interpolation errors up to 0.04 at alpha 0.02-0.05, 0.4 below; from 0.05 <= 0.011).
 RETURN_ALPHA_MIN = 0.05
+#: Below this roughness the table does not serve eta < 1 (light from the denser side): the
+#: near-step of R_ss and T_ss at the critical cosine is then narrower than the nodes follow
+#: (measured within +-0.05 of mu_c: 0.021 off at alpha < 3e-3, 0.010 at 0.01-0.02, <= 0.0067
+#: from 0.02, where the 32-uniform rule's own error is of that size).
+LO_ALPHA_MIN = 0.02
 N_ALPHA = 33
 ETA_LO, ETA_HI = 0.4, 2.5
 #: The table leaves out |eta - 1| < ETA_GAP: at eta = 1 there is no interface (F = 0) while just
@@ -117,6 +128,9 @@ def _table() -> dict[str, np.ndarray] | None:
         with resources.as_file(ref) as path, np.load(path) as data:
             return {k: np.asarray(data[k], dtype=float) for k in ("lo", "hi")}
     except FileNotFoundError:
+        warnings.warn(f"tm_core/models/tmx/data/{TABLE_FILE} is missing: tmx computes every "
+                      "curve (slower first calls); regenerate it with "
+                      "scripts/make_interface_curves.py", RuntimeWarning, stacklevel=2)
         return None
 
 
@@ -138,14 +152,18 @@ def lookup(alpha: float, eta: float) -> np.ndarray | None:
     tab = _table()
     gap = abs(eta - 1.0)
     if (tab is None or not ALPHA_RANGE[0] <= alpha <= ALPHA_RANGE[1]
-            or not ETA_LO <= eta <= ETA_HI or gap < ETA_GAP):
+            or not ETA_LO <= eta <= ETA_HI or gap < ETA_GAP
+            or (eta < 1.0 and alpha < LO_ALPHA_MIN)):
         return None
     i, wa = _stencil(alpha, ALPHA_RANGE[0], ALPHA_RANGE[1], N_ALPHA)
     side = "lo" if eta < 1.0 else "hi"
     j, we = _stencil(gap, ETA_GAP, 1.0 - ETA_LO if side == "lo" else ETA_HI - 1.0, N_ETA)
     out = np.einsum("a,e,aecm->cm", wa, we, tab[side][i:i + 4, j:j + 4])
-    if side == "hi":
-        return out
-    mu = lo_nodes(eta)
-    grid = _mu_grid()
-    return np.stack([np.interp(grid, mu, v) for v in out])
+    if side == "lo":
+        mu = lo_nodes(eta)
+        out = np.stack([np.interp(_mu_grid(), mu, v) for v in out])
+    # the cubic may overshoot by ~1e-4 where a curve bends sharply: keep the definition's bounds
+    # (R, T >= 0, R + T <= 1, the statistics in [0, 1])
+    out = np.clip(out, 0.0, 1.0)
+    out[1] = np.minimum(out[1], 1.0 - out[0])
+    return out

@@ -133,10 +133,12 @@ def return_statistics(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]
     """First return of light transmitted down by a rough coat and sent back up along the mirror
     of each refracted direction (a smooth base): per cosine node of ``mu_grid()``, the
     expectations over the single-scattering transmitted distribution of R_ss from below and of
-    R_ss in the escape cone (:func:`curves.node_curves`; from the table for alpha >=
-    ``curves.RETURN_ALPHA_MIN``, below which they follow the critical-angle step of R_ss from
-    below too closely to interpolate)."""
-    c = curves.lookup(alpha, eta) if alpha >= curves.RETURN_ALPHA_MIN else None
+    R_ss in the escape cone (:func:`curves.node_curves`; from the table for eta > 1, where the
+    class model uses them, and alpha >= ``curves.RETURN_ALPHA_MIN``, below which they follow the
+    critical-angle step of R_ss from below too closely to interpolate; for eta < 1 the table's
+    are not checked: where T_ss vanishes they are 0 by the TINY floor and the cubic blends that
+    with their neighbours)."""
+    c = curves.lookup(alpha, eta) if alpha >= curves.RETURN_ALPHA_MIN and eta > 1.0 else None
     if c is None:
         c = _computed(alpha, eta)
     return c[2], c[3]
