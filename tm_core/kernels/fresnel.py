@@ -39,10 +39,14 @@ def fresnel_dielectric(cos_i: np.ndarray, eta: np.ndarray) -> np.ndarray:
     eta = np.asarray(eta, dtype=float)
     sin2_t = (1.0 - cos_i * cos_i) / (eta * eta)
     cos_t = np.sqrt(np.maximum(1.0 - sin2_t, 0.0))
+    ec, ei = eta * cos_t, eta * cos_i
     with np.errstate(divide="ignore", invalid="ignore"):
-        rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t)
-        rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t)
+        rs = (cos_i - ec) / (cos_i + ec)
+        rp = (ei - cos_t) / (ei + cos_t)
         f = 0.5 * (rs * rs + rp * rp)
+    if eta.ndim == 0 and eta > 1.0:
+        # into a denser side: no total reflection (sin2_t < 1) and cos_t > 0, so no 0/0
+        return f
     # eta = 1 is no interface (F = 0), also at grazing incidence where the formula is 0/0.
     return np.where(eta == 1.0, 0.0, np.where(sin2_t >= 1.0, 1.0, _nan_to_one(f)))
 
