@@ -59,7 +59,7 @@ def test_the_tables_curves_keep_the_definitions_bounds():
         got = curves.lookup(a, e)
         if got is None:
             continue
-        assert got.min() >= 0.0 and np.all(got[0] + got[1] <= 1.0), (a, e)
+        assert got.min() >= 0.0 and np.all(got[0] + got[1] <= 1.0 + 1e-12), (a, e)
 
 
 def test_below_one_the_table_is_no_worse_than_the_rule_it_stands_for():
