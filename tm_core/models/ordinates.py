@@ -391,9 +391,9 @@ def _interface(alpha: float, n_a: float, n_b: float, g: Grid, microfacet: str):
 #: linearly to the points, where its largest second difference over the nodes is at most
 #: ``FRESNEL_D2_MAX`` (the interpolation error is about an eighth of it: <= 2.6e-5 for every
 #: preset metal under any ambient index from 1 to 2, whose largest is 2.1e-4, chromium under air);
-#: weak absorbers with a near-critical kink (kappa ~ 0, eta < 1) keep the factor per point. Two
-#: gathers per point and channel instead of the real-arithmetic Fresnel factor: a near-smooth
-#: conductor's 129-node albedo curve (129 x 800 points, 3 channels) costs half as much.
+#: weak absorbers with a near-critical kink (kappa ~ 0, eta < 1) keep the factor per point. A
+#: linear interpolation per point and channel costs a fifth of the real-arithmetic Fresnel
+#: factor there (0.8 against 4.1 ms on a rough base's 32 x 800 points, 3 channels).
 N_FRESNEL = 257
 FRESNEL_D2_MAX = 8e-4
 _FRESNEL_U = np.linspace(0.0, 1.0, N_FRESNEL)
@@ -417,10 +417,8 @@ def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
         return _conductor_scatter_exact(mu, alpha, eta, kappa)
     wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
     yz, g1q = _conductor_terms(wi, h, c, q, alpha)
-    t = np.sqrt(c) * (N_FRESNEL - 1)
-    k = np.minimum(t.astype(np.intp), N_FRESNEL - 2)
-    frac = t - k
-    return yz, (f[:, k] * (1.0 - frac) + f[:, k + 1] * frac) * g1q[None]
+    u = np.sqrt(c)  # the nodes' coordinate
+    return yz, np.stack([np.interp(u, _FRESNEL_U, fc) for fc in f]) * g1q[None]
 
 
 def _conductor_scatter_exact(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
