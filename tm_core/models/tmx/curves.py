@@ -65,7 +65,8 @@ ALPHA_RANGE = (SMOOTH_ALPHA, 1.0)
 #: Below this roughness the table serves R_ss and T_ss but not the return statistics ``e``,
 #: ``c``: for a nearly smooth coat the transmitted light lands on the critical-angle step of
 #: R_ss from below, and they change faster with alpha and eta than the grid resolves (measured
-#: interpolation errors up to 0.04 at alpha 0.02-0.05, 0.4 below; from 0.05 <= 0.011).
+#: interpolation errors up to 0.04 at alpha 0.02-0.05, 0.4 below; from 0.05 <= 0.0126 over 1500
+#: random points, eta > 1).
 RETURN_ALPHA_MIN = 0.05
 #: Below this roughness the table does not serve eta < 1 (light from the denser side): the
 #: near-step of R_ss and T_ss at the critical cosine is then narrower than the nodes follow
