@@ -277,3 +277,18 @@ def test_tm_core_imports_no_io_frameworks():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_a_default_call_does_not_import_scipy_optimize():
+    """scipy.optimize takes ~0.4 s to import (most of a one-shot CLI call's start-up): only the
+    off-by-default fit of tmx's lobes (Features(fit=True)) needs it, and imports it there. A
+    first tmx call in a new process must not load it."""
+    code = (
+        "import sys, numpy as np, tm_core;"
+        "from tm_core.stack import Stack, Dielectric, Medium, Conductor;"
+        "s = Stack((Dielectric(1.5, 0.1), Medium(1.0, 1.0, 0.0, 0.5), Conductor(0.2, 3.0, 0.2)));"
+        "tm_core.lobes(s, np.array([0.5]));"
+        "print('scipy.optimize' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

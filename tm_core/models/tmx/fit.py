@@ -20,7 +20,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import nnls
 
 from tm_core.cache import bounded_cache
 from tm_core.kernels.ggx import ALPHA_MIN, SMOOTH_ALPHA
@@ -118,6 +117,10 @@ def fit_nodes(stack: Stack) -> FitNodes:
     below_nodes = R[:, -1] - (R[:, c0] if kept else 0.0)  # (M, C)
     delta = _specular_below(stack, c0, kept, mu_nodes) if not rough_top else 0 * below_nodes
     wo, _, weight = _hemisphere()
+    # imported here: scipy.optimize takes ~0.4 s to import, which every process that loads tmx
+    # (the default model) paid while this option is off by default
+    from scipy.optimize import nnls
+
     centre, alpha = _basis()
     share = np.zeros((FIT_THETA_DEG.size, centre.size, n_ch))
     sqrt_w = np.sqrt(weight)
