@@ -42,14 +42,16 @@ def build() -> dict[str, np.ndarray]:
 
 
 def write(arrays: dict[str, np.ndarray], path: Path) -> None:
-    """An .npz with fixed timestamps (byte-identical across runs), written atomically."""
+    """An .npz with fixed timestamps (byte-identical across runs), written atomically. Stored
+    uncompressed: 2.8 MB instead of 2.0, but a new process reads it in ~2 ms instead of ~11
+    (deflate's decompression cost more than the quadratures the table saves on one call)."""
     tmp = path.with_suffix(".tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
         for name in sorted(arrays):
             buf = io.BytesIO()
             np.save(buf, arrays[name], allow_pickle=False)
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(2026, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
+            info.compress_type = zipfile.ZIP_STORED
             zf.writestr(info, buf.getvalue())
     tmp.replace(path)
 
