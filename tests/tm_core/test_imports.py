@@ -268,27 +268,27 @@ def test_the_checker_catches_what_it_should():
     assert list(private_uses(inside)) == []
 
 
+def _printed_by(code: str) -> str:
+    """What ``code`` prints when run in a new Python process (its modules loaded from scratch)."""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return out.stdout.strip()
+
+
 def test_tm_core_imports_no_io_frameworks():
-    code = (
+    assert _printed_by(
         "import sys, tm_core, tm_core.api, tm_core.stack;"
         "bad = [m for m in ('pydantic', 'pxr', 'MaterialX', 'fastapi', 'uvicorn', 'matplotlib')"
         " if m in sys.modules];"
-        "print(','.join(bad))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == ""
+        "print(','.join(bad))") == ""
 
 
 def test_a_default_call_does_not_import_scipy_optimize():
     """scipy.optimize takes ~0.4 s to import (most of a one-shot CLI call's start-up): only the
     off-by-default fit of tmx's lobes (Features(fit=True)) needs it, and imports it there. A
     first tmx call in a new process must not load it."""
-    code = (
+    assert _printed_by(
         "import sys, numpy as np, tm_core;"
         "from tm_core.stack import Stack, Dielectric, Medium, Conductor;"
         "s = Stack((Dielectric(1.5, 0.1), Medium(1.0, 1.0, 0.0, 0.5), Conductor(0.2, 3.0, 0.2)));"
         "tm_core.lobes(s, np.array([0.5]));"
-        "print('scipy.optimize' in sys.modules)"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+        "print('scipy.optimize' in sys.modules)") == "False"
