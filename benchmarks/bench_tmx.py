@@ -444,8 +444,9 @@ def _first_calls(stacks: dict, repeat: int, say: Say) -> dict:
             f"{'met' if ok_max else 'MISSED'}")
         if not v3["met"]:
             say("    why: the per-parameter-set quadratures (each rough interface's and base's "
-                "VNDF quadrature, each medium's HG phase matrices, the class model's curves) are "
-                "computed for every new stack; with them kept the call is the 'kept' column")
+                "VNDF quadrature on the ordinates, each medium's phase matrices and slab; the "
+                "class model's curves come from a packaged table) are computed for every new "
+                "stack; with them kept the call is the 'kept' column")
     return {"stacks": res, "summary": verdict}
 
 

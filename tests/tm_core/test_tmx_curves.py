@@ -62,7 +62,7 @@ def test_the_tables_curves_keep_the_definitions_bounds():
         assert got.min() >= 0.0 and np.all(got[0] + got[1] <= 1.0 + 1e-12), (a, e)
 
 
-def test_below_one_the_table_is_no_worse_than_the_rule_it_stands_for():
+def test_below_one_the_table_is_as_far_from_a_finer_rule_as_the_rule_it_stands_for():
     """eta < 1 (light from the denser side), alpha >= LO_ALPHA_MIN: against a rule of 160
     uniforms per axis, away from the critical cosine (+-0.05) and from grazing (mu > 0.01), the
     table's R_ss, T_ss are within 0.012 and within the N_U = 32 rule's own error + 2e-3 (over 60

@@ -48,10 +48,16 @@ def _computed(alpha: float, eta: float) -> np.ndarray:
 
 
 @bounded_cache(maxsize=256)
+def _looked_up(alpha: float, eta: float) -> np.ndarray | None:
+    """:func:`curves.lookup`, once per (alpha, eta) for both of its readers below."""
+    return curves.lookup(alpha, eta)
+
+
+@bounded_cache(maxsize=256)
 def _ss_nodes(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]:
     """(R_ss, T_ss) on ``mu_grid()``: the packaged table's (:func:`curves.lookup`), else their
     quadrature (:func:`ordinates.ss_albedos`)."""
-    c = curves.lookup(alpha, eta)
+    c = _looked_up(alpha, eta)
     if c is None:
         c = _computed(alpha, eta)
     return c[0], c[1]
@@ -138,7 +144,7 @@ def return_statistics(alpha: float, eta: float) -> tuple[np.ndarray, np.ndarray]
     critical-angle step of R_ss from below too closely to interpolate; for eta < 1 the table's
     are not checked: where T_ss vanishes they are 0 by the TINY floor and the cubic blends that
     with their neighbours)."""
-    c = curves.lookup(alpha, eta) if alpha >= curves.RETURN_ALPHA_MIN and eta > 1.0 else None
+    c = _looked_up(alpha, eta) if alpha >= curves.RETURN_ALPHA_MIN and eta > 1.0 else None
     if c is None:
         c = _computed(alpha, eta)
     return c[2], c[3]
