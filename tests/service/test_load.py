@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import os
 import re
@@ -241,9 +242,17 @@ def test_the_estimate_bounds_the_measured_cpu_time() -> None:
         stack = parse_stack(json.dumps(spec))
         work = cost.job_work(fn, (stack,), kw)
         assert work is not None
-        t = time.process_time()
-        fn(stack, **kw)
-        measured = time.process_time() - t
+        # the job's own CPU time: a collection of the garbage that the suite's earlier tests left
+        # in this process is not the job's (a CPU slot runs it in a fresh worker); once, late in a
+        # full run, the 512-direction BRDF measured 10x its usual 50 ms
+        gc.collect()
+        gc.disable()
+        try:
+            t = time.process_time()
+            fn(stack, **kw)
+            measured = time.process_time() - t
+        finally:
+            gc.enable()
         ratios.append(cost.estimate(work).seconds / measured)
     assert all(1 / 1.5 <= r <= 5.0 for r in ratios), ratios
 
