@@ -21,8 +21,9 @@ from which the coefficients here were taken. What drives each model's cost:
 * ``tm6``, ``belcour``: per angle and component (no set-up to speak of);
 * ``angular``: the model's own law, ``tm_core.models.angular.setup_seconds``, plus 10 us per
   direction pair;
-* a conversion (``/v1/convert``) adds the lobe network's fit, per component (the OpenPBR
-  target: its own fit, about 2 s per component); a preview the
+* a conversion (``/v1/convert``) adds the lobe network's fit, per component, and 0.1 s more
+  for a bare conductor's two-lobe fit (the OpenPBR target: its own fit, about 2 s per
+  component); a preview the
   network's fit, 0.1 s per picture (environment, view transform, caption) and pixels x
   samples x the lobes of the stack, the filtered render (no samples) counted as 2 samples;
 * a Monte Carlo job stops itself at its own deadline (``seconds``), so it is estimated at no
@@ -153,6 +154,10 @@ _ANGULAR_PAIR = 1e-5
 # the lobe network's fit (convert, preview)
 _FIT_BASE = 0.018
 _FIT_COMPONENT = 0.0076
+# a lone conductor's two-lobe fit (usd_export.pair), added when the base is the only component:
+# 47-101 ms of CPU for the pair alone, 86-116 ms for its whole fit_stack against 27-30 ms
+# with one lobe (one BLAS thread, load 1-2)
+_FIT_PAIR = 0.1
 # the OpenPBR target's fit (convert with target openpbr), per component: the least upper bound of
 # 0.13-1.87 s per component measured on the five examples and a bare conductor (1-5 components,
 # one BLAS thread, load 1)
@@ -214,7 +219,8 @@ def estimate(work: Work) -> Estimate:
     if work.convert and work.openpbr:
         parts.append((_OPENPBR_COMPONENT * sc.components, "stack", "as an OpenPBR surface"))
     elif work.convert or work.network:
-        fit = _FIT_BASE + _FIT_COMPONENT * sc.components
+        fit = (_FIT_BASE + _FIT_COMPONENT * sc.components
+               + (_FIT_PAIR if sc.components == 1 else 0.0))
         parts.append((fit, "stack", "with its lobe network"))
     if work.pixels:
         pictures = 2 if work.network else 1

@@ -43,6 +43,7 @@ from usd_export.fit import (
 )
 from usd_export.merge import given_groups, merge_targets, topology_groups
 from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Leaf, Network
+from usd_export.pair import fit_pair
 from usd_export.versions import DEFAULT_MATERIALX
 
 __all__ = ["BRDF_THETA_I_DEG", "FitErrors", "MaterialFit", "brdf_grid", "fit_lobes", "fit_stack",
@@ -302,15 +303,40 @@ def _base_groups(plan: _Plan, max_lobes: int, topology: tuple[object, ...] | Non
     return topology_groups(plan.targets, shape)
 
 
+def _lone_lobe(plan: _Plan, max_lobes: int, topology: tuple[object, ...] | None,
+               groups: tuple[tuple[int, ...], ...] | None, pair: bool) -> LobeTarget | None:
+    """The one forward lobe of a stack with no coat (a bare conductor), fitted as two GS lobes
+    of one roughness (:func:`usd_export.pair.fit_pair`) when two nodes are allowed; None for
+    every other stack. With ``topology``: when the tree is a sum of two forward lobes and either
+    ``groups`` names the same model lobes twice (a pair's groups) or, without groups, the stack
+    merges into one lobe. ``pair`` False: never."""
+    if plan.coat is not None or not pair:
+        return None
+    if topology is None:
+        parts = merge_targets(plan.targets, max_lobes) if max_lobes >= 2 else []
+    elif _base_shape(plan, topology) != (False, False):
+        return None
+    elif groups is not None:
+        if len(groups) != 2 or sorted(groups[0]) != sorted(groups[1]):
+            return None
+        parts = given_groups(plan.targets, groups[:1], (False,))
+    else:
+        parts = merge_targets(plan.targets, 2)
+    if len(parts) != 1 or parts[0].retro or parts[0].peak <= 0.0:
+        return None
+    return parts[0]
+
+
 def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE,
               materialx: str = DEFAULT_MATERIALX, topology: tuple[object, ...] | None = None,
-              groups: tuple[tuple[int, ...], ...] | None = None
+              groups: tuple[tuple[int, ...], ...] | None = None, pair: bool = True
               ) -> tuple[Network, np.ndarray, list[tuple[int, ...]], float]:
     """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)) into a network.
 
     ``max_lobes`` >= 1 is assumed (``fit_stack`` checks it). Returns the network (RGB colours),
     the albedo of each leaf as it reaches the viewer (K, M, C), the model lobe indices behind
-    each leaf and the largest error of one leaf against its own model lobe (group).
+    each leaf and the largest error of one leaf against its own model lobe (group; of a pair
+    of leaves for one lobe, :func:`_lone_lobe`, their sum against it).
 
     Raises
     ------
@@ -325,7 +351,8 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         raise ValueError("topology: the stack's top interface "
                          + ("is not a dielectric coat" if plan.coat is None else "is a coat")
                          + ", unlike the stack the topology came from")
-    parts = _base_groups(plan, max_lobes, topology, groups)
+    lone = _lone_lobe(plan, max_lobes, topology, groups, pair)
+    parts = [lone, lone] if lone is not None else _base_groups(plan, max_lobes, topology, groups)
     mu = np.cos(np.radians(FIT_THETA_DEG))
     offset = None
     leaves: list[Leaf] = []
@@ -341,13 +368,18 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         own = float(np.abs(offset).max())
         if not parts:  # a coat over black: keep a black base so the layer has two inputs
             parts = [LobeTarget(np.zeros_like(plan.coat_energy), np.ones(mu.size), False, ())]
-    fitted = fit_targets(parts, balance=balance, under=plan.coat, offset=offset)
+    if lone is not None:
+        fitted = fit_pair(lone)
+        own = float(np.abs(fitted[0][1] + fitted[1][1] - lone.energy).max())
+    else:
+        fitted = fit_targets(parts, balance=balance, under=plan.coat, offset=offset)
     for (lb, e), g in zip(fitted, parts, strict=True):
         leaves.append(GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro,
                              lb.weight))
         per.append(e)
         members.append(g.members)
-        own = max(own, float(np.abs(e - g.energy).max()) if e.size else 0.0)
+        if lone is None:
+            own = max(own, float(np.abs(e - g.energy).max()) if e.size else 0.0)
     if not leaves:  # a black stack: one black lobe keeps the network valid
         leaves = [GSLobe((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), FLAT_EXPONENT, 1.0, False)]
         per = [np.zeros((mu.size, lobes.n_channels))]
@@ -378,7 +410,7 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
               balance: float | None = BALANCE, *, materialx: str = DEFAULT_MATERIALX,
               topology: tuple[object, ...] | None = None,
               groups: tuple[tuple[int, ...], ...] | None = None,
-              brdf_errors: bool = True) -> MaterialFit:
+              brdf_errors: bool = True, pair: bool = True) -> MaterialFit:
     """Fit ``stack`` (module docstring) and measure the errors.
 
     ``model``: the ``tm_core`` model whose lobes are fitted (default ``tm_core.api.DEFAULT_MODEL``,
@@ -408,6 +440,10 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     between lobes; None or 0 fits each lobe on its own. ``brdf_errors`` False skips the BRDF
     error grid (``errors.brdf_rel_l2`` and ``brdf_rel_l1`` are then NaN; the fit is the same):
     the bake, which never reports them, saves that grid's 8-9 ms per fit (docs/export.md).
+    ``pair`` (default True): a stack with no coat whose lobes merge into one forward lobe (a
+    bare conductor) is written as two lobes of one roughness (:mod:`usd_export.pair`; 0.0036
+    instead of 0.043 on smooth gold) when ``max_lobes`` >= 2; False keeps one lobe. The pair's
+    fit is not continuous in the stack, so the bake, which interpolates fits, passes False.
 
     Raises
     ------
@@ -438,7 +474,7 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     albedo_model = np.asarray(bsdf.albedo(lobes), dtype=float)          # (M, C)
     lap.lap("model")
     net, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance, materialx, topology,
-                                            groups)
+                                            groups, pair)
     lap.lap("fit")
     if topology is not None and net.topology != topology:
         raise ValueError("topology: the stack does not fit the given tree of nodes")

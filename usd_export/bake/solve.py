@@ -314,8 +314,10 @@ def _fit_stack(job: FitJob, timings: dict[str, float]) -> Any:
     """``usd_export.fit_stack`` of the job's stack, in its topology and groups."""
     from usd_export.pipeline import fit_stack
 
+    # pair=False: a bare conductor as one lobe, whose fit is continuous in the stack (the
+    # two-lobe fit that convert writes is not, and the bake interpolates between fits)
     kwargs: dict[str, Any] = {"timings": timings, "clock": time.process_time,
-                              "materialx": job.materialx, "brdf_errors": False}
+                              "materialx": job.materialx, "brdf_errors": False, "pair": False}
     if job.topology is not None:
         kwargs["topology"] = job.topology
         kwargs["groups"] = job.groups
