@@ -18,7 +18,9 @@ under a uniform white sky) is measured against the albedo under the directional 
 over light directions from the same GLSL (FIS with 1024 samples: within 7e-4 of 8192). The
 export is meant to give the same albedo within 0.005 whichever way MaterialX lights it. Where
 today's exports miss it the test is a strict xfail that records the measured gap, so a fix
-shows up as an unexpected pass (then remove the marker).
+shows up as an unexpected pass (then remove the marker). A bare conductor's two lobes
+(usd_export.pair) agree under FIS (1.3e-3) but not under prefilter, which ignores the Schlick
+exponent (0.121; one lobe on the same stack: 0.028).
 
 Skipped, with the reason, where no OpenGL 4 context can be made (no moderngl, no libEGL/libGL,
 no Mesa driver).
@@ -48,10 +50,25 @@ MEASURED_FIS = {"coated_gold": 0.0117, "dusty_gold": 0.0156, "lacquered_copper":
                 "pigmented_aluminium": 0.0305, "two_coat_chromium": 0.0185,
                 "synthetic_coat": 0.0181, "synthetic_rough_coat": 0.0079,
                 "synthetic_two_coats": 0.0207}
-MEASURED_PREFILTER = {"coated_gold": 0.0951, "dusty_gold": 0.120, "lacquered_copper": 0.146,
+MEASURED_PREFILTER = {"bare_aluminium_pair": 0.121,
+                      "coated_gold": 0.0951, "dusty_gold": 0.120, "lacquered_copper": 0.146,
                       "pigmented_aluminium": 0.027, "two_coat_chromium": 0.0432,
                       "synthetic_coat": 0.322, "synthetic_rough_coat": 0.0126,
                       "synthetic_two_coats": 0.0773}
+
+
+def _bare_pair() -> Network:
+    """The default export of a bare near-smooth aluminium: two Schlick lobes of one roughness
+    (usd_export.pair), exponents far apart."""
+    import tm_core
+    from tm_core.presets import preset
+    from usd_export import fit_stack
+
+    return fit_stack(tm_core.Stack((tm_core.Conductor(*preset("aluminium"), 0.02),))).network
+
+
+#: Exported networks checked like the examples (direct light, environment).
+EXPORTED = {"bare_aluminium_pair": _bare_pair()}
 
 #: Synthetic networks: every node and input the exporter writes (dielectric_bsdf ior /
 #: roughness / weight; generalized_schlick_bsdf color0, color90, exponent, roughness, weight,
@@ -95,10 +112,10 @@ def gl() -> Any:
 
 @pytest.fixture(scope="module")
 def documents() -> dict[str, Any]:
-    return gh.documents(SYNTHETIC)
+    return gh.documents({**SYNTHETIC, **EXPORTED})
 
 
-@pytest.mark.parametrize("name", EXAMPLES + tuple(SYNTHETIC))
+@pytest.mark.parametrize("name", EXAMPLES + tuple(SYNTHETIC) + tuple(EXPORTED))
 def test_direct_light_matches_network(gl: Any, documents: dict[str, Any], name: str) -> None:
     doc = documents[name]
     net = gh.network_from_document(doc, name)
@@ -115,7 +132,8 @@ def test_direct_light_matches_network(gl: Any, documents: dict[str, Any], name: 
     assert ref.max() > 0.1  # the grid sees the lobes
 
 
-@pytest.mark.parametrize("name", EXAMPLES + tuple(n for n in SYNTHETIC if "coat" in n))
+@pytest.mark.parametrize("name", EXAMPLES + tuple(n for n in SYNTHETIC if "coat" in n)
+                         + tuple(EXPORTED))
 def test_direct_light_albedo_matches_network_albedo(gl: Any, documents: dict[str, Any],
                                                    name: str) -> None:
     """network.albedo (what the fit measures) is the GLSL's albedo under a light.
@@ -128,8 +146,9 @@ def test_direct_light_albedo_matches_network_albedo(gl: Any, documents: dict[str
     assert np.abs(glsl - ref).max() <= 1.5e-3
 
 
-#: The layered synthetic networks, whose environment lighting is measured like the examples'.
-_COATS = tuple(n for n in SYNTHETIC if "coat" in n)
+#: The layered synthetic networks and the exported ones, whose environment lighting is measured
+#: like the examples'.
+_COATS = tuple(n for n in SYNTHETIC if "coat" in n) + tuple(EXPORTED)
 
 
 def _env_params(measured: dict[str, float]) -> list[Any]:
