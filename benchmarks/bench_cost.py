@@ -108,6 +108,7 @@ def cases(quick: bool) -> list[Case]:
          {"theta_deg": angles(256), "model": "tmx"}),
         ("tmx convert 31 pairs", conv, coat_media(31, 31), {"fmt": "usda", "max_lobes": 32}),
         ("tmx convert 3 layers", conv, coats(3, 2), {"fmt": "usda", "max_lobes": 8}),
+        ("tmx convert bare conductor", conv, [GOLD], {"fmt": "usda", "max_lobes": 8}),
     ]  # fmt: skip
     for model in ("tm6", "belcour"):
         out += [
@@ -126,6 +127,8 @@ def measure(case: Case, k: int) -> tuple[float, cost.Estimate]:
     _, fn, layers, kwargs = case
     shifted = [{**lay, "ior": round(lay["ior"] + k * 1.7e-4, 7)} if lay["type"] == "dielectric"
                else dict(lay) for lay in layers]  # fmt: skip
+    if len(shifted) == 1:  # a bare conductor: no index to shift, its roughness instead
+        shifted[0]["alpha"] = round(shifted[0]["alpha"] + k * 1.7e-4, 7)
     stack = parse_stack(json.dumps({"name": "calibration", "layers": shifted}))
     work = cost.job_work(fn, (stack,), kwargs)
     assert work is not None
@@ -140,7 +143,7 @@ def fit_tmx(rows: list[tuple[Case, float]]) -> None:
     from scipy.optimize import linprog
 
     names = ["base", "rough x n2", "smooth x n2", "medium x n2", "(K/64)^2", "angle x K",
-             "direction x K", "convert", "convert x K"]  # fmt: skip
+             "direction x K", "convert", "convert x K", "convert, bare"]  # fmt: skip
     x, y = [], []
     for (_, fn, layers, kwargs), seconds in rows:
         if kwargs.get("model", "tmx") != "tmx":
@@ -152,7 +155,7 @@ def fit_tmx(rows: list[tuple[Case, float]]) -> None:
         k = sc.components
         x.append([1.0, sc.rough_interfaces * n2, sc.smooth_interfaces * n2, sc.media * n2,
                   (k / 64) ** 2, work.angles * k, work.directions * k, float(work.convert),
-                  work.convert * k])  # fmt: skip
+                  work.convert * k, float(work.convert and k == 1)])  # fmt: skip
         y.append(seconds)
     a, b = np.array(x), np.array(y)
     weight = 1 / np.maximum(b, 0.02)
