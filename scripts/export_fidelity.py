@@ -6,6 +6,7 @@ fields (docs/export.md section 11, docs/bake.md section 6):
     .venv/bin/python scripts/export_fidelity.py table
     .venv/bin/python scripts/export_fidelity.py continuity \
         examples/textured/dusty_gold_textured.json
+    .venv/bin/python scripts/export_fidelity.py mc
 
 ``table``: every stack of examples/*.json and examples/validation/*.json through
 ``usd_export.fit_stack`` (tmx, default options); per stack the largest |exported albedo - model
@@ -18,6 +19,14 @@ topology and groups of the stack at the middle of all ranges (as the bake fits t
 the largest second difference of the exported albedo (0-85 deg, any channel) and of the
 model's, and where the exported one exceeds ``--flag``. A jump in the fit shows as a second
 difference far above the model's (about 10 s of CPU per field at 65 points).
+
+``mc``: the exported material against the Monte Carlo reference, on the accuracy study's stacks
+(the 13 of examples/validation/ and 44 random ones, ``service.validation.study``) at its angles
+(0, 30, 60, 75, 85 deg), from its cache of 70 000-walk runs (``out/tmx/mc_cache.json``; fill it
+first with ``.venv/bin/python scripts/accuracy_study.py --mc-only --workers 2``, about 3 min):
+per stack the largest |exported albedo - mc| and |tmx - mc| over angles and channels and the
+largest standard error; then mean and max over the suite, the random stacks and all (about
+5 s of CPU).
 """
 
 from __future__ import annotations
@@ -53,6 +62,40 @@ def table() -> None:
     print(f"{'mean of ' + str(len(rows)) + ' stacks':32s} " + " ".join(f"{v:7.4f}" for v in mean))
 
 
+def against_mc() -> int:
+    from service.validation.reference import McCache
+    from service.validation.study import StudyConfig, study_stacks
+
+    config = StudyConfig()
+    cache = McCache(config.albedo_cache)
+    mu = np.cos(np.radians(config.thetas_deg))
+    rows: dict[str, list[tuple[float, float]]] = {"suite": [], "random": []}
+    print(f"{'stack':32s} {'export':>7s} {'tmx':>7s} {'stderr':>7s}")
+    for s in study_stacks(config):
+        ref = cache.get(config.albedo_key(s))
+        if ref is None:
+            continue
+        mc_v, mc_e = np.array(ref["value"]), np.array(ref["stderr"])
+        fit = usd_export.fit_stack(s.stack, brdf_errors=False)
+        exported = network.albedo(fit.network, mu)[..., :mc_v.shape[-1]]
+        model = np.asarray(tm_core.albedo(s.stack, mu), dtype=float)
+        row = (float(np.abs(exported - mc_v).max()), float(np.abs(model - mc_v).max()))
+        rows[s.source].append(row)
+        print(f"{s.name:32s} {row[0]:7.4f} {row[1]:7.4f} {float(mc_e.max()):7.4f}")
+    if not rows["suite"] and not rows["random"]:
+        print(f"no Monte Carlo references in {config.albedo_cache}: run "
+              "`.venv/bin/python scripts/accuracy_study.py --mc-only --workers 2` first")
+        return 1
+    for label, part in (("suite", rows["suite"]), ("random", rows["random"]),
+                        ("all", rows["suite"] + rows["random"])):
+        if part:
+            a = np.array(part)
+            print(f"{label + ' (' + str(len(part)) + ' stacks), mean / max':32s} "
+                  f"{a[:, 0].mean():7.4f} {a[:, 1].mean():7.4f}   max {a[:, 0].max():.4f} "
+                  f"{a[:, 1].max():.4f}")
+    return 0
+
+
 def _second(x: np.ndarray) -> np.ndarray:
     """Largest |second difference| over everything but the first axis, (n - 2,)."""
     d2 = np.abs(x[2:] - 2.0 * x[1:-1] + x[:-2])
@@ -83,7 +126,7 @@ def continuity(file: Path, points: int, flag: float) -> None:
               f"{where or 'none'}")
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     sub.add_parser("table", help="the 18 stacks' export errors and their means")
@@ -92,12 +135,16 @@ def main() -> None:
     c.add_argument("--points", type=int, default=65, help="stacks per field (default 65)")
     c.add_argument("--flag", type=float, default=0.002,
                    help="list the points whose second difference exceeds this (default 0.002)")
+    sub.add_parser("mc", help="the export against the accuracy study's Monte Carlo references")
     args = ap.parse_args()
     if args.command == "table":
         table()
+    elif args.command == "mc":
+        return against_mc()
     else:
         continuity(args.file, args.points, args.flag)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
