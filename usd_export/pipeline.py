@@ -5,7 +5,8 @@ dielectric top interface as a neutral ``dielectric_bsdf`` coat, turns the other 
 targets (one per model lobe: its directional albedo per angle, its roughness per angle, its
 retro flag), merges them (:func:`usd_export.merge.merge_targets`; or, into a given topology,
 takes given groups, :func:`usd_export.merge.given_groups`), fits each group under the coat
-(:func:`usd_export.fit.fit_targets`), layers the coat over their sum, and measures the result
+(:func:`usd_export.fit.fit_targets`; a bare conductor's one lobe as two,
+:func:`usd_export.pair.fit_pair`), layers the coat over their sum, and measures the result
 with the NumPy evaluator of the exported network (:mod:`usd_export.network`); the errors are
 rounded to 4 significant digits:
 

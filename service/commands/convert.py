@@ -67,7 +67,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    "older releases lack (1.39.5: retroreflective lobes)")
     p.add_argument("--max-lobes", type=positive_int, default=None, metavar="N",
                    help=f"lobes target: at most N exported lobes per material (default "
-                   f"{DEFAULT_MAX_LOBES})")
+                   f"{DEFAULT_MAX_LOBES}; a bare conductor is written as 2 lobes of its "
+                   "roughness, which follow its Fresnel curve, and 1 keeps one)")
     p.add_argument("--no-sphere", action="store_true",
                    help="do not add a preview sphere bound to each material (USD formats)")
     p.add_argument("--model", choices=list(ANALYTIC_MODELS), default=DEFAULT_MODEL,

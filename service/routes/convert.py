@@ -67,7 +67,8 @@ class ConvertRequest(RequestModel):
         DEFAULT_MAX_LOBES,
         ge=1,
         le=LIMITS.max_lobes,
-        description=f"At most this many GGX lobes in the material (1 to {LIMITS.max_lobes}).",
+        description=f"At most this many GGX lobes in the material (1 to {LIMITS.max_lobes}); "
+                    "a bare conductor is written as 2 lobes of its roughness, and 1 keeps one.",
     )
     model: Model = Field(
         DEFAULT_MODEL,
