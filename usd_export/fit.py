@@ -49,6 +49,7 @@ __all__ = [
     "FIT_THETA_DEG",
     "SIG_DIGITS",
     "LobeTarget",
+    "binned_weights",
     "fit_target",
     "fit_targets",
     "representative_alpha",
@@ -298,7 +299,7 @@ def _descend(G: np.ndarray, lam: float, upper: np.ndarray | float, iters: int,
 # Moments: exact, or from a histogram of V.H for scanning many exponents
 # ---------------------------------------------------------------------------------------------
 
-def _histograms(x: np.ndarray, w: np.ndarray, n_bins: int = 129) -> np.ndarray:
+def binned_weights(x: np.ndarray, w: np.ndarray, n_bins: int = 129) -> np.ndarray:
     """Quadrature weights (N, Q) binned by V.H (N, Q) onto a uniform grid with hat weights.
 
     Returns (N, n_bins).
@@ -368,7 +369,7 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     k = (1.0 - ess) / ess
     omega = np.full(m, 1.0 / m)
     e = np.stack([t.energy for t in targets])                                  # (K, M, C)
-    wsel, p = _weight_and_exponent(_histograms(x, w), k, e,
+    wsel, p = _weight_and_exponent(binned_weights(x, w), k, e,
                                    np.array([t.peak for t in targets]), omega)
     wsel, p = round_sig(wsel), round_sig(p, 4)
     mom_p = _exact_moments(x, w, np.repeat(p, m)).reshape(kn, m, 5)
@@ -457,7 +458,7 @@ def _weight_and_exponent(hist: np.ndarray, k: np.ndarray, e: np.ndarray, peak: n
 
     Every step is a continuous function of the targets (module docstring, ``SEARCH_GRID``).
 
-    hist : (K*M, B) binned quadrature (:func:`_histograms`); k : (K, M); e : (K, M, C) targets;
+    hist : (K*M, B) binned quadrature (:func:`binned_weights`); k : (K, M); e : (K, M, C) targets;
     peak : (K,) the targets' largest energies; omega : (M,).
     """
     kn = k.shape[0]

@@ -20,7 +20,7 @@ starts at the exponent of lobe 1 times each of ``PAIR_STARTS``; the start with t
 error is kept. The exponents, colours and weights stay in the ranges of the single lobe's fit
 (exponents in ``EXPONENT_RANGE``, colours in [0, 1], weights in [``PAIR_WEIGHT_MIN``, 1]).
 
-Moments are binned by V.H (``fit._histograms``) during the solve, so one evaluation costs a few
+Moments are binned by V.H (``fit.binned_weights``) during the solve, so one evaluation costs a few
 hundred powers; the energies reported are those of the rounded parameters on the exact
 quadrature. **Not continuous in the target**: the choice between the two starts, and the local
 minimum each start reaches, can change between neighbouring stacks (along alpha 0-0.5 the
@@ -40,7 +40,7 @@ from usd_export.fit import (
     EXPONENT_RANGE,
     FIT_THETA_DEG,
     LobeTarget,
-    _histograms,
+    binned_weights,
     fit_targets,
     round_sig,
 )
@@ -129,7 +129,7 @@ def fit_pair(target: LobeTarget, theta_deg: np.ndarray = FIT_THETA_DEG
     x, wq, _ = network.vndf_quadrature(mu, one.alpha)
     ess = network.ess_analytic(mu, one.alpha)
     k = (1.0 - ess) / ess
-    model = _Pair(_histograms(x, wq), k, cn)
+    model = _Pair(binned_weights(x, wq), k, cn)
     e = target.energy
     log_p = np.log(np.asarray(EXPONENT_RANGE, dtype=float))
     lo = np.r_[np.zeros(4 * cn), log_p[0], log_p[0], PAIR_WEIGHT_MIN, PAIR_WEIGHT_MIN]
