@@ -7,6 +7,7 @@ fields (docs/export.md section 11, docs/bake.md section 6):
     .venv/bin/python scripts/export_fidelity.py continuity \
         examples/textured/dusty_gold_textured.json
     .venv/bin/python scripts/export_fidelity.py mc
+    .venv/bin/python scripts/export_fidelity.py bare
 
 ``table``: every stack of examples/*.json and examples/validation/*.json through
 ``usd_export.fit_stack`` (tmx, default options); per stack the largest |exported albedo - model
@@ -27,6 +28,11 @@ first with ``.venv/bin/python scripts/accuracy_study.py --mc-only --workers 2``,
 per stack the largest |exported albedo - mc| and |tmx - mc| over angles and channels and the
 largest standard error; then mean and max over the suite, the random stacks and all (about
 5 s of CPU).
+
+``bare``: bare conductors, the six metal presets gold, aluminium, silver, copper, chromium and
+titanium at roughness 0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.7 and 1: the largest |exported -
+model| albedo at 0-89 deg with the default export (two lobes, ``usd_export.pair``) and with one
+lobe (``max_lobes=1``), then the median, the worst and how many miss 0.005 (about 10 s of CPU).
 """
 
 from __future__ import annotations
@@ -96,6 +102,28 @@ def against_mc() -> int:
     return 0
 
 
+BARE_METALS = ("gold", "aluminium", "silver", "copper", "chromium", "titanium")
+BARE_ALPHAS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0)
+
+
+def bare() -> None:
+    from tm_core.presets import preset
+
+    print(f"{'metal':10s} {'alpha':>5s} {'pair':>7s} {'one':>7s}")
+    rows = []
+    for metal in BARE_METALS:
+        for alpha in BARE_ALPHAS:
+            stack = tm_core.Stack((tm_core.Conductor(*preset(metal), alpha),))
+            rows.append((usd_export.fit_stack(stack, brdf_errors=False).errors.albedo_max,
+                         usd_export.fit_stack(stack, max_lobes=1,
+                                              brdf_errors=False).errors.albedo_max))
+            print(f"{metal:10s} {alpha:5.2f} {rows[-1][0]:7.4f} {rows[-1][1]:7.4f}")
+    a = np.array(rows)
+    for label, col in (("two lobes", a[:, 0]), ("one lobe", a[:, 1])):
+        print(f"{label}: median {np.median(col):.4f}, worst {col.max():.4f}, over 0.005 "
+              f"{int((col > 0.005).sum())} of {col.size}")
+
+
 def _second(x: np.ndarray) -> np.ndarray:
     """Largest |second difference| over everything but the first axis, (n - 2,)."""
     d2 = np.abs(x[2:] - 2.0 * x[1:-1] + x[:-2])
@@ -136,11 +164,14 @@ def main() -> int:
     c.add_argument("--flag", type=float, default=0.002,
                    help="list the points whose second difference exceeds this (default 0.002)")
     sub.add_parser("mc", help="the export against the accuracy study's Monte Carlo references")
+    sub.add_parser("bare", help="bare conductors: the two-lobe export against one lobe")
     args = ap.parse_args()
     if args.command == "table":
         table()
     elif args.command == "mc":
         return against_mc()
+    elif args.command == "bare":
+        bare()
     else:
         continuity(args.file, args.points, args.flag)
     return 0
