@@ -70,7 +70,8 @@ def test_only_a_lone_lobe_without_a_coat_is_paired():
     assert len(set(coated.groups)) == len(coated.groups)          # no group written twice
     medium = fit_stack(tm_core.Stack((tm_core.Medium(1.0, 0.5, 0.5, 0.0),
                                       tm_core.Conductor(n, k, 0.05))))
-    assert len(set(medium.groups)) == len(medium.groups)          # no group written twice
+    assert len(medium.groups) > 1                 # several lobes: not a lone one, not paired
+    assert len(set(medium.groups)) == len(medium.groups)
 
 
 def test_the_pair_is_deterministic():
