@@ -155,7 +155,7 @@ _ANGULAR_PAIR = 1e-5
 _FIT_BASE = 0.018
 _FIT_COMPONENT = 0.0076
 # a lone conductor's two-lobe fit (usd_export.pair), added when the base is the only component:
-# 47-101 ms of CPU for the pair alone, 67-116 ms for its whole fit_stack against 16-30 ms
+# 68-101 ms of CPU for the pair alone, 67-116 ms for its whole fit_stack against 16-30 ms
 # with one lobe (4 runs, one BLAS thread, load 1-2)
 _FIT_PAIR = 0.1
 # the OpenPBR target's fit (convert with target openpbr), per component: the least upper bound of
