@@ -3,13 +3,13 @@ SciPy): the bare conductor's export.
 
 A bare conductor is one model lobe with no coat above it. One Schlick lobe cannot follow its
 albedo: a metal's Fresnel reflectance dips below its normal-incidence value before it rises to 1
-at grazing (aluminium falls from 0.91 to 0.87 at 80 deg), a Schlick curve c0 + (c90 - c0)
-(1 - V.H)^p with p >= 1 never dips, and MaterialX's energy compensation adds up to 5 % more at
-grazing (its E_ss fit is 0.95 at 89 deg for a smooth lobe). The single lobe's error, spread by its
-minimax over 0-89 deg, was 0.043 on smooth gold and 0.087 on smooth aluminium. MaterialX 1.39's
-``color82`` models the dip, but 1.38 has no such input; a sum of two Schlick curves with
-different exponents can dip (the lobe with the larger exponent falls first), and every MaterialX
-reads it.
+at grazing (aluminium falls from 0.91-0.92 at 0 deg to 0.84-0.88 at 80 deg), a Schlick curve
+c0 + (c90 - c0) (1 - V.H)^p with p >= 1 never dips, and MaterialX's energy compensation adds up
+to 8 % more near grazing (its E_ss fit for a smooth lobe falls to 0.92 at 86 deg). The single
+lobe's error, spread by its minimax over 0-89 deg, was 0.043 on smooth gold and 0.087 on smooth
+aluminium. MaterialX 1.39's ``color82`` models the dip, but 1.38 has no such input; a sum of two
+Schlick curves with different exponents can dip (the lobe with the larger exponent falls first),
+and every MaterialX reads it.
 
 :func:`fit_pair` takes the single lobe's fit (``usd_export.fit.fit_targets``) as lobe 1 and a
 black lobe 2 with the same roughness, then solves every parameter of both (per channel: color0 and
