@@ -304,28 +304,30 @@ def _base_groups(plan: _Plan, max_lobes: int, topology: tuple[object, ...] | Non
     return topology_groups(plan.targets, shape)
 
 
-def _lone_lobe(plan: _Plan, max_lobes: int, topology: tuple[object, ...] | None,
-               groups: tuple[tuple[int, ...], ...] | None, pair: bool) -> LobeTarget | None:
+def _lone_lobe(plan: _Plan, parts: list[LobeTarget], max_lobes: int,
+               topology: tuple[object, ...] | None, groups: tuple[tuple[int, ...], ...] | None,
+               pair: bool) -> LobeTarget | None:
     """The one forward lobe of a stack with no coat (a bare conductor), fitted as two GS lobes
     of one roughness (:func:`usd_export.pair.fit_pair`) when two nodes are allowed; None for
-    every other stack. With ``topology``: when the tree is a sum of two forward lobes and either
-    ``groups`` names the same model lobes twice (a pair's groups) or, without groups, the stack
-    merges into one lobe. ``pair`` False: never."""
+    every other stack. ``parts``: the groups :func:`_base_groups` made. With ``topology``: when
+    the tree is a sum of two forward lobes and either ``groups`` names the same model lobes
+    twice (a pair's groups) or, without groups, the stack merges into one lobe. ``pair``
+    False: never."""
     if plan.coat is not None or not pair:
         return None
     if topology is None:
-        parts = merge_targets(plan.targets, max_lobes) if max_lobes >= 2 else []
+        lone = parts if max_lobes >= 2 else []
     elif _base_shape(plan, topology) != (False, False):
         return None
     elif groups is not None:
         if len(groups) != 2 or sorted(groups[0]) != sorted(groups[1]):
             return None
-        parts = given_groups(plan.targets, groups[:1], (False,))
+        lone = parts[:1]  # both groups are the same model lobes
     else:
-        parts = merge_targets(plan.targets, 2)
-    if len(parts) != 1 or parts[0].retro or parts[0].peak <= 0.0:
+        lone = merge_targets(plan.targets, 2)
+    if len(lone) != 1 or lone[0].retro or lone[0].peak <= 0.0:
         return None
-    return parts[0]
+    return lone[0]
 
 
 def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE,
@@ -352,8 +354,10 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         raise ValueError("topology: the stack's top interface "
                          + ("is not a dielectric coat" if plan.coat is None else "is a coat")
                          + ", unlike the stack the topology came from")
-    lone = _lone_lobe(plan, max_lobes, topology, groups, pair)
-    parts = [lone, lone] if lone is not None else _base_groups(plan, max_lobes, topology, groups)
+    parts = _base_groups(plan, max_lobes, topology, groups)
+    lone = _lone_lobe(plan, parts, max_lobes, topology, groups, pair)
+    if lone is not None:
+        parts = [lone, lone]
     mu = np.cos(np.radians(FIT_THETA_DEG))
     offset = None
     leaves: list[Leaf] = []

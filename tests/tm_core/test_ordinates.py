@@ -302,12 +302,13 @@ def test_conductor_fresnel_at_nodes_matches_the_factor_per_point(ambient):
         assert ordinates._fresnel_nodes(eta, kappa) is not None
         for alpha in (0.01, 0.05, 0.3, 1.0):
             R, _ = ordinates._conductor.__wrapped__(alpha, eta, kappa, ambient, g)
-            yz, w = ordinates._conductor_scatter_exact(mu, alpha, eta, kappa)
+            yz, w = ordinates._conductor_scatter(mu, alpha, eta, kappa, exact=True)
             per_point = ordinates._deposit(g, mu.size, ambient * np.sqrt(1 - yz * yz), w)
             np.testing.assert_allclose(R, per_point, rtol=0, atol=2e-5)
             np.testing.assert_allclose(R.sum(1), per_point.sum(1), rtol=0, atol=2e-5)
         for alpha in (0.001, 0.005):
-            _, w = ordinates._conductor_scatter_exact(ordinates._CURVE_MU, alpha, eta, kappa)
+            _, w = ordinates._conductor_scatter(ordinates._CURVE_MU, alpha, eta, kappa,
+                                                   exact=True)
             np.testing.assert_allclose(ordinates._ss_conductor_curve.__wrapped__(alpha, eta, kappa),
                                        w.sum(-1), rtol=0, atol=2e-5)
 
@@ -319,7 +320,7 @@ def test_a_weak_absorber_keeps_the_fresnel_factor_per_point():
     assert ordinates._fresnel_nodes(eta, kappa) is None
     g = ordinates.grid((1.0,), 16)
     R, _ = ordinates._conductor.__wrapped__(0.2, eta, kappa, 1.0, g)
-    yz, w = ordinates._conductor_scatter_exact(g.mu(1.0), 0.2, eta, kappa)
+    yz, w = ordinates._conductor_scatter(g.mu(1.0), 0.2, eta, kappa, exact=True)
     np.testing.assert_array_equal(R, ordinates._deposit(g, 16, np.sqrt(1 - yz * yz), w))
 
 

@@ -407,36 +407,24 @@ def _fresnel_nodes(eta: tuple[float, ...], kappa: tuple[float, ...]) -> np.ndarr
     return f if float(np.max(np.abs(np.diff(f, 2, axis=-1)))) <= FRESNEL_D2_MAX else None
 
 
-def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
+def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple, *,
+                       exact: bool = False):
     """Single-scattering rough conductor: leaving |cos| (M, Q) and weights F G1 (C, M, Q)
     (quadrature weights included) for cosines ``mu`` (M,); the Fresnel factor interpolated from
-    ``N_FRESNEL`` nodes where that is within tolerance (:func:`_fresnel_nodes`), else per point
-    (:func:`_conductor_scatter_exact`)."""
-    f = _fresnel_nodes(tuple(map(float, eta)), tuple(map(float, kappa)))
-    if f is None:
-        return _conductor_scatter_exact(mu, alpha, eta, kappa)
+    ``N_FRESNEL`` nodes where that is within tolerance (:func:`_fresnel_nodes`), else (or with
+    ``exact``) the real-arithmetic factor (equal to the complex form to a few 1e-16) at every
+    point and channel."""
     wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
-    yz, g1q = _conductor_terms(wi, h, c, q, alpha)
-    u = np.sqrt(c)  # the nodes' coordinate
-    return yz, np.stack([np.interp(u, _FRESNEL_U, fc) for fc in f]) * g1q[None]
-
-
-def _conductor_scatter_exact(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple):
-    """:func:`_conductor_scatter` with the Fresnel factor at every point and channel."""
-    e, k = np.asarray(eta)[:, None, None], np.asarray(kappa)[:, None, None]
-    wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
-    yz, g1q = _conductor_terms(wi, h, c, q, alpha)
-    # the real-arithmetic Fresnel (equal to the complex form to a few 1e-16), per channel
-    return yz, fresnel_conductor_real(c[None], e, k) * g1q[None]
-
-
-def _conductor_terms(wi: np.ndarray, h: np.ndarray, c: np.ndarray, q: np.ndarray,
-                     alpha: float) -> tuple[np.ndarray, np.ndarray]:
-    """The index-free part of a rough conductor's single scattering from the visible normals:
-    the leaving |cos| (M, Q) and the weights G1 q (M, Q) (quadrature weights included)."""
     yz = 2.0 * c * h[..., 2] - wi[..., 2]
-    g1 = np.where(yz > 1e-7, smith_g1(np.abs(yz), np.asarray(alpha)), 0.0)
-    return np.clip(yz, 0.0, 1.0), g1 * q
+    g1q = np.where(yz > 1e-7, smith_g1(np.abs(yz), np.asarray(alpha)), 0.0) * q
+    f = None if exact else _fresnel_nodes(tuple(map(float, eta)), tuple(map(float, kappa)))
+    if f is None:
+        fr = fresnel_conductor_real(c[None], np.asarray(eta)[:, None, None],
+                                    np.asarray(kappa)[:, None, None])
+    else:
+        u = np.sqrt(c)  # the nodes' coordinate
+        fr = np.stack([np.interp(u, _FRESNEL_U, fc) for fc in f])
+    return np.clip(yz, 0.0, 1.0), fr * g1q[None]
 
 
 @bounded_cache(maxsize=256)
