@@ -3,7 +3,7 @@
 Entry points
 ------------
 convert(stacks, fmt, *, max_lobes=DEFAULT_MAX_LOBES, sphere=True, names=None, model=...,
-        materialx=DEFAULT_MATERIALX) -> ConvertResult
+        materialx=DEFAULT_MATERIALX, view_scale=True) -> ConvertResult
     Fit each stack to a network of MaterialX BSDF nodes (``usd_export.network``) and serialise
     them as one ``.usda`` / ``.usdc`` material library or one ``.mtlx`` document (bytes,
     deterministic), readable by MaterialX ``materialx`` and newer (``usd_export.versions``; the
@@ -14,7 +14,7 @@ TextureRef(path, channel), MaterialSpec; materialx.to_mtlx_bytes, usd.to_usd_byt
     The writers, for a caller with its own network (the bake): ``MaterialSpec.textures`` maps
     ``(node_name, input_name)`` to an image that replaces the input's constant.
 fit_stack(stack, max_lobes=DEFAULT_MAX_LOBES, model=DEFAULT_MODEL, *, materialx=...,
-          topology=None, groups=None) -> MaterialFit
+          topology=None, groups=None, view_scale=True) -> MaterialFit
     Only the fit, with its errors (``usd_export.pipeline``).
 network.evaluate / network.albedo
     NumPy evaluator of the exported network as MaterialX GLSL renders it (the measuring stick).
@@ -52,7 +52,7 @@ from usd_export.material import (
     written_nodes,
 )
 from usd_export.names import material_name, sanitize, unique_names
-from usd_export.network import GSLobe, Leaf, Network
+from usd_export.network import GSLobe, Layer, Leaf, Network, Node, Scale
 from usd_export.pipeline import BALANCE, FitErrors, MaterialFit, fit_stack
 from usd_export.versions import DEFAULT_MATERIALX, MATERIALX_VERSIONS
 
@@ -154,7 +154,16 @@ def _nodes_dict(network: Network) -> list[dict[str, Any]]:
     nodes, _ = written_nodes(network)
     return [{"node": n.name, "category": n.category,
              "inputs": {name: list(v) if isinstance(v, tuple) else v for name, _, v in n.inputs}}
-            for n in nodes if n.inputs]
+            for n in nodes if n.inputs and n.type == "BSDF"]
+
+
+def _scales_dict(node: Node, at: str = "root") -> list[dict[str, Any]]:
+    """Every view scale of the tree (where it sits, its curve): the ``--json`` report's form."""
+    if isinstance(node, Scale):
+        return [{"scales": at, **node.view.to_dict()}] + _scales_dict(node.child, at)
+    if isinstance(node, Layer):
+        return _scales_dict(node.top, "coat") + _scales_dict(node.base, "base")
+    return []
 
 
 @dataclass(frozen=True)
@@ -186,6 +195,7 @@ class MaterialReport:
             "modelLobeCount": self.n_model_lobes,
             "lobeCount": len(self.lobes),
             "lobes": _nodes_dict(self.network),
+            "viewScales": _scales_dict(self.network.root),
             "fit": self.errors.to_dict(),
             "minMaterialXVersion": self.min_materialx,
         }
@@ -274,7 +284,7 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
             sphere: bool = True, names: Sequence[str] | None = None,
             model: str = DEFAULT_MODEL,
             balance: float | None = BALANCE,
-            materialx: str = DEFAULT_MATERIALX) -> ConvertResult:
+            materialx: str = DEFAULT_MATERIALX, view_scale: bool = True) -> ConvertResult:
     """Fit and serialise ``stacks`` as one material library.
 
     Parameters
@@ -295,6 +305,9 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
                                           "1.38": loads in 1.38.10 and every 1.39.x; "1.39.5"
                                           allows retroreflective lobes); the document's version
                                           and the provenance say which
+    view_scale : bool                     multiply the network by colour curves of N.V so that
+                                          its albedo follows the model's (``usd_export.view``,
+                                          default True); False writes the tree of lobes alone
 
     Returns
     -------
@@ -310,8 +323,8 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
     stacks = list(stacks)
     final = library_names(stacks, fmt, names)
     versions.check_materialx(materialx)
-    fits = [fit_stack(s, max_lobes, model, balance=balance, materialx=materialx)
-            for s in stacks]  # checks max_lobes
+    fits = [fit_stack(s, max_lobes, model, balance=balance, materialx=materialx,
+                      view_scale=view_scale) for s in stacks]  # checks max_lobes
     reports = tuple(MaterialReport(name, fit.network, fit.errors,
                                    min_materialx_version(fit, materialx), fit.n_model_lobes,
                                    fit.model)

@@ -6,7 +6,10 @@ of two-input ``ND_add_bsdf`` nodes. :func:`written_nodes` walks it once, depth f
 top before its base, parts in order, each node after the nodes it reads), and names every node:
 
 * leaves ``lobe0``, ``lobe1``, ... in the order of ``Network.leaves``;
-* layers ``layer0``, ``layer1``, ... and adds ``sum0``, ``sum1``, ... in the order written.
+* layers ``layer0``, ``layer1``, ... and adds ``sum0``, ``sum1``, ... in the order written;
+* a view scale (``Scale``, :func:`view_nodes`) ``view<i>_...``, ending in ``view<i>_out``, and
+  once per material the geometry they share (``view_normal``, ``view_direction``,
+  ``view_dot``, ``view_d``).
 
 The names depend only on the tree's shape, so two materials of one topology have the same node
 names (what a bake needs: its texture maps are keyed by node and input name). Both writers use
@@ -25,7 +28,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
-from usd_export.network import Add, Input, Layer, Network, Value
+from usd_export.network import Add, Input, Layer, Network, Scale, Value
+from usd_export.view import ViewScale
 
 __all__ = [
     "CHANNELS",
@@ -39,6 +43,7 @@ __all__ = [
     "check_textures",
     "node_inputs",
     "preview_params",
+    "view_nodes",
     "written_nodes",
 ]
 
@@ -93,19 +98,85 @@ class TextureRef:
 
 @dataclass(frozen=True, slots=True)
 class WrittenNode:
-    """One node as written: its unique ``name``, MaterialX ``category``, its value inputs and
-    its BSDF inputs (input name, name of the node it reads)."""
+    """One node as written: its unique ``name``, MaterialX ``category``, its value inputs, its
+    connected inputs (input name, name of the node it reads) and its output ``type`` (BSDF for
+    the tree; float, vector3 or color3 for the view scale's nodes)."""
 
     name: str
     category: str
     inputs: tuple[Input, ...]
-    bsdf_inputs: tuple[tuple[str, str], ...] = ()
+    links: tuple[tuple[str, str], ...] = ()
+    type: str = "BSDF"
+
+
+def _colour(c: tuple[float, ...]) -> tuple[float, float, float]:
+    a, b, d = (float(v) for v in c)
+    return (a, b, d)
+
+
+#: The view scales' shared nodes: ``view_d`` = clamp(dot(normal, viewdirection), -1, 0) is -N.V
+#: (MaterialX's view direction points from the viewer to the surface; both in world space).
+_VIEW_GEOMETRY = (
+    WrittenNode("view_normal", "normal", (("space", "string", "world"),), type="vector3"),
+    WrittenNode("view_direction", "viewdirection", (("space", "string", "world"),),
+                type="vector3"),
+    WrittenNode("view_dot", "dotproduct", (), (("in1", "view_normal"), ("in2", "view_direction")),
+                type="float"),
+    WrittenNode("view_d", "clamp", (("low", "float", -1.0), ("high", "float", 0.0)),
+                (("in", "view_dot"),), type="float"),
+)
+
+
+def view_nodes(view: ViewScale, bsdf: str, prefix: str) -> tuple[WrittenNode, ...]:
+    """The nodes of ``bsdf`` times g(N.V) (:mod:`usd_export.view`), named ``<prefix>_...``, the
+    last one the product; they read ``view_d`` (``_VIEW_GEOMETRY``, written once per material).
+
+    g = (c0 + (-c1) d) + sum_k b_k max(d + x_k, 0) with d = -N.V, by ``<prefix>_sum<k>`` =
+    ``<prefix>_sum<k-1>`` + ``<prefix>_term<k>``. MaterialX's ``multiply`` of a BSDF by a
+    colour clamps the colour to [0, 1] (``mx_multiply_bsdf_color3.glsl``), so a scale
+    ``above_one`` is ``multiply(bsdf, clamp(g, 0, 1)) + multiply(bsdf, clamp(g - 1, 0, 1))``
+    (exact for g in [0, 2] whether a renderer clamps there or not), else
+    ``multiply(bsdf, clamp(g, 0, 1))``."""
+    p = prefix
+    out = [
+        WrittenNode(f"{p}_linear", "multiply",
+                    (("in1", "color3", _colour(tuple(-v for v in view.c1))),),
+                    (("in2", "view_d"),), type="color3"),
+        WrittenNode(f"{p}_sum0", "add", (("in2", "color3", _colour(view.c0)),),
+                    (("in1", f"{p}_linear"),), type="color3"),
+    ]
+    for k, (x, b) in enumerate(zip(view.knots, view.b, strict=True)):
+        out += [
+            WrittenNode(f"{p}_knot{k}", "add", (("in2", "float", float(x)),),
+                        (("in1", "view_d"),), type="float"),
+            WrittenNode(f"{p}_hinge{k}", "max", (("in2", "float", 0.0),),
+                        (("in1", f"{p}_knot{k}"),), type="float"),
+            WrittenNode(f"{p}_term{k}", "multiply", (("in1", "color3", _colour(b)),),
+                        (("in2", f"{p}_hinge{k}"),), type="color3"),
+            WrittenNode(f"{p}_sum{k + 1}", "add", (),
+                        (("in1", f"{p}_sum{k}"), ("in2", f"{p}_term{k}")), type="color3"),
+        ]
+    g = f"{p}_sum{len(view.knots)}"
+    unit = (("low", "float", 0.0), ("high", "float", 1.0))
+    out.append(WrittenNode(f"{p}_low", "clamp", unit, (("in", g),), type="color3"))
+    if not view.above_one:
+        out.append(WrittenNode(f"{p}_out", "multiply", (), (("in1", bsdf), ("in2", f"{p}_low"))))
+        return tuple(out)
+    out += [
+        WrittenNode(f"{p}_excess", "subtract", (("in2", "float", 1.0),), (("in1", g),),
+                    type="color3"),
+        WrittenNode(f"{p}_high", "clamp", unit, (("in", f"{p}_excess"),), type="color3"),
+        WrittenNode(f"{p}_bsdf_low", "multiply", (), (("in1", bsdf), ("in2", f"{p}_low"))),
+        WrittenNode(f"{p}_bsdf_high", "multiply", (), (("in1", bsdf), ("in2", f"{p}_high"))),
+        WrittenNode(f"{p}_out", "add", (), (("in1", f"{p}_bsdf_low"), ("in2", f"{p}_bsdf_high"))),
+    ]
+    return tuple(out)
 
 
 def written_nodes(network: Network) -> tuple[tuple[WrittenNode, ...], str]:
     """Every node of ``network`` in the order written, and the name of the root node."""
     out: list[WrittenNode] = []
-    counts = {"lobe": 0, "layer": 0, "sum": 0}
+    counts = {"lobe": 0, "layer": 0, "sum": 0, "view": 0}
 
     def new(prefix: str) -> str:
         name = f"{prefix}{counts[prefix]}"
@@ -113,6 +184,12 @@ def written_nodes(network: Network) -> tuple[tuple[WrittenNode, ...], str]:
         return name
 
     def walk(node: Any) -> str:
+        if isinstance(node, Scale):
+            child = walk(node.child)
+            if counts["view"] == 0:
+                out.extend(_VIEW_GEOMETRY)
+            out.extend(view_nodes(node.view, child, new("view")))
+            return out[-1].name
         if isinstance(node, Layer):
             top, base = walk(node.top), walk(node.base)
             name = new("layer")

@@ -155,7 +155,7 @@ def _add_nodes(mx: Any, graph: Any, nodes: Sequence[WrittenNode],
         for (node, iname), (mtype, ref) in sorted(mtlx_textures.items()):
             sources[node, iname] = _texture_nodes(mx, graph, node, iname, mtype, ref, uv)
     for wn in nodes:
-        n = graph.addNode(wn.category, wn.name, "BSDF")
+        n = graph.addNode(wn.category, wn.name, wn.type)
         for iname, mtype, value in wn.inputs:
             src = sources.get((wn.name, iname))
             if src is not None:
@@ -163,7 +163,7 @@ def _add_nodes(mx: Any, graph: Any, nodes: Sequence[WrittenNode],
                 n.getInput(iname).setType(mtype)
             else:
                 n.setInputValue(iname, mx_value(mtype, value), mtype)
-        for iname, child in wn.bsdf_inputs:
+        for iname, child in wn.links:
             n.setConnectedNode(iname, made[child])
         made[wn.name] = n
     return made

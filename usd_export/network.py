@@ -45,9 +45,11 @@ from typing import ClassVar, NamedTuple, TypeAlias
 import numpy as np
 
 from tm_core.kernels.fresnel import fresnel_dielectric
+from usd_export.view import ViewScale
 
 __all__ = [
     "EPS",
+    "VIEW_SCALE",
     "Add",
     "DielectricBsdf",
     "GSLobe",
@@ -57,6 +59,7 @@ __all__ = [
     "Network",
     "Node",
     "OrenNayarBsdf",
+    "Scale",
     "Value",
     "albedo",
     "compensation",
@@ -68,6 +71,7 @@ __all__ = [
     "leaf_directions",
     "schlick",
     "schlick_moments",
+    "unscaled",
     "vndf_quadrature",
 ]
 
@@ -240,12 +244,42 @@ class Add:
             raise ValueError(f"Add: needs at least two parts, got {len(self.parts)}")
 
 
+@dataclass(frozen=True, slots=True)
+class Scale:
+    """``child`` times a colour curve of N.V (:class:`usd_export.view.ViewScale`), written as
+    ``multiply`` nodes (:func:`usd_export.material.view_nodes`): its response is scaled, its
+    throughput the written product's (``ViewScale.throughput``)."""
+
+    category: ClassVar[str] = "multiply"
+
+    child: Node
+    view: ViewScale
+
+
 #: A node of the network: a leaf BSDF or a combinator.
-Node: TypeAlias = GSLobe | DielectricBsdf | OrenNayarBsdf | Layer | Add
+Node: TypeAlias = GSLobe | DielectricBsdf | OrenNayarBsdf | Layer | Add | Scale
+
+
+#: The first entry of a :class:`Scale`'s topology.
+VIEW_SCALE = "view_scale"
+
+
+def unscaled(topology: tuple[object, ...]) -> tuple[tuple[object, ...], bool]:
+    """A ``Network.topology`` without its :class:`Scale` nodes, and whether it had any."""
+    if topology and topology[0] == VIEW_SCALE:
+        inner = topology[3]
+        assert isinstance(inner, tuple)
+        return unscaled(inner)[0], True
+    if topology and topology[0] in ("layer", "add"):
+        parts = [unscaled(p) if isinstance(p, tuple) else (p, False) for p in topology[1:]]
+        return (topology[0],) + tuple(p for p, _ in parts), any(s for _, s in parts)
+    return topology, False
 
 
 def _leaves(node: Node) -> Iterator[Leaf]:
-    if isinstance(node, Layer):
+    if isinstance(node, Scale):
+        yield from _leaves(node.child)
+    elif isinstance(node, Layer):
         yield from _leaves(node.top)
         yield from _leaves(node.base)
     elif isinstance(node, Add):
@@ -256,6 +290,8 @@ def _leaves(node: Node) -> Iterator[Leaf]:
 
 
 def _shape(node: Node) -> tuple[object, ...]:
+    if isinstance(node, Scale):
+        return (VIEW_SCALE, len(node.view.knots), node.view.above_one, _shape(node.child))
     if isinstance(node, Layer):
         return ("layer", _shape(node.top), _shape(node.base))
     if isinstance(node, Add):
@@ -267,7 +303,7 @@ def _shape(node: Node) -> tuple[object, ...]:
 class Network:
     """One exported material: the tree of BSDF nodes under its ``surface``.
 
-    root : Node   a leaf, :class:`Layer` or :class:`Add`
+    root : Node   a leaf, :class:`Layer`, :class:`Add` or :class:`Scale`
     """
 
     root: Node
@@ -534,6 +570,9 @@ def _direct(node: Node, d: _Dirs, only: int | None, counter: list[int]
     ``only``: keep the response of that leaf alone (depth-first index; ``counter`` counts the
     leaves visited), the others still give their throughputs (for per-leaf albedos).
     """
+    if isinstance(node, Scale):
+        resp, thr = _direct(node.child, d, only, counter)
+        return resp * node.view.at(d.cos_v), node.view.throughput(thr)
     if isinstance(node, Layer):
         rt, tt = _direct(node.top, d, only, counter)
         rb, tb = _direct(node.base, d, only, counter)

@@ -43,9 +43,10 @@ from usd_export.fit import (
     round_sig,
 )
 from usd_export.merge import given_groups, merge_targets, topology_groups
-from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Leaf, Network
+from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Leaf, Network, Scale, unscaled
 from usd_export.pair import fit_pair
 from usd_export.versions import DEFAULT_MATERIALX
+from usd_export.view import fit_view_scale
 
 __all__ = ["BRDF_THETA_I_DEG", "FitErrors", "MaterialFit", "brdf_grid", "fit_lobes", "fit_stack",
            "lobe_targets"]
@@ -71,7 +72,8 @@ class FitErrors:
     brdf_rel_l2, brdf_rel_l1 : float relative L2 / L1 norm of the f cos(theta_o) difference
     lobe_max : float                 largest albedo error of one exported lobe against its own
                                      model lobe (group), any angle and channel: its own fit
-                                     error plus how far the joint balance moved energy
+                                     error plus how far the joint balance moved energy, before
+                                     the view scales (``usd_export.view``; they act on sums)
     All rounded to 4 significant digits.
     """
 
@@ -332,9 +334,13 @@ def _lone_lobe(plan: _Plan, parts: list[LobeTarget], max_lobes: int,
 
 def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE,
               materialx: str = DEFAULT_MATERIALX, topology: tuple[object, ...] | None = None,
-              groups: tuple[tuple[int, ...], ...] | None = None, pair: bool = True
+              groups: tuple[tuple[int, ...], ...] | None = None, pair: bool = True,
+              total: np.ndarray | None = None
               ) -> tuple[Network, np.ndarray, list[tuple[int, ...]], float]:
     """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)) into a network.
+
+    ``total`` (M, C), the model's albedo: with it, view scales (:func:`_scaled`) bring the
+    network's albedo to it; ``topology`` is then the tree's without them (``unscaled``).
 
     ``max_lobes`` >= 1 is assumed (``fit_stack`` checks it). Returns the network (RGB colours),
     the albedo of each leaf as it reaches the viewer (K, M, C), the model lobe indices behind
@@ -377,7 +383,9 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         fitted = fit_pair(lone)
         own = float(np.abs(fitted[0][1] + fitted[1][1] - lone.energy).max())
     else:
-        fitted = fit_targets(parts, balance=balance, under=plan.coat, offset=offset)
+        # with view scales the coat's own is scaled to its model lobe: no offset for the base
+        fitted = fit_targets(parts, balance=balance, under=plan.coat,
+                             offset=offset if total is None else None)
     for (lb, e), g in zip(fitted, parts, strict=True):
         leaves.append(GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro,
                              lb.weight))
@@ -394,7 +402,30 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         net = Network(Layer(leaves[0], base[0] if len(base) == 1 else Add(tuple(base))))
     else:
         net = Network.sum_of(leaves)
-    return net, np.stack(per), members, own
+    per_leaf = np.stack(per)
+    if total is not None:
+        net, per_leaf = _scaled(net, per_leaf, plan, total, mu)
+    return net, per_leaf, members, own
+
+
+def _scaled(net: Network, per: np.ndarray, plan: _Plan, total: np.ndarray, mu: np.ndarray
+            ) -> tuple[Network, np.ndarray]:
+    """``net`` with view scales (:mod:`usd_export.view`) and its leaves' albedos (K, M, C) times
+    them. A coat gets a grey scale of at most 1 (one ``multiply``, which keeps the coat's
+    throughput) that brings its reflection to the model's top lobe (MaterialX renders a coat
+    up to 0.047 brighter near grazing) and keeps it neutral; what is under the layer, or an
+    uncoated network, a colour scale that brings the total to ``total`` (M, C)."""
+    root = net.root
+    if isinstance(root, Layer) and plan.coat_energy is not None:
+        coat_scale = fit_view_scale(mu, per[0][:, :1], plan.coat_energy[:, :1], above_one=False)
+        coat = per[0] * coat_scale.at(mu)[:, :1]
+        rest = per[1:].sum(axis=0)
+        base_scale = fit_view_scale(mu, rest, total - coat)
+        scaled = Network(Layer(Scale(root.top, coat_scale), Scale(root.base, base_scale)))
+        g = base_scale.at(mu)[:, :per.shape[-1]]
+        return scaled, np.concatenate([coat[None], per[1:] * g[None]])
+    scale = fit_view_scale(mu, per.sum(axis=0), total)
+    return Network(Scale(root, scale)), per * scale.at(mu)[None, :, :per.shape[-1]]
 
 
 def _base_shape(plan: _Plan, topology: tuple[object, ...]) -> tuple[bool, ...]:
@@ -415,7 +446,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
               balance: float | None = BALANCE, *, materialx: str = DEFAULT_MATERIALX,
               topology: tuple[object, ...] | None = None,
               groups: tuple[tuple[int, ...], ...] | None = None,
-              brdf_errors: bool = True, pair: bool = True) -> MaterialFit:
+              brdf_errors: bool = True, pair: bool = True,
+              view_scale: bool = True) -> MaterialFit:
     """Fit ``stack`` (module docstring) and measure the errors.
 
     ``model``: the ``tm_core`` model whose lobes are fitted (default ``tm_core.api.DEFAULT_MODEL``,
@@ -449,6 +481,10 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     bare conductor) is written as two lobes of one roughness (:mod:`usd_export.pair`; 0.0036
     instead of 0.043 on smooth gold) when ``max_lobes`` >= 2; False keeps one lobe. The pair's
     fit is not continuous in the stack, so the bake, which interpolates fits, passes False.
+    ``view_scale`` (default True): multiply the whole network by a colour curve of N.V fitted so
+    that its albedo follows the model's (:mod:`usd_export.view`; mean largest error over the
+    18 example and suite stacks 0.062 -> 0.0024); False writes the tree alone, as the bake
+    does (its coefficients are not texture maps). With a ``topology``, the topology decides.
 
     Raises
     ------
@@ -478,8 +514,9 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     lobes = tm_core.lobes(stack, mu, model=model)
     albedo_model = np.asarray(bsdf.albedo(lobes), dtype=float)          # (M, C)
     lap.lap("model")
-    net, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance, materialx, topology,
-                                            groups, pair)
+    tree, scaled = unscaled(topology) if topology is not None else (None, view_scale)
+    net, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance, materialx, tree,
+                                            groups, pair, albedo_model if scaled else None)
     lap.lap("fit")
     if topology is not None and net.topology != topology:
         raise ValueError("topology: the stack does not fit the given tree of nodes")

@@ -56,8 +56,9 @@ def test_a_constant_bake_is_the_preview_of_its_network(tmp_path):
 
 
 def test_a_stacks_export_in_constant_maps_is_its_networks_preview(tmp_path):
-    # convert's network of examples/coated_gold.json, every numeric input read from a map
-    net = fit_stack(load_stack(str(EXAMPLES / "coated_gold.json"))).network
+    # convert's network of examples/coated_gold.json, every numeric input read from a map (as a
+    # bake writes it: without the view scales, which the baked preview does not read)
+    net = fit_stack(load_stack(str(EXAMPLES / "coated_gold.json")), view_scale=False).network
     planes = bakes.every_input(net)
     folder = bakes.write_folder(tmp_path, planes, net)
     mat = read_baked(folder)

@@ -51,7 +51,9 @@ from usd_export.network import (
     Network,
     Node,
     OrenNayarBsdf,
+    Scale,
 )
+from usd_export.view import ViewScale
 
 __all__ = [
     "EXAMPLES",
@@ -270,13 +272,84 @@ def _leaf(node: Any, material: str) -> Leaf:
                   float(rough[0]), bool(val.get("retroreflective", False)), float(val["weight"]))
 
 
+def _link(node: Any, name: str, category: str, material: str) -> Any:
+    """The node connected to input ``name`` of ``node``; ValueError unless of ``category``."""
+    up = node.getInput(name).getConnectedNode() if node.getInput(name) is not None else None
+    if up is None or up.getCategory() != category:
+        raise ValueError(f"{material}: {node.getName()}.{name} is not a {category} node")
+    return up
+
+
+def _constant(node: Any, name: str, material: str) -> Any:
+    inp = node.getInput(name)
+    if inp is None or not inp.hasValueString():
+        raise ValueError(f"{material}: {node.getName()}.{name} is not a constant")
+    return _input_value(inp)
+
+
+def _view_scale(node: Any, material: str, above_one: bool) -> ViewScale:
+    """The view scale whose colour is computed by ``node`` (the written form of
+    ``usd_export.material.view_nodes``, read by structure, not by names); ValueError for any
+    other graph."""
+    terms = []
+    while True:
+        if node.getCategory() != "add":
+            raise ValueError(f"{material}: {node.getName()} is not an add of the view scale")
+        term = node.getInput("in2").getConnectedNode()
+        if term is None:    # view_sum0 = add(multiply(-c1, d), c0)
+            c0 = _constant(node, "in2", material)
+            lin = _link(node, "in1", "multiply", material)
+            c1 = tuple(-v for v in _constant(lin, "in1", material))
+            d = _link(lin, "in2", "clamp", material)
+            break
+        hinge = _link(term, "in2", "max", material)
+        knot = _link(hinge, "in1", "add", material)
+        if _constant(hinge, "in2", material) != 0.0:
+            raise ValueError(f"{material}: {hinge.getName()} is not max(x, 0)")
+        terms.append((float(_constant(knot, "in2", material)), _constant(term, "in1", material)))
+        node = _link(node, "in1", "add", material)
+    if (_constant(d, "low", material), _constant(d, "high", material)) != (-1.0, 0.0):
+        raise ValueError(f"{material}: {d.getName()} is not clamp(x, -1, 0)")
+    dot = _link(d, "in", "dotproduct", material)
+    for name, category in (("in1", "normal"), ("in2", "viewdirection")):
+        if _constant(_link(dot, name, category, material), "space", material) != "world":
+            raise ValueError(f"{material}: the view scale's {category} is not in world space")
+    terms.reverse()
+    return ViewScale(tuple(x for x, _ in terms), c0, c1, tuple(b for _, b in terms), above_one)
+
+
+def _scale_parts(node: Any, material: str) -> tuple[Any, Any, bool] | None:
+    """(the BSDF, the node computing g, above one) if ``node`` is a view scale's product
+    ``add(multiply(bsdf, clamp(g, 0, 1)), multiply(bsdf, clamp(g - 1, 0, 1)))`` (above one) or
+    ``multiply(bsdf, clamp(g, 0, 1))``, else None."""
+    if node.getCategory() == "multiply" and node.getType() == "BSDF":
+        return (node.getInput("in1").getConnectedNode(),
+                _link(_link(node, "in2", "clamp", material), "in", "add", material), False)
+    if node.getCategory() != "add" or node.getType() != "BSDF":
+        return None
+    low = node.getInput("in1").getConnectedNode()
+    if low is None or low.getCategory() != "multiply":
+        return None
+    high = _link(node, "in2", "multiply", material)
+    bsdf = low.getInput("in1").getConnectedNode()
+    g = _link(_link(low, "in2", "clamp", material), "in", "add", material)
+    excess = _link(_link(high, "in2", "clamp", material), "in", "subtract", material)
+    if (high.getInput("in1").getNodeName() != bsdf.getName()
+            or _link(excess, "in1", "add", material).getName() != g.getName()
+            or _constant(excess, "in2", material) != 1.0):
+        raise ValueError(f"{material}: {node.getName()} is not a view scale's product")
+    return bsdf, g, True
+
+
 def network_from_document(doc: Any, material: str) -> Network:
     """The network of ``material`` as the document holds it (values at the file's precision).
 
     Reads ``layer`` (top, base), ``add`` (a chain of them becomes one :class:`Add`, parts in
-    order) and the leaves ``generalized_schlick_bsdf``, ``dielectric_bsdf`` and
-    ``oren_nayar_diffuse_bsdf``; any other node, or an input at a value the evaluator does not
-    model (color82, tint, thin film, Oren-Nayar energy compensation...), raises ValueError.
+    order), the leaves ``generalized_schlick_bsdf``, ``dielectric_bsdf`` and
+    ``oren_nayar_diffuse_bsdf``, and view scales (:class:`usd_export.network.Scale`, read by
+    :func:`_scale_parts` and :func:`_view_scale`); any other node, or an input at a value the
+    evaluator does not model (color82, tint, thin film, Oren-Nayar energy compensation...),
+    raises ValueError.
     """
     doc.setDataLibrary(_data_library())
     out = _graph_of(doc, material).getOutputs()[0]
@@ -286,6 +359,9 @@ def network_from_document(doc: Any, material: str) -> Network:
         if cat == "layer":
             return Layer(walk(node.getInput("top").getConnectedNode()),
                          walk(node.getInput("base").getConnectedNode()))
+        scale = _scale_parts(node, material)
+        if scale is not None:
+            return Scale(walk(scale[0]), _view_scale(scale[1], material, scale[2]))
         if cat == "add":
             parts: list[Node] = []
             for name in ("in1", "in2"):

@@ -265,7 +265,8 @@ def _centre_groups() -> tuple[tuple[int, ...], ...]:
 def _worst_albedo_difference(out: Path, result, topology: bool,
                              texels: list[tuple[int, int]] = TEXELS) -> float:
     """Max albedo difference (0-85 deg, any channel) of the baked ``texels`` vs their own
-    stacks' fits: in the bake's topology, or (``topology`` False) as ``convert`` exports them."""
+    stacks' fits: in the bake's topology, or (``topology`` False) as ``convert`` exports them
+    without the view scale (a bake writes none: docs/bake.md)."""
     grid = _interpolant(out, result)
     params = [m.parameter for m in _maps()]
     mu = np.cos(np.radians(grid_solve.CHECK_THETA_DEG))
@@ -274,7 +275,7 @@ def _worst_albedo_difference(out: Path, result, topology: bool,
         point = _texel_point(r, c)
         stack = grid_solve.stack_at(DUSTY_GOLD, params, point)
         kwargs = ({"topology": grid.template.topology, "groups": _centre_groups()} if topology
-                  else {})
+                  else {"view_scale": False})
         own = usd_export.fit_stack(stack, **kwargs).network
         diff = np.abs(network.albedo(grid.network_at(point), mu) - network.albedo(own, mu))
         worst = max(worst, float(diff.max()))

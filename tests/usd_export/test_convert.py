@@ -154,10 +154,12 @@ def test_one_lobe_export_is_valid_and_as_energy_correct_as_one_lobe_allows(fmt, 
     """``max_lobes = 1`` on a coated metal (examples/coated_gold, default model tmx).
 
     All model lobes merge into one target (the model's total albedo) and one
-    generalized_schlick lobe is fitted to it. Measured against tmx: albedo RMS 0.0384, max
-    0.106 at 89 deg (the coat's Fresnel rise at grazing, which one Schlick curve at V.H cannot
-    follow together with the base), BRDF relative L1 0.297; with the default 8 lobes the max is
-    0.026. Bounds with ~25 % margin. The file is a valid MaterialX network of one lobe.
+    generalized_schlick lobe is fitted to it; the view scale (usd_export.view) then brings the
+    albedo to the model's. Measured against tmx: albedo RMS 0.0011, max 0.0031 (the lobe alone:
+    0.098 at 89 deg, the coat's Fresnel rise at grazing, which one Schlick curve at V.H cannot
+    follow together with the base), BRDF relative L1 0.308: one lobe has the albedo but not the
+    shape (default 8 lobes: 0.041). Bounds with ~25 % margin. The file is a valid MaterialX
+    network of one lobe.
     """
     from service.schema import parse_stack
 
@@ -166,8 +168,8 @@ def test_one_lobe_export_is_valid_and_as_energy_correct_as_one_lobe_allows(fmt, 
     (m,) = res.materials
     assert len(m.lobes) == 1 and m.n_model_lobes > 1
     e = m.errors
-    assert e.albedo_rms <= 0.048 and e.albedo_max <= 0.13 and e.brdf_rel_l1 <= 0.37, e
-    assert e.lobe_max == e.albedo_max   # one lobe: its own target is the whole albedo
+    assert e.albedo_rms <= 0.0014 and e.albedo_max <= 0.0039 and e.brdf_rel_l1 <= 0.39, e
+    assert 0.09 <= e.lobe_max <= 0.123   # the lobe before the scale: its target is the total
     if fmt == "mtlx":
         doc = _read_mtlx(res.data)
         assert materialx.validate(doc) == (True, "")

@@ -132,7 +132,8 @@ def test_a_coated_stack_exports_a_neutral_dielectric_coat_layered_over_the_rest(
 
     f = fit_stack(_coated())
     root = f.network.root
-    assert isinstance(root, nw.Layer) and root.top == nw.DielectricBsdf(1.5, 0.05)
+    assert isinstance(root, nw.Layer) and isinstance(root.top, nw.Scale)
+    assert root.top.child == nw.DielectricBsdf(1.5, 0.05) and not root.top.view.above_one
     assert f.topology[0] == "layer" and f.groups[0] == (0,)
     # the coat's reflection (its own albedo) is equal in every channel
     coat = f.lobe_albedo[0]
@@ -236,29 +237,31 @@ def test_exported_exponents_stay_where_float32_agrees_with_float64():
 # --- fit quality on the examples (measured; moved here from test_convert.py) ----------------
 
 FIT_MODELS = ("tmx", "tm6")
-#: Measured with this fitter (default max_lobes 8, materialx 1.38; the soft-minimum (weight,
-#: exponent) search and the ridged balance) as (albedo rms, albedo max over 0-89 deg, albedo
-#: max over 0-80 deg, BRDF relative L1); the bounds are 25 % above.
+#: Measured with this fitter (default max_lobes 8, materialx 1.38, the view scales of
+#: usd_export.view on) as (albedo rms, albedo max over 0-89 deg, albedo max over 0-80 deg, BRDF
+#: relative L1) at the fit angles; the bounds are 25 % above.
 #: `layertm convert examples/NAME.json -o x.usda [--model tm6]` prints the first, second and
-#: fourth. The worst albedo errors sit at 86-89 deg: MaterialX's layer scales what is under the
-#: coat by the coat's throughput at the view direction only, so no lobe under it falls towards
-#: grazing as fast as the light that must also leave through the coat, and MaterialX's
-#: compensation (its fitted E_ss, 0.92 at 85 deg for a smooth coat) adds up to 0.047 to the
-#: coat's own reflection there (docs/export.md, "The fit").
+#: fourth. Without the view scales the largest errors were 0.043-0.117 at 86-89 deg (tmx):
+#: MaterialX's layer scales what is under the coat by the coat's throughput at the view
+#: direction only, and its compensation adds up to 0.047 to the coat's own reflection there
+#: (docs/export.md, "The fit" and section 13).
 MEASURED = {
-    ("tmx", "coated_gold"): (0.02202, 0.109, 0.0199, 0.04696),
-    ("tmx", "dusty_gold"): (0.01986, 0.08643, 0.0215, 0.0846),
-    ("tmx", "lacquered_copper"): (0.02261, 0.1165, 0.0257, 0.0684),
-    ("tmx", "pigmented_aluminium"): (0.01087, 0.04245, 0.0127, 0.07658),
-    ("tmx", "two_coat_chromium"): (0.0122, 0.05572, 0.00567, 0.0506),
-    ("tm6", "coated_gold"): (0.01911, 0.07827, 0.0264, 0.08024),
-    ("tm6", "dusty_gold"): (0.01479, 0.06485, 0.0171, 0.1563),
-    ("tm6", "lacquered_copper"): (0.0191, 0.07372, 0.0231, 0.114),
-    ("tm6", "pigmented_aluminium"): (0.01998, 0.07838, 0.0375, 0.1225),
-    ("tm6", "two_coat_chromium"): (0.02924, 0.08758, 0.042, 0.09911),
+    ("tmx", "coated_gold"): (0.0006921, 0.003646, 0.00312, 0.04051),
+    ("tmx", "dusty_gold"): (0.0004843, 0.001846, 0.00185, 0.07615),
+    ("tmx", "lacquered_copper"): (0.0005838, 0.002863, 0.00286, 0.06356),
+    ("tmx", "pigmented_aluminium"): (0.0001892, 0.0006168, 0.000617, 0.05642),
+    ("tmx", "two_coat_chromium"): (0.0003029, 0.001262, 0.00114, 0.03343),
+    ("tm6", "coated_gold"): (0.0005038, 0.001644, 0.00145, 0.07797),
+    ("tm6", "dusty_gold"): (0.0003421, 0.001424, 0.00142, 0.1528),
+    ("tm6", "lacquered_copper"): (0.0004029, 0.00159, 0.00159, 0.1091),
+    ("tm6", "pigmented_aluminium"): (0.0001783, 0.0006759, 0.000676, 0.1124),
+    ("tm6", "two_coat_chromium"): (0.0003022, 0.0008089, 0.000809, 0.07916),
 }
 #: The acceptance target of the exported albedo: within this of the model at every angle.
 ALBEDO_TARGET = 0.005
+
+
+ROOT_EXAMPLES = __import__("pathlib").Path(__file__).resolve().parents[2] / "examples"
 
 
 @pytest.fixture(scope="module")
@@ -289,14 +292,20 @@ def test_example_fit_errors_within_stated_bounds(model, name, example_fits):
 
 
 @pytest.mark.slow  # shares the 10 fits of example_fits
-@pytest.mark.parametrize(("model", "name"), [
-    pytest.param(m, n, marks=pytest.mark.xfail(strict=True, reason=(
-        f"measured {MEASURED[m, n][1]:.4g} > {ALBEDO_TARGET} at grazing incidence: MaterialX's "
-        "layer applies the coat's throughput on the view side only")))
-    for m, n in sorted(MEASURED)])
+@pytest.mark.parametrize(("model", "name"), sorted(MEASURED))
 def test_example_meets_the_albedo_target(model, name, example_fits):
     f = example_fits[model, name]
     assert np.abs(f.albedo_export - f.albedo_model).max() <= ALBEDO_TARGET
+    # between the fit angles too (every 0.5 deg; measured 0.0041 at most, tmx lacquered_copper)
+    import tm_core
+    from service.schema import parse_stack
+    from tm_core import bsdf
+
+    theta = np.linspace(0.0, 89.0, 179)
+    mu = np.cos(np.radians(theta))
+    stack = parse_stack((ROOT_EXAMPLES / f"{name}.json").read_bytes())
+    model_albedo = np.asarray(bsdf.albedo(tm_core.lobes(stack, mu, model=model)))
+    assert np.abs(nw.albedo(f.network, mu) - model_albedo).max() <= ALBEDO_TARGET
 
 
 @pytest.mark.parametrize("model", FIT_MODELS)

@@ -35,7 +35,8 @@ import pytest
 
 from tests.usd_export import glsl_harness as gh
 from usd_export import network
-from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Network, OrenNayarBsdf
+from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Network, OrenNayarBsdf, Scale
+from usd_export.view import VIEW_KNOTS, ViewScale
 
 EXAMPLES = gh.EXAMPLES
 
@@ -45,16 +46,18 @@ FLOOR = 1e-3
 #: The target: environment and direct-light albedo agree within this.
 ENV_TOL = 0.005
 #: Measured max |environment - direct| albedo over theta 0-85 deg and RGB with today's default
-#: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL.
-MEASURED_FIS = {"coated_gold": 0.0117, "dusty_gold": 0.0156, "lacquered_copper": 0.0084,
-                "pigmented_aluminium": 0.0305, "two_coat_chromium": 0.0185,
+#: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL. (Before the view
+#: scales, FIS: coated_gold 0.0117, dusty_gold 0.0156, lacquered_copper 0.0084,
+#: pigmented_aluminium 0.0305, two_coat_chromium 0.0185.)
+MEASURED_FIS = {"coated_gold": 0.0108, "dusty_gold": 0.0127, "lacquered_copper": 0.0081,
+                "pigmented_aluminium": 0.0165, "two_coat_chromium": 0.0074,
                 "synthetic_coat": 0.0181, "synthetic_rough_coat": 0.0079,
-                "synthetic_two_coats": 0.0207}
+                "synthetic_two_coats": 0.0207, "synthetic_scaled_coat": 0.0198}
 MEASURED_PREFILTER = {"bare_aluminium_pair": 0.121,
-                      "coated_gold": 0.0951, "dusty_gold": 0.120, "lacquered_copper": 0.146,
-                      "pigmented_aluminium": 0.027, "two_coat_chromium": 0.0432,
+                      "coated_gold": 0.087, "dusty_gold": 0.127, "lacquered_copper": 0.143,
+                      "pigmented_aluminium": 0.0236, "two_coat_chromium": 0.0362,
                       "synthetic_coat": 0.322, "synthetic_rough_coat": 0.0126,
-                      "synthetic_two_coats": 0.0773}
+                      "synthetic_two_coats": 0.0773, "synthetic_scaled_coat": 0.390}
 
 
 def _bare_pair() -> Network:
@@ -72,7 +75,8 @@ EXPORTED = {"bare_aluminium_pair": _bare_pair()}
 
 #: Synthetic networks: every node and input the exporter writes (dielectric_bsdf ior /
 #: roughness / weight; generalized_schlick_bsdf color0, color90, exponent, roughness, weight,
-#: retroreflective; oren_nayar_diffuse_bsdf color / roughness / weight; layer; add): sums of 3
+#: retroreflective; oren_nayar_diffuse_bsdf color / roughness / weight; layer; add; the view
+#: scales' multiply and the nodes of their curves): sums of 3
 #: and 4 lobes like the uncoated examples' (colours rising and falling, black and grey,
 #: exponents 0.3-12, alpha 0.02-1, weights 0.25-1, retroreflective lobes of both roughnesses),
 #: coats of index 1.33-2 and roughness 1e-3-0.5 over lobes and diffuse bases, and a coat over a
@@ -99,6 +103,20 @@ SYNTHETIC: dict[str, Network] = {
     "synthetic_two_coats": Network(Layer(DielectricBsdf(1.33, 1e-3), Layer(
         DielectricBsdf(1.6, 0.3), Add((GSLobe((0.95, 0.8, 0.5), (1.0, 1.0, 1.0), 5.0, 0.05),
                                        OrenNayarBsdf((0.2, 0.4, 0.6), 1.0)))))),
+    # view scales (usd_export.view): a grey one of at most 1 on a coat, a colour one from 0.2 to
+    # 1.9 (crossing 1 and back) under the layer, and one on an uncoated sum
+    "synthetic_scaled_coat": Network(Layer(
+        Scale(DielectricBsdf(1.5, 0.08), ViewScale.from_values(
+            VIEW_KNOTS, np.linspace(0.7, 1.0, len(VIEW_KNOTS) + 2)[:, None] * np.ones(3),
+            above_one=False)),
+        Scale(_BASE3, ViewScale.from_values(VIEW_KNOTS, np.array(
+            [[0.2, 1.9, 1.0], [0.5, 1.6, 1.1], [0.9, 1.2, 1.3], [1.3, 0.8, 1.5], [1.6, 0.6, 1.2],
+             [1.9, 0.4, 0.9], [1.4, 0.9, 0.7], [1.0, 1.1, 0.3], [0.8, 1.3, 0.0]]))))),
+    "synthetic_scaled_sum": Network(Scale(Add((
+        GSLobe((0.9, 0.5, 0.2), (0.3, 0.6, 1.0), 0.8, 0.25),
+        GSLobe((0.0, 0.0, 0.0), (1.0, 0.8, 0.6), 12.0, 0.1, False, 0.6))),
+        ViewScale.from_values(VIEW_KNOTS, np.linspace(1.8, 0.3, len(VIEW_KNOTS) + 2)[:, None]
+                              * np.array([1.0, 0.8, 0.6])))),
 }
 
 

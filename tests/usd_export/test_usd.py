@@ -110,8 +110,8 @@ def test_nodes_are_named_by_the_tree_shape_and_node_inputs_list_what_is_written(
         ("lobe2", "oren_nayar_diffuse_bsdf"), ("sum0", "add"),
         ("lobe3", "generalized_schlick_bsdf"), ("sum1", "add"), ("layer0", "layer")]
     assert root == "layer0"
-    assert nodes[-1].bsdf_inputs == (("top", "lobe0"), ("base", "sum1"))
-    assert nodes[3].bsdf_inputs == (("in1", "lobe1"), ("in2", "lobe2"))
+    assert nodes[-1].links == (("top", "lobe0"), ("base", "sum1"))
+    assert nodes[3].links == (("in1", "lobe1"), ("in2", "lobe2"))
     rows = node_inputs(NET)
     assert rows[:4] == [("lobe0", "weight", "float", 1.0), ("lobe0", "ior", "float", 1.5),
                         ("lobe0", "roughness", "vector2", (0.05, 0.05)),

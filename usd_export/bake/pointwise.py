@@ -55,6 +55,7 @@ from usd_export.network import (
     Network,
     Node,
     OrenNayarBsdf,
+    Scale,
     compensation,
     energy_from_moments,
     ess_analytic,
@@ -149,6 +150,8 @@ def network_at(net: Network, points: Sequence[LeafPoints]) -> Network:
     it = iter(points)
 
     def rebuild(node: Node) -> Node:
+        if isinstance(node, Scale):
+            return Scale(rebuild(node.child), node.view)
         if isinstance(node, Layer):
             return Layer(rebuild(node.top), rebuild(node.base))
         if isinstance(node, Add):

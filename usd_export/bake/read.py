@@ -284,8 +284,10 @@ class _Reader:
             return Add(tuple(parts))
         if cat in _FIELDS:
             return self.leaf(n, cat)
+        hint = (" (a view scale: bakes write none; export with view_scale=False)"
+                if cat == "multiply" else "")
         raise self.fail(f"node {n.getName()!r} ({cat}): not a node the preview evaluates "
-                        f"(layer, add, {', '.join(_FIELDS)})")
+                        f"(layer, add, {', '.join(_FIELDS)}){hint}")
 
     def bsdf_input(self, n: Any, name: str) -> Any:
         inp = n.getInput(name)

@@ -191,6 +191,8 @@ def leaf_vector(net: Network) -> np.ndarray:
 
 
 def _rebuild(node: Any, it: Any) -> Any:
+    if isinstance(node, network.Scale):
+        return network.Scale(_rebuild(node.child, it), node.view)
     if isinstance(node, network.Layer):
         return network.Layer(_rebuild(node.top, it), _rebuild(node.base, it))
     if isinstance(node, network.Add):
@@ -315,9 +317,11 @@ def _fit_stack(job: FitJob, timings: dict[str, float]) -> Any:
     from usd_export.pipeline import fit_stack
 
     # pair=False: a bare conductor as one lobe, whose fit is continuous in the stack (the
-    # two-lobe fit that convert writes is not, and the bake interpolates between fits)
+    # two-lobe fit that convert writes is not, and the bake interpolates between fits);
+    # view_scale=False: the view scale's coefficients would need a map per term
     kwargs: dict[str, Any] = {"timings": timings, "clock": time.process_time,
-                              "materialx": job.materialx, "brdf_errors": False, "pair": False}
+                              "materialx": job.materialx, "brdf_errors": False, "pair": False,
+                              "view_scale": False}
     if job.topology is not None:
         kwargs["topology"] = job.topology
         kwargs["groups"] = job.groups
