@@ -1,6 +1,6 @@
 """``layertm convert STACK.json [MORE.json ...] -o OUT.usda|OUT.usdc|OUT.mtlx
 [--target lobes|openpbr] [--materialx VERSION] [--max-lobes N] [--no-sphere]
-[--model tmx|tm6|belcour] [--balance LAM] [--json]``.
+[--model tmx|tm6|belcour] [--balance LAM] [--no-view-scale] [--json]``.
 
 Fits each stack to MaterialX nodes (``service.operations.convert``: a network of BSDF lobes, or
 with ``--target openpbr`` one ``open_pbr_surface``) and writes one material library; the format
@@ -79,6 +79,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    f"curve against the material's total albedo (default {usd_export.BALANCE:g}; "
                    "smaller follows the total albedo closer and moves energy between lobes; 0 "
                    "fits each lobe alone)")
+    p.add_argument("--no-view-scale", action="store_true",
+                   help="lobes target: write the tree of lobes alone, without the colour curves "
+                   "of N.V that bring its albedo to the model's (they need MaterialX's "
+                   "viewdirection node; without them the albedo misses the model by up to "
+                   "~0.1 near grazing)")
     p.add_argument("--json", action="store_true", help="print the fit report as JSON")
     p.set_defaults(handler=run)
 
@@ -126,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--target {args.target} --materialx {args.materialx}: "
                        f"{str(e).split(': ', 1)[1]}") from None
     if args.target != DEFAULT_TARGET:
-        for flag, value in (("--max-lobes", args.max_lobes), ("--balance", args.balance)):
+        for flag, value in (("--max-lobes", args.max_lobes), ("--balance", args.balance),
+                            ("--no-view-scale", args.no_view_scale or None)):
             if value is not None:
                 raise CLIError(f"{flag}: applies to --target lobes only, not {args.target}")
     check_output_path(args.output)
@@ -136,7 +142,8 @@ def run(args: argparse.Namespace) -> int:
     max_lobes = DEFAULT_MAX_LOBES if args.max_lobes is None else args.max_lobes
     result = convert_stacks(stacks, fmt, max_lobes=max_lobes, sphere=not args.no_sphere,
                             names=names, model=args.model, balance=args.balance,
-                            target=args.target, materialx=materialx)
+                            target=args.target, materialx=materialx,
+                            view_scale=not args.no_view_scale)
     try:
         usd_export.write_atomic(args.output, result.data)
     except OSError as e:

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Literal
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
-from pydantic import Field, model_validator
+from pydantic import Field, StrictBool, model_validator
 from pydantic_core import PydanticCustomError
 
 from service.operations.convert import (
@@ -89,6 +89,12 @@ class ConvertRequest(RequestModel):
         f"and every 1.39.x), {check_options('openpbr', None)} for openpbr, which 1.38 cannot "
         "read. 1.39.5 allows retroreflective lobes.",
     )
+    view_scale: StrictBool = Field(
+        True,
+        description="lobes target: multiply the network by colour curves of N.V (MaterialX "
+        "viewdirection) so that its albedo follows the model's at every viewing angle; false "
+        "writes the tree of lobes alone (up to ~0.1 off near grazing). Ignored by openpbr.",
+    )
 
     @model_validator(mode="after")
     def _target_options(self) -> ConvertRequest:
@@ -132,7 +138,7 @@ async def convert(body: ConvertRequest, request: Request) -> Response:
     stack = core_stack(body.stack, body.model)
     data, name = await run_cpu(
         request, convert_stack, stack, body.format, body.max_lobes, body.model, body.target,
-        body.materialx,
+        body.materialx, body.view_scale,
     )
     filename = safe_filename(name, body.format)
     return Response(

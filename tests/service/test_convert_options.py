@@ -101,6 +101,7 @@ def test_cli_writes_the_openpbr_file(bare_gold_file: Path, tmp_path: Path,
     (["--target", "openpbr", "--materialx", "1.38"], ("--target openpbr", "--materialx 1.38")),
     (["--target", "openpbr", "--max-lobes", "3"], ("--max-lobes", "lobes only")),
     (["--target", "openpbr", "--balance", "0.1"], ("--balance", "lobes only")),
+    (["--target", "openpbr", "--no-view-scale"], ("--no-view-scale", "lobes only")),
     (["--target", "uber"], ("--target", "uber")),
     (["--materialx", "1.40"], ("--materialx", "1.40")),
 ])
@@ -122,6 +123,23 @@ def test_cli_help_says_when_to_pick_which(capsys: pytest.CaptureFixture[str]) ->
     for phrase in ("--target {lobes,openpbr}", "uber-shaders", "--materialx VERSION",
                    "1.38.10", "open_pbr_surface", "retroreflective"):
         assert phrase in text, phrase
+
+
+def test_the_view_scale_is_on_by_default_and_off_with_one_spelling(
+        bare_gold_file: Path, tmp_path: Path, client: TestClient,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    stack = parse_stack(BARE_GOLD)
+    on, off = (usd_export.convert([stack], "mtlx", view_scale=v).data for v in (True, False))
+    assert b"<viewdirection" in on and b"<viewdirection" not in off
+    out = tmp_path / "x.mtlx"
+    assert main(["convert", str(bare_gold_file), "-o", str(out), "--no-view-scale"]) == 0
+    assert out.read_bytes() == off
+    capsys.readouterr()
+    for body, want in (({}, on), ({"view_scale": False}, off)):
+        r = client.post("/v1/convert", json={"stack": BARE_GOLD, "format": "mtlx", **body})
+        assert r.status_code == 200 and r.content == want
+    r = client.post("/v1/convert", json={"stack": BARE_GOLD, "view_scale": "no"})
+    assert r.status_code == 422 and _problems(r)[0][0] == "view_scale"
 
 
 # ------------------------------------------------------------------------------ HTTP
