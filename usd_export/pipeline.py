@@ -481,10 +481,11 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     bare conductor) is written as two lobes of one roughness (:mod:`usd_export.pair`; 0.0036
     instead of 0.043 on smooth gold) when ``max_lobes`` >= 2; False keeps one lobe. The pair's
     fit is not continuous in the stack, so the bake, which interpolates fits, passes False.
-    ``view_scale`` (default True): multiply the whole network by a colour curve of N.V fitted so
-    that its albedo follows the model's (:mod:`usd_export.view`; mean largest error over the
-    18 example and suite stacks 0.062 -> 0.0024); False writes the tree alone, as the bake
-    does (its coefficients are not texture maps). With a ``topology``, the topology decides.
+    ``view_scale`` (default True): the coat times a grey curve of N.V, what is under it (or an
+    uncoated sum) times a colour curve, fitted so that the albedo follows the model's
+    (:func:`_scaled`, :mod:`usd_export.view`; the largest error over the 18 example and suite
+    stacks, mean 0.062 -> 0.0018); False writes the tree alone, as the bake does (the curves
+    are not texture maps). With a ``topology``, the topology decides.
 
     Raises
     ------

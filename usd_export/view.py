@@ -1,21 +1,23 @@
-"""The view scale: the whole exported BSDF times a colour curve of the viewing angle.
+"""The view scales: parts of the exported BSDF times colour curves of the viewing angle.
 
 MaterialX's nodes cannot follow every model's albedo over the viewing angle: its ``layer`` does
 not scale the base by the coat's transmission towards the light, its energy compensation adds up
 to a few per cent near grazing, and a rough Schlick lobe's albedo cannot fall as fast as a
 medium over a metal does (docs/export.md, section 13). What is left is a smooth per-channel
-ratio of the model's albedo to the network's, between 0.75 and 1.2 on the examples and the
-validation suite. The view scale writes that ratio as a curve of N.V and multiplies the whole
-BSDF by it (``multiply``, ND_multiply_bsdfC), the kind of view-dependent factor MaterialX's own
-energy compensation already is:
+ratio of the model's albedo to the network's, between 0.73 and 1.2 on the examples and the
+validation suite. A view scale writes such a ratio as a curve of N.V and multiplies a node of
+the tree by it (``multiply``, ND_multiply_bsdfC; ``usd_export.network.Scale``): the coat by a
+grey curve, what is under it (or an uncoated sum) by a colour curve
+(``usd_export.pipeline._scaled``), the kind of view-dependent factor MaterialX's own energy
+compensation already is:
 
     g(mu) = c0 + c1 mu + sum_k b_k max(x_k - mu, 0),   mu = clamp(N.V, 0, 1),
 
 per channel, with the knots ``x_k`` at the cosines of ``VIEW_KNOTS_DEG``: a piecewise-linear
 curve in mu, with breakpoints dense towards grazing where the ratio changes. It is written with
 stdlib nodes every MaterialX release reads (``normal``, ``viewdirection``, ``dotproduct``,
-``clamp``, ``add``, ``max``, ``multiply``; :func:`usd_export.material.written_nodes`), and
-evaluated by :mod:`usd_export.network` as MaterialX's GLSL computes it.
+``clamp``, ``add``, ``max``, ``multiply``, ``subtract``; :func:`usd_export.material.view_nodes`),
+and evaluated by :mod:`usd_export.network` as MaterialX's GLSL computes it.
 
 :func:`fit_view_scale` solves the curve's values at its breakpoints (mu = 0, the knots, 1), in
 [0, ``G_MAX``], by bounded linear least squares against the model's albedo at the fit angles,
