@@ -335,12 +335,14 @@ def _lone_lobe(plan: _Plan, parts: list[LobeTarget], max_lobes: int,
 def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE,
               materialx: str = DEFAULT_MATERIALX, topology: tuple[object, ...] | None = None,
               groups: tuple[tuple[int, ...], ...] | None = None, pair: bool = True,
-              total: np.ndarray | None = None
+              coat_offset: bool = True
               ) -> tuple[Network, np.ndarray, list[tuple[int, ...]], float]:
-    """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)) into a network.
+    """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)) into a network (a tree
+    without view scales; ``topology`` the tree's).
 
-    ``total`` (M, C), the model's albedo: with it, view scales (:func:`_scaled`) bring the
-    network's albedo to it; ``topology`` is then the tree's without them (``unscaled``).
+    ``coat_offset`` False: the lobes under a coat are fitted to their own energies, not to what
+    MaterialX's rendering of the coat leaves of the total (``fit_stack`` with view scales, whose
+    coat curve brings the coat to its model lobe).
 
     ``max_lobes`` >= 1 is assumed (``fit_stack`` checks it). Returns the network (RGB colours),
     the albedo of each leaf as it reaches the viewer (K, M, C), the model lobe indices behind
@@ -383,9 +385,8 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         fitted = fit_pair(lone)
         own = float(np.abs(fitted[0][1] + fitted[1][1] - lone.energy).max())
     else:
-        # with view scales the coat's own is scaled to its model lobe: no offset for the base
         fitted = fit_targets(parts, balance=balance, under=plan.coat,
-                             offset=offset if total is None else None)
+                             offset=offset if coat_offset else None)
     for (lb, e), g in zip(fitted, parts, strict=True):
         leaves.append(GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro,
                              lb.weight))
@@ -402,30 +403,53 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         net = Network(Layer(leaves[0], base[0] if len(base) == 1 else Add(tuple(base))))
     else:
         net = Network.sum_of(leaves)
-    per_leaf = np.stack(per)
-    if total is not None:
-        net, per_leaf = _scaled(net, per_leaf, plan, total, mu)
-    return net, per_leaf, members, own
+    return net, np.stack(per), members, own
 
 
-def _scaled(net: Network, per: np.ndarray, plan: _Plan, total: np.ndarray, mu: np.ndarray
-            ) -> tuple[Network, np.ndarray]:
-    """``net`` with view scales (:mod:`usd_export.view`) and its leaves' albedos (K, M, C) times
-    them. A coat gets a grey scale of at most 1 (one ``multiply``, which keeps the coat's
-    throughput) that brings its reflection to the model's top lobe (MaterialX renders a coat
-    up to 0.047 brighter near grazing) and keeps it neutral; what is under the layer, or an
-    uncoated network, a colour scale that brings the total to ``total`` (M, C)."""
+#: Viewing angles (degrees) added to the fit angles for the view scales' fit only: the fit
+#: angles are 2 deg apart, and a curve with knots 1 deg apart near grazing (``VIEW_KNOTS_DEG``)
+#: needs points between them (without: 0.010 at 87 deg on a smooth coat over smooth gold).
+VIEW_EXTRA_DEG = (85.0, 87.0, 88.5)
+
+
+def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: np.ndarray,
+            total: np.ndarray) -> tuple[Network, np.ndarray]:
+    """``net`` with view scales (:mod:`usd_export.view`) and its leaves' albedos (K, M, C) at the
+    fit angles times them; ``lobes`` and ``total`` (M, C) are the model's there. The curves are
+    fitted on the fit angles and ``VIEW_EXTRA_DEG`` (the model evaluated there too, the
+    network interpolated). A coat gets a grey curve of at most 1 (one ``multiply``, which keeps
+    the coat's throughput) that brings its reflection to the model's top lobe (MaterialX renders
+    a coat up to 0.047 brighter near grazing) and keeps it neutral; what is under the layer, or
+    an uncoated network, a colour curve that brings the total to the model's albedo."""
+    from tm_core import bsdf
+
+    mu = np.cos(np.radians(FIT_THETA_DEG))
+    mu_x = np.cos(np.radians(np.asarray(VIEW_EXTRA_DEG)))
+    lobes_x = tm_core.lobes(stack, mu_x, model=model)
+    both = np.concatenate([mu, mu_x])
+    n_ch, m = per.shape[-1], mu.size
+    # (K, M + X, C): the network's albedos at the extra angles by a cubic spline in the angle
+    # through the fit angles' (within 0.0022 of network.leaf_albedos there on the 18 example and
+    # suite stacks, and the same largest error of the result on a 0.5 deg grid, 0.0041;
+    # leaf_albedos costs 8 ms per stack, x1.45 the fit). The model's albedo, which falls fast
+    # under a smooth coat, is evaluated there.
+    from scipy.interpolate import CubicSpline
+
+    at_x = CubicSpline(FIT_THETA_DEG, per, axis=1)(np.asarray(VIEW_EXTRA_DEG))
+    per_all = np.concatenate([per, at_x], axis=1)
+    total_all = np.concatenate([total, np.asarray(bsdf.albedo(lobes_x), dtype=float)])
     root = net.root
-    if isinstance(root, Layer) and plan.coat_energy is not None:
-        coat_scale = fit_view_scale(mu, per[0][:, :1], plan.coat_energy[:, :1], above_one=False)
-        coat = per[0] * coat_scale.at(mu)[:, :1]
-        rest = per[1:].sum(axis=0)
-        base_scale = fit_view_scale(mu, rest, total - coat)
+    if isinstance(root, Layer):
+        top = np.maximum(np.concatenate([_per_lobe_albedo(lobes)[:, 0, :1],
+                                         _per_lobe_albedo(lobes_x)[:, 0, :1]]), 0.0)  # top lobe
+        coat_scale = fit_view_scale(both, per_all[0][:, :1], top, above_one=False)
+        coat = per_all[0] * coat_scale.at(both)[:, :1]
+        base_scale = fit_view_scale(both, per_all[1:].sum(axis=0), total_all - coat)
         scaled = Network(Layer(Scale(root.top, coat_scale), Scale(root.base, base_scale)))
-        g = base_scale.at(mu)[:, :per.shape[-1]]
-        return scaled, np.concatenate([coat[None], per[1:] * g[None]])
-    scale = fit_view_scale(mu, per.sum(axis=0), total)
-    return Network(Scale(root, scale)), per * scale.at(mu)[None, :, :per.shape[-1]]
+        g = base_scale.at(mu)[:, :n_ch]
+        return scaled, np.concatenate([coat[None, :m], per[1:] * g[None]])
+    scale = fit_view_scale(both, per_all.sum(axis=0), total_all)
+    return Network(Scale(root, scale)), per * scale.at(mu)[None, :, :n_ch]
 
 
 def _base_shape(plan: _Plan, topology: tuple[object, ...]) -> tuple[bool, ...]:
@@ -517,7 +541,9 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     lap.lap("model")
     tree, scaled = unscaled(topology) if topology is not None else (None, view_scale)
     net, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance, materialx, tree,
-                                            groups, pair, albedo_model if scaled else None)
+                                            groups, pair, coat_offset=not scaled)
+    if scaled:
+        net, per_lobe = _scaled(stack, model, lobes, net, per_lobe, albedo_model)
     lap.lap("fit")
     if topology is not None and net.topology != topology:
         raise ValueError("topology: the stack does not fit the given tree of nodes")

@@ -38,7 +38,7 @@ import numpy as np
 __all__ = ["G_MAX", "VIEW_KNOTS", "VIEW_KNOTS_DEG", "ViewScale", "fit_view_scale"]
 
 #: Viewing angles (degrees) of the curve's knots, from grazing to normal.
-VIEW_KNOTS_DEG = (88.0, 86.0, 82.0, 75.0, 65.0, 50.0, 30.0)
+VIEW_KNOTS_DEG = (88.0, 87.0, 86.0, 84.0, 82.0, 75.0, 65.0, 50.0, 30.0)
 #: Their cosines, ascending.
 VIEW_KNOTS = tuple(float(np.cos(np.radians(t))) for t in VIEW_KNOTS_DEG)
 #: Largest value of the curve (at every breakpoint): the scale corrects a network, it does not
@@ -99,6 +99,9 @@ class ViewScale:
         """The curve through ``values`` (K + 2, 3) at the breakpoints 0, ``knots``, 1."""
         x = np.concatenate([[0.0], knots, [1.0]])
         v = np.asarray(values, dtype=float)
+        if v.shape != (x.size, 3):
+            raise ValueError(f"values: need ({x.size}, 3), one colour per breakpoint, got "
+                             f"{v.shape}")
         slope = np.diff(v, axis=0) / np.diff(x)[:, None]          # (K + 1, 3), per segment
         c1 = slope[-1]
         c0 = v[-1] - c1
@@ -125,13 +128,21 @@ def _hat_basis(mu: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(mu, x, e) for e in eye], axis=-1)
 
 
+#: Weight of the curve's second differences in its fit, relative to the data's scale: it decides
+#: the values at breakpoints no data point sees (which the least squares alone leaves free) and
+#: moves the others by far less than the fit's error (1e-6 of the squared residual's scale).
+SMOOTH = 1e-3
+
+
 def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
                    knots: tuple[float, ...] = VIEW_KNOTS, above_one: bool = True) -> ViewScale:
     """The view scale that brings the network's albedo ``exported`` (M, C) closest to the
     model's ``model`` (M, C) at view cosines ``cos_v`` (M,): per channel, the curve's values at
     the breakpoints in [0, ``G_MAX``] (``above_one``, else [0, 1]) by bounded least squares
-    (SciPy ``lsq_linear``). One channel (C = 1) gives a grey curve. A channel the network
-    leaves black keeps g = 1."""
+    (SciPy ``lsq_linear``), with a small penalty on the curve's second differences
+    (``SMOOTH``) so that a breakpoint between data points still gets a value (interpolated
+    from its neighbours). One channel (C = 1) gives a grey curve. A channel the network leaves
+    black keeps g = 1."""
     from scipy.optimize import lsq_linear
 
     mu = np.clip(np.asarray(cos_v, dtype=float).reshape(-1), 0.0, 1.0)
@@ -139,13 +150,21 @@ def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
     mod = np.asarray(model, dtype=float).reshape(mu.size, -1)
     x = np.concatenate([[0.0], knots, [1.0]])
     hat = _hat_basis(mu, x)
+    # second divided differences of the values over the breakpoints: (K, K + 2)
+    h = np.diff(x)
+    d2 = np.zeros((x.size - 2, x.size))
+    for j in range(x.size - 2):
+        d2[j, j:j + 3] = (1.0 / h[j], -1.0 / h[j] - 1.0 / h[j + 1], 1.0 / h[j + 1])
     values = np.ones((x.size, 3))
     n_ch = exp.shape[1]
     for c in range(n_ch):
         a = hat * exp[:, c:c + 1]
         if not np.any(a > 0):
             continue
-        values[:, c] = lsq_linear(a, mod[:, c], bounds=(0.0, G_MAX if above_one else 1.0)).x
+        scale = SMOOTH * float(np.sqrt(np.mean(np.square(a)))) * float(h.min())
+        rows = np.vstack([a, scale * d2])
+        rhs = np.concatenate([mod[:, c], np.zeros(d2.shape[0])])
+        values[:, c] = lsq_linear(rows, rhs, bounds=(0.0, G_MAX if above_one else 1.0)).x
     if n_ch == 1:
         values[:, 1:] = values[:, :1]
     return ViewScale.from_values(tuple(knots), values, above_one)

@@ -155,7 +155,7 @@ def test_one_lobe_export_is_valid_and_as_energy_correct_as_one_lobe_allows(fmt, 
 
     All model lobes merge into one target (the model's total albedo) and one
     generalized_schlick lobe is fitted to it; the view scale (usd_export.view) then brings the
-    albedo to the model's. Measured against tmx: albedo RMS 0.0011, max 0.0031 (the lobe alone:
+    albedo to the model's. Measured against tmx: albedo RMS 0.0010, max 0.0031 (the lobe alone:
     0.098 at 89 deg, the coat's Fresnel rise at grazing, which one Schlick curve at V.H cannot
     follow together with the base), BRDF relative L1 0.308: one lobe has the albedo but not the
     shape (default 8 lobes: 0.041). Bounds with ~25 % margin. The file is a valid MaterialX

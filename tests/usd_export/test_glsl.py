@@ -36,7 +36,7 @@ import pytest
 from tests.usd_export import glsl_harness as gh
 from usd_export import network
 from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Network, OrenNayarBsdf, Scale
-from usd_export.view import VIEW_KNOTS, ViewScale
+from usd_export.view import ViewScale
 
 EXAMPLES = gh.EXAMPLES
 
@@ -81,6 +81,7 @@ EXPORTED = {"bare_aluminium_pair": _bare_pair()}
 #: exponents 0.3-12, alpha 0.02-1, weights 0.25-1, retroreflective lobes of both roughnesses),
 #: coats of index 1.33-2 and roughness 1e-3-0.5 over lobes and diffuse bases, and a coat over a
 #: coat.
+_KNOTS = tuple(float(np.cos(np.radians(t))) for t in (88.0, 86.0, 82.0, 75.0, 65.0, 50.0, 30.0))
 _BASE3 = Add((GSLobe((0.9, 0.5, 0.2), (0.3, 0.6, 1.0), 0.8, 0.25),
               GSLobe((0.2, 0.3, 0.4), (0.0, 0.0, 0.0), 1.5, 0.9, True, 0.4),
               OrenNayarBsdf((0.5, 0.3, 0.2), 0.6, 0.7)))
@@ -103,19 +104,19 @@ SYNTHETIC: dict[str, Network] = {
     "synthetic_two_coats": Network(Layer(DielectricBsdf(1.33, 1e-3), Layer(
         DielectricBsdf(1.6, 0.3), Add((GSLobe((0.95, 0.8, 0.5), (1.0, 1.0, 1.0), 5.0, 0.05),
                                        OrenNayarBsdf((0.2, 0.4, 0.6), 1.0)))))),
-    # view scales (usd_export.view): a grey one of at most 1 on a coat, a colour one from 0.2 to
-    # 1.9 (crossing 1 and back) under the layer, and one on an uncoated sum
+    # view scales (usd_export.view; knots of their own): a grey one of at most 1 on a coat, a
+    # colour one from 0.2 to 1.9 (crossing 1 and back) under the layer, one on an uncoated sum
     "synthetic_scaled_coat": Network(Layer(
         Scale(DielectricBsdf(1.5, 0.08), ViewScale.from_values(
-            VIEW_KNOTS, np.linspace(0.7, 1.0, len(VIEW_KNOTS) + 2)[:, None] * np.ones(3),
+            _KNOTS, np.linspace(0.7, 1.0, len(_KNOTS) + 2)[:, None] * np.ones(3),
             above_one=False)),
-        Scale(_BASE3, ViewScale.from_values(VIEW_KNOTS, np.array(
+        Scale(_BASE3, ViewScale.from_values(_KNOTS, np.array(
             [[0.2, 1.9, 1.0], [0.5, 1.6, 1.1], [0.9, 1.2, 1.3], [1.3, 0.8, 1.5], [1.6, 0.6, 1.2],
              [1.9, 0.4, 0.9], [1.4, 0.9, 0.7], [1.0, 1.1, 0.3], [0.8, 1.3, 0.0]]))))),
     "synthetic_scaled_sum": Network(Scale(Add((
         GSLobe((0.9, 0.5, 0.2), (0.3, 0.6, 1.0), 0.8, 0.25),
         GSLobe((0.0, 0.0, 0.0), (1.0, 0.8, 0.6), 12.0, 0.1, False, 0.6))),
-        ViewScale.from_values(VIEW_KNOTS, np.linspace(1.8, 0.3, len(VIEW_KNOTS) + 2)[:, None]
+        ViewScale.from_values(_KNOTS, np.linspace(1.8, 0.3, len(_KNOTS) + 2)[:, None]
                               * np.array([1.0, 0.8, 0.6])))),
 }
 

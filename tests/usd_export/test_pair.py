@@ -25,8 +25,8 @@ def _bare(metal: str, alpha: float) -> tm_core.Stack:
 # then one lobe alone (max_lobes=1, no view scale: the fit before the pair); the bounds of the
 # pair's are 25 % above its figures, the lobe's 5 % below
 @pytest.mark.parametrize(("metal", "scaled", "pair", "single"), [
-    ("gold", 0.00152, 0.00361, 0.0427), ("aluminium", 0.00162, 0.00339, 0.0870),
-    ("silver", 0.00148, 0.00277, 0.0416)])
+    ("gold", 0.00138, 0.00361, 0.0427), ("aluminium", 0.00086, 0.00339, 0.0870),
+    ("silver", 0.00109, 0.00277, 0.0416)])
 def test_a_smooth_bare_metal_is_followed_where_one_lobe_could_not(metal, scaled, pair, single):
     stack = _bare(metal, 0.0)
     f = fit_stack(stack)

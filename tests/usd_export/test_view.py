@@ -10,7 +10,8 @@ from usd_export.network import DielectricBsdf, GSLobe, Layer, Network, Scale
 from usd_export.view import G_MAX, VIEW_KNOTS, ViewScale, fit_view_scale
 
 BREAKS = np.concatenate([[0.0], VIEW_KNOTS, [1.0]])
-MU = np.cos(np.radians(np.r_[np.arange(0.0, 89.0, 2.0), 89.0]))
+#: View cosines every degree (the breakpoints 1 deg apart near grazing each see data)
+MU = np.cos(np.radians(np.arange(0.0, 90.0, 1.0)))
 
 
 def test_the_curve_is_piecewise_linear_through_its_values():
@@ -97,3 +98,12 @@ def test_the_export_follows_the_model_albedo_with_a_neutral_coat():
     assert c.min() < 0.95 and c.max() <= 1.0
     # the fit is the same fit again in its own tree
     assert fit_stack(stack, topology=on.topology, groups=on.groups).network == on.network
+
+
+def test_a_breakpoint_no_angle_sees_takes_its_neighbours_line():
+    # the fit angles alone (every 2 deg) see nothing between the knots 88 and 86 deg but the
+    # knot at 87 deg: the smoothness term gives it its neighbours' line (here all 1.25)
+    even = np.cos(np.radians(np.r_[np.arange(0.0, 89.0, 2.0), 89.0]))
+    exported = np.full((even.size, 3), 0.4)
+    v = fit_view_scale(even, exported, 1.25 * exported).values()
+    np.testing.assert_allclose(v, 1.25, atol=1e-6)
