@@ -408,19 +408,23 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
 
 #: Viewing angles (degrees) added to the fit angles for the view scales' fit only: the fit
 #: angles are 2 deg apart, and a curve with knots 1 deg apart near grazing (``VIEW_KNOTS_DEG``)
-#: needs points between them (without: 0.010 at 87 deg on a smooth coat over smooth gold).
-VIEW_EXTRA_DEG = (85.0, 87.0, 88.5)
+#: needs points between them (without: 0.010 at 87 deg on a smooth coat over smooth gold); and
+#: beyond the last fit angle, 89 deg, where MaterialX's network reflects more than 1 on a white
+#: stack (1.043 at 89.9 deg on a smooth clear coat over a mirror), the scales must keep it <= 1.
+VIEW_EXTRA_DEG = (85.0, 87.0, 88.5, 89.5, 89.9)
 
 
 def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: np.ndarray,
             total: np.ndarray) -> tuple[Network, np.ndarray]:
     """``net`` with view scales (:mod:`usd_export.view`) and its leaves' albedos (K, M, C) at the
     fit angles times them; ``lobes`` and ``total`` (M, C) are the model's there. The curves are
-    fitted on the fit angles and ``VIEW_EXTRA_DEG`` (the model evaluated there too, the
-    network interpolated). A coat gets a grey curve of at most 1 (one ``multiply``, which keeps
-    the coat's throughput) that brings its reflection to the model's top lobe (MaterialX renders
-    a coat up to 0.047 brighter near grazing) and keeps it neutral; what is under the layer, or
-    an uncoated network, a colour curve that brings the total to the model's albedo."""
+    fitted on the fit angles and ``VIEW_EXTRA_DEG`` (the model and the network evaluated there
+    too; the network's leaf albedos there cost about 7 ms per stack). A coat gets a grey curve of
+    at most 1 (one ``multiply``, which keeps the coat's throughput) that brings its reflection
+    to the model's top lobe (MaterialX renders a coat up to 0.047 brighter near grazing) and
+    keeps it neutral; what is under the layer, or an uncoated network, a colour curve that
+    brings the total to the model's albedo, kept so that the total stays <= 1 at those angles
+    (``fit_view_scale``'s ``room``)."""
     from tm_core import bsdf
 
     mu = np.cos(np.radians(FIT_THETA_DEG))
@@ -428,14 +432,8 @@ def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: n
     lobes_x = tm_core.lobes(stack, mu_x, model=model)
     both = np.concatenate([mu, mu_x])
     n_ch, m = per.shape[-1], mu.size
-    # (K, M + X, C): the network's albedos at the extra angles by a cubic spline in the angle
-    # through the fit angles' (within 0.0022 of network.leaf_albedos there on the 18 example and
-    # suite stacks, and the same largest error of the result on a 0.5 deg grid, 0.0041;
-    # leaf_albedos costs 8 ms per stack, x1.45 the fit). The model's albedo, which falls fast
-    # under a smooth coat, is evaluated there.
-    from scipy.interpolate import CubicSpline
-
-    at_x = CubicSpline(FIT_THETA_DEG, per, axis=1)(np.asarray(VIEW_EXTRA_DEG))
+    # (K, M + X, C), the leaves RGB (equal channels for a grey stack, C = 1)
+    at_x = network.leaf_albedos(net, mu_x)[..., :n_ch]
     per_all = np.concatenate([per, at_x], axis=1)
     total_all = np.concatenate([total, np.asarray(bsdf.albedo(lobes_x), dtype=float)])
     root = net.root
@@ -444,11 +442,12 @@ def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: n
                                          _per_lobe_albedo(lobes_x)[:, 0, :1]]), 0.0)  # top lobe
         coat_scale = fit_view_scale(both, per_all[0][:, :1], top, above_one=False)
         coat = per_all[0] * coat_scale.at(both)[:, :1]
-        base_scale = fit_view_scale(both, per_all[1:].sum(axis=0), total_all - coat)
+        base_scale = fit_view_scale(both, per_all[1:].sum(axis=0), total_all - coat,
+                                    room=1.0 - coat)
         scaled = Network(Layer(Scale(root.top, coat_scale), Scale(root.base, base_scale)))
         g = base_scale.at(mu)[:, :n_ch]
         return scaled, np.concatenate([coat[None, :m], per[1:] * g[None]])
-    scale = fit_view_scale(both, per_all.sum(axis=0), total_all)
+    scale = fit_view_scale(both, per_all.sum(axis=0), total_all, room=np.ones_like(total_all))
     return Network(Scale(root, scale)), per * scale.at(mu)[None, :, :n_ch]
 
 

@@ -25,8 +25,10 @@ per channel; the hinge coefficients follow from them.
 
 The scale is of the view direction only: the exported albedo seen from each direction follows
 the model's (what a camera ray sees under uniform light), the BSDF stays non-negative and is no
-more reciprocal than MaterialX's layer already is. Its coefficients are one colour per term, so a
-textured material would need a map per term: the bake does not use it (``usd_export.bake``).
+more reciprocal than MaterialX's layer already is; with ``room`` the fit creates no energy (the
+scaled albedo stays <= 1 where MaterialX's own network exceeds it near grazing). Its
+coefficients are one colour per term, so a textured material would need a map per term: the
+bake does not use it (``usd_export.bake``).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ import numpy as np
 __all__ = ["G_MAX", "VIEW_KNOTS", "VIEW_KNOTS_DEG", "ViewScale", "fit_view_scale"]
 
 #: Viewing angles (degrees) of the curve's knots, from grazing to normal.
-VIEW_KNOTS_DEG = (88.0, 87.0, 86.0, 84.0, 82.0, 75.0, 65.0, 50.0, 30.0)
+VIEW_KNOTS_DEG = (89.0, 88.0, 87.0, 86.0, 84.0, 82.0, 75.0, 65.0, 50.0, 30.0)
 #: Their cosines, ascending.
 VIEW_KNOTS = tuple(float(np.cos(np.radians(t))) for t in VIEW_KNOTS_DEG)
 #: Largest value of the curve (at every breakpoint): the scale corrects a network, it does not
@@ -132,17 +134,28 @@ def _hat_basis(mu: np.ndarray, x: np.ndarray) -> np.ndarray:
 #: the values at breakpoints no data point sees (which the least squares alone leaves free) and
 #: moves the others by far less than the fit's error (1e-6 of the squared residual's scale).
 SMOOTH = 1e-3
+#: The penalty rounds of ``fit_view_scale``'s ``room``, and the weight of each added angle.
+ROOM_ROUNDS = 6
+ROOM_WEIGHT = 30.0
 
 
 def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
-                   knots: tuple[float, ...] = VIEW_KNOTS, above_one: bool = True) -> ViewScale:
+                   knots: tuple[float, ...] = VIEW_KNOTS, above_one: bool = True,
+                   room: np.ndarray | None = None) -> ViewScale:
     """The view scale that brings the network's albedo ``exported`` (M, C) closest to the
     model's ``model`` (M, C) at view cosines ``cos_v`` (M,): per channel, the curve's values at
     the breakpoints in [0, ``G_MAX``] (``above_one``, else [0, 1]) by bounded least squares
     (SciPy ``lsq_linear``), with a small penalty on the curve's second differences
     (``SMOOTH``) so that a breakpoint between data points still gets a value (interpolated
     from its neighbours). One channel (C = 1) gives a grey curve. A channel the network leaves
-    black keeps g = 1."""
+    black keeps g = 1.
+
+    ``room`` (M, C), optional: the most albedo the scaled part may have at each angle (1 minus
+    what the rest of the material reflects there). Where the fit's g exported exceeds it, those
+    angles are added again with the room as their target and weight ``ROOM_WEIGHT``, up to
+    ``ROOM_ROUNDS`` times (a penalty method: what is left above the room is about 1e-4 of it).
+    With ``room`` = 1 the scaled albedo stays <= 1 there: no energy is created, even where the
+    model sits at 1."""
     from scipy.optimize import lsq_linear
 
     mu = np.clip(np.asarray(cos_v, dtype=float).reshape(-1), 0.0, 1.0)
@@ -157,6 +170,7 @@ def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
         d2[j, j:j + 3] = (1.0 / h[j], -1.0 / h[j] - 1.0 / h[j + 1], 1.0 / h[j + 1])
     values = np.ones((x.size, 3))
     n_ch = exp.shape[1]
+    bounds = (0.0, G_MAX if above_one else 1.0)
     for c in range(n_ch):
         a = hat * exp[:, c:c + 1]
         if not np.any(a > 0):
@@ -164,7 +178,17 @@ def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
         scale = SMOOTH * float(np.sqrt(np.mean(np.square(a)))) * float(h.min())
         rows = np.vstack([a, scale * d2])
         rhs = np.concatenate([mod[:, c], np.zeros(d2.shape[0])])
-        values[:, c] = lsq_linear(rows, rhs, bounds=(0.0, G_MAX if above_one else 1.0)).x
+        sol = lsq_linear(rows, rhs, bounds=bounds).x
+        if room is not None:
+            limit = np.reshape(room, (mu.size, -1))[:, c]
+            for _ in range(ROOM_ROUNDS):
+                over = a @ sol > limit + 1e-9
+                if not over.any():
+                    break
+                rows = np.vstack([rows, ROOM_WEIGHT * a[over]])
+                rhs = np.concatenate([rhs, ROOM_WEIGHT * np.maximum(limit[over], 0.0)])
+                sol = lsq_linear(rows, rhs, bounds=bounds).x
+        values[:, c] = sol
     if n_ch == 1:
         values[:, 1:] = values[:, :1]
     return ViewScale.from_values(tuple(knots), values, above_one)

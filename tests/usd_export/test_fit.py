@@ -246,16 +246,16 @@ FIT_MODELS = ("tmx", "tm6")
 #: direction only, and its compensation adds up to 0.047 to the coat's own reflection there
 #: (docs/export.md, "The fit" and section 13).
 MEASURED = {
-    ("tmx", "coated_gold"): (0.0006933, 0.003526, 0.00318, 0.04051),
-    ("tmx", "dusty_gold"): (0.0004764, 0.001757, 0.00176, 0.07615),
-    ("tmx", "lacquered_copper"): (0.000584, 0.002825, 0.00283, 0.06357),
-    ("tmx", "pigmented_aluminium"): (0.000185, 0.0006163, 0.000616, 0.05642),
-    ("tmx", "two_coat_chromium"): (0.0003066, 0.001321, 0.00114, 0.03342),
-    ("tm6", "coated_gold"): (0.0004625, 0.001317, 0.0013, 0.07798),
-    ("tm6", "dusty_gold"): (0.0003413, 0.001424, 0.00142, 0.1528),
-    ("tm6", "lacquered_copper"): (0.0004046, 0.00159, 0.00159, 0.1091),
-    ("tm6", "pigmented_aluminium"): (0.0001733, 0.0006754, 0.000675, 0.1124),
-    ("tm6", "two_coat_chromium"): (0.0002796, 0.0008102, 0.000742, 0.07915),
+    ("tmx", "coated_gold"): (0.0006935, 0.003526, 0.00318, 0.04051),
+    ("tmx", "dusty_gold"): (0.0004821, 0.001757, 0.00176, 0.07615),
+    ("tmx", "lacquered_copper"): (0.0005845, 0.002825, 0.00283, 0.06357),
+    ("tmx", "pigmented_aluminium"): (0.0001847, 0.0006163, 0.000616, 0.05642),
+    ("tmx", "two_coat_chromium"): (0.0003075, 0.001321, 0.00114, 0.03342),
+    ("tm6", "coated_gold"): (0.000461, 0.001317, 0.0013, 0.07798),
+    ("tm6", "dusty_gold"): (0.0003488, 0.001424, 0.00142, 0.1528),
+    ("tm6", "lacquered_copper"): (0.0004035, 0.00159, 0.00159, 0.1091),
+    ("tm6", "pigmented_aluminium"): (0.000173, 0.0006754, 0.000675, 0.1124),
+    ("tm6", "two_coat_chromium"): (0.0002788, 0.0008102, 0.000742, 0.07915),
 }
 #: The acceptance target of the exported albedo: within this of the model at every angle.
 ALBEDO_TARGET = 0.005

@@ -10,8 +10,9 @@ from usd_export.network import DielectricBsdf, GSLobe, Layer, Network, Scale
 from usd_export.view import G_MAX, VIEW_KNOTS, ViewScale, fit_view_scale
 
 BREAKS = np.concatenate([[0.0], VIEW_KNOTS, [1.0]])
-#: View cosines every degree (the breakpoints 1 deg apart near grazing each see data)
-MU = np.cos(np.radians(np.arange(0.0, 90.0, 1.0)))
+#: View cosines every degree and two beyond 89 (every breakpoint, 1 deg apart near grazing and
+#: the one at 90 deg, sees data)
+MU = np.cos(np.radians(np.r_[np.arange(0.0, 90.0, 1.0), 89.5, 89.9]))
 
 
 def test_the_curve_is_piecewise_linear_through_its_values():
@@ -107,3 +108,25 @@ def test_a_breakpoint_no_angle_sees_takes_its_neighbours_line():
     exported = np.full((even.size, 3), 0.4)
     v = fit_view_scale(even, exported, 1.25 * exported).values()
     np.testing.assert_allclose(v, 1.25, atol=1e-6)
+
+
+@pytest.mark.parametrize(("coat_alpha", "base_alpha"), [(0.0, 0.0), (0.0, 0.05), (0.1, 0.3)])
+def test_a_white_furnace_stays_at_most_one_from_every_view(coat_alpha, base_alpha):
+    # a clear coat and a lossless medium over a near-perfect mirror: the model reflects ~1 at
+    # every angle; MaterialX renders the tree alone up to 1.043 at 89.9 deg (its compensation),
+    # and the view scales keep the export <= 1 (measured 1.0004 at most, between fit angles)
+    import tm_core
+    from tm_core import bsdf
+    from usd_export import fit_stack
+
+    stack = tm_core.Stack((tm_core.Dielectric(1.5, coat_alpha),
+                           tm_core.Medium(1.0, 0.5, 0.0, 0.3),
+                           tm_core.Conductor((0.01,) * 3, (50.0,) * 3, base_alpha)))
+    mu = np.cos(np.radians(np.linspace(0.0, 89.9, 300)))
+    scaled = nw.albedo(fit_stack(stack, brdf_errors=False).network, mu)
+    tree = nw.albedo(fit_stack(stack, brdf_errors=False, view_scale=False).network, mu)
+    model = np.asarray(bsdf.albedo(tm_core.lobes(stack, mu)))
+    assert model.max() <= 1.0 + 1e-6
+    assert scaled.max() <= 1.0 + 1e-3
+    assert scaled.max() < tree.max() or tree.max() <= 1.0
+    assert np.abs(scaled - model)[mu >= np.cos(np.radians(89.0))].max() <= 0.01
