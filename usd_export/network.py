@@ -1,5 +1,5 @@
 """The exported network as a tree of MaterialX nodes, and its NumPy evaluator as MaterialX
-1.39.5's GLSL computes it (in float64). One module for the nodes and their evaluation (~850
+1.39.5's GLSL computes it (in float64). One module for the nodes and their evaluation (~900
 lines): the writers, the fitter and the tests read both together.
 
 A material is a :class:`Network`: a tree whose leaves are BSDF nodes (frozen dataclasses with

@@ -507,7 +507,7 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     ``view_scale`` (default True): the coat times a grey curve of N.V, what is under it (or an
     uncoated sum) times a colour curve, fitted so that the albedo follows the model's
     (:func:`_scaled`, :mod:`usd_export.view`; the largest error over the 18 example and suite
-    stacks, mean 0.062 -> 0.0018); False writes the tree alone, as the bake does (the curves
+    stacks, mean 0.062 -> 0.0017); False writes the tree alone, as the bake does (the curves
     are not texture maps). With a ``topology``, the topology decides.
 
     Raises

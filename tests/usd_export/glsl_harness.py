@@ -1,5 +1,8 @@
 """Evaluate an exported material with the GLSL that MaterialX generates for it, headless.
 
+(Over 600 lines: the generator, the renderer and the reader of the written networks, view
+scales included, are one harness; the tests use them together.)
+
 The check of ``usd_export.network`` against MaterialX itself (tests/usd_export/test_glsl.py):
 
 * :func:`generate` runs MaterialX's ``GlslShaderGenerator`` on one material of a document, with
