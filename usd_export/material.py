@@ -8,8 +8,9 @@ top before its base, parts in order, each node after the nodes it reads), and na
 * leaves ``lobe0``, ``lobe1``, ... in the order of ``Network.leaves``;
 * layers ``layer0``, ``layer1``, ... and adds ``sum0``, ``sum1``, ... in the order written;
 * a view scale (``Scale``, :func:`view_nodes`) ``view<i>_...``, ending in ``view<i>_out``, and
-  once per material the geometry they share (``view_normal``, ``view_direction``,
-  ``view_dot``, ``view_d``).
+  once per material what the scales share: the geometry (``view_normal``, ``view_direction``,
+  ``view_dot``, ``view_d``) and the hinges of each knot set (``knots<j>_knot<k>``,
+  ``knots<j>_hinge<k>``, :func:`hinge_nodes`).
 
 The names depend only on the tree's shape, so two materials of one topology have the same node
 names (what a bake needs: its texture maps are keyed by node and input name). Both writers use
@@ -41,6 +42,7 @@ __all__ = [
     "TextureRef",
     "WrittenNode",
     "check_textures",
+    "hinge_nodes",
     "node_inputs",
     "preview_params",
     "view_nodes",
@@ -127,11 +129,26 @@ _VIEW_GEOMETRY = (
 )
 
 
-def view_nodes(view: ViewScale, bsdf: str, prefix: str) -> tuple[WrittenNode, ...]:
-    """The nodes of ``bsdf`` times g(N.V) (:mod:`usd_export.view`), named ``<prefix>_...``, the
-    last one the product; they read ``view_d`` (``_VIEW_GEOMETRY``, written once per material).
+def hinge_nodes(knots: tuple[float, ...], prefix: str) -> tuple[WrittenNode, ...]:
+    """``<prefix>_hinge<k>`` = max(view_d + x_k, 0) = max(x_k - N.V, 0) for each knot x_k (written
+    once per material and knot set: the scales of one material share them)."""
+    out: list[WrittenNode] = []
+    for k, x in enumerate(knots):
+        out += [
+            WrittenNode(f"{prefix}_knot{k}", "add", (("in2", "float", float(x)),),
+                        (("in1", "view_d"),), type="float"),
+            WrittenNode(f"{prefix}_hinge{k}", "max", (("in2", "float", 0.0),),
+                        (("in1", f"{prefix}_knot{k}"),), type="float"),
+        ]
+    return tuple(out)
 
-    g = (c0 + (-c1) d) + sum_k b_k max(d + x_k, 0) with d = -N.V, by ``<prefix>_sum<k>`` =
+
+def view_nodes(view: ViewScale, bsdf: str, prefix: str, hinges: str) -> tuple[WrittenNode, ...]:
+    """The nodes of ``bsdf`` times g(N.V) (:mod:`usd_export.view`), named ``<prefix>_...``, the
+    last one the product; they read ``view_d`` (``_VIEW_GEOMETRY``) and the hinges
+    ``<hinges>_hinge<k>`` (:func:`hinge_nodes`), written once per material.
+
+    g = (c0 + (-c1) d) + sum_k b_k hinge_k with d = -N.V, by ``<prefix>_sum<k>`` =
     ``<prefix>_sum<k-1>`` + ``<prefix>_term<k>``. MaterialX's ``multiply`` of a BSDF by a
     colour clamps the colour to [0, 1] (``mx_multiply_bsdf_color3.glsl``), so a scale
     ``above_one`` is ``multiply(bsdf, clamp(g, 0, 1)) + multiply(bsdf, clamp(g - 1, 0, 1))``
@@ -145,14 +162,10 @@ def view_nodes(view: ViewScale, bsdf: str, prefix: str) -> tuple[WrittenNode, ..
         WrittenNode(f"{p}_sum0", "add", (("in2", "color3", _colour(view.c0)),),
                     (("in1", f"{p}_linear"),), type="color3"),
     ]
-    for k, (x, b) in enumerate(zip(view.knots, view.b, strict=True)):
+    for k, b in enumerate(view.b):
         out += [
-            WrittenNode(f"{p}_knot{k}", "add", (("in2", "float", float(x)),),
-                        (("in1", "view_d"),), type="float"),
-            WrittenNode(f"{p}_hinge{k}", "max", (("in2", "float", 0.0),),
-                        (("in1", f"{p}_knot{k}"),), type="float"),
             WrittenNode(f"{p}_term{k}", "multiply", (("in1", "color3", _colour(b)),),
-                        (("in2", f"{p}_hinge{k}"),), type="color3"),
+                        (("in2", f"{hinges}_hinge{k}"),), type="color3"),
             WrittenNode(f"{p}_sum{k + 1}", "add", (),
                         (("in1", f"{p}_sum{k}"), ("in2", f"{p}_term{k}")), type="color3"),
         ]
@@ -176,7 +189,8 @@ def view_nodes(view: ViewScale, bsdf: str, prefix: str) -> tuple[WrittenNode, ..
 def written_nodes(network: Network) -> tuple[tuple[WrittenNode, ...], str]:
     """Every node of ``network`` in the order written, and the name of the root node."""
     out: list[WrittenNode] = []
-    counts = {"lobe": 0, "layer": 0, "sum": 0, "view": 0}
+    counts = {"lobe": 0, "layer": 0, "sum": 0, "view": 0, "knots": 0}
+    hinge_sets: dict[tuple[float, ...], str] = {}
 
     def new(prefix: str) -> str:
         name = f"{prefix}{counts[prefix]}"
@@ -188,7 +202,11 @@ def written_nodes(network: Network) -> tuple[tuple[WrittenNode, ...], str]:
             child = walk(node.child)
             if counts["view"] == 0:
                 out.extend(_VIEW_GEOMETRY)
-            out.extend(view_nodes(node.view, child, new("view")))
+            knots = node.view.knots
+            if knots not in hinge_sets:
+                hinge_sets[knots] = new("knots")
+                out.extend(hinge_nodes(knots, hinge_sets[knots]))
+            out.extend(view_nodes(node.view, child, new("view"), hinge_sets[knots]))
             return out[-1].name
         if isinstance(node, Layer):
             top, base = walk(node.top), walk(node.base)

@@ -178,7 +178,7 @@ def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
         scale = SMOOTH * float(np.sqrt(np.mean(np.square(a)))) * float(h.min())
         rows = np.vstack([a, scale * d2])
         rhs = np.concatenate([mod[:, c], np.zeros(d2.shape[0])])
-        sol = lsq_linear(rows, rhs, bounds=bounds).x
+        sol = lsq_linear(rows, rhs, bounds=bounds, method="bvls").x
         if room is not None:
             limit = np.reshape(room, (mu.size, -1))[:, c]
             for _ in range(ROOM_ROUNDS):
@@ -187,7 +187,7 @@ def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
                     break
                 rows = np.vstack([rows, ROOM_WEIGHT * a[over]])
                 rhs = np.concatenate([rhs, ROOM_WEIGHT * np.maximum(limit[over], 0.0)])
-                sol = lsq_linear(rows, rhs, bounds=bounds).x
+                sol = lsq_linear(rows, rhs, bounds=bounds, method="bvls").x
         values[:, c] = sol
     if n_ch == 1:
         values[:, 1:] = values[:, :1]
