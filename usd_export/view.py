@@ -132,7 +132,8 @@ def _hat_basis(mu: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 #: Weight of the curve's second differences in its fit, relative to the data's scale: it decides
 #: the values at breakpoints no data point sees (which the least squares alone leaves free) and
-#: moves the others by far less than the fit's error (1e-6 of the squared residual's scale).
+#: moves the others by far less than the fit's error (the 18 example and suite stacks' albedo
+#: errors by about 1e-9).
 SMOOTH = 1e-3
 #: The penalty rounds of ``fit_view_scale``'s ``room``, and the weight of each added angle.
 ROOM_ROUNDS = 6
@@ -153,9 +154,9 @@ def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
     ``room`` (M, C), optional: the most albedo the scaled part may have at each angle (1 minus
     what the rest of the material reflects there). Where the fit's g exported exceeds it, those
     angles are added again with the room as their target and weight ``ROOM_WEIGHT``, up to
-    ``ROOM_ROUNDS`` times (a penalty method: what is left above the room is about 1e-4 of it).
-    With ``room`` = 1 the scaled albedo stays <= 1 there: no energy is created, even where the
-    model sits at 1."""
+    ``ROOM_ROUNDS`` times (a penalty method; on white furnaces the export then reflects at most
+    1.0004, between the angles). With ``room`` = 1 no energy is created, even where the model
+    sits at 1."""
     from scipy.optimize import lsq_linear
 
     mu = np.clip(np.asarray(cos_v, dtype=float).reshape(-1), 0.0, 1.0)
