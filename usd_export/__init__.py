@@ -160,7 +160,7 @@ def _nodes_dict(network: Network) -> list[dict[str, Any]]:
 def _scales_dict(node: Node, at: str = "root") -> list[dict[str, Any]]:
     """Every view scale of the tree (where it sits, its curve): the ``--json`` report's form."""
     if isinstance(node, Scale):
-        return [{"scales": at, **node.view.to_dict()}] + _scales_dict(node.child, at)
+        return [{"on": at, **node.view.to_dict()}] + _scales_dict(node.child, at)
     if isinstance(node, Layer):
         return _scales_dict(node.top, "coat") + _scales_dict(node.base, "base")
     return []

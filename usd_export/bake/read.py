@@ -284,7 +284,7 @@ class _Reader:
             return Add(tuple(parts))
         if cat in _FIELDS:
             return self.leaf(n, cat)
-        hint = (" (a view scale: bakes write none; export with view_scale=False)"
+        hint = (" (a view scale: bakes write none; convert with --no-view-scale)"
                 if cat == "multiply" else "")
         raise self.fail(f"node {n.getName()!r} ({cat}): not a node the preview evaluates "
                         f"(layer, add, {', '.join(_FIELDS)}){hint}")
