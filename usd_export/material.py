@@ -111,11 +111,6 @@ class WrittenNode:
     type: str = "BSDF"
 
 
-def _colour(c: tuple[float, ...]) -> tuple[float, float, float]:
-    a, b, d = (float(v) for v in c)
-    return (a, b, d)
-
-
 #: The view scales' shared nodes: ``view_d`` = clamp(dot(normal, viewdirection), -1, 0) is -N.V
 #: (MaterialX's view direction points from the viewer to the surface; both in world space).
 _VIEW_GEOMETRY = (
@@ -157,14 +152,14 @@ def view_nodes(view: ViewScale, bsdf: str, prefix: str, hinges: str) -> tuple[Wr
     p = prefix
     out = [
         WrittenNode(f"{p}_linear", "multiply",
-                    (("in1", "color3", _colour(tuple(-v for v in view.c1))),),
+                    (("in1", "color3", tuple(-v for v in view.c1)),),
                     (("in2", "view_d"),), type="color3"),
-        WrittenNode(f"{p}_sum0", "add", (("in2", "color3", _colour(view.c0)),),
+        WrittenNode(f"{p}_sum0", "add", (("in2", "color3", view.c0),),
                     (("in1", f"{p}_linear"),), type="color3"),
     ]
     for k, b in enumerate(view.b):
         out += [
-            WrittenNode(f"{p}_term{k}", "multiply", (("in1", "color3", _colour(b)),),
+            WrittenNode(f"{p}_term{k}", "multiply", (("in1", "color3", b),),
                         (("in2", f"{hinges}_hinge{k}"),), type="color3"),
             WrittenNode(f"{p}_sum{k + 1}", "add", (),
                         (("in1", f"{p}_sum{k}"), ("in2", f"{p}_term{k}")), type="color3"),

@@ -25,8 +25,9 @@ per channel; the hinge coefficients follow from them.
 
 The scale is of the view direction only: the exported albedo seen from each direction follows
 the model's (what a camera ray sees under uniform light), the BSDF stays non-negative and is no
-more reciprocal than MaterialX's layer already is; with ``room`` the fit creates no energy (the
-scaled albedo stays <= 1 where MaterialX's own network exceeds it near grazing). Its
+more reciprocal than MaterialX's layer already is; with ``room`` the fit keeps the scaled albedo
+<= 1 at its angles, where MaterialX's own network exceeds 1 near grazing (between the angles
+1.0004 at most, measured on white furnaces). Its
 coefficients are one colour per term, so a textured material would need a map per term: the
 bake does not use it (``usd_export.bake``).
 """
@@ -155,8 +156,8 @@ def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
     what the rest of the material reflects there). Where the fit's g exported exceeds it, those
     angles are added again with the room as their target and weight ``ROOM_WEIGHT``, up to
     ``ROOM_ROUNDS`` times (a penalty method; on white furnaces the export then reflects at most
-    1.0004, between the angles). With ``room`` = 1 no energy is created, even where the model
-    sits at 1."""
+    1.0004, between the angles). With ``room`` = 1 the scaled albedo stays <= 1 at these
+    angles, even where the model sits at 1."""
     from scipy.optimize import lsq_linear
 
     mu = np.clip(np.asarray(cos_v, dtype=float).reshape(-1), 0.0, 1.0)

@@ -111,7 +111,7 @@ def test_a_breakpoint_no_angle_sees_takes_its_neighbours_line():
 
 
 @pytest.mark.parametrize(("coat_alpha", "base_alpha"), [(0.0, 0.0), (0.0, 0.05), (0.1, 0.3)])
-def test_a_white_furnace_stays_at_most_one_from_every_view(coat_alpha, base_alpha):
+def test_a_white_furnace_stays_within_1e3_of_one_from_every_view(coat_alpha, base_alpha):
     # a clear coat and a lossless medium over a near-perfect mirror: the model reflects ~1 at
     # every angle; MaterialX renders the tree alone up to 1.043 at 89.9 deg (its compensation),
     # and the view scales keep the export <= 1 (measured 1.0004 at most, between fit angles)
