@@ -1,5 +1,8 @@
 """Fit targets -> ``generalized_schlick_bsdf`` parameters (pure NumPy and SciPy).
 
+(Over 600 lines: one fit whose steps share the lobes' moments: roughness and its curve, weight
+and exponent, colours, the joint balance.)
+
 The model's lobes have energies (and, for tm6 and tmx, roughnesses) that depend on the incident
 angle; a MaterialX network has constants. Each exported lobe (one model lobe or a merged group,
 :mod:`usd_export.merge`) gets
@@ -7,7 +10,9 @@ angle; a MaterialX network has constants. Each exported lobe (one model lobe or 
 * one constant GGX roughness ``alpha``: the energy-weighted mean of the group's roughness over
   the incident angles (weighted by the cosine-weighted hemisphere measure mu dmu, i.e. by how much
   each angle contributes under uniform light), or the top interface's exact alpha for the exact
-  top lobe (:func:`representative_alpha`);
+  top lobe (:func:`representative_alpha`); with ``alpha_view``, a lobe of one model lobe whose
+  roughness varies with the angle also a roughness curve of N.V (:func:`alpha_curve`), and its
+  moments are taken at the curve's roughness at each angle;
 * a Schlick curve ``F(V.H) = color0 + (color90 - color0) (1 - V.H)^exponent`` (color82 = 1)
   and the node ``weight`` w, chosen so that the lobe's *rendered* directional albedo -- the
   integral of w D F G2 comp / (4 N.V) with MaterialX's energy compensation
@@ -42,13 +47,16 @@ from tm_core.kernels.ggx import ALPHA_MIN
 from tm_core.kernels.numerics import TINY
 from usd_export import network
 from usd_export.network import GSLobe
+from usd_export.view import ViewScale, fit_view_scale
 
 __all__ = [
+    "ALPHA_VIEW_SPREAD",
     "DEFAULT_MAX_LOBES",
     "EXPONENT_RANGE",
     "FIT_THETA_DEG",
     "SIG_DIGITS",
     "LobeTarget",
+    "alpha_curve",
     "binned_weights",
     "fit_target",
     "fit_targets",
@@ -168,6 +176,63 @@ def representative_alpha(target: LobeTarget, theta_deg: np.ndarray = FIT_THETA_D
     if w.sum() <= 0:
         return float(np.clip(target.alpha.mean(), ALPHA_MIN, 1.0))
     return float(np.clip((w * target.alpha).sum() / w.sum(), ALPHA_MIN, 1.0))
+
+
+#: A target's roughness is written as a curve of N.V (``GSLobe.alpha_view``) where its model
+#: roughness departs from the representative one by more than this fraction of it at some angle
+#: that carries energy (the model's lobes under a rough coat widen towards grazing: 0.13 at
+#: normal view to 0.83 at 80 deg for a clear alpha 0.3 coat over a mirror; its exported lobe
+#: with one roughness, 0.22, gave that stack's BRDF rel. L1 0.33). Below it a constant is
+#: written: the curve's nodes (24 per lobe) would change the lobe by less than its fit's error.
+ALPHA_VIEW_SPREAD = 0.15
+#: An angle "carries energy" where its share of the target's energy (theta_weights times the
+#: channel mean) is at least this fraction of the largest share.
+ALPHA_VIEW_ENERGY = 1e-3
+#: Viewing angles (degrees) of the roughness curves' knots: a subset of the view scales'
+#: (``usd_export.view.VIEW_KNOTS_DEG``), so that the curves share their hinge nodes.
+ALPHA_KNOTS_DEG = (84.0, 75.0, 65.0, 55.0, 40.0)
+ALPHA_KNOTS = tuple(float(np.cos(np.radians(t))) for t in ALPHA_KNOTS_DEG)
+
+
+def alpha_curve(target: LobeTarget, theta_deg: np.ndarray = FIT_THETA_DEG,
+                force: bool = False) -> ViewScale | None:
+    """The roughness curve of N.V for ``target`` (``GSLobe.alpha_view``), or None for a
+    constant: the model's roughness ``target.alpha`` at the angles that carry energy
+    (``ALPHA_VIEW_ENERGY``), fitted by :func:`usd_export.view.fit_view_scale` (grey, in [0, 1]).
+    None for the exact top lobe (``fixed_alpha``), a target without energy, and (unless
+    ``force``) one whose roughness stays within ``ALPHA_VIEW_SPREAD`` of the representative
+    or that merges several model lobes: their energy-weighted roughness is not the width of the
+    one lobe that best follows their mixture (measured with curves on merged groups too:
+    forward_chromium's BRDF rel. L1 0.058 -> 0.078, two_coats_titanium 0.041 -> 0.048; on
+    single lobes only the 18 example and suite stacks' mean went 0.103 -> 0.084)."""
+    if target.fixed_alpha is not None or (len(target.members) > 1 and not force):
+        return None
+    w = theta_weights(theta_deg) * target.energy.mean(axis=-1)
+    if not np.any(w > 0):
+        return None
+    sel = w >= ALPHA_VIEW_ENERGY * w.max()
+    rep = representative_alpha(target, theta_deg)
+    a = np.clip(target.alpha, ALPHA_MIN, 1.0)
+    if not force and np.max(np.abs(a[sel] - rep)) <= ALPHA_VIEW_SPREAD * rep:
+        return None
+    mu = np.cos(np.radians(theta_deg))[sel]
+    return fit_view_scale(mu, np.ones((mu.size, 1)), a[sel, None], ALPHA_KNOTS, above_one=False)
+
+
+def _lobe_alphas(targets: Sequence[LobeTarget], theta_deg: np.ndarray,
+                 alpha_view: bool | Sequence[bool]) -> tuple[np.ndarray, list[ViewScale | None]]:
+    """The representative roughness of each target (K,) and its curve (or None), per
+    ``fit_targets``' ``alpha_view``."""
+    reps = np.array([round_sig(representative_alpha(t, theta_deg)) for t in targets])
+    if isinstance(alpha_view, bool):
+        curves = [alpha_curve(t, theta_deg) if alpha_view else None for t in targets]
+    else:
+        if len(alpha_view) != len(targets):
+            raise ValueError(f"alpha_view: one flag per target ({len(targets)}), got "
+                             f"{len(alpha_view)}")
+        curves = [alpha_curve(t, theta_deg, force=True) if on else None
+                  for t, on in zip(targets, alpha_view, strict=True)]
+    return reps, curves
 
 
 # ---------------------------------------------------------------------------------------------
@@ -331,7 +396,8 @@ def _exact_moments(x: np.ndarray, w: np.ndarray, exponent: np.ndarray) -> np.nda
 
 def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA_DEG,
                 balance: float | None = None, under: network.Leaf | None = None,
-                offset: np.ndarray | None = None) -> list[tuple[GSLobe, np.ndarray]]:
+                offset: np.ndarray | None = None, alpha_view: bool | Sequence[bool] = False
+                ) -> list[tuple[GSLobe, np.ndarray]]:
     """Fit every target; returns (exported lobe, its rendered albedo (M, C)) per target.
 
     Energy model of a lobe with node weight w and colours c = a / w (a: "effective" colours):
@@ -356,16 +422,22 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     then those that reach the viewer through it, ``network.vndf_quadrature(..., under=)``.
     ``offset`` (M, C): added to the summed targets of the joint balance (the model's coat lobe
     minus the exported coat's albedo, so the sum makes up for the coat's difference).
+    ``alpha_view``: True gives a target whose model roughness varies with the angle a curve of
+    N.V (:func:`alpha_curve`; the lobe's moments are then taken at the curve's roughness at
+    each angle); a sequence of flags, one per target, forces a curve or none (a given
+    topology's); False (the default) one roughness per lobe.
     """
     if not targets:
         return []
     mu = np.cos(np.radians(theta_deg))
     m, kn = mu.size, len(targets)
-    alphas = np.array([round_sig(representative_alpha(t, theta_deg)) for t in targets])
+    alphas, curves = _lobe_alphas(targets, theta_deg, alpha_view)
+    a_km = np.stack([np.clip(c.at(mu)[:, 0], network.EPS, 1.0) if c is not None
+                     else np.full(m, a) for a, c in zip(alphas, curves, strict=True)])  # (K, M)
     retro = np.repeat(np.array([t.retro for t in targets], dtype=bool), m)
-    x, w, _ = network.vndf_quadrature(np.tile(mu, kn), np.repeat(alphas, m), under=under,
+    x, w, _ = network.vndf_quadrature(np.tile(mu, kn), a_km.reshape(-1), under=under,
                                       retro=retro)                              # (K*M, Q)
-    ess = network.ess_analytic(mu[None, :], alphas[:, None])                   # (K, M)
+    ess = network.ess_analytic(mu[None, :], a_km)                               # (K, M)
     k = (1.0 - ess) / ess
     omega = np.full(m, 1.0 / m)
     e = np.stack([t.energy for t in targets])                                  # (K, M, C)
@@ -394,7 +466,7 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     out = []
     for i, t in enumerate(targets):
         lobe = GSLobe(tuple(float(v) for v in c0[i]), tuple(float(v) for v in c90[i]),
-                      float(p[i]), float(alphas[i]), bool(t.retro), float(wsel[i]))
+                      float(p[i]), float(alphas[i]), bool(t.retro), float(wsel[i]), curves[i])
         out.append((lobe, energy[i]))
     return out
 

@@ -10,7 +10,10 @@ top before its base, parts in order, each node after the nodes it reads), and na
 * a view scale (``Scale``, :func:`view_nodes`) ``view<i>_...``, ending in ``view<i>_out``, and
   once per material what the scales share: the geometry (``view_normal``, ``view_direction``,
   ``view_dot``, ``view_d``) and the hinges of each knot set (``knots<j>_knot<k>``,
-  ``knots<j>_hinge<k>``, :func:`hinge_nodes`).
+  ``knots<j>_hinge<k>``, :func:`hinge_nodes`, written before the nodes that read them);
+* a lobe's roughness curve (``GSLobe.alpha_view``, :func:`roughness_nodes`) ``lobe<i>_alpha_...``,
+  ending in ``lobe<i>_alpha_out`` (a ``combine2``) that the lobe's ``roughness`` reads; it uses
+  the hinges of the knots it shares with a view scale.
 
 The names depend only on the tree's shape, so two materials of one topology have the same node
 names (what a bake needs: its texture maps are keyed by node and input name). Both writers use
@@ -29,7 +32,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
-from usd_export.network import Add, Input, Layer, Network, Scale, Value
+from usd_export.network import Add, GSLobe, Input, Layer, Network, Scale, Value
 from usd_export.view import ViewScale
 
 __all__ = [
@@ -45,6 +48,7 @@ __all__ = [
     "hinge_nodes",
     "node_inputs",
     "preview_params",
+    "roughness_nodes",
     "view_nodes",
     "written_nodes",
 ]
@@ -138,10 +142,55 @@ def hinge_nodes(knots: tuple[float, ...], prefix: str) -> tuple[WrittenNode, ...
     return tuple(out)
 
 
-def view_nodes(view: ViewScale, bsdf: str, prefix: str, hinges: str) -> tuple[WrittenNode, ...]:
+def _curve_nodes(view: ViewScale, prefix: str, hinges: Sequence[str], mtype: str
+                 ) -> list[WrittenNode]:
+    """g = (c0 + (-c1) d) + sum_k b_k hinge_k with d = -N.V, by ``<prefix>_sum<k>`` =
+    ``<prefix>_sum<k-1>`` + ``<prefix>_term<k>``, then ``<prefix>_low`` = clamp(g, 0, 1);
+    ``hinges`` the hinge node of each knot. ``mtype`` "color3" (the curve's colours) or "float"
+    (its first channel)."""
+
+    def val(c: tuple[float, ...]) -> Value:
+        return c if mtype == "color3" else float(c[0])
+
+    p = prefix
+    out = [
+        WrittenNode(f"{p}_linear", "multiply",
+                    (("in1", mtype, val(tuple(-v for v in view.c1))),),
+                    (("in2", "view_d"),), type=mtype),
+        WrittenNode(f"{p}_sum0", "add", (("in2", mtype, val(view.c0)),),
+                    (("in1", f"{p}_linear"),), type=mtype),
+    ]
+    for k, b in enumerate(view.b):
+        out += [
+            WrittenNode(f"{p}_term{k}", "multiply", (("in1", mtype, val(b)),),
+                        (("in2", hinges[k]),), type=mtype),
+            WrittenNode(f"{p}_sum{k + 1}", "add", (),
+                        (("in1", f"{p}_sum{k}"), ("in2", f"{p}_term{k}")), type=mtype),
+        ]
+    unit = (("low", "float", 0.0), ("high", "float", 1.0))
+    out.append(WrittenNode(f"{p}_low", "clamp", unit, (("in", f"{p}_sum{len(view.knots)}"),),
+                           type=mtype))
+    return out
+
+
+def roughness_nodes(curve: ViewScale, prefix: str, hinges: Sequence[str]
+                    ) -> tuple[WrittenNode, ...]:
+    """The nodes of a lobe's roughness alpha(N.V) = clamp(g, 0, 1) (``GSLobe.alpha_view``; g as
+    in :func:`view_nodes`, grey, written as floats), named ``<prefix>_...``; the last one,
+    ``<prefix>_out``, the ``combine2`` (alpha, alpha) the lobe's ``roughness`` reads."""
+    out = _curve_nodes(curve, prefix, hinges, "float")
+    low = out[-1].name
+    out.append(WrittenNode(f"{prefix}_out", "combine2", (), (("in1", low), ("in2", low)),
+                           type="vector2"))
+    return tuple(out)
+
+
+def view_nodes(view: ViewScale, bsdf: str, prefix: str, hinges: str | Sequence[str]
+               ) -> tuple[WrittenNode, ...]:
     """The nodes of ``bsdf`` times g(N.V) (:mod:`usd_export.view`), named ``<prefix>_...``, the
     last one the product; they read ``view_d`` (``_VIEW_GEOMETRY``) and the hinges
-    ``<hinges>_hinge<k>`` (:func:`hinge_nodes`), written once per material.
+    ``<hinges>_hinge<k>`` (:func:`hinge_nodes`; or one hinge node name per knot), written once
+    per material.
 
     g = (c0 + (-c1) d) + sum_k b_k hinge_k with d = -N.V, by ``<prefix>_sum<k>`` =
     ``<prefix>_sum<k-1>`` + ``<prefix>_term<k>``. MaterialX's ``multiply`` of a BSDF by a
@@ -150,23 +199,11 @@ def view_nodes(view: ViewScale, bsdf: str, prefix: str, hinges: str) -> tuple[Wr
     (exact for g in [0, 2] whether a renderer clamps there or not), else
     ``multiply(bsdf, clamp(g, 0, 1))``."""
     p = prefix
-    out = [
-        WrittenNode(f"{p}_linear", "multiply",
-                    (("in1", "color3", tuple(-v for v in view.c1)),),
-                    (("in2", "view_d"),), type="color3"),
-        WrittenNode(f"{p}_sum0", "add", (("in2", "color3", view.c0),),
-                    (("in1", f"{p}_linear"),), type="color3"),
-    ]
-    for k, b in enumerate(view.b):
-        out += [
-            WrittenNode(f"{p}_term{k}", "multiply", (("in1", "color3", b),),
-                        (("in2", f"{hinges}_hinge{k}"),), type="color3"),
-            WrittenNode(f"{p}_sum{k + 1}", "add", (),
-                        (("in1", f"{p}_sum{k}"), ("in2", f"{p}_term{k}")), type="color3"),
-        ]
+    names = ([f"{hinges}_hinge{k}" for k in range(len(view.knots))] if isinstance(hinges, str)
+             else list(hinges))
+    out = _curve_nodes(view, p, names, "color3")
     g = f"{p}_sum{len(view.knots)}"
     unit = (("low", "float", 0.0), ("high", "float", 1.0))
-    out.append(WrittenNode(f"{p}_low", "clamp", unit, (("in", g),), type="color3"))
     if not view.above_one:
         out.append(WrittenNode(f"{p}_out", "multiply", (), (("in1", bsdf), ("in2", f"{p}_low"))))
         return tuple(out)
@@ -185,23 +222,29 @@ def written_nodes(network: Network) -> tuple[tuple[WrittenNode, ...], str]:
     """Every node of ``network`` in the order written, and the name of the root node."""
     out: list[WrittenNode] = []
     counts = {"lobe": 0, "layer": 0, "sum": 0, "view": 0, "knots": 0}
-    hinge_sets: dict[tuple[float, ...], str] = {}
+    hinge_of: dict[float, str] = {}  # knot -> its hinge node, over every knot set written
 
     def new(prefix: str) -> str:
         name = f"{prefix}{counts[prefix]}"
         counts[prefix] += 1
         return name
 
+    def hinges(knots: tuple[float, ...]) -> list[str]:
+        """The hinge node of each knot; the view geometry and a new set for knots not written."""
+        if not hinge_of:
+            out.extend(_VIEW_GEOMETRY)
+        missing = tuple(x for x in knots if x not in hinge_of)
+        if missing:
+            prefix = new("knots")
+            out.extend(hinge_nodes(missing, prefix))
+            hinge_of.update({x: f"{prefix}_hinge{k}" for k, x in enumerate(missing)})
+        return [hinge_of[x] for x in knots]
+
     def walk(node: Any) -> str:
         if isinstance(node, Scale):
+            names = hinges(node.view.knots)
             child = walk(node.child)
-            if counts["view"] == 0:
-                out.extend(_VIEW_GEOMETRY)
-            knots = node.view.knots
-            if knots not in hinge_sets:
-                hinge_sets[knots] = new("knots")
-                out.extend(hinge_nodes(knots, hinge_sets[knots]))
-            out.extend(view_nodes(node.view, child, new("view"), hinge_sets[knots]))
+            out.extend(view_nodes(node.view, child, new("view"), names))
             return out[-1].name
         if isinstance(node, Layer):
             top, base = walk(node.top), walk(node.base)
@@ -218,6 +261,13 @@ def written_nodes(network: Network) -> tuple[tuple[WrittenNode, ...], str]:
             return prev
         leaf: BsdfLeaf = node
         name = new("lobe")
+        if isinstance(leaf, GSLobe) and leaf.alpha_view is not None:
+            curve = roughness_nodes(leaf.alpha_view, f"{name}_alpha",
+                                    hinges(leaf.alpha_view.knots))
+            out.extend(curve)
+            inputs = tuple(i for i in leaf.inputs() if i[0] != "roughness")
+            out.append(WrittenNode(name, leaf.category, inputs, (("roughness", curve[-1].name),)))
+            return name
         out.append(WrittenNode(name, leaf.category, tuple(leaf.inputs())))
         return name
 

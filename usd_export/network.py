@@ -131,6 +131,12 @@ class GSLobe:
                                          c / w keeps the linear energy and raises the
                                          compensation term: a dim rough lobe written as a
                                          "bright lobe at low weight" keeps its energy flat in mu
+    alpha_view : ViewScale or None       if set, the roughness is this grey curve of N.V
+                                         (``ViewScale.at``, channel 0; ``above_one`` False, so in
+                                         [0, 1]) instead of ``alpha``, which then stays the
+                                         lobe's representative roughness (the preview's); the
+                                         model's lobes under a rough coat widen from about 0.13
+                                         at normal view to 0.83 at 80 deg
 
     ``color82`` is never written: its default (1, 1, 1) switches the F82 term off in 1.39, and
     MaterialX 1.38 has no such input, so both read the same curve.
@@ -144,9 +150,21 @@ class GSLobe:
     alpha: float
     retro: bool = False
     weight: float = 1.0
+    alpha_view: ViewScale | None = None
+
+    def __post_init__(self) -> None:
+        if self.alpha_view is not None and self.alpha_view.above_one:
+            raise ValueError("GSLobe.alpha_view: a roughness curve must have above_one=False")
+
+    def alpha_at(self, cos_v: np.ndarray | float) -> np.ndarray | float:
+        """The roughness at view cosines ``cos_v`` (...): ``alpha``, or the curve there."""
+        if self.alpha_view is None:
+            return self.alpha
+        return self.alpha_view.at(cos_v)[..., 0]
 
     def inputs(self) -> tuple[Input, ...]:
-        """The inputs written: weight, color0, color90, exponent, roughness, [retroreflective]."""
+        """The inputs written: weight, color0, color90, exponent, roughness, [retroreflective]
+        (with ``alpha_view`` the writer connects ``roughness`` to the curve's nodes instead)."""
         out = _weight_input(self.weight) + (
             ("color0", "color3", _color3(self.color0)),
             ("color90", "color3", _color3(self.color90)),
@@ -163,7 +181,7 @@ class GSLobe:
             "alpha": self.alpha,
             "retroreflective": self.retro,
             "weight": self.weight,
-        }
+        } | ({} if self.alpha_view is None else {"alpha_view": self.alpha_view.to_dict()})
 
 
 @dataclass(frozen=True, slots=True)
@@ -262,6 +280,9 @@ Node: TypeAlias = GSLobe | DielectricBsdf | OrenNayarBsdf | Layer | Add | Scale
 
 #: The first entry of a :class:`Scale`'s topology.
 VIEW_SCALE = "view_scale"
+#: The last entry of a :class:`GSLobe`'s topology whose roughness is a curve of N.V (with its
+#: knot count).
+ALPHA_VIEW = "alpha_view"
 
 
 def unscaled(topology: tuple[object, ...]) -> tuple[tuple[object, ...], bool]:
@@ -296,7 +317,10 @@ def _shape(node: Node) -> tuple[object, ...]:
         return ("layer", _shape(node.top), _shape(node.base))
     if isinstance(node, Add):
         return ("add",) + tuple(_shape(p) for p in node.parts)
-    return (node.category,) + tuple(name for name, _, _ in node.inputs())
+    names = tuple(name for name, _, _ in node.inputs())
+    if isinstance(node, GSLobe) and node.alpha_view is not None:
+        return (node.category,) + names + ((ALPHA_VIEW, len(node.alpha_view.knots)),)
+    return (node.category,) + names
 
 
 @dataclass(frozen=True, slots=True)
@@ -437,7 +461,9 @@ def evaluate(net: Network | Sequence[GSLobe], wi: np.ndarray, wo: np.ndarray) ->
     count of the leaves.
     """
     if not isinstance(net, Network):
-        return _evaluate_sum(net, wi, wo)
+        if not any(lb.alpha_view is not None for lb in net):
+            return _evaluate_sum(net, wi, wo)
+        net = Network.sum_of(net)
     wi = np.asarray(wi, dtype=float)
     wo = np.asarray(wo, dtype=float)
     resp, _ = _direct(net.root, _Dirs.of(wi, wo), None, [0])
@@ -496,7 +522,7 @@ def _gs_direct(lb: GSLobe, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
     d = d.flipped() if lb.retro else d
     c0 = np.maximum(np.asarray(lb.color0, dtype=float), 0.0)
     c90 = np.maximum(np.asarray(lb.color90, dtype=float), 0.0)
-    a = _alpha(lb.alpha)
+    a = _alpha(lb.alpha_at(d.cos_v))
     w = _per_point(lb.weight)
     f = schlick(d.cos_vh, c0, c90, _per_point(lb.exponent))
     comp = compensation(d.cos_v, a, f)
@@ -822,7 +848,9 @@ def albedo(net: Network | Sequence[GSLobe], cos_theta: np.ndarray, n_phi: int = 
     (their sum) takes a faster path with the same nodes (:func:`vndf_quadrature`).
     """
     if not isinstance(net, Network):
-        return _albedo_sum(net, cos_theta, n_phi, n_t)
+        if not any(lb.alpha_view is not None for lb in net):
+            return _albedo_sum(net, cos_theta, n_phi, n_t)
+        net = Network.sum_of(net)
     if isinstance(net.root, DielectricBsdf):   # alone: its own cap nodes, no directions
         lb = net.root
         mu = np.asarray(cos_theta, dtype=float)
@@ -872,7 +900,7 @@ def leaf_directions(leaf: Leaf, cos_v: np.ndarray, n_phi: int = 16, n_t: int = 1
         dw = np.broadcast_to((2.0 * np.pi / n_phi) * wu / (2.0 * cl), (n_phi, n_t)).reshape(-1)
         return (np.broadcast_to(wo, (mu.size,) + wo.shape),
                 np.broadcast_to(dw, (mu.size, dw.size)))
-    cap = _vndf_cap(mu, leaf.alpha, n_phi, n_t)
+    cap = _vndf_cap(mu, leaf.alpha_at(mu) if isinstance(leaf, GSLobe) else leaf.alpha, n_phi, n_t)
     sin_v = np.sqrt(np.maximum(1.0 - cap.mu * cap.mu, 0.0))
     v = np.stack([sin_v, np.zeros_like(sin_v), cap.mu], axis=-1)         # (M, 1, 1, 3)
     wo = 2.0 * cap.vdh[..., None] * cap.h - v

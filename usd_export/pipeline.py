@@ -43,7 +43,17 @@ from usd_export.fit import (
     round_sig,
 )
 from usd_export.merge import given_groups, merge_targets, topology_groups
-from usd_export.network import Add, DielectricBsdf, GSLobe, Layer, Leaf, Network, Scale, unscaled
+from usd_export.network import (
+    ALPHA_VIEW,
+    Add,
+    DielectricBsdf,
+    GSLobe,
+    Layer,
+    Leaf,
+    Network,
+    Scale,
+    unscaled,
+)
 from usd_export.pair import fit_pair
 from usd_export.versions import DEFAULT_MATERIALX
 from usd_export.view import fit_view_scale
@@ -335,14 +345,16 @@ def _lone_lobe(plan: _Plan, parts: list[LobeTarget], max_lobes: int,
 def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE,
               materialx: str = DEFAULT_MATERIALX, topology: tuple[object, ...] | None = None,
               groups: tuple[tuple[int, ...], ...] | None = None, pair: bool = True,
-              coat_offset: bool = True
+              coat_offset: bool = True, alpha_view: bool = False
               ) -> tuple[Network, np.ndarray, list[tuple[int, ...]], float]:
     """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)) into a network (a tree
     without view scales; ``topology`` the tree's).
 
     ``coat_offset`` False: the lobes under a coat are fitted to their own energies, not to what
     MaterialX's rendering of the coat leaves of the total (``fit_stack`` with view scales, whose
-    coat curve brings the coat to its model lobe).
+    coat curve brings the coat to its model lobe). ``alpha_view``: lobes whose model roughness
+    varies with the angle get a roughness curve of N.V (``usd_export.fit.alpha_curve``); with
+    ``topology``, the topology's leaves say which.
 
     ``max_lobes`` >= 1 is assumed (``fit_stack`` checks it). Returns the network (RGB colours),
     the albedo of each leaf as it reaches the viewer (K, M, C), the model lobe indices behind
@@ -385,11 +397,14 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         fitted = fit_pair(lone)
         own = float(np.abs(fitted[0][1] + fitted[1][1] - lone.energy).max())
     else:
+        curves: bool | tuple[bool, ...] = alpha_view
+        if topology is not None:
+            curves = _base_alpha_views(topology) if alpha_view else False
         fitted = fit_targets(parts, balance=balance, under=plan.coat,
-                             offset=offset if coat_offset else None)
+                             offset=offset if coat_offset else None, alpha_view=curves)
     for (lb, e), g in zip(fitted, parts, strict=True):
         leaves.append(GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro,
-                             lb.weight))
+                             lb.weight, lb.alpha_view))
         per.append(e)
         members.append(g.members)
         if lone is None:
@@ -451,12 +466,22 @@ def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: n
     return Network(Scale(root, scale)), per * scale.at(mu)[None, :, :n_ch]
 
 
+def _base_parts(topology: tuple[object, ...]) -> tuple[object, ...]:
+    """The GS leaves' topologies under (or without) the coat."""
+    base = topology[2] if topology[0] == "layer" else topology
+    return base[1:] if isinstance(base, tuple) and base and base[0] == "add" else (base,)
+
+
+def _base_alpha_views(topology: tuple[object, ...]) -> tuple[bool, ...]:
+    """Which GS leaves of ``topology`` have a roughness curve (``network.ALPHA_VIEW``)."""
+    return tuple(isinstance(part, tuple) and isinstance(part[-1], tuple)
+                 and part[-1][:1] == (ALPHA_VIEW,) for part in _base_parts(topology))
+
+
 def _base_shape(plan: _Plan, topology: tuple[object, ...]) -> tuple[bool, ...]:
     """The retro flags of the GS leaves ``topology`` asks for under (or without) the coat."""
-    base = topology[2] if topology[0] == "layer" else topology
-    parts = base[1:] if isinstance(base, tuple) and base and base[0] == "add" else (base,)
     flags = []
-    for part in parts:
+    for part in _base_parts(topology):
         if not (isinstance(part, tuple) and part and part[0] == GSLobe.category):
             raise ValueError(f"topology: not a network this exporter writes: {part!r}")
         flags.append("retroreflective" in part)
@@ -470,7 +495,7 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
               topology: tuple[object, ...] | None = None,
               groups: tuple[tuple[int, ...], ...] | None = None,
               brdf_errors: bool = True, pair: bool = True,
-              view_scale: bool = True) -> MaterialFit:
+              view_scale: bool = True, view_roughness: bool = True) -> MaterialFit:
     """Fit ``stack`` (module docstring) and measure the errors.
 
     ``model``: the ``tm_core`` model whose lobes are fitted (default ``tm_core.api.DEFAULT_MODEL``,
@@ -508,7 +533,12 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     uncoated sum) times a colour curve, fitted so that the albedo follows the model's
     (:func:`_scaled`, :mod:`usd_export.view`; the largest error over the 18 example and suite
     stacks, mean 0.062 -> 0.0017); False writes the tree alone, as the bake does (the curves
-    are not texture maps). With a ``topology``, the topology decides.
+    are not texture maps). ``view_roughness`` (default True; only with the view scales): a lobe
+    whose model roughness varies with the angle gets a roughness curve of N.V
+    (``GSLobe.alpha_view``, ``usd_export.fit.alpha_curve``; the 18 stacks' mean BRDF rel. L1
+    0.103 -> 0.084); False keeps one roughness per lobe (MaterialX's environment lighting is
+    closer to its direct lights without: section 14 of docs/export.md). With a ``topology``,
+    the topology decides both.
 
     Raises
     ------
@@ -540,7 +570,9 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     lap.lap("model")
     tree, scaled = unscaled(topology) if topology is not None else (None, view_scale)
     net, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance, materialx, tree,
-                                            groups, pair, coat_offset=not scaled)
+                                            groups, pair, coat_offset=not scaled,
+                                            alpha_view=scaled and (view_roughness
+                                                                   or topology is not None))
     if scaled:
         net, per_lobe = _scaled(stack, model, lobes, net, per_lobe, albedo_model)
     lap.lap("fit")

@@ -14,7 +14,9 @@ compensation already is:
     g(mu) = c0 + c1 mu + sum_k b_k max(x_k - mu, 0),   mu = clamp(N.V, 0, 1),
 
 per channel, with the knots ``x_k`` at the cosines of ``VIEW_KNOTS_DEG``: a piecewise-linear
-curve in mu, with breakpoints dense towards grazing where the ratio changes. It is written with
+curve in mu, with breakpoints dense towards grazing where the ratio changes. The same form, grey
+and at most 1, is a lobe's roughness curve (``usd_export.network.GSLobe.alpha_view``,
+``usd_export.fit.alpha_curve``, docs/export.md section 14). It is written with
 stdlib nodes every MaterialX release reads (``normal``, ``viewdirection``, ``dotproduct``,
 ``clamp``, ``add``, ``max``, ``multiply``, ``subtract``; :func:`usd_export.material.view_nodes`),
 and evaluated by :mod:`usd_export.network` as MaterialX's GLSL computes it.
@@ -27,7 +29,7 @@ The scale is of the view direction only: the exported albedo seen from each dire
 the model's (what a camera ray sees under uniform light), the BSDF stays non-negative and is no
 more reciprocal than MaterialX's layer already is; with ``room`` the fit keeps the scaled albedo
 <= 1 at its angles, where MaterialX's own network exceeds 1 near grazing (between the angles
-1.0004 at most, measured on white furnaces). Its
+1.00013 at most, measured on white furnaces). Its
 coefficients are one colour per term, so a textured material would need a map per term: the
 bake does not use it (``usd_export.bake``).
 """
@@ -40,8 +42,12 @@ import numpy as np
 
 __all__ = ["G_MAX", "VIEW_KNOTS", "VIEW_KNOTS_DEG", "ViewScale", "fit_view_scale"]
 
-#: Viewing angles (degrees) of the curve's knots, from grazing to normal.
-VIEW_KNOTS_DEG = (89.0, 88.0, 87.0, 86.0, 84.0, 82.0, 75.0, 65.0, 50.0, 30.0)
+#: Viewing angles (degrees) of the curve's knots, from grazing to normal. 78, 70, 60, 55 and 40
+#: came with the roughness curves, whose lobes' albedo bends between the others: with the ten
+#: others a clear alpha 0.3 coat over a mirror missed its model by 0.0068 at 58 deg, with these
+#: 15 by 0.0015; the 18 example and suite stacks' mean worst error went 0.0017 -> 0.0010.
+VIEW_KNOTS_DEG = (89.0, 88.0, 87.0, 86.0, 84.0, 82.0, 78.0, 75.0, 70.0, 65.0, 60.0, 55.0, 50.0,
+                  40.0, 30.0)
 #: Their cosines, ascending.
 VIEW_KNOTS = tuple(float(np.cos(np.radians(t))) for t in VIEW_KNOTS_DEG)
 #: Largest value of the curve (at every breakpoint): the scale corrects a network, it does not
@@ -156,8 +162,8 @@ def fit_view_scale(cos_v: np.ndarray, exported: np.ndarray, model: np.ndarray,
     what the rest of the material reflects there). Where the fit's g exported exceeds it, those
     angles are added again with the room as their target and weight ``ROOM_WEIGHT``, up to
     ``ROOM_ROUNDS`` times (a penalty method; on white furnaces the export then reflects at most
-    1.0004, between the angles). With ``room`` = 1 the scaled albedo stays <= 1 at these
-    angles, even where the model sits at 1."""
+    1.00013 with 15 knots, 1.0004 with the 10 before, between the angles). With ``room`` = 1
+    the scaled albedo stays <= 1 at these angles, even where the model sits at 1."""
     from scipy.optimize import lsq_linear
 
     mu = np.clip(np.asarray(cos_v, dtype=float).reshape(-1), 0.0, 1.0)

@@ -266,13 +266,29 @@ def _leaf(node: Any, material: str) -> Leaf:
             raise ValueError(f"{material}: {node.getName()} has {name} = {val[name]!r}")
     if cat == "oren_nayar_diffuse_bsdf":
         return OrenNayarBsdf(tuple(val["color"]), float(val["roughness"]), float(val["weight"]))
-    rough = val["roughness"]
+    curve = _roughness_curve(node, material) if cat == "generalized_schlick_bsdf" else None
+    rough = val["roughness"] if curve is None else (float(curve.at(1.0)[0]),) * 2
     if rough[0] != rough[1]:
         raise ValueError(f"{material}: {node.getName()} is anisotropic")
     if cat == "dielectric_bsdf":
         return DielectricBsdf(float(val["ior"]), float(rough[0]), float(val["weight"]))
     return GSLobe(tuple(val["color0"]), tuple(val["color90"]), float(val["exponent"]),
-                  float(rough[0]), bool(val.get("retroreflective", False)), float(val["weight"]))
+                  float(rough[0]), bool(val.get("retroreflective", False)), float(val["weight"]),
+                  curve)
+
+
+def _roughness_curve(node: Any, material: str) -> ViewScale | None:
+    """A lobe's roughness curve of N.V (``usd_export.material.roughness_nodes``: combine2 of
+    clamp(g, 0, 1) twice), or None for a constant roughness."""
+    inp = node.getInput("roughness")
+    if inp is None or inp.getConnectedNode() is None:
+        return None
+    both = _link(node, "roughness", "combine2", material)
+    low = _link(both, "in1", "clamp", material)
+    if (both.getInput("in2").getNodeName() != low.getName()
+            or (_constant(low, "low", material), _constant(low, "high", material)) != (0.0, 1.0)):
+        raise ValueError(f"{material}: {node.getName()}'s roughness is not (clamp(g, 0, 1),) * 2")
+    return _view_scale(_link(low, "in", "add", material), material, False)
 
 
 def _link(node: Any, name: str, category: str, material: str) -> Any:
@@ -293,23 +309,28 @@ def _constant(node: Any, name: str, material: str) -> Any:
 def _view_scale(node: Any, material: str, above_one: bool) -> ViewScale:
     """The view scale whose colour is computed by ``node`` (the written form of
     ``usd_export.material.view_nodes``, read by structure, not by names); ValueError for any
-    other graph."""
+    other graph). A float curve (a roughness's) is read as grey."""
+
+    def _colour(v: Any) -> tuple[float, ...]:
+        return (float(v),) * 3 if isinstance(v, float) else tuple(v)
+
     terms = []
     while True:
         if node.getCategory() != "add":
             raise ValueError(f"{material}: {node.getName()} is not an add of the view scale")
         term = node.getInput("in2").getConnectedNode()
         if term is None:    # view_sum0 = add(multiply(-c1, d), c0)
-            c0 = _constant(node, "in2", material)
+            c0 = _colour(_constant(node, "in2", material))
             lin = _link(node, "in1", "multiply", material)
-            c1 = tuple(-v for v in _constant(lin, "in1", material))
+            c1 = tuple(-v for v in _colour(_constant(lin, "in1", material)))
             d = _link(lin, "in2", "clamp", material)
             break
         hinge = _link(term, "in2", "max", material)
         knot = _link(hinge, "in1", "add", material)
         if _constant(hinge, "in2", material) != 0.0:
             raise ValueError(f"{material}: {hinge.getName()} is not max(x, 0)")
-        terms.append((float(_constant(knot, "in2", material)), _constant(term, "in1", material)))
+        terms.append((float(_constant(knot, "in2", material)),
+                      _colour(_constant(term, "in1", material))))
         node = _link(node, "in1", "add", material)
     if (_constant(d, "low", material), _constant(d, "high", material)) != (-1.0, 0.0):
         raise ValueError(f"{material}: {d.getName()} is not clamp(x, -1, 0)")

@@ -210,7 +210,7 @@ def test_stack_at_sets_one_channel_or_all_and_leaf_vectors_round_trip():
                             [0.7, 0.2, 0.3])
     assert s.layers[1].sigma_a == (0.0, 0.1, 0.7) and s.layers[1].sigma_s == (0.2,) * 3
     assert s.layers[0].alpha == 0.3 and s.layers[2] == DUSTY_GOLD.layers[2]
-    net = usd_export.fit_stack(DUSTY_GOLD).network
+    net = usd_export.fit_stack(DUSTY_GOLD, view_scale=False).network  # as the bake fits
     vec = grid_solve.leaf_vector(net)
     assert grid_solve.with_leaf_vector(net, vec) == net
     assert net.topology == grid_solve.with_leaf_vector(net, vec * 0.5).topology

@@ -147,7 +147,11 @@ def test_topology_fit_writes_the_given_tree_and_varies_smoothly():
     from usd_export.bake import solve as grid_solve
 
     ref = fit_stack(_coated())
-    # one fitting path: a stack fitted into its own tree and groups is its free fit
+    # one fitting path: a stack fitted into its own tree and groups is its free fit (view
+    # scales and roughness curves included)
+    assert any(getattr(lf, "alpha_view", None) is not None for lf in ref.network.leaves)
+    assert fit_stack(_coated(), topology=ref.topology, groups=ref.groups).network == ref.network
+    ref = fit_stack(_coated(), view_scale=False)  # the bake's fits
     assert fit_stack(_coated(), topology=ref.topology, groups=ref.groups).network == ref.network
     thick = [0.2, 0.21, 0.22, 0.23, 0.24]
     fits = [fit_stack(_coated(thickness=t), topology=ref.topology, groups=ref.groups)

@@ -48,14 +48,16 @@ ENV_TOL = 0.005
 #: Measured max |environment - direct| albedo over theta 0-85 deg and RGB with today's default
 #: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL. (Before the view
 #: scales, FIS: coated_gold 0.0117, dusty_gold 0.0156, lacquered_copper 0.0084,
-#: pigmented_aluminium 0.0305, two_coat_chromium 0.0185.)
-MEASURED_FIS = {"coated_gold": 0.0108, "dusty_gold": 0.0127, "lacquered_copper": 0.0081,
-                "pigmented_aluminium": 0.0165, "two_coat_chromium": 0.0074,
+#: pigmented_aluminium 0.0305, two_coat_chromium 0.0185; with the view scales and before the
+#: roughness curves 0.0108, 0.0126, 0.0080, 0.0165, 0.0074, prefilter 0.087, 0.126, 0.143,
+#: 0.0236, 0.0362.)
+MEASURED_FIS = {"coated_gold": 0.0140, "dusty_gold": 0.0235, "lacquered_copper": 0.0152,
+                "pigmented_aluminium": 0.0180, "two_coat_chromium": 0.0074,
                 "synthetic_coat": 0.0181, "synthetic_rough_coat": 0.0079,
                 "synthetic_two_coats": 0.0207, "synthetic_scaled_coat": 0.0198}
 MEASURED_PREFILTER = {"bare_aluminium_pair": 0.121,
-                      "coated_gold": 0.087, "dusty_gold": 0.127, "lacquered_copper": 0.143,
-                      "pigmented_aluminium": 0.0236, "two_coat_chromium": 0.0362,
+                      "coated_gold": 0.0961, "dusty_gold": 0.114, "lacquered_copper": 0.150,
+                      "pigmented_aluminium": 0.0190, "two_coat_chromium": 0.0362,
                       "synthetic_coat": 0.322, "synthetic_rough_coat": 0.0126,
                       "synthetic_two_coats": 0.0773, "synthetic_scaled_coat": 0.390}
 
@@ -76,7 +78,7 @@ EXPORTED = {"bare_aluminium_pair": _bare_pair()}
 #: Synthetic networks: every node and input the exporter writes (dielectric_bsdf ior /
 #: roughness / weight; generalized_schlick_bsdf color0, color90, exponent, roughness, weight,
 #: retroreflective; oren_nayar_diffuse_bsdf color / roughness / weight; layer; add; the view
-#: scales' multiply and the nodes of their curves): sums of 3
+#: scales' multiply and the nodes of their curves; roughness curves): sums of 3
 #: and 4 lobes like the uncoated examples' (colours rising and falling, black and grey,
 #: exponents 0.3-12, alpha 0.02-1, weights 0.25-1, retroreflective lobes of both roughnesses),
 #: coats of index 1.33-2 and roughness 1e-3-0.5 over lobes and diffuse bases, and a coat over a
@@ -118,6 +120,17 @@ SYNTHETIC: dict[str, Network] = {
         GSLobe((0.0, 0.0, 0.0), (1.0, 0.8, 0.6), 12.0, 0.1, False, 0.6))),
         ViewScale.from_values(_KNOTS, np.linspace(1.8, 0.3, len(_KNOTS) + 2)[:, None]
                               * np.array([1.0, 0.8, 0.6])))),
+    # roughness curves of N.V (GSLobe.alpha_view): 1.3 at grazing (clamped to 1) to 0.05 at
+    # normal view on a forward lobe, 0.9 to 0.3 on a retroreflective one, under a view scale
+    "synthetic_curved_sum": Network(Scale(Add((
+        GSLobe((0.9, 0.5, 0.2), (0.3, 0.6, 1.0), 1.5, 0.2, alpha_view=ViewScale.from_values(
+            _KNOTS, np.linspace(1.3, 0.05, len(_KNOTS) + 2)[:, None] * np.ones(3),
+            above_one=False)),
+        GSLobe((0.2, 0.3, 0.4), (0.5, 0.5, 0.5), 2.0, 0.5, True, 0.7, ViewScale.from_values(
+            _KNOTS, np.linspace(0.9, 0.3, len(_KNOTS) + 2)[:, None] * np.ones(3),
+            above_one=False)))),
+        ViewScale.from_values(_KNOTS, np.linspace(1.2, 0.8, len(_KNOTS) + 2)[:, None]
+                              * np.ones(3)))),
 }
 
 

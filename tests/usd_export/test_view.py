@@ -114,7 +114,7 @@ def test_a_breakpoint_no_angle_sees_takes_its_neighbours_line():
 def test_a_white_furnace_stays_within_1e3_of_one_from_every_view(coat_alpha, base_alpha):
     # a clear coat and a lossless medium over a near-perfect mirror: the model reflects ~1 at
     # every angle; MaterialX renders the tree alone up to 1.043 at 89.9 deg (its compensation),
-    # and the view scales keep the export <= 1 (measured 1.0004 at most, between fit angles)
+    # and the view scales keep the export <= 1 (measured 1.00013 at most, between fit angles)
     import tm_core
     from tm_core import bsdf
     from usd_export import fit_stack

@@ -55,6 +55,7 @@ from usd_export import network
 from usd_export.fit import DEFAULT_MAX_LOBES
 from usd_export.network import Network
 from usd_export.versions import DEFAULT_MATERIALX
+from usd_export.view import ViewScale
 
 __all__ = [
     "CHECK_THETA_DEG",
@@ -169,12 +170,22 @@ def stack_at(base: tm_core.Stack, params: Sequence[Parameter], point: Sequence[f
 # ---------------------------------------------------------------------------- flat vectors
 
 
+def _not_interpolated(v: Any) -> bool:
+    """True for a leaf field the bake keeps as the template's (a boolean, a string, an absent
+    roughness curve); a roughness curve of N.V (``GSLobe.alpha_view``) is refused: the bake fits
+    without view-dependent curves (``fit_stack(..., view_scale=False)``)."""
+    if isinstance(v, ViewScale):
+        raise ValueError("the bake does not interpolate a roughness curve of N.V (alpha_view); "
+                         "fit with view_scale=False")
+    return v is None or isinstance(v, (bool, str))
+
+
 def _numbers(values: Iterable[Any]) -> list[float]:
     """Numbers and tuples of numbers, flattened; booleans and strings (not interpolated) left
     out."""
     out: list[float] = []
     for v in values:
-        if isinstance(v, (bool, str)):
+        if _not_interpolated(v):
             continue
         if isinstance(v, tuple):
             out.extend(float(x) for x in v)
@@ -200,7 +211,7 @@ def _rebuild(node: Any, it: Any) -> Any:
     changes: dict[str, Any] = {}
     for f in dataclasses.fields(node):
         v = getattr(node, f.name)
-        if isinstance(v, (bool, str)):
+        if _not_interpolated(v):
             continue
         if isinstance(v, tuple):
             changes[f.name] = tuple(float(next(it)) for _ in v)
@@ -240,7 +251,7 @@ def weighted_colours(template: Network) -> Pairs:
         colours: list[int] = []
         for f in dataclasses.fields(leaf):
             v = getattr(leaf, f.name)
-            if isinstance(v, (bool, str)):
+            if _not_interpolated(v):
                 continue
             n = len(v) if isinstance(v, tuple) else 1
             if f.name == "weight":
