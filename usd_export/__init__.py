@@ -3,7 +3,7 @@
 Entry points
 ------------
 convert(stacks, fmt, *, max_lobes=DEFAULT_MAX_LOBES, sphere=True, names=None, model=...,
-        materialx=DEFAULT_MATERIALX, view_scale=True) -> ConvertResult
+        materialx=DEFAULT_MATERIALX, view_scale=True, view_roughness=True) -> ConvertResult
     Fit each stack to a network of MaterialX BSDF nodes (``usd_export.network``) and serialise
     them as one ``.usda`` / ``.usdc`` material library or one ``.mtlx`` document (bytes,
     deterministic), readable by MaterialX ``materialx`` and newer (``usd_export.versions``; the
@@ -14,7 +14,7 @@ TextureRef(path, channel), MaterialSpec; materialx.to_mtlx_bytes, usd.to_usd_byt
     The writers, for a caller with its own network (the bake): ``MaterialSpec.textures`` maps
     ``(node_name, input_name)`` to an image that replaces the input's constant.
 fit_stack(stack, max_lobes=DEFAULT_MAX_LOBES, model=DEFAULT_MODEL, *, materialx=...,
-          topology=None, groups=None, view_scale=True) -> MaterialFit
+          topology=None, groups=None, view_scale=True, view_roughness=True) -> MaterialFit
     Only the fit, with its errors (``usd_export.pipeline``).
 network.evaluate / network.albedo
     NumPy evaluator of the exported network as MaterialX GLSL renders it (the measuring stick).
@@ -284,7 +284,8 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
             sphere: bool = True, names: Sequence[str] | None = None,
             model: str = DEFAULT_MODEL,
             balance: float | None = BALANCE,
-            materialx: str = DEFAULT_MATERIALX, view_scale: bool = True) -> ConvertResult:
+            materialx: str = DEFAULT_MATERIALX, view_scale: bool = True,
+            view_roughness: bool = True) -> ConvertResult:
     """Fit and serialise ``stacks`` as one material library.
 
     Parameters
@@ -308,6 +309,9 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
     view_scale : bool                     multiply the network by colour curves of N.V so that
                                           its albedo follows the model's (``usd_export.view``,
                                           default True); False writes the tree of lobes alone
+    view_roughness : bool                 with the view scales, a lobe whose model roughness
+                                          varies with the angle gets a roughness curve of N.V
+                                          (default True; ``fit_stack``)
 
     Returns
     -------
@@ -324,7 +328,8 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
     final = library_names(stacks, fmt, names)
     versions.check_materialx(materialx)
     fits = [fit_stack(s, max_lobes, model, balance=balance, materialx=materialx,
-                      view_scale=view_scale) for s in stacks]  # checks max_lobes
+                      view_scale=view_scale, view_roughness=view_roughness)
+            for s in stacks]  # checks max_lobes
     reports = tuple(MaterialReport(name, fit.network, fit.errors,
                                    min_materialx_version(fit, materialx), fit.n_model_lobes,
                                    fit.model)

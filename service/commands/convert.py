@@ -1,6 +1,6 @@
 """``layertm convert STACK.json [MORE.json ...] -o OUT.usda|OUT.usdc|OUT.mtlx
 [--target lobes|openpbr] [--materialx VERSION] [--max-lobes N] [--no-sphere]
-[--model tmx|tm6|belcour] [--balance LAM] [--no-view-scale] [--json]``.
+[--model tmx|tm6|belcour] [--balance LAM] [--no-view-scale] [--no-view-roughness] [--json]``.
 
 Fits each stack to MaterialX nodes (``service.operations.convert``: a network of BSDF lobes, or
 with ``--target openpbr`` one ``open_pbr_surface``) and writes one material library; the format
@@ -84,6 +84,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    "of N.V that bring its albedo to the model's (they need MaterialX's "
                    "viewdirection node; without them the albedo misses the model by up to "
                    "~0.1 near grazing)")
+    p.add_argument("--no-view-roughness", action="store_true",
+                   help="lobes target: one roughness per lobe, without the roughness curves of "
+                   "N.V given to lobes whose model roughness changes with the viewing angle "
+                   "(light through a rough coat widens towards grazing); MaterialX's environment "
+                   "lighting agrees better with its direct lights without them")
     p.add_argument("--json", action="store_true", help="print the fit report as JSON")
     p.set_defaults(handler=run)
 
@@ -132,7 +137,8 @@ def run(args: argparse.Namespace) -> int:
                        f"{str(e).split(': ', 1)[1]}") from None
     if args.target != DEFAULT_TARGET:
         for flag, value in (("--max-lobes", args.max_lobes), ("--balance", args.balance),
-                            ("--no-view-scale", args.no_view_scale or None)):
+                            ("--no-view-scale", args.no_view_scale or None),
+                            ("--no-view-roughness", args.no_view_roughness or None)):
             if value is not None:
                 raise CLIError(f"{flag}: applies to --target lobes only, not {args.target}")
     check_output_path(args.output)
@@ -143,7 +149,8 @@ def run(args: argparse.Namespace) -> int:
     result = convert_stacks(stacks, fmt, max_lobes=max_lobes, sphere=not args.no_sphere,
                             names=names, model=args.model, balance=args.balance,
                             target=args.target, materialx=materialx,
-                            view_scale=not args.no_view_scale)
+                            view_scale=not args.no_view_scale,
+                            view_roughness=not args.no_view_roughness)
     try:
         usd_export.write_atomic(args.output, result.data)
     except OSError as e:

@@ -95,6 +95,13 @@ class ConvertRequest(RequestModel):
         "viewdirection) so that its albedo follows the model's at every viewing angle; false "
         "writes the tree of lobes alone (up to ~0.1 off near grazing). Ignored by openpbr.",
     )
+    view_roughness: StrictBool = Field(
+        True,
+        description="lobes target, with view_scale: a lobe whose model roughness changes with "
+        "the viewing angle (light through a rough coat widens towards grazing) gets a roughness "
+        "curve of N.V; false keeps one roughness per lobe (MaterialX's environment lighting then "
+        "agrees better with its direct lights). Ignored by openpbr.",
+    )
 
     @model_validator(mode="after")
     def _target_options(self) -> ConvertRequest:
@@ -138,7 +145,7 @@ async def convert(body: ConvertRequest, request: Request) -> Response:
     stack = core_stack(body.stack, body.model)
     data, name = await run_cpu(
         request, convert_stack, stack, body.format, body.max_lobes, body.model, body.target,
-        body.materialx, body.view_scale,
+        body.materialx, body.view_scale, body.view_roughness,
     )
     filename = safe_filename(name, body.format)
     return Response(

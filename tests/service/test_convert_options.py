@@ -142,6 +142,34 @@ def test_the_view_scale_is_on_by_default_and_off_with_one_spelling(
     assert r.status_code == 422 and _problems(r)[0][0] == "view_scale"
 
 
+#: A clear rough coat over a mirror: the light through the coat widens towards grazing, so its
+#: lobes get roughness curves of N.V by default.
+ROUGH_COAT = {"name": "rough_coat", "layers": [
+    {"type": "dielectric", "ior": 1.5, "alpha": 0.3},
+    {"type": "conductor", "ior": 0.001, "k": 1000.0, "alpha": 0.0}]}
+
+
+def test_the_roughness_curves_are_on_by_default_and_off_with_one_spelling(
+        tmp_path: Path, client: TestClient, capsys: pytest.CaptureFixture[str]) -> None:
+    stack = parse_stack(json.dumps(ROUGH_COAT).encode())
+    on, off = (usd_export.convert([stack], "mtlx", view_roughness=v).data for v in (True, False))
+    # the curve's combine2 feeds a lobe's roughness; without, the view scales stay
+    assert b"<combine2" in on and b"<combine2" not in off and b"<viewdirection" in off
+    src = tmp_path / "rough_coat.json"
+    src.write_text(json.dumps(ROUGH_COAT))
+    out = tmp_path / "x.mtlx"
+    assert main(["convert", str(src), "-o", str(out), "--no-view-roughness"]) == 0
+    assert out.read_bytes() == off
+    assert main(["convert", str(src), "-o", str(out), "--target", "openpbr",
+                 "--no-view-roughness"]) == 2
+    assert "--no-view-roughness: applies to --target lobes only" in capsys.readouterr().err
+    for body, want in (({}, on), ({"view_roughness": False}, off)):
+        r = client.post("/v1/convert", json={"stack": ROUGH_COAT, "format": "mtlx", **body})
+        assert r.status_code == 200 and r.content == want
+    r = client.post("/v1/convert", json={"stack": ROUGH_COAT, "view_roughness": 0})
+    assert r.status_code == 422 and _problems(r)[0][0] == "view_roughness"
+
+
 # ------------------------------------------------------------------------------ HTTP
 
 @pytest.mark.slow
