@@ -31,8 +31,9 @@ largest standard error; then mean and max over the suite, the random stacks and 
 
 ``bare``: bare conductors, the six metal presets gold, aluminium, silver, copper, chromium and
 titanium at roughness 0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.7 and 1: the largest |exported -
-model| albedo at 0-89 deg with the default export (two lobes, ``usd_export.pair``) and with one
-lobe (``max_lobes=1``), then the median, the worst and how many miss 0.005 (about 10 s of CPU).
+model| albedo at 0-89 deg with the default export (one lobe and its view scale), the tree
+without view scales (two lobes, ``usd_export.pair``) and one lobe alone (``max_lobes=1``, no
+view scale), then the median, the worst and how many miss 0.005 (about 15 s of CPU).
 """
 
 from __future__ import annotations
@@ -109,17 +110,19 @@ BARE_ALPHAS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0)
 def bare() -> None:
     from tm_core.presets import preset
 
-    print(f"{'metal':10s} {'alpha':>5s} {'pair':>7s} {'one':>7s}")
+    print(f"{'metal':10s} {'alpha':>5s} {'default':>7s} {'pair':>7s} {'one':>7s}")
     rows = []
     for metal in BARE_METALS:
         for alpha in BARE_ALPHAS:
             stack = tm_core.Stack((tm_core.Conductor(*preset(metal), alpha),))
-            rows.append((usd_export.fit_stack(stack, brdf_errors=False).errors.albedo_max,
-                         usd_export.fit_stack(stack, max_lobes=1,
-                                              brdf_errors=False).errors.albedo_max))
-            print(f"{metal:10s} {alpha:5.2f} {rows[-1][0]:7.4f} {rows[-1][1]:7.4f}")
+            rows.append(tuple(usd_export.fit_stack(stack, brdf_errors=False, **kw).errors.albedo_max
+                              for kw in ({}, {"view_scale": False},
+                                         {"max_lobes": 1, "view_scale": False})))
+            print(f"{metal:10s} {alpha:5.2f} " + " ".join(f"{v:7.4f}" for v in rows[-1]))
     a = np.array(rows)
-    for label, col in (("two lobes", a[:, 0]), ("one lobe", a[:, 1])):
+    for label, col in (("default (one lobe and its view scale)", a[:, 0]),
+                       ("the tree's pair (view_scale=False)", a[:, 1]),
+                       ("one lobe alone (max_lobes=1, view_scale=False)", a[:, 2])):
         print(f"{label}: median {np.median(col):.4f}, worst {col.max():.4f}, over 0.005 "
               f"{int((col > 0.005).sum())} of {col.size}")
 

@@ -100,8 +100,9 @@ class Work:
 
     ``angles``: incident angles (lobes, albedo); ``directions``: outgoing directions (brdf);
     ``convert``: a file export (the lobe network's fit; ``openpbr``: the OpenPBR target's
-    fit instead); ``pixels``, ``spp``, ``network``: a
-    preview picture; ``mc_paths`` with ``mc_seconds``: a Monte Carlo run and its deadline.
+    fit instead; ``pair``: without view scales, where a bare conductor is fitted as two lobes);
+    ``pixels``, ``spp``, ``network``: a preview picture; ``mc_paths`` with ``mc_seconds``: a
+    Monte Carlo run and its deadline.
     """
 
     stack: tm_core.Stack
@@ -113,6 +114,7 @@ class Work:
     pixels: int = 0
     spp: int = 0
     network: bool = False
+    pair: bool = False
     mc_paths: int = 0
     mc_seconds: float = 0.0
 
@@ -156,9 +158,10 @@ _ANGULAR_PAIR = 1e-5
 # stacks in one run, and the writers' 76 more nodes)
 _FIT_BASE = 0.028
 _FIT_COMPONENT = 0.0076
-# a lone conductor's two-lobe fit (usd_export.pair), added when the base is the only component:
-# 68-101 ms of CPU for the pair alone, 67-116 ms for its whole fit_stack against 16-30 ms
-# with one lobe (4 runs, one BLAS thread, load 1-2)
+# a lone conductor's two-lobe fit (usd_export.pair), added when the base is the only component
+# and the conversion has no view scales (with them a bare conductor is one lobe): 68-101 ms of
+# CPU for the pair alone, 67-116 ms for its whole fit_stack against 16-30 ms with one lobe
+# (4 runs, one BLAS thread, load 1-2)
 _FIT_PAIR = 0.1
 # the OpenPBR target's fit (convert with target openpbr), per component: the least upper bound of
 # 0.13-1.87 s per component measured on the five examples and a bare conductor (1-5 components,
@@ -222,7 +225,7 @@ def estimate(work: Work) -> Estimate:
         parts.append((_OPENPBR_COMPONENT * sc.components, "stack", "as an OpenPBR surface"))
     elif work.convert or work.network:
         fit = (_FIT_BASE + _FIT_COMPONENT * sc.components
-               + (_FIT_PAIR if sc.components == 1 else 0.0))
+               + (_FIT_PAIR if sc.components == 1 and work.pair else 0.0))
         parts.append((fit, "stack", "with its lobe network"))
     if work.pixels:
         pictures = 2 if work.network else 1
@@ -248,8 +251,8 @@ def job_work(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, An
     """What a job computes, read from its arguments by name (None without a ``stack``).
 
     The names are the operations' parameters, which are the request fields: ``stack``,
-    ``model``, ``theta_deg`` (angles), ``wo_deg`` (directions), ``fmt`` and ``target`` (a
-    conversion),
+    ``model``, ``theta_deg`` (angles), ``wo_deg`` (directions), ``fmt``, ``target`` and
+    ``view_scale`` (a conversion),
     ``size``, ``spp`` and ``network`` (a preview), ``samples`` with ``seconds`` (a Monte Carlo
     run, which stops itself at that deadline).
     """
@@ -278,4 +281,5 @@ def job_work(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, An
         pixels=size * size,
         spp=int(a.get("spp") or 0),
         network=bool(a.get("network")) and size > 0,
+        pair=a.get("view_scale", True) is False,
     )

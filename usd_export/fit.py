@@ -58,6 +58,7 @@ __all__ = [
     "LobeTarget",
     "alpha_curve",
     "binned_weights",
+    "environment_moments",
     "fit_target",
     "fit_targets",
     "representative_alpha",
@@ -235,6 +236,43 @@ def _lobe_alphas(targets: Sequence[LobeTarget], theta_deg: np.ndarray,
     return reps, curves
 
 
+#: Weight of the environment rows of ``fit_targets(environment=True)`` (the lobes' gaps between
+#: MaterialX's environment and direct paths, target 0) against the direct rows. Measured on the
+#: 18 example and suite stacks with the view scales (max gap over 0-85 deg by
+#: ``usd_export.environment``, mean and worst over stacks; BRDF rel. L1 mean): 0 (off) 0.027,
+#: 0.053, 0.084; 100 0.0044, 0.012, 0.076; 1e3 0.0034, 0.010, 0.064; 1e4 0.0030, 0.0097,
+#: 0.061; 1e6 0.0030, 0.0097, 0.062. The joint balance's ridge grows with the rows' total
+#: weight, so it holds the lobes' own solutions as it did. (Gap moments taken with the coat's
+#: environment throughput instead darkened lobes under a coat towards black at weight 100.)
+ENV_WEIGHT = 1e4
+
+
+def environment_moments(mom: np.ndarray, mu: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The moments (K, M, 5) whose energy (``network.energy_from_moments``) is the lobes' albedo
+    under MaterialX's environment lighting, from their direct moments ``mom`` (K, M, 5) at view
+    cosines ``mu`` (M,) for exponents ``p`` (K,).
+
+    Under the environment the compensation takes F at N.V (``usd_export.environment``): E_env =
+    w (c0 m0 + c90 m1) (1 + k F(mu)) = the direct energy model with the moments
+    (m0, m1, (1 - s) m0, ((1 - s) m1 + s m0) / 2, s m1), s = (1 - mu)^p. A flat Schlick curve
+    (c0 = c90) has the same albedo under both (m0 + m1 = m2 + 2 m3 + m4)."""
+    m0, m1 = mom[..., 0], mom[..., 1]
+    s = np.power(1.0 - np.asarray(mu, dtype=float)[None, :], np.asarray(p, dtype=float)[:, None])
+    return np.stack([m0, m1, (1.0 - s) * m0, 0.5 * ((1.0 - s) * m1 + s * m0), s * m1], axis=-1)
+
+
+def _with_environment(mom: np.ndarray, mu: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``mom`` (K, M, 5) with rows appended whose energy is each lobe's gap between MaterialX's
+    environment lighting and its direct lights (``fit_targets(environment=True)``): the
+    difference of :func:`environment_moments` and ``mom``, scaled by sqrt(``ENV_WEIGHT``), with
+    target 0. The rows pull a lobe's two colours towards one another, not towards black. The
+    moments are the direct ones, a coat's throughput at each node included: the part of the gap
+    a coat makes (its throughput under the environment takes F at N.V as well) is not the
+    lobe's to fix."""
+    return np.concatenate([mom, np.sqrt(ENV_WEIGHT) * (environment_moments(mom, mu, p) - mom)],
+                          axis=1)
+
+
 # ---------------------------------------------------------------------------------------------
 # The colours of a lobe, for given moments: least squares, asymmetric, minimax
 # ---------------------------------------------------------------------------------------------
@@ -396,8 +434,8 @@ def _exact_moments(x: np.ndarray, w: np.ndarray, exponent: np.ndarray) -> np.nda
 
 def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA_DEG,
                 balance: float | None = None, under: network.Leaf | None = None,
-                offset: np.ndarray | None = None, alpha_view: bool | Sequence[bool] = False
-                ) -> list[tuple[GSLobe, np.ndarray]]:
+                offset: np.ndarray | None = None, alpha_view: bool | Sequence[bool] = False,
+                environment: bool = False) -> list[tuple[GSLobe, np.ndarray]]:
     """Fit every target; returns (exported lobe, its rendered albedo (M, C)) per target.
 
     Energy model of a lobe with node weight w and colours c = a / w (a: "effective" colours):
@@ -446,7 +484,18 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     wsel, p = round_sig(wsel), round_sig(p, 4)
     mom_p = _exact_moments(x, w, np.repeat(p, m)).reshape(kn, m, 5)
     up = wsel[:, None]
-    a_eff, b_eff, _, _ = _solve_colors(mom_p, k / up, e, omega, iters=6, upper=up)
+    env = environment
+
+    def stack(mom: np.ndarray, p_: np.ndarray) -> np.ndarray:
+        return _with_environment(mom, mu, p_) if env else mom
+
+    def rows(v: np.ndarray) -> np.ndarray:
+        return np.concatenate([v, v], axis=1) if env else v
+
+    omega_s = np.concatenate([omega, omega]) if env else omega
+    e_s = np.concatenate([e, np.zeros_like(e)], axis=1) if env else e
+    a_eff, b_eff, _, _ = _solve_colors(stack(mom_p, p), rows(k) / up, e_s, omega_s, iters=6,
+                                       upper=up)
     c0 = round_sig(np.clip(a_eff / up, 0.0, 1.0))
     c90 = round_sig(np.clip(b_eff / up, 0.0, 1.0))
     flat = np.all(np.abs(c90 - c0) <= 1e-5, axis=-1)
@@ -456,9 +505,13 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
                      _exact_moments(x, w, np.array(FLAT_EXPONENT)).reshape(kn, m, 5)
                      if flat.any() else mom_p, mom_p)
     if balance is not None and (kn > 1 or offset is not None):
-        c0, c90 = _balance(mom_f, k, wsel, c0, c90, e, np.full(kn, float(balance)), offset)
+        c0, c90 = _balance(stack(mom_f, p), rows(k), wsel, c0, c90, e_s,
+                           np.full(kn, float(balance)),
+                           None if offset is None else np.concatenate(
+                               [offset] + ([np.zeros_like(offset)] if env else [])),
+                           m * (1.0 + ENV_WEIGHT) if env else None)
     else:
-        a_eff, b_eff = _minimax_colors(mom_f, k / up, e, upper=up)
+        a_eff, b_eff = _minimax_colors(stack(mom_f, p), rows(k) / up, e_s, upper=up)
         c0 = round_sig(np.clip(a_eff / up, 0.0, 1.0))
         c90 = np.where(flat[:, None], c0, round_sig(np.clip(b_eff / up, 0.0, 1.0)))
     energy = wsel[:, None, None] * network.energy_from_moments(mom_f, k, c0[:, None, :],
@@ -583,8 +636,8 @@ def _polish_step(fm: np.ndarray, f0: np.ndarray, fp: np.ndarray
 
 
 def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90: np.ndarray,
-             e: np.ndarray, lam: np.ndarray, offset: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray]:
+             e: np.ndarray, lam: np.ndarray, offset: np.ndarray | None = None,
+             data_weight: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Re-solve all lobes' colours together so that their *sum* follows the model's albedo.
 
     Minimises, per channel, sum_m (sum_j E_j - sum_j e_j)^2 + sum_j lam_j sum_m (E_j - e_j)^2
@@ -600,7 +653,9 @@ def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90
 
     mom : (K, M, 5); k : (K, M) = (1 - Ess) / Ess; wt : (K,) node weights; c0, c90 : (K, C)
     start; e : (K, M, C) targets; lam : (K,) weights of the per-lobe terms; offset : (M, C) or
-    None, added to the summed targets. Returns c0, c90 (K, C), rounded to 6 significant digits.
+    None, added to the summed targets; ``data_weight``: the rows' total weight in units of one
+    row (default M, every row weight 1), which the ridge is proportional to. Returns c0, c90
+    (K, C), rounded to 6 significant digits.
     """
     from scipy.optimize import least_squares
 
@@ -613,7 +668,7 @@ def _balance(mom: np.ndarray, k: np.ndarray, wt: np.ndarray, c0: np.ndarray, c90
     eye = np.arange(kn)
     eye2 = np.arange(2 * kn)
     rn = m + kn * m + 2 * kn                       # rows of one channel's residual block
-    smu = np.sqrt(BALANCE_RIDGE * m)
+    smu = np.sqrt(BALANCE_RIDGE * (m if data_weight is None else data_weight))
     zs = np.empty((cn, 2 * kn))                                               # the start
     zs[:, 0::2], zs[:, 1::2] = np.clip(c0, 0.0, 1.0).T, np.clip(c90, 0.0, 1.0).T
 

@@ -38,7 +38,7 @@ under a coat), the albedo moments the fitter works with (:func:`schlick_moments`
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple, TypeAlias
 
@@ -48,6 +48,7 @@ from tm_core.kernels.fresnel import fresnel_dielectric
 from usd_export.view import ViewScale
 
 __all__ = [
+    "ALPHA_VIEW",
     "EPS",
     "VIEW_SCALE",
     "Add",
@@ -62,9 +63,11 @@ __all__ = [
     "Scale",
     "Value",
     "albedo",
+    "combine",
     "compensation",
     "energy_from_moments",
     "ess_analytic",
+    "ess_split",
     "evaluate",
     "ior_to_f0",
     "leaf_albedos",
@@ -366,7 +369,8 @@ def _params(lobes: Sequence[GSLobe]) -> tuple[np.ndarray, ...]:
     return c0, c90, p, a, r, wt
 
 
-def _ess_ab(cos_v: np.ndarray | float, alpha: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+def ess_split(cos_v: np.ndarray | float, alpha: np.ndarray | float
+              ) -> tuple[np.ndarray, np.ndarray]:
     """The split-sum terms A, B of ``mx_ggx_dir_albedo_analytic`` (albedo = F0 A + F90 B)."""
     x = np.clip(np.asarray(cos_v, dtype=float), EPS, 1.0)
     y = np.clip(np.asarray(alpha, dtype=float), EPS, 1.0)
@@ -390,7 +394,7 @@ def ess_analytic(cos_v: np.ndarray | float, alpha: np.ndarray | float) -> np.nda
     -------
     (...) ndarray   A + B of the split-sum fit, each clipped to [0, 1] as in GLSL.
     """
-    a, b = _ess_ab(cos_v, alpha)
+    a, b = ess_split(cos_v, alpha)
     return a + b
 
 
@@ -527,7 +531,7 @@ def _gs_direct(lb: GSLobe, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
     f = schlick(d.cos_vh, c0, c90, _per_point(lb.exponent))
     comp = compensation(d.cos_v, a, f)
     resp = (w * _microfacet(d, a))[..., None] * f * comp
-    ea, eb = _ess_ab(d.cos_v, a)
+    ea, eb = ess_split(d.cos_v, a)
     dir_albedo = (c0 * ea[..., None] + c90 * eb[..., None]) * comp
     # The GLSL averages the three channels (dot with 1/3); a grey lobe's one channel is that.
     return resp, 1.0 - w[..., None] * dir_albedo.mean(axis=-1, keepdims=True)
@@ -553,7 +557,7 @@ def _dielectric_direct(lb: DielectricBsdf, d: _Dirs) -> tuple[np.ndarray, np.nda
     f = fresnel_dielectric(d.cos_vh, _per_point(lb.ior))[..., None]
     comp = compensation(d.cos_v, a, f)
     resp = (w * _microfacet(d, a))[..., None] * f * comp
-    ea, eb = _ess_ab(d.cos_v, a)
+    ea, eb = ess_split(d.cos_v, a)
     dir_albedo = (_f0_of(lb.ior) * ea + eb)[..., None] * comp
     return resp, 1.0 - w[..., None] * dir_albedo
 
@@ -589,32 +593,46 @@ def _leaf_direct(leaf: Leaf, d: _Dirs) -> tuple[np.ndarray, np.ndarray]:
     return np.where(off, 0.0, resp), np.where(off, 1.0, thr)
 
 
+def combine(node: Node, leaf: Callable[[Leaf], tuple[np.ndarray, np.ndarray]],
+            cos_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Response and throughput of ``node`` from its leaves' (``leaf(l)``, visited depth first,
+    a layer's top before its base), by MaterialX's combinators: ``mx_layer_bsdf`` (top +
+    base x the top's throughput), ``mx_add_bsdf`` (sum; throughput max(t1 + t2 - 1, 0)) and a
+    view scale's products at view cosines ``cos_v`` (``ViewScale.at``, ``.throughput``). One
+    walk for the direct lights (:func:`evaluate`) and the environment
+    (``usd_export.environment``)."""
+    if isinstance(node, Scale):
+        resp, thr = combine(node.child, leaf, cos_v)
+        return resp * node.view.at(cos_v), node.view.throughput(thr)
+    if isinstance(node, Layer):
+        rt, tt = combine(node.top, leaf, cos_v)
+        rb, tb = combine(node.base, leaf, cos_v)
+        return rt + rb * tt, tt * tb
+    if isinstance(node, Add):
+        resp, thr = combine(node.parts[0], leaf, cos_v)
+        for part in node.parts[1:]:
+            r, t = combine(part, leaf, cos_v)
+            resp, thr = resp + r, np.maximum(thr + t - 1.0, 0.0)
+        return resp, thr
+    return leaf(node)
+
+
 def _direct(node: Node, d: _Dirs, only: int | None, counter: list[int]
             ) -> tuple[np.ndarray, np.ndarray]:
-    """Response and throughput of ``node`` (``mx_layer_bsdf``, ``mx_add_bsdf`` and the leaves).
+    """Response and throughput of ``node`` under a direct light (:func:`combine`).
 
     ``only``: keep the response of that leaf alone (depth-first index; ``counter`` counts the
     leaves visited), the others still give their throughputs (for per-leaf albedos).
     """
-    if isinstance(node, Scale):
-        resp, thr = _direct(node.child, d, only, counter)
-        return resp * node.view.at(d.cos_v), node.view.throughput(thr)
-    if isinstance(node, Layer):
-        rt, tt = _direct(node.top, d, only, counter)
-        rb, tb = _direct(node.base, d, only, counter)
-        return rt + rb * tt, tt * tb
-    if isinstance(node, Add):
-        resp, thr = _direct(node.parts[0], d, only, counter)
-        for part in node.parts[1:]:
-            r, t = _direct(part, d, only, counter)
-            resp, thr = resp + r, np.maximum(thr + t - 1.0, 0.0)
+    def leaf(lf: Leaf) -> tuple[np.ndarray, np.ndarray]:
+        index = counter[0]
+        counter[0] += 1
+        resp, thr = _leaf_direct(lf, d)
+        if only is not None and index != only:
+            resp = np.zeros_like(resp)
         return resp, thr
-    index = counter[0]
-    counter[0] += 1
-    resp, thr = _leaf_direct(node, d)
-    if only is not None and index != only:
-        resp = np.zeros_like(resp)
-    return resp, thr
+
+    return combine(node, leaf, d.cos_v)
 
 
 def _evaluate_sum(lobes: Sequence[GSLobe], wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
@@ -742,7 +760,7 @@ def _throughput_at_nodes(under: Leaf, cap: _Cap, retro: np.ndarray | None) -> np
     if isinstance(under, DielectricBsdf) and (flipped is None or not flipped.any()):
         a = float(np.clip(under.alpha, EPS, 1.0))
         f = fresnel_dielectric(np.clip(cap.vdh, EPS, 1.0), np.asarray(under.ior, dtype=float))
-        ea, eb = _ess_ab(cap.mu, a)
+        ea, eb = ess_split(cap.mu, a)
         comp = 1.0 + f * (1.0 - (ea + eb)) / (ea + eb)
         return np.where(under.weight < EPS, 1.0,
                         1.0 - under.weight * (ior_to_f0(under.ior) * ea + eb) * comp)

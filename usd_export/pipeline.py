@@ -345,7 +345,7 @@ def _lone_lobe(plan: _Plan, parts: list[LobeTarget], max_lobes: int,
 def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float | None = BALANCE,
               materialx: str = DEFAULT_MATERIALX, topology: tuple[object, ...] | None = None,
               groups: tuple[tuple[int, ...], ...] | None = None, pair: bool = True,
-              coat_offset: bool = True, alpha_view: bool = False
+              coat_offset: bool = True, alpha_view: bool = False, environment: bool = False
               ) -> tuple[Network, np.ndarray, list[tuple[int, ...]], float]:
     """Fit model lobes computed on ``FIT_THETA_DEG`` (batch shape (M,)) into a network (a tree
     without view scales; ``topology`` the tree's).
@@ -354,7 +354,9 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
     MaterialX's rendering of the coat leaves of the total (``fit_stack`` with view scales, whose
     coat curve brings the coat to its model lobe). ``alpha_view``: lobes whose model roughness
     varies with the angle get a roughness curve of N.V (``usd_export.fit.alpha_curve``); with
-    ``topology``, the topology's leaves say which.
+    ``topology``, the topology's leaves say which. ``environment``: the lobes' colours are also
+    fitted to give the same albedo under MaterialX's environment lighting as under its direct
+    lights (``usd_export.fit.fit_targets(environment=True)``).
 
     ``max_lobes`` >= 1 is assumed (``fit_stack`` checks it). Returns the network (RGB colours),
     the albedo of each leaf as it reaches the viewer (K, M, C), the model lobe indices behind
@@ -401,7 +403,8 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
         if topology is not None:
             curves = _base_alpha_views(topology) if alpha_view else False
         fitted = fit_targets(parts, balance=balance, under=plan.coat,
-                             offset=offset if coat_offset else None, alpha_view=curves)
+                             offset=offset if coat_offset else None, alpha_view=curves,
+                             environment=environment)
     for (lb, e), g in zip(fitted, parts, strict=True):
         leaves.append(GSLobe(_rgb(lb.color0), _rgb(lb.color90), lb.exponent, lb.alpha, lb.retro,
                              lb.weight, lb.alpha_view))
@@ -536,9 +539,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     are not texture maps). ``view_roughness`` (default True; only with the view scales): a lobe
     whose model roughness varies with the angle gets a roughness curve of N.V
     (``GSLobe.alpha_view``, ``usd_export.fit.alpha_curve``; the 18 stacks' mean BRDF rel. L1
-    0.103 -> 0.084); False keeps one roughness per lobe (MaterialX's environment lighting is
-    closer to its direct lights without: section 14 of docs/export.md). With a ``topology``,
-    the topology decides both.
+    0.103 -> 0.084 before section 15's fit, 0.099 -> 0.061 with it); False keeps one
+    roughness per lobe (fewer nodes). With a ``topology``, the topology decides both.
 
     Raises
     ------
@@ -569,10 +571,13 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     albedo_model = np.asarray(bsdf.albedo(lobes), dtype=float)          # (M, C)
     lap.lap("model")
     tree, scaled = unscaled(topology) if topology is not None else (None, view_scale)
+    # with the view scales: no pair (one lobe and its scale are as close, and agree under
+    # MaterialX's environment lighting), and every lobe fitted for both of MaterialX's paths
     net, per_lobe, members, own = fit_lobes(lobes, int(max_lobes), balance, materialx, tree,
-                                            groups, pair, coat_offset=not scaled,
+                                            groups, pair and not scaled, coat_offset=not scaled,
                                             alpha_view=scaled and (view_roughness
-                                                                   or topology is not None))
+                                                                   or topology is not None),
+                                            environment=scaled)
     if scaled:
         net, per_lobe = _scaled(stack, model, lobes, net, per_lobe, albedo_model)
     lap.lap("fit")

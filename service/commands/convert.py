@@ -87,8 +87,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--no-view-roughness", action="store_true",
                    help="lobes target: one roughness per lobe, without the roughness curves of "
                    "N.V given to lobes whose model roughness changes with the viewing angle "
-                   "(light through a rough coat widens towards grazing); MaterialX's environment "
-                   "lighting agrees better with its direct lights without them")
+                   "(light through a rough coat widens towards grazing; without them its "
+                   "highlight keeps one width: fewer nodes, a less faithful BRDF)")
     p.add_argument("--json", action="store_true", help="print the fit report as JSON")
     p.set_defaults(handler=run)
 

@@ -99,8 +99,8 @@ class ConvertRequest(RequestModel):
         True,
         description="lobes target, with view_scale: a lobe whose model roughness changes with "
         "the viewing angle (light through a rough coat widens towards grazing) gets a roughness "
-        "curve of N.V; false keeps one roughness per lobe (MaterialX's environment lighting then "
-        "agrees better with its direct lights). Ignored by openpbr.",
+        "curve of N.V; false keeps one roughness per lobe (fewer nodes, a less faithful BRDF). "
+        "Ignored by openpbr.",
     )
 
     @model_validator(mode="after")

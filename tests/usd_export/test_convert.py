@@ -155,11 +155,12 @@ def test_one_lobe_export_is_valid_and_as_energy_correct_as_one_lobe_allows(fmt, 
 
     All model lobes merge into one target (the model's total albedo) and one
     generalized_schlick lobe is fitted to it; the view scale (usd_export.view) then brings the
-    albedo to the model's. Measured against tmx: albedo RMS 0.0010, max 0.0031 (the lobe alone:
-    0.098 at 89 deg, the coat's Fresnel rise at grazing, which one Schlick curve at V.H cannot
-    follow together with the base), BRDF relative L1 0.308: one lobe has the albedo but not the
-    shape (default 8 lobes: 0.041). Bounds with ~25 % margin. The file is a valid MaterialX
-    network of one lobe.
+    albedo to the model's. Measured against tmx: albedo RMS 0.0003, max 0.0013 (the lobe alone:
+    0.138, the coat's Fresnel rise at grazing, which one lobe, its colours fitted to look the
+    same under MaterialX's environment lighting (nearly flat), cannot follow together with the
+    base; 0.098 before that), BRDF relative L1 0.315: one lobe has the albedo but not the shape
+    (default 8 lobes: 0.040). Bounds with ~25 % margin. The file is a valid MaterialX network of
+    one lobe.
     """
     from service.schema import parse_stack
 
@@ -169,7 +170,7 @@ def test_one_lobe_export_is_valid_and_as_energy_correct_as_one_lobe_allows(fmt, 
     assert len(m.lobes) == 1 and m.n_model_lobes > 1
     e = m.errors
     assert e.albedo_rms <= 0.0014 and e.albedo_max <= 0.0039 and e.brdf_rel_l1 <= 0.39, e
-    assert 0.09 <= e.lobe_max <= 0.123   # the lobe before the scale: its target is the total
+    assert 0.09 <= e.lobe_max <= 0.17   # the lobe before the scale: its target is the total
     if fmt == "mtlx":
         doc = _read_mtlx(res.data)
         assert materialx.validate(doc) == (True, "")

@@ -314,15 +314,18 @@ def test_example_meets_the_albedo_target(model, name, example_fits):
 
 @pytest.mark.parametrize("model", FIT_MODELS)
 def test_a_bare_conductor_meets_the_energy_target(model):
-    # two lobes of one roughness (usd_export.pair); measured albedo max 0.0064, BRDF L1 0.0061
-    # (one lobe: 0.0094, 0.0079). tests/usd_export/test_pair.py has the smooth metals.
+    # one lobe and its view scale; measured albedo max 0.00067, BRDF L1 0.0063 (the tree's two
+    # lobes of one roughness, usd_export.pair: 0.0064, 0.0061). tests/usd_export/test_pair.py
+    # has the smooth metals.
     import tm_core
     from usd_export import fit_stack
 
     gold = tm_core.Stack((tm_core.Conductor((0.18, 0.42, 1.37), (3.42, 2.35, 1.77), 0.05),))
     f = fit_stack(gold, model=model)
-    assert len(f.lobes) == 2
-    assert f.errors.albedo_max <= 0.008 and f.errors.brdf_rel_l1 <= 0.008
+    assert len(f.lobes) == 1
+    assert f.errors.albedo_max <= 0.001 and f.errors.brdf_rel_l1 <= 0.008
+    tree = fit_stack(gold, model=model, view_scale=False)
+    assert len(tree.lobes) == 2 and tree.errors.albedo_max <= 0.008
 
 
 def test_synthetic_fit_is_within_its_bounds(synthetic_model):

@@ -19,8 +19,10 @@ over light directions from the same GLSL (FIS with 1024 samples: within 7e-4 of 
 export is meant to give the same albedo within 0.005 whichever way MaterialX lights it. Where
 today's exports miss it the test is a strict xfail that records the measured gap, so a fix
 shows up as an unexpected pass (then remove the marker). A bare conductor's two lobes
-(usd_export.pair) agree under FIS (1.3e-3) but not under prefilter, which ignores the Schlick
-exponent (0.121; one lobe on the same stack: 0.028).
+(usd_export.pair, the tree without view scales) agree under FIS (1.3e-3) but not under
+prefilter, which ignores the Schlick exponent (0.121); its default export, one flat lobe and its
+view scale, 0.0257 there. A test also checks ``usd_export.environment`` (the FIS path in the
+limit of many samples, in NumPy) against the GLSL's FIS.
 
 Skipped, with the reason, where no OpenGL 4 context can be made (no moderngl, no libEGL/libGL,
 no Mesa driver).
@@ -46,34 +48,38 @@ FLOOR = 1e-3
 #: The target: environment and direct-light albedo agree within this.
 ENV_TOL = 0.005
 #: Measured max |environment - direct| albedo over theta 0-85 deg and RGB with today's default
-#: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL. (Before the view
-#: scales, FIS: coated_gold 0.0117, dusty_gold 0.0156, lacquered_copper 0.0084,
-#: pigmented_aluminium 0.0305, two_coat_chromium 0.0185; with the view scales and before the
-#: roughness curves 0.0108, 0.0126, 0.0080, 0.0165, 0.0074, prefilter 0.087, 0.126, 0.143,
-#: 0.0236, 0.0362.)
-MEASURED_FIS = {"coated_gold": 0.0140, "dusty_gold": 0.0235, "lacquered_copper": 0.0152,
-                "pigmented_aluminium": 0.0180, "two_coat_chromium": 0.0074,
+#: exports (FIS with 1024 samples; prefilter), where it exceeds ENV_TOL. History, FIS: before
+#: the view scales coated_gold 0.0117, dusty_gold 0.0156, lacquered_copper 0.0084,
+#: pigmented_aluminium 0.0305, two_coat_chromium 0.0185; with them 0.0108, 0.0126, 0.0080,
+#: 0.0165, 0.0074 (prefilter 0.087, 0.126, 0.143, 0.0236, 0.0362); with the roughness curves
+#: 0.0140, 0.0235, 0.0152, 0.0180, 0.0074 (prefilter 0.0961, 0.114, 0.150, 0.0190, 0.0362);
+#: with the colours fitted for both paths (usd_export.fit, environment=True) 0.0079, 0.0064,
+#: 0.0038, 0.0048, 0.0012 (what is left is the coat's throughput, which MaterialX's
+#: environment path takes at N.V).
+MEASURED_FIS = {"coated_gold": 0.0079, "dusty_gold": 0.0064,
                 "synthetic_coat": 0.0181, "synthetic_rough_coat": 0.0079,
                 "synthetic_two_coats": 0.0207, "synthetic_scaled_coat": 0.0198}
-MEASURED_PREFILTER = {"bare_aluminium_pair": 0.121,
-                      "coated_gold": 0.0961, "dusty_gold": 0.114, "lacquered_copper": 0.150,
-                      "pigmented_aluminium": 0.0190, "two_coat_chromium": 0.0362,
+MEASURED_PREFILTER = {"bare_aluminium": 0.0257, "bare_aluminium_pair": 0.121,
+                      "coated_gold": 0.0256, "dusty_gold": 0.0265, "lacquered_copper": 0.0258,
+                      "pigmented_aluminium": 0.0114, "two_coat_chromium": 0.0265,
                       "synthetic_coat": 0.322, "synthetic_rough_coat": 0.0126,
                       "synthetic_two_coats": 0.0773, "synthetic_scaled_coat": 0.390}
 
 
-def _bare_pair() -> Network:
-    """The default export of a bare near-smooth aluminium: two Schlick lobes of one roughness
-    (usd_export.pair), exponents far apart."""
+def _bare(view_scale: bool) -> Network:
+    """A bare near-smooth aluminium's export: by default one flat lobe and its view scale; the
+    tree alone (``view_scale=False``) two Schlick lobes of one roughness (usd_export.pair),
+    exponents far apart."""
     import tm_core
     from tm_core.presets import preset
     from usd_export import fit_stack
 
-    return fit_stack(tm_core.Stack((tm_core.Conductor(*preset("aluminium"), 0.02),))).network
+    stack = tm_core.Stack((tm_core.Conductor(*preset("aluminium"), 0.02),))
+    return fit_stack(stack, view_scale=view_scale).network
 
 
 #: Exported networks checked like the examples (direct light, environment).
-EXPORTED = {"bare_aluminium_pair": _bare_pair()}
+EXPORTED = {"bare_aluminium": _bare(True), "bare_aluminium_pair": _bare(False)}
 
 #: Synthetic networks: every node and input the exporter writes (dielectric_bsdf ior /
 #: roughness / weight; generalized_schlick_bsdf color0, color90, exponent, roughness, weight,
@@ -210,3 +216,20 @@ def test_environment_fis_albedo_matches_direct(gl: Any, documents: dict[str, Any
 def test_environment_prefilter_albedo_matches_direct(gl: Any, documents: dict[str, Any],
                                                      name: str) -> None:
     _check_env(documents[name], name, "prefilter")
+
+
+@pytest.mark.parametrize("name", EXAMPLES + tuple(EXPORTED))
+def test_environment_model_matches_glsl_fis(gl: Any, documents: dict[str, Any],
+                                            name: str) -> None:
+    """usd_export.environment (what the fit uses to make both paths agree) is MaterialX's FIS.
+
+    Measured: 3e-4 to 9e-4 on the examples, 1.2e-3 on the bare aluminium's (FIS's 1024
+    spherical Fibonacci samples against the evaluator's VNDF quadrature)."""
+    from usd_export.environment import environment_albedo
+
+    doc = documents[name]
+    fis = gh.Renderer(gh.generate(doc, name, "fis")).environment(
+        gh.directions(gh.THETA, 0.0 * gh.THETA), samples=1024)
+    net = gh.network_from_document(doc, name)
+    model = environment_albedo(net, np.cos(np.radians(gh.THETA)))
+    assert np.abs(fis - model).max() <= 1.5e-3

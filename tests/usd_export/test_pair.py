@@ -1,4 +1,5 @@
-"""A bare conductor's export: two Schlick lobes of one roughness (usd_export.pair)."""
+"""A bare conductor's export: one lobe and its view scale by default; the tree alone
+(``view_scale=False``) two Schlick lobes of one roughness (usd_export.pair)."""
 
 from __future__ import annotations
 
@@ -21,23 +22,23 @@ def _bare(metal: str, alpha: float) -> tm_core.Stack:
     return tm_core.Stack((tm_core.Conductor(n, k, alpha),), name=f"bare {metal}")
 
 
-# measured (largest albedo error at 0-89 deg): the pair with its view scale, the pair alone,
-# then one lobe alone (max_lobes=1, no view scale: the fit before the pair); the bounds of the
-# pair's are 25 % above its figures, the lobe's 5 % below
+# measured (largest albedo error at 0-89 deg): the default (one lobe and its view scale), the
+# pair alone (the tree), then one lobe alone (max_lobes=1, no view scale: the fit before the
+# pair); the bounds of the first two are 25 % above their figures, the lobe's 5 % below
 @pytest.mark.parametrize(("metal", "scaled", "pair", "single"), [
-    ("gold", 0.00138, 0.00361, 0.0427), ("aluminium", 0.00086, 0.00339, 0.0870),
-    ("silver", 0.00109, 0.00277, 0.0416)])
+    ("gold", 0.00138, 0.00361, 0.0427), ("aluminium", 0.00187, 0.00339, 0.0870),
+    ("silver", 0.00148, 0.00277, 0.0416)])
 def test_a_smooth_bare_metal_is_followed_where_one_lobe_could_not(metal, scaled, pair, single):
     stack = _bare(metal, 0.0)
     f = fit_stack(stack)
-    assert f.errors.albedo_max <= 1.25 * scaled
+    assert len(f.lobes) == 1 and f.errors.albedo_max <= 1.25 * scaled
     assert fit_stack(stack, view_scale=False).errors.albedo_max <= 1.25 * pair
-    assert f.errors.brdf_rel_l1 <= 0.005                     # measured 0.0014-0.0030
+    assert f.errors.brdf_rel_l1 <= 0.005                     # measured 0.00015-0.00044
     assert fit_stack(stack, max_lobes=1, view_scale=False).errors.albedo_max >= 0.95 * single
 
 
 def test_the_pair_is_two_forward_lobes_of_one_roughness_as_rendered():
-    f = fit_stack(_bare("gold", 0.1))
+    f = fit_stack(_bare("gold", 0.1), view_scale=False)
     a, b = f.lobes
     assert isinstance(a, GSLobe) and isinstance(b, GSLobe)
     assert a.alpha == b.alpha and not a.retro and not b.retro
@@ -49,13 +50,13 @@ def test_the_pair_is_two_forward_lobes_of_one_roughness_as_rendered():
     # the reported albedo is the exported network's, as MaterialX's direct lights render it
     np.testing.assert_allclose(f.albedo_export, nw.albedo(f.network, MU), atol=1e-9)
     np.testing.assert_allclose(f.lobe_albedo.sum(0), f.albedo_export, atol=1e-12)
-    alone = fit_stack(_bare("gold", 0.1), view_scale=False)   # the pair's own error
-    assert alone.errors.lobe_max == alone.errors.albedo_max
+    assert f.errors.lobe_max == f.errors.albedo_max   # the pair's own error
 
 
 def test_a_pair_fits_again_into_its_own_tree():
     stack = _bare("aluminium", 0.02)
-    f = fit_stack(stack)
+    f = fit_stack(stack, view_scale=False)
+    assert len(f.lobes) == 2
     assert fit_stack(stack, topology=f.topology, groups=f.groups).network == f.network
     assert fit_stack(stack, topology=f.topology).network == f.network
     other = fit_stack(_bare("aluminium", 0.03), topology=f.topology, groups=f.groups)
@@ -91,4 +92,4 @@ def test_the_bake_fits_a_bare_conductor_with_one_lobe():
     got = fit_point(FitJob(_bare("gold", 0.1), (), (), None))
     assert len(got.network.leaves) == 1
     assert got.network == fit_stack(_bare("gold", 0.1), pair=False, view_scale=False).network
-    assert len(fit_stack(_bare("gold", 0.1)).lobes) == 2
+    assert len(fit_stack(_bare("gold", 0.1), view_scale=False).lobes) == 2
