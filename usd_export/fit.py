@@ -26,7 +26,10 @@ angle; a MaterialX network has constants. Each exported lobe (one model lobe or 
   their box (:func:`fit_targets`);
 * then (``balance``) all lobes' colours are re-solved together so that their *sum* (plus the
   coat's difference to its model lobe, ``offset``) follows the model's total albedo, each lobe
-  held near its own target with weight lam (:func:`_balance`).
+  held near its own target with weight lam (:func:`_balance`);
+* with ``environment`` (the view scales on), every colour fit also holds each lobe's albedo
+  under MaterialX's environment lighting to its albedo under a light (:func:`environment_moments`,
+  docs/export.md section 15): the lobes come out nearly flat.
 
 Every step is continuous in the targets (but for the colours' choice between two equally good
 solutions, :func:`_solve_colors`), so one fit serves ``convert`` and the bake (which
@@ -184,7 +187,7 @@ def representative_alpha(target: LobeTarget, theta_deg: np.ndarray = FIT_THETA_D
 #: that carries energy (the model's lobes under a rough coat widen towards grazing: 0.13 at
 #: normal view to 0.83 at 80 deg for a clear alpha 0.3 coat over a mirror; its exported lobe
 #: with one roughness, 0.22, gave that stack's BRDF rel. L1 0.33). Below it a constant is
-#: written: the curve's nodes (24 per lobe) would change the lobe by less than its fit's error.
+#: written: the curve's nodes (14 per lobe) would change the lobe by less than its fit's error.
 ALPHA_VIEW_SPREAD = 0.15
 #: An angle "carries energy" where its share of the target's energy (theta_weights times the
 #: channel mean) is at least this fraction of the largest share.
@@ -463,7 +466,10 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     ``alpha_view``: True gives a target whose model roughness varies with the angle a curve of
     N.V (:func:`alpha_curve`; the lobe's moments are then taken at the curve's roughness at
     each angle); a sequence of flags, one per target, forces a curve or none (a given
-    topology's); False (the default) one roughness per lobe.
+    topology's); False (the default) one roughness per lobe. ``environment``: the colour fits
+    also hold each lobe's albedo under MaterialX's environment lighting to its albedo under a
+    light (rows of :func:`_with_environment`, weight ``ENV_WEIGHT``; what ``fit_stack`` does
+    with the view scales, which then carry the colour over the angle).
     """
     if not targets:
         return []
