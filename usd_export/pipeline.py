@@ -34,6 +34,7 @@ from tm_core.api import DEFAULT_MODEL
 from tm_core.kernels.ggx import ALPHA_MIN
 from tm_core.lobes import Lobes
 from usd_export import network, versions
+from usd_export.environment import environment_albedo
 from usd_export.fit import (
     DEFAULT_MAX_LOBES,
     FIT_THETA_DEG,
@@ -84,6 +85,11 @@ class FitErrors:
                                      model lobe (group), any angle and channel: its own fit
                                      error plus how far the joint balance moved energy, before
                                      the view scales (``usd_export.view``; they act on sums)
+    environment_gap : float          largest |albedo under MaterialX's environment lighting (its
+                                     FIS path, ``usd_export.environment``) - albedo under a
+                                     light| of the written network at ``ENV_THETA_DEG`` (0-89)
+                                     and every channel; NaN where not measured (then not
+                                     written)
     All rounded to 4 significant digits.
     """
 
@@ -93,10 +99,11 @@ class FitErrors:
     brdf_rel_l2: float
     brdf_rel_l1: float
     lobe_max: float = 0.0
+    environment_gap: float = float("nan")
 
     def to_dict(self) -> dict[str, float]:
         """The keys used in the files' provenance (``customData`` ``layertm:fit``)."""
-        return {
+        out = {
             "albedoRmsError": self.albedo_rms,
             "albedoMaxError": self.albedo_max,
             "albedoMaxErrorThetaDeg": self.albedo_max_theta_deg,
@@ -104,6 +111,9 @@ class FitErrors:
             "brdfRelL1Error": self.brdf_rel_l1,
             "lobeAlbedoMaxError": self.lobe_max,
         }
+        if np.isfinite(self.environment_gap):
+            out["environmentAlbedoGap"] = self.environment_gap
+        return out
 
 
 @dataclass(frozen=True)
@@ -234,6 +244,17 @@ def _brdf_errors(stack: tm_core.Stack, exported: Network, model: str, channels: 
     l2 = np.sqrt(num2 / den2) if den2 > 0 else 0.0
     l1 = num1 / den1 if den1 > 0 else 0.0
     return float(l2), float(l1)
+
+
+#: View angles (degrees) of ``FitErrors.environment_gap`` (10: about 2 ms; the fit's 46 cost 10).
+ENV_THETA_DEG = np.array([0.0, 15.0, 30.0, 45.0, 60.0, 70.0, 75.0, 80.0, 85.0, 89.0])
+
+
+def _environment_gap(net: Network, channels: int) -> float:
+    """Largest |environment - direct-light albedo| of ``net`` at ``ENV_THETA_DEG``."""
+    mu = np.cos(np.radians(ENV_THETA_DEG))
+    gap = environment_albedo(net, mu) - network.albedo(net, mu)
+    return float(np.abs(gap[:, :channels]).max())
 
 
 class _Clock:
@@ -526,8 +547,9 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     ``balance``: weight of each lobe's own energy error in the joint colour balance
     (``usd_export.fit``); smaller follows the total albedo more closely and lets energy move
     between lobes; None or 0 fits each lobe on its own. ``brdf_errors`` False skips the BRDF
-    error grid (``errors.brdf_rel_l2`` and ``brdf_rel_l1`` are then NaN; the fit is the same):
-    the bake, which never reports them, saves that grid's 8-9 ms per fit (docs/export.md).
+    error grid and the environment lighting's albedo (``errors.brdf_rel_l2``, ``brdf_rel_l1``
+    and ``environment_gap`` are then NaN; the fit is the same): the bake, which never reports
+    them, saves that grid's 8-9 ms per fit (docs/export.md).
     ``pair`` (default True): a stack with no coat whose lobes merge into one forward lobe (a
     bare conductor) is written as two lobes of one roughness (:mod:`usd_export.pair`; 0.0036
     instead of 0.043 on smooth gold) when ``max_lobes`` >= 2; False keeps one lobe. The pair's
@@ -588,6 +610,7 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     i_max = int(np.argmax(np.abs(diff).max(axis=-1)))
     l2, l1 = (_brdf_errors(stack, net, model, lobes.n_channels) if brdf_errors
               else (float("nan"), float("nan")))
+    gap = _environment_gap(net, lobes.n_channels) if brdf_errors else float("nan")
     lap.lap("measure")
     errors = FitErrors(
         albedo_rms=float(round_sig(np.sqrt(np.mean(diff**2)), 4)),
@@ -596,6 +619,7 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
         brdf_rel_l2=float(round_sig(l2, 4)),
         brdf_rel_l1=float(round_sig(l1, 4)),
         lobe_max=float(round_sig(own, 4)),
+        environment_gap=float(round_sig(gap, 4)) if np.isfinite(gap) else gap,
     )
     return MaterialFit(net, errors, FIT_THETA_DEG.copy(), albedo_model,
                        albedo_export, per_lobe, tuple(tuple(g) for g in members), lobes.n_lobes,

@@ -119,9 +119,10 @@ def _table(reports: Any) -> str:
         e = m.errors
         rows.append([m.name, f"{len(m.lobes)}/{m.n_model_lobes}", e.albedo_rms, e.albedo_max,
                      f"{e.albedo_max_theta_deg:g}", e.brdf_rel_l2, e.brdf_rel_l1, e.lobe_max,
-                     m.min_materialx])
+                     e.environment_gap, m.min_materialx])
     return format_table(["material", "lobes", "albedo rms", "albedo max", "at deg",
-                         "brdf L2", "brdf L1", "lobe max", "MaterialX"], rows, floatfmt=".4f")
+                         "brdf L2", "brdf L1", "lobe max", "env gap", "MaterialX"], rows,
+                        floatfmt=".4f")
 
 
 @cli_command

@@ -70,3 +70,28 @@ def test_a_bare_conductor_is_one_lobe_with_its_scale_and_the_tree_a_pair(alpha):
     assert fit.errors.albedo_max <= 0.005
     gap = np.abs(environment_albedo(fit.network, MU) - nw.albedo(fit.network, MU)).max()
     assert gap <= 1e-3
+
+
+def test_the_report_says_how_far_the_environment_lighting_is():
+    import json
+
+    import tm_core
+    import usd_export
+
+    stack = tm_core.Stack((tm_core.Dielectric(1.5, 0.1),
+                           tm_core.Medium(0.5, 0.5, (0.05, 0.1, 0.3), 0.3),
+                           tm_core.Conductor((0.18, 0.42, 1.37), (3.42, 2.35, 1.77), 0.2)))
+    from usd_export.pipeline import ENV_THETA_DEG
+
+    fit = usd_export.fit_stack(stack)
+    mu = np.cos(np.radians(ENV_THETA_DEG))
+    gap = np.abs(environment_albedo(fit.network, mu) - nw.albedo(fit.network, mu)).max()
+    assert fit.errors.environment_gap == pytest.approx(gap, rel=1e-3, abs=1e-6)
+    assert 0.0 < fit.errors.environment_gap < 0.02
+    report = usd_export.convert([stack], "mtlx").materials[0].to_dict()
+    assert report["fit"]["environmentAlbedoGap"] == fit.errors.environment_gap
+    json.dumps(report, allow_nan=False)
+    # not measured: not written (no NaN in the files' JSON)
+    quick = usd_export.fit_stack(stack, brdf_errors=False)
+    assert np.isnan(quick.errors.environment_gap)
+    assert "environmentAlbedoGap" not in quick.errors.to_dict()
