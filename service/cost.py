@@ -153,9 +153,10 @@ _TM6_ANGLE = 1e-4  # per angle x component (31 coat+medium pairs, 256 angles: 0.
 _TM6_DIRECTION = 3.5e-6  # per outgoing direction x component
 # angular: per direction pair (table look-up and cosine series; docs/angular.md)
 _ANGULAR_PAIR = 1e-5
-# the lobe network's fit (convert, preview); 0.01 of the base is the view scales'
-# (usd_export.view: fit_stack 29.7 against 22.7 ms per stack over the 18 examples and suite
-# stacks in one run, and the writers' 76 more nodes)
+# the lobe network's fit (convert, preview); 0.01 of the base is the view scales', set when they
+# came (usd_export.view: fit_stack 29.7 against 22.7 ms per stack over the 18 examples and suite
+# stacks in one run, and the writers' 76 more nodes); kept after the roughness curves and the
+# fit for both lighting paths (bench_cost.py --quick: min 0.94x, median 1.69x)
 _FIT_BASE = 0.028
 _FIT_COMPONENT = 0.0076
 # a lone conductor's two-lobe fit (usd_export.pair), added when the base is the only component

@@ -490,16 +490,14 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
     wsel, p = round_sig(wsel), round_sig(p, 4)
     mom_p = _exact_moments(x, w, np.repeat(p, m)).reshape(kn, m, 5)
     up = wsel[:, None]
-    env = environment
-
     def stack(mom: np.ndarray, p_: np.ndarray) -> np.ndarray:
-        return _with_environment(mom, mu, p_) if env else mom
+        return _with_environment(mom, mu, p_) if environment else mom
 
     def rows(v: np.ndarray) -> np.ndarray:
-        return np.concatenate([v, v], axis=1) if env else v
+        return np.concatenate([v, v], axis=1) if environment else v
 
-    omega_s = np.concatenate([omega, omega]) if env else omega
-    e_s = np.concatenate([e, np.zeros_like(e)], axis=1) if env else e
+    omega_s = np.concatenate([omega, omega]) if environment else omega
+    e_s = np.concatenate([e, np.zeros_like(e)], axis=1) if environment else e
     a_eff, b_eff, _, _ = _solve_colors(stack(mom_p, p), rows(k) / up, e_s, omega_s, iters=6,
                                        upper=up)
     c0 = round_sig(np.clip(a_eff / up, 0.0, 1.0))
@@ -514,8 +512,8 @@ def fit_targets(targets: Sequence[LobeTarget], theta_deg: np.ndarray = FIT_THETA
         c0, c90 = _balance(stack(mom_f, p), rows(k), wsel, c0, c90, e_s,
                            np.full(kn, float(balance)),
                            None if offset is None else np.concatenate(
-                               [offset] + ([np.zeros_like(offset)] if env else [])),
-                           m * (1.0 + ENV_WEIGHT) if env else None)
+                               [offset] + ([np.zeros_like(offset)] if environment else [])),
+                           m * (1.0 + ENV_WEIGHT) if environment else None)
     else:
         a_eff, b_eff = _minimax_colors(stack(mom_f, p), rows(k) / up, e_s, upper=up)
         c0 = round_sig(np.clip(a_eff / up, 0.0, 1.0))

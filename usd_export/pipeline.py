@@ -246,15 +246,17 @@ def _brdf_errors(stack: tm_core.Stack, exported: Network, model: str, channels: 
     return float(l2), float(l1)
 
 
-#: View angles (degrees) of ``FitErrors.environment_gap`` (10: about 2 ms; the fit's 46 cost 10).
-ENV_THETA_DEG = np.array([0.0, 15.0, 30.0, 45.0, 60.0, 70.0, 75.0, 80.0, 85.0, 89.0])
+#: View angles (degrees) of ``FitErrors.environment_gap``, a subset of the fit angles (whose
+#: direct-light albedo the fit has already): 10 of them cost about 2 ms, all 46 about 10.
+ENV_THETA_DEG = np.array([0.0, 16.0, 30.0, 44.0, 60.0, 70.0, 76.0, 80.0, 84.0, 89.0])
 
 
-def _environment_gap(net: Network, channels: int) -> float:
-    """Largest |environment - direct-light albedo| of ``net`` at ``ENV_THETA_DEG``."""
-    mu = np.cos(np.radians(ENV_THETA_DEG))
-    gap = environment_albedo(net, mu) - network.albedo(net, mu)
-    return float(np.abs(gap[:, :channels]).max())
+def _environment_gap(net: Network, albedo_export: np.ndarray) -> float:
+    """Largest |environment - direct-light albedo| of ``net`` at ``ENV_THETA_DEG``;
+    ``albedo_export`` (M, C) its direct-light albedo at the fit angles."""
+    rows = np.searchsorted(FIT_THETA_DEG, ENV_THETA_DEG)
+    env = environment_albedo(net, np.cos(np.radians(ENV_THETA_DEG)))
+    return float(np.abs(env[:, :albedo_export.shape[-1]] - albedo_export[rows]).max())
 
 
 class _Clock:
@@ -610,7 +612,7 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     i_max = int(np.argmax(np.abs(diff).max(axis=-1)))
     l2, l1 = (_brdf_errors(stack, net, model, lobes.n_channels) if brdf_errors
               else (float("nan"), float("nan")))
-    gap = _environment_gap(net, lobes.n_channels) if brdf_errors else float("nan")
+    gap = _environment_gap(net, albedo_export) if brdf_errors else float("nan")
     lap.lap("measure")
     errors = FitErrors(
         albedo_rms=float(round_sig(np.sqrt(np.mean(diff**2)), 4)),

@@ -328,7 +328,7 @@ def _fit_stack(job: FitJob, timings: dict[str, float]) -> Any:
     from usd_export.pipeline import fit_stack
 
     # pair=False: a bare conductor as one lobe, whose fit is continuous in the stack (the
-    # two-lobe fit that convert writes is not, and the bake interpolates between fits);
+    # two-lobe fit of the tree without view scales is not, and the bake interpolates fits);
     # view_scale=False: the view scale's coefficients would need a map per term
     kwargs: dict[str, Any] = {"timings": timings, "clock": time.process_time,
                               "materialx": job.materialx, "brdf_errors": False, "pair": False,
