@@ -100,6 +100,35 @@ def _is_own(obj: object) -> bool:
     return type(obj).__module__.split(".")[0] == "tm_core"
 
 
+def _array_bytes(v: np.ndarray) -> int:
+    """An array's bytes; a view's at most its base's (the base's own base followed)."""
+    base = v.base
+    if not isinstance(base, np.ndarray):
+        return v.nbytes
+    return min(v.nbytes, _array_bytes(base))
+
+
+#: The attribute names :func:`nbytes_of` walks, per tm_core type (found once per type).
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _fields_of(v: object) -> tuple[str, ...] | None:
+    """The names of an object's values for :func:`nbytes_of`: a dataclass's fields, else its
+    ``__dict__``'s keys (None: read per object) and ``__slots__``."""
+    t = type(v)
+    names = _FIELDS.get(t)
+    if names is None:
+        if dataclasses.is_dataclass(v):
+            names = tuple(f.name for f in dataclasses.fields(v))
+        elif hasattr(v, "__dict__"):
+            return None
+        else:
+            names = ()
+        names += tuple(getattr(t, "__slots__", ()))
+        _FIELDS[t] = names
+    return names
+
+
 def nbytes_of(value: object) -> int:
     """Bytes a cached ``value`` holds: its arrays' ``nbytes`` plus ``OBJECT_BYTES`` per object.
 
@@ -110,6 +139,8 @@ def nbytes_of(value: object) -> int:
     >>> nbytes_of((np.zeros(10), [np.ones((2, 2))]))
     240
     """
+    if type(value) is np.ndarray:  # the commonest value: no walk
+        return _array_bytes(value)
     seen: set[int] = set()
     todo: list[object] = [value]
     total = 0
@@ -119,11 +150,7 @@ def nbytes_of(value: object) -> int:
             continue
         seen.add(id(v))
         if isinstance(v, np.ndarray):
-            base = v.base
-            if isinstance(base, np.ndarray):
-                total += min(v.nbytes, nbytes_of(base))
-            else:
-                total += v.nbytes
+            total += _array_bytes(v)
             continue
         total += OBJECT_BYTES
         if isinstance(v, (tuple, list, set, frozenset)):
@@ -132,13 +159,11 @@ def nbytes_of(value: object) -> int:
             todo.extend(v.keys())
             todo.extend(v.values())
         elif _is_own(v) and not isinstance(v, type):
-            if dataclasses.is_dataclass(v):
-                todo.extend(getattr(v, f.name) for f in dataclasses.fields(v))
-            elif hasattr(v, "__dict__"):
+            names = _fields_of(v)
+            if names is None:
                 todo.extend(vars(v).values())
-            for slot in getattr(type(v), "__slots__", ()):
-                if hasattr(v, slot):
-                    todo.append(getattr(v, slot))
+                names = tuple(getattr(type(v), "__slots__", ()))
+            todo.extend(getattr(v, n) for n in names if hasattr(v, n))
     return total
 
 

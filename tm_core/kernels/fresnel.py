@@ -26,7 +26,7 @@ def _nan_to_one(f: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(f), 1.0, np.minimum(f, _FMAX))
 
 
-def fresnel_dielectric(cos_i: np.ndarray, eta: np.ndarray) -> np.ndarray:
+def fresnel_dielectric(cos_i: np.ndarray, eta: np.ndarray, *, with_cos_t: bool = False):
     """Unpolarised Fresnel reflectance of a real-index interface.
 
     Parameters
@@ -34,21 +34,34 @@ def fresnel_dielectric(cos_i: np.ndarray, eta: np.ndarray) -> np.ndarray:
     cos_i : (...) cosine of the incident angle, in [0, 1]
     eta : (...) relative index n_transmitted / n_incident (> 0); eta < 1 has total internal
         reflection beyond the critical angle, where the result is 1.
+    with_cos_t : also return the cosine of the refracted direction (0 under total reflection),
+        which the reflectance is computed from: ``(F, cos_t)``.
     """
     cos_i = np.minimum(np.maximum(np.asarray(cos_i, dtype=float), 0.0), 1.0)
     eta = np.asarray(eta, dtype=float)
-    sin2_t = (1.0 - cos_i * cos_i) / (eta * eta)
-    cos_t = np.sqrt(np.maximum(1.0 - sin2_t, 0.0))
-    ec, ei = eta * cos_t, eta * cos_i
+    # in place on buffers of the broadcast shape (one per intermediate); the operations are
+    # those of the textbook form, in its order
+    shape = np.broadcast_shapes(cos_i.shape, eta.shape)
+    sin2_t = np.multiply(cos_i, cos_i, out=np.empty(shape))
+    np.subtract(1.0, sin2_t, out=sin2_t)
+    sin2_t /= eta * eta
+    cos_t = np.subtract(1.0, sin2_t, out=np.empty(shape))
+    np.sqrt(np.maximum(cos_t, 0.0, out=cos_t), out=cos_t)
+    ec = np.multiply(eta, cos_t, out=np.empty(shape))
+    ei = np.multiply(eta, cos_i, out=np.empty(shape))
     with np.errstate(divide="ignore", invalid="ignore"):
-        rs = (cos_i - ec) / (cos_i + ec)
-        rp = (ei - cos_t) / (ei + cos_t)
-        f = 0.5 * (rs * rs + rp * rp)
-    if eta.ndim == 0 and eta > 1.0:
-        # into a denser side: no total reflection (sin2_t < 1) and cos_t > 0, so no 0/0
-        return f
-    # eta = 1 is no interface (F = 0), also at grazing incidence where the formula is 0/0.
-    return np.where(eta == 1.0, 0.0, np.where(sin2_t >= 1.0, 1.0, _nan_to_one(f)))
+        rs = np.subtract(cos_i, ec, out=np.empty(shape))
+        rs /= np.add(cos_i, ec, out=ec)
+        rp = np.subtract(ei, cos_t, out=np.empty(shape))
+        rp /= np.add(ei, cos_t, out=ei)
+        f = np.square(rs, out=rs)
+        f += np.square(rp, out=rp)
+        f *= 0.5
+    if not (eta.ndim == 0 and eta > 1.0):
+        # eta = 1 is no interface (F = 0), also at grazing incidence where the formula is 0/0;
+        # (into a denser side there is no total reflection (sin2_t < 1) and cos_t > 0: no 0/0)
+        f = np.where(eta == 1.0, 0.0, np.where(sin2_t >= 1.0, 1.0, _nan_to_one(f)))
+    return (f, cos_t) if with_cos_t else f
 
 
 def fresnel_conductor(cos_i: np.ndarray, eta: np.ndarray, kappa: np.ndarray) -> np.ndarray:

@@ -101,6 +101,19 @@ def sample_vndf(wi: np.ndarray, alpha: np.ndarray, u1: np.ndarray, u2: np.ndarra
     -------
     (..., 3) unit microfacet normals with z >= 0.
     """
+    wi = np.asarray(wi, dtype=float)
+    batch = np.broadcast_shapes(wi.shape[:-1], np.shape(alpha), np.shape(u1), np.shape(u2))
+    out = np.zeros(batch + (3,))
+    sample_vndf_components(wi, alpha, u1, u2, out=(out[..., 0], out[..., 1], out[..., 2]))
+    return out
+
+
+def sample_vndf_components(wi: np.ndarray, alpha: np.ndarray, u1: np.ndarray, u2: np.ndarray,
+                           out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`sample_vndf` as its three components (x, y, z), each of the batch shape (written
+    into ``out``, zero-filled arrays of that shape, if given; contiguous ones are faster to
+    compute with than the strided components of one (..., 3) array)."""
     # Computed per component, each on the broadcast shape of its own operands (a view that
     # varies along fewer axes than the batch costs less), in the operations and order of the
     # vector form: stretch wi by (alpha, alpha, 1), normalise, sample the cap, unstretch.
@@ -115,13 +128,24 @@ def sample_vndf(wi: np.ndarray, alpha: np.ndarray, u1: np.ndarray, u2: np.ndarra
     phi = 2.0 * np.pi * u1
     z = (1.0 - u2) * (1.0 + sz) - sz
     sin_t = np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
-    hx = (sin_t * np.cos(phi) + sx) * a
-    hy = (sin_t * np.sin(phi) + sy) * a
+    hx = np.multiply(sin_t, np.cos(phi),
+                     out=np.empty(np.broadcast_shapes(sin_t.shape, phi.shape, sx.shape, a.shape)))
+    hx += sx
+    hx *= a
+    hy = np.multiply(sin_t, np.sin(phi),
+                     out=np.empty(np.broadcast_shapes(sin_t.shape, phi.shape, sy.shape, a.shape)))
+    hy += sy
+    hy *= a
     hz = np.maximum(z + sz, 0.0)
-    n_h = np.sqrt(hx * hx + hy * hy + hz * hz)
-    out = np.zeros(batch + (3,))
-    for k, x in enumerate((hx, hy, hz)):
-        np.divide(x, n_h, out=out[..., k], where=n_h > 0)
+    n_h = np.square(hx, out=np.empty(np.broadcast_shapes(hx.shape, hy.shape, hz.shape)))
+    n_h += np.square(hy)
+    n_h += np.square(hz)
+    np.sqrt(n_h, out=n_h)
+    if out is None:
+        out = (np.zeros(batch), np.zeros(batch), np.zeros(batch))
+    pos = n_h > 0
+    for x, o in zip((hx, hy, hz), out, strict=True):
+        np.divide(x, n_h, out=o, where=pos)
     return out
 
 

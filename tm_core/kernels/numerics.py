@@ -8,7 +8,23 @@ so that ``1 / TINY = 1e300`` stays finite and a floored quotient never becomes i
 
 from __future__ import annotations
 
-__all__ = ["TINY"]
+from functools import cache
+
+import numpy as np
+
+__all__ = ["TINY", "gauss_legendre"]
 
 #: The floor of a denominator that may be exactly zero (see the module docstring).
 TINY = 1e-300
+
+
+@cache
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``numpy.polynomial.legendre.leggauss(n)`` (nodes, weights on [-1, 1]), read-only, computed
+    once per ``n`` per process: constants (an eigenvalue problem of 0.25 ms at n = 16, which a
+    new stack's ordinate grid would otherwise pay; the few sizes used hold a few KB), so not
+    under tm_core's cache budget, and not cleared by ``tm_core.clear_caches``."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    for a in (x, w):
+        a.setflags(write=False)
+    return x, w

@@ -67,8 +67,9 @@ import numpy as np
 
 from tm_core.cache import bounded_cache
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_conductor_real, fresnel_dielectric
-from tm_core.kernels.ggx import SMOOTH_ALPHA, sample_vndf, smith_g1
+from tm_core.kernels.ggx import SMOOTH_ALPHA, sample_vndf_components, smith_g1
 from tm_core.kernels.hg import hg_cdf, hg_quantile
+from tm_core.kernels.numerics import gauss_legendre
 from tm_core.models.common import DIRECTION_BLOCK, TINY, bounded_stack, positive_ratio
 from tm_core.stack import INDEX_MATCH_EPS, Component, Stack
 
@@ -134,7 +135,7 @@ class Grid:
 def grid(breaks: tuple[float, ...], n_segment: int = N_SEGMENT) -> Grid:
     """Ordinates for the sorted distinct region indices ``breaks``: ``n_segment`` Gauss-Legendre
     cosines on each segment [b_(j-1), b_j] of s (b_0 = 0), in the region of index b_j."""
-    x, w = np.polynomial.legendre.leggauss(n_segment)
+    x, w = gauss_legendre(n_segment)
     s_all, e_all = [], [np.zeros(1)]
     lo = 0.0
     for b in breaks:
@@ -229,11 +230,15 @@ def _unit_cos(mu: np.ndarray) -> np.ndarray:
 
 class _Normals(NamedTuple):
     """The quadrature's visible normals for incident cosines (M,): the incident directions
-    ``wi`` (M, 1, 3), the normals ``h`` (M, Q, 3), the cosines ``c`` = wi.h (M, Q) clipped to
-    [0, 1] and the quadrature weights ``q`` (Q,); read-only (cached)."""
+    ``wi`` (M, 1, 3), the normals' components ``hx, hy, hz`` (M, Q) each (contiguous: the
+    scattering's arithmetic on strided components of one (M, Q, 3) array was a fifth slower),
+    the cosines ``c`` = wi.h (M, Q) clipped to [0, 1] and the quadrature weights ``q`` (Q,);
+    read-only (cached)."""
 
     wi: np.ndarray
-    h: np.ndarray
+    hx: np.ndarray
+    hy: np.ndarray
+    hz: np.ndarray
     c: np.ndarray
     q: np.ndarray
 
@@ -247,18 +252,22 @@ def _normals(mu: tuple[float, ...], alpha: float, n_u: int) -> _Normals:
     # the uniforms are an (n_u / 2) x n_u product grid (row-major): sampled on its axes, so that
     # the sampler's terms of the azimuth and of the height are computed once per node
     k = n_u // 2
-    h = sample_vndf(wi[:, :, None], np.asarray(alpha), u1.reshape(k, n_u)[:, :1],
-                    u2.reshape(k, n_u)[:1, :]).reshape(wi.shape[0], -1, 3)
-    # wi.h by components (wi.y = 0), in the order of the sum over the last axis
-    c = np.clip(wi[..., 0] * h[..., 0] + wi[..., 1] * h[..., 1] + wi[..., 2] * h[..., 2], 0.0, 1.0)
-    for x in (wi, h, c):
+    hx, hy, hz = sample_vndf_components(
+        wi[:, :, None], np.asarray(alpha), u1.reshape(k, n_u)[:, :1], u2.reshape(k, n_u)[:1, :])
+    hx, hy, hz = (x.reshape(wi.shape[0], -1) for x in (hx, hy, hz))
+    # wi.h by components (wi.y = 0)
+    c = wi[..., 0] * hx
+    c += wi[..., 2] * hz
+    np.clip(c, 0.0, 1.0, out=c)
+    for x in (wi, hx, hy, hz, c):
         x.setflags(write=False)
-    return _Normals(wi, h, c, q)
+    return _Normals(wi, hx, hy, hz, c, q)
 
 
 def _visible_normals(mu: np.ndarray, alpha: float, n_u: int) -> _Normals:
-    """Incident directions wi (M, 1, 3) for cosines ``mu``, the quadrature's visible normals
-    h (M, Q, 3), the cosines wi.h (M, Q) and the quadrature weights (Q,) (cached, read-only)."""
+    """Incident directions wi (M, 1, 3) for cosines ``mu``, the components of the quadrature's
+    visible normals (M, Q) each, the cosines wi.h (M, Q) and the quadrature weights (Q,)
+    (:class:`_Normals`; cached, read-only)."""
     return _normals(tuple(map(float, np.ravel(mu))), float(alpha), int(n_u))
 
 
@@ -272,20 +281,36 @@ def vndf_scatter(mu: np.ndarray, alpha: float, eta: float, n_u: int = N_VNDF):
     the weights including the quadrature's; invalid directions have weight 0. The sums of the
     weights are the R_ss, T_ss albedos.
     """
-    wi, h, c, q = _visible_normals(mu, alpha, n_u)
-    fr = fresnel_dielectric(c, np.asarray(eta))
-    wx, wz = wi[..., 0] / eta, wi[..., 2] / eta
-    hx, hy, hz = h[..., 0], h[..., 1], h[..., 2]
-    yr_z = 2.0 * c * hz - wi[..., 2]
-    cos_t = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
-    k = c / eta - cos_t
-    # the refracted direction -wi / eta + k h, by components (wi.y = 0), normalised
-    yt_x, yt_y, yt_z = k * hx - wx, k * hy, k * hz - wz
-    yt_z = yt_z / np.sqrt(yt_x * yt_x + yt_y * yt_y + yt_z * yt_z)
+    wi, hx, hy, hz, c, q = _visible_normals(mu, alpha, n_u)
+    # In-place arithmetic on the (M, Q) points (each temporary allocated once); the values are
+    # those of the vector form to the last bit (tested against it).
+    fr, cos_t = fresnel_dielectric(c, np.asarray(eta), with_cos_t=True)
     a = np.asarray(alpha)
-    w_r = np.where(yr_z > 1e-7, fr * smith_g1(np.abs(yr_z), a), 0.0) * q
-    w_t = np.where((yt_z < -1e-7) & (fr < 1.0), (1.0 - fr) * smith_g1(np.abs(yt_z), a), 0.0) * q
-    return np.clip(np.abs(yr_z), 0.0, 1.0), w_r, np.clip(np.abs(yt_z), 0.0, 1.0), w_t
+    # reflected: 2 (wi.h) h - wi; its masking 0 below the horizon (smith_g1 is 0 at cos <= 1e-7)
+    yr_z = 2.0 * c
+    yr_z *= hz
+    yr_z -= wi[..., 2]
+    w_r = smith_g1(yr_z, a)
+    w_r *= fr
+    w_r *= q
+    # refracted: -wi / eta + (wi.h / eta - cos_t) h, by components (wi.y = 0), normalised
+    k = c / eta
+    k -= cos_t
+    yt_x = k * hx
+    yt_x -= wi[..., 0] / eta
+    yt_z = k * hz
+    yt_z -= wi[..., 2] / eta
+    k *= hy
+    norm = np.square(yt_x, out=yt_x)
+    norm += np.square(k, out=k)
+    norm += np.square(yt_z)
+    yt_z /= np.sqrt(norm, out=norm)
+    np.negative(yt_z, out=yt_z)  # the refracted direction's depth below the interface
+    w_t = smith_g1(yt_z, a)  # 0 unless it goes below (yt_z > 1e-7)
+    w_t *= np.subtract(1.0, fr, out=fr)  # 0 under total reflection (fr = 1)
+    w_t *= q
+    return (np.minimum(np.abs(yr_z, out=yr_z), 1.0, out=yr_z), w_r,
+            np.minimum(np.abs(yt_z, out=yt_z), 1.0, out=yt_z), w_t)
 
 
 def _s_of(mu: np.ndarray, n: float) -> np.ndarray:
@@ -414,16 +439,23 @@ def _conductor_scatter(mu: np.ndarray, alpha: float, eta: tuple, kappa: tuple, *
     ``N_FRESNEL`` nodes where that is within tolerance (:func:`_fresnel_nodes`), else (or with
     ``exact``) the real-arithmetic factor (equal to the complex form to a few 1e-16) at every
     point and channel."""
-    wi, h, c, q = _visible_normals(mu, alpha, N_VNDF)
-    yz = 2.0 * c * h[..., 2] - wi[..., 2]
+    wi, _, _, hz, c, q = _visible_normals(mu, alpha, N_VNDF)
+    yz = 2.0 * c * hz - wi[..., 2]
     g1q = np.where(yz > 1e-7, smith_g1(np.abs(yz), np.asarray(alpha)), 0.0) * q
     f = None if exact else _fresnel_nodes(tuple(map(float, eta)), tuple(map(float, kappa)))
     if f is None:
         fr = fresnel_conductor_real(c[None], np.asarray(eta)[:, None, None],
                                     np.asarray(kappa)[:, None, None])
     else:
-        u = np.sqrt(c)  # the nodes' coordinate
-        fr = np.stack([np.interp(u, _FRESNEL_U, fc) for fc in f])
+        # linear interpolation in u = sqrt(wi.h) between the uniform nodes: the cell and its
+        # weight found once for every channel
+        x = np.sqrt(c)
+        x *= N_FRESNEL - 1
+        i = np.minimum(x.astype(np.intp), N_FRESNEL - 2)
+        x -= i
+        lo = f[:, :-1]
+        fr = np.take(lo, i, axis=1)
+        fr += np.take(np.diff(f, axis=1), i, axis=1) * x
     return np.clip(yz, 0.0, 1.0), fr * g1q[None]
 
 

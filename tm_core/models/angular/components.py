@@ -34,6 +34,7 @@ import numpy as np
 from tm_core.kernels.fresnel import fresnel_conductor, fresnel_conductor_real, fresnel_dielectric
 from tm_core.kernels.ggx import GRAZING_COS, SMOOTH_ALPHA, sample_vndf, smith_g1
 from tm_core.kernels.hg import hg_phase
+from tm_core.kernels.numerics import gauss_legendre
 from tm_core.mc import kernels as mck
 from tm_core.models.angular.grid import Grid, vndf_quadrature
 from tm_core.stack import Component
@@ -112,7 +113,7 @@ def bin_nodes(g: Grid, n: float, n_sub: int) -> tuple[np.ndarray, np.ndarray]:
     their Gauss-Legendre weights in ``dmu``."""
     m = g.count(n)
     e = np.sqrt(np.maximum(1.0 - np.square(g.edges[:m + 1] / n), 0.0))  # descending
-    x, w = np.polynomial.legendre.leggauss(n_sub)
+    x, w = gauss_legendre(n_sub)
     half = 0.5 * (e[:-1] - e[1:])
     mu_s = (0.5 * (e[:-1] + e[1:]))[:, None] + half[:, None] * x[None, :]
     return mu_s.ravel(), (half[:, None] * w[None, :]).ravel()

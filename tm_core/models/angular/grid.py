@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tm_core.cache import bounded_cache
+from tm_core.kernels.numerics import gauss_legendre
 from tm_core.models import ordinates
 
 __all__ = ["Grid", "make_grid", "segment_counts", "vndf_quadrature"]
@@ -62,7 +63,7 @@ def make_grid(breaks: tuple[float, ...], n_mu: int) -> Grid:
     s_all, w_all, e_all = [], [], [np.zeros(1)]
     lo = 0.0
     for b, count in zip(breaks, segment_counts(n_mu, len(breaks)), strict=True):
-        x, w = np.polynomial.legendre.leggauss(count)
+        x, w = gauss_legendre(count)
         mu_hi = np.sqrt(max(1.0 - (lo / b) ** 2, 0.0))
         mu = 0.5 * mu_hi * (x + 1.0)[::-1]  # descending mu = ascending s
         wm = 0.5 * mu_hi * w[::-1]
