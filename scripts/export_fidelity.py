@@ -8,6 +8,7 @@ fields (docs/export.md section 11, docs/bake.md section 6):
         examples/textured/dusty_gold_textured.json
     .venv/bin/python scripts/export_fidelity.py mc
     .venv/bin/python scripts/export_fidelity.py bare
+    .venv/bin/python scripts/export_fidelity.py g2
 
 ``table``: every stack of examples/*.json and examples/validation/*.json through
 ``usd_export.fit_stack`` (tmx, default options); per stack the largest |exported albedo - model
@@ -34,11 +35,22 @@ titanium at roughness 0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.7 and 1: the largest
 model| albedo at 0-89 deg with the default export (one lobe and its view scale), the tree
 without view scales (two lobes, ``usd_export.pair``) and one lobe alone (``max_lobes=1``, no
 view scale), then the median, the worst and how many miss 0.005 (about 15 s of CPU).
+
+``g2``: how much of the BRDF error no export in MaterialX's microfacet nodes can remove. The
+model's lobes (and its exact top lobe) mask with uncorrelated Smith G2 = G1(wi) G1(wo), as its
+single-scattering interfaces and ``tm_core.mc`` do; every microfacet node of MaterialX
+(``generalized_schlick_bsdf``, ``dielectric_bsdf``, ``conductor_bsdf``) masks with the
+height-correlated 1 / (1 + Lambda(wi) + Lambda(wo)). Per stack, the BRDF rel. L1 (the fit
+report's grid and norm, ``pipeline.brdf_grid``) between the model and the same lobes with the
+height-correlated G2, each lobe rescaled at every incident angle to its own model energy: an
+export with exactly the model's energies, roughnesses and centres scores this; next to it the
+default export's L1 (about 3 s of CPU).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -47,15 +59,20 @@ import tm_core
 import usd_export
 from service.operations.bake import textured_stack
 from service.schema import parse_spec, parse_stack
-from usd_export import network
+from usd_export import network, pipeline
 from usd_export.bake import solve
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _stack_files() -> list[Path]:
+    """The 18 stacks: examples/*.json, then examples/validation/*.json."""
+    return (sorted((ROOT / "examples").glob("*.json"))
+            + sorted((ROOT / "examples" / "validation").glob("*.json")))
+
+
 def table() -> None:
-    files = (sorted((ROOT / "examples").glob("*.json"))
-             + sorted((ROOT / "examples" / "validation").glob("*.json")))
+    files = _stack_files()
     print(f"{'stack':32s} {'0-89':>7s} {'0-80':>7s} {'0-60':>7s} {'L1':>7s} {'L2':>7s}")
     rows = []
     for path in files:
@@ -67,6 +84,45 @@ def table() -> None:
         print(f"{path.stem:32s} " + " ".join(f"{v:7.4f}" for v in rows[-1]))
     mean = np.mean(rows, axis=0)
     print(f"{'mean of ' + str(len(rows)) + ' stacks':32s} " + " ".join(f"{v:7.4f}" for v in mean))
+
+
+def g2_floor(stack: tm_core.Stack) -> float:
+    """BRDF rel. L1 between the model's lobes and the same lobes masked with the height-correlated
+    Smith G2 (each rescaled to its own energy at every incident angle); see ``g2`` above."""
+    from tm_core import bsdf
+    from tm_core.kernels.ggx import smith_lambda
+
+    wi, wo, weight = pipeline.brdf_grid()
+    lobes = tm_core.lobes(stack, wi[..., 2], model="tmx")
+    w = weight[..., None]
+    ref = bsdf.evaluate(lobes, wi, wo) * wo[..., 2:3]                   # (I, N, C)
+    alt = np.zeros_like(ref)
+    for j in range(lobes.energy.shape[-2]):
+        keep = np.zeros(lobes.energy.shape[-2], dtype=bool)
+        keep[j] = True
+        one = dataclasses.replace(lobes, energy=np.where(keep[:, None], lobes.energy, 0.0))
+        f = bsdf.evaluate(one, wi, wo) * wo[..., 2:3]
+        # mirror and retro lobes' incident proxies have the cosine of wi: Lambda(wi) is theirs
+        a = lobes.alpha[..., j] if j or lobes.top is None else np.asarray(lobes.top.alpha)
+        li, lo = smith_lambda(wi[..., 2], a), smith_lambda(wo[..., 2], a)
+        with np.errstate(invalid="ignore"):  # inf / inf at grazing, where f is 0
+            ratio = np.nan_to_num((1.0 + li) * (1.0 + lo) / (1.0 + li + lo), nan=0.0)
+        g = f * ratio[..., None]
+        e_f, e_g = (np.sum(w * x, axis=1, keepdims=True) for x in (f, g))
+        alt += g * np.divide(e_f, e_g, out=np.zeros_like(e_f), where=e_g > 0)
+    return float(np.sum(w * np.abs(alt - ref)) / np.sum(w * np.abs(ref)))
+
+
+def g2() -> None:
+    files = _stack_files()
+    print(f"{'stack':32s} {'G2 floor':>9s} {'export L1':>10s}")
+    rows = []
+    for path in files:
+        stack = parse_stack(path.read_bytes())
+        rows.append((g2_floor(stack), usd_export.fit_stack(stack).errors.brdf_rel_l1))
+        print(f"{path.stem:32s} {rows[-1][0]:9.4f} {rows[-1][1]:10.4f}")
+    mean = np.mean(rows, axis=0)
+    print(f"{'mean of ' + str(len(rows)) + ' stacks':32s} {mean[0]:9.4f} {mean[1]:10.4f}")
 
 
 def against_mc() -> int:
@@ -168,6 +224,7 @@ def main() -> int:
                    help="list the points whose second difference exceeds this (default 0.002)")
     sub.add_parser("mc", help="the export against the accuracy study's Monte Carlo references")
     sub.add_parser("bare", help="bare conductors: the two-lobe export against one lobe")
+    sub.add_parser("g2", help="the BRDF error MaterialX's height-correlated masking alone makes")
     args = ap.parse_args()
     if args.command == "table":
         table()
@@ -175,6 +232,8 @@ def main() -> int:
         return against_mc()
     elif args.command == "bare":
         bare()
+    elif args.command == "g2":
+        g2()
     else:
         continuity(args.file, args.points, args.flag)
     return 0

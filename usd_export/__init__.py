@@ -3,7 +3,8 @@
 Entry points
 ------------
 convert(stacks, fmt, *, max_lobes=DEFAULT_MAX_LOBES, sphere=True, names=None, model=...,
-        materialx=DEFAULT_MATERIALX, view_scale=True, view_roughness=True) -> ConvertResult
+        materialx=DEFAULT_MATERIALX, view_scale=True, view_roughness=True,
+        energy_curves=True) -> ConvertResult
     Fit each stack to a network of MaterialX BSDF nodes (``usd_export.network``) and serialise
     them as one ``.usda`` / ``.usdc`` material library or one ``.mtlx`` document (bytes,
     deterministic), readable by MaterialX ``materialx`` and newer (``usd_export.versions``; the
@@ -14,7 +15,8 @@ TextureRef(path, channel), MaterialSpec; materialx.to_mtlx_bytes, usd.to_usd_byt
     The writers, for a caller with its own network (the bake): ``MaterialSpec.textures`` maps
     ``(node_name, input_name)`` to an image that replaces the input's constant.
 fit_stack(stack, max_lobes=DEFAULT_MAX_LOBES, model=DEFAULT_MODEL, *, materialx=...,
-          topology=None, groups=None, view_scale=True, view_roughness=True) -> MaterialFit
+          topology=None, groups=None, view_scale=True, view_roughness=True,
+          energy_curves=True) -> MaterialFit
     Only the fit, with its errors (``usd_export.pipeline``).
 network.evaluate / network.albedo
     NumPy evaluator of the exported network as MaterialX GLSL renders it (the measuring stick).
@@ -285,7 +287,7 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
             model: str = DEFAULT_MODEL,
             balance: float | None = BALANCE,
             materialx: str = DEFAULT_MATERIALX, view_scale: bool = True,
-            view_roughness: bool = True) -> ConvertResult:
+            view_roughness: bool = True, energy_curves: bool = True) -> ConvertResult:
     """Fit and serialise ``stacks`` as one material library.
 
     Parameters
@@ -312,6 +314,9 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
     view_roughness : bool                 with the view scales, a lobe whose model roughness
                                           varies with the angle gets a roughness curve of N.V
                                           (default True; ``fit_stack``)
+    energy_curves : bool                  with the view scales, a lobe whose albedo departs
+                                          from its model lobes' gets a grey curve of N.V of
+                                          its own (default True; ``fit_stack``)
 
     Returns
     -------
@@ -328,7 +333,8 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
     final = library_names(stacks, fmt, names)
     versions.check_materialx(materialx)
     fits = [fit_stack(s, max_lobes, model, balance=balance, materialx=materialx,
-                      view_scale=view_scale, view_roughness=view_roughness)
+                      view_scale=view_scale, view_roughness=view_roughness,
+                      energy_curves=energy_curves)
             for s in stacks]  # checks max_lobes
     reports = tuple(MaterialReport(name, fit.network, fit.errors,
                                    min_materialx_version(fit, materialx), fit.n_model_lobes,

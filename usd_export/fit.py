@@ -53,6 +53,7 @@ from usd_export.network import GSLobe
 from usd_export.view import ViewScale, fit_view_scale
 
 __all__ = [
+    "ALPHA_KNOTS",
     "ALPHA_VIEW_SPREAD",
     "DEFAULT_MAX_LOBES",
     "EXPONENT_RANGE",

@@ -1,5 +1,8 @@
 """Stack -> fitted network, with the fit errors measured against the model.
 
+(Over 600 lines: the one path from a stack's lobes to the written tree, whose steps -- plan,
+fit, scales, measures -- share the topology's conventions.)
+
 :func:`fit_stack` runs the model on the fit angles, refuses non-finite lobes, writes a
 dielectric top interface as a neutral ``dielectric_bsdf`` coat, turns the other lobes into
 targets (one per model lobe: its directional albedo per angle, its roughness per angle, its
@@ -46,12 +49,14 @@ from usd_export.fit import (
 from usd_export.merge import given_groups, merge_targets, topology_groups
 from usd_export.network import (
     ALPHA_VIEW,
+    VIEW_SCALE,
     Add,
     DielectricBsdf,
     GSLobe,
     Layer,
     Leaf,
     Network,
+    Node,
     Scale,
     unscaled,
 )
@@ -455,17 +460,76 @@ def fit_lobes(lobes: Lobes, max_lobes: int = DEFAULT_MAX_LOBES, balance: float |
 VIEW_EXTRA_DEG = (85.0, 87.0, 88.5, 89.5, 89.9)
 
 
+#: Viewing angles (degrees) of the knots of a base lobe's energy curve (:func:`_lobe_scales`): a
+#: subset of the view scales' (``VIEW_KNOTS_DEG``), whose hinges they share, with the roughness
+#: curves' five (``ALPHA_KNOTS_DEG``). Those five alone gave the same BRDF (the study's 57
+#: stacks' mean rel. L1 0.0846) but, between the fit angles 84 and 86, 0.0013 more albedo
+#: error: random36 0.0063 from its Monte Carlo reference at 85 deg (with these eight 0.0054,
+#: as without the curves; all 15 knots: the same, with 25 more nodes per curve).
+LOBE_KNOTS_DEG = (88.0, 86.0, 84.0, 82.0, 75.0, 65.0, 55.0, 40.0)
+LOBE_KNOTS = tuple(float(np.cos(np.radians(t))) for t in LOBE_KNOTS_DEG)
+#: A base lobe's energy curve (its grey view scale, :func:`_lobe_scales`) is written only where it
+#: departs from 1 by more than this somewhere (else the lobe's own Schlick curve follows its
+#: model group well enough, and the sum's scale does the rest).
+LOBE_SCALE_MIN = 0.02
+
+
+def _lobe_scales(parts: tuple[Node, ...], exported: np.ndarray, targets: np.ndarray,
+                 cos_v: np.ndarray, flags: tuple[bool, ...] | None
+                 ) -> tuple[tuple[Node, ...], np.ndarray]:
+    """Each base leaf times a grey curve of N.V (a :class:`Scale` on the knots ``LOBE_KNOTS``)
+    that brings its albedo (the channels' mean;
+    ``exported`` (K, M, C), as the network has it there) to its model group's, ``targets``
+    (K, M, C), at view cosines ``cos_v``; ``flags`` which leaves get one (a topology's), or
+    None: those whose curve departs from 1 by more than ``LOBE_SCALE_MIN``, when there is more
+    than one leaf. Returns the parts and the factors (K, M, 1) applied."""
+    out, factors = [], []
+    for k, (part, e, t) in enumerate(zip(parts, exported, targets, strict=True)):
+        if (flags is None and len(parts) == 1) or (flags is not None and not flags[k]):
+            out.append(part)
+            factors.append(np.ones((cos_v.size, 1)))
+            continue
+        curve = fit_view_scale(cos_v, e.mean(-1, keepdims=True), t.mean(-1, keepdims=True),
+                               LOBE_KNOTS)
+        g = curve.at(cos_v)[:, :1]
+        if flags is None and float(np.max(np.abs(g - 1.0))) <= LOBE_SCALE_MIN:
+            out.append(part)
+            factors.append(np.ones((cos_v.size, 1)))
+            continue
+        out.append(Scale(part, curve))
+        factors.append(g)
+    return tuple(out), np.stack(factors)
+
+
+def _lobe_scale_flags(topology: tuple[object, ...] | None) -> tuple[bool, ...] | None:
+    """Which base leaves of ``topology`` have an energy curve (a :class:`Scale` inside the
+    base's), or None without a topology (then :func:`_lobe_scales` decides)."""
+    if topology is None:
+        return None
+    base = topology[2] if topology[0] == "layer" else topology
+    if isinstance(base, tuple) and base[:1] == (VIEW_SCALE,):
+        base = base[3]
+    parts = base[1:] if isinstance(base, tuple) and base[:1] == ("add",) else (base,)
+    return tuple(isinstance(p, tuple) and p[:1] == (VIEW_SCALE,) for p in parts)
+
+
 def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: np.ndarray,
-            total: np.ndarray) -> tuple[Network, np.ndarray]:
+            total: np.ndarray, members: tuple[tuple[int, ...], ...],
+            flags: tuple[bool, ...] | bool | None) -> tuple[Network, np.ndarray]:
     """``net`` with view scales (:mod:`usd_export.view`) and its leaves' albedos (K, M, C) at the
-    fit angles times them; ``lobes`` and ``total`` (M, C) are the model's there. The curves are
-    fitted on the fit angles and ``VIEW_EXTRA_DEG`` (the model and the network evaluated there
-    too; the network's leaf albedos there cost about 7 ms per stack). A coat gets a grey curve of
-    at most 1 (one ``multiply``, which keeps the coat's throughput) that brings its reflection
-    to the model's top lobe (MaterialX renders a coat up to 0.047 brighter near grazing) and
-    keeps it neutral; what is under the layer, or an uncoated network, a colour curve that
-    brings the total to the model's albedo, kept so that the total stays <= 1 at those angles
-    (``fit_view_scale``'s ``room``)."""
+    fit angles times them; ``lobes`` and ``total`` (M, C) are the model's there, ``members`` the
+    model lobes behind each leaf, ``flags`` which base leaves get an energy curve (None:
+    :func:`_lobe_scales` decides; False: none).
+    The curves are fitted on the fit angles and ``VIEW_EXTRA_DEG`` (the model and the network
+    evaluated there too; the network's leaf albedos there cost about 7 ms per stack). A coat
+    gets a grey curve of at most 1 (one ``multiply``, which keeps the coat's throughput) that
+    brings its reflection to the model's top lobe (MaterialX renders a coat up to 0.047 brighter
+    near grazing) and keeps it neutral. Every other leaf may get a grey energy curve that brings
+    its own albedo to its model group's (:func:`_lobe_scales`; a Schlick curve cannot fall as
+    fast as light under a medium does, and the sum's one curve cannot move energy between
+    lobes: docs/export.md section 16); then what is under the layer, or an uncoated sum, a colour
+    curve that brings the total to the model's albedo, kept so that the total stays <= 1 at
+    those angles (``fit_view_scale``'s ``room``)."""
     from tm_core import bsdf
 
     mu = np.cos(np.radians(FIT_THETA_DEG))
@@ -477,19 +541,29 @@ def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: n
     at_x = network.leaf_albedos(net, mu_x)[..., :n_ch]
     per_all = np.concatenate([per, at_x], axis=1)
     total_all = np.concatenate([total, np.asarray(bsdf.albedo(lobes_x), dtype=float)])
+    model_per = np.concatenate([_per_lobe_albedo(lobes), _per_lobe_albedo(lobes_x)])  # (M+X, L, C)
     root = net.root
+    coated = isinstance(root, Layer)
+    base = root.base if isinstance(root, Layer) else root
+    parts = base.parts if isinstance(base, Add) else (base,)
+    targets = np.stack([model_per[:, list(g), :n_ch].sum(axis=1) for g in members[coated:]])
+    decide = None if flags is None or flags is True else (
+        tuple(False for _ in parts) if flags is False else flags)
+    parts, g_all = _lobe_scales(parts, per_all[coated:], targets, both, decide)
+    base = Add(parts) if len(parts) > 1 else parts[0]
+    per_all = np.concatenate([per_all[:coated], per_all[coated:] * g_all])
+    per = np.concatenate([per[:coated], per[coated:] * g_all[:, :m]])
     if isinstance(root, Layer):
-        top = np.maximum(np.concatenate([_per_lobe_albedo(lobes)[:, 0, :1],
-                                         _per_lobe_albedo(lobes_x)[:, 0, :1]]), 0.0)  # top lobe
+        top = np.maximum(model_per[:, 0, :1], 0.0)  # the top lobe
         coat_scale = fit_view_scale(both, per_all[0][:, :1], top, above_one=False)
         coat = per_all[0] * coat_scale.at(both)[:, :1]
         base_scale = fit_view_scale(both, per_all[1:].sum(axis=0), total_all - coat,
                                     room=1.0 - coat)
-        scaled = Network(Layer(Scale(root.top, coat_scale), Scale(root.base, base_scale)))
+        scaled = Network(Layer(Scale(root.top, coat_scale), Scale(base, base_scale)))
         g = base_scale.at(mu)[:, :n_ch]
         return scaled, np.concatenate([coat[None, :m], per[1:] * g[None]])
     scale = fit_view_scale(both, per_all.sum(axis=0), total_all, room=np.ones_like(total_all))
-    return Network(Scale(root, scale)), per * scale.at(mu)[None, :, :n_ch]
+    return Network(Scale(base, scale)), per * scale.at(mu)[None, :, :n_ch]
 
 
 def _base_parts(topology: tuple[object, ...]) -> tuple[object, ...]:
@@ -521,7 +595,8 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
               topology: tuple[object, ...] | None = None,
               groups: tuple[tuple[int, ...], ...] | None = None,
               brdf_errors: bool = True, pair: bool = True,
-              view_scale: bool = True, view_roughness: bool = True) -> MaterialFit:
+              view_scale: bool = True, view_roughness: bool = True,
+              energy_curves: bool = True) -> MaterialFit:
     """Fit ``stack`` (module docstring) and measure the errors.
 
     ``model``: the ``tm_core`` model whose lobes are fitted (default ``tm_core.api.DEFAULT_MODEL``,
@@ -564,7 +639,11 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     whose model roughness varies with the angle gets a roughness curve of N.V
     (``GSLobe.alpha_view``, ``usd_export.fit.alpha_curve``; the 18 stacks' mean BRDF rel. L1
     0.103 -> 0.084 before section 15's fit, 0.099 -> 0.061 with it); False keeps one
-    roughness per lobe (fewer nodes). With a ``topology``, the topology decides both.
+    roughness per lobe (fewer nodes). ``energy_curves`` (default True; only with the view
+    scales): a lobe under the sum's curve whose albedo departs from its model group's gets a
+    grey curve of N.V of its own (:func:`_lobe_scales`; the 18 stacks' mean BRDF rel. L1
+    0.061 -> 0.035, docs/export.md section 16); False leaves them out (about 50 fewer nodes).
+    With a ``topology``, the topology decides all three.
 
     Raises
     ------
@@ -603,7 +682,10 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
                                                                    or topology is not None),
                                             environment=scaled)
     if scaled:
-        net, per_lobe = _scaled(stack, model, lobes, net, per_lobe, albedo_model)
+        flags = (_lobe_scale_flags(topology) if topology is not None
+                 else None if energy_curves else False)
+        net, per_lobe = _scaled(stack, model, lobes, net, per_lobe, albedo_model, tuple(members),
+                                flags)
     lap.lap("fit")
     if topology is not None and net.topology != topology:
         raise ValueError("topology: the stack does not fit the given tree of nodes")

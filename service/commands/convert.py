@@ -1,6 +1,7 @@
 """``layertm convert STACK.json [MORE.json ...] -o OUT.usda|OUT.usdc|OUT.mtlx
 [--target lobes|openpbr] [--materialx VERSION] [--max-lobes N] [--no-sphere]
-[--model tmx|tm6|belcour] [--balance LAM] [--no-view-scale] [--no-view-roughness] [--json]``.
+[--model tmx|tm6|belcour] [--balance LAM] [--no-view-scale] [--no-view-roughness]
+[--no-energy-curves] [--json]``.
 
 Fits each stack to MaterialX nodes (``service.operations.convert``: a network of BSDF lobes, or
 with ``--target openpbr`` one ``open_pbr_surface``) and writes one material library; the format
@@ -89,6 +90,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    "N.V given to lobes whose model roughness changes with the viewing angle "
                    "(light through a rough coat widens towards grazing; without them its "
                    "highlight keeps one width: fewer nodes, a less faithful BRDF)")
+    p.add_argument("--no-energy-curves", action="store_true",
+                   help="lobes target: without the grey curves of N.V that bring each lobe's "
+                   "albedo to its model lobes' (the total albedo stays the model's; what moves "
+                   "between the highlight and the scattered light does not: about 50 fewer "
+                   "nodes, a less faithful BRDF)")
     p.add_argument("--json", action="store_true", help="print the fit report as JSON")
     p.set_defaults(handler=run)
 
@@ -139,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
     if args.target != DEFAULT_TARGET:
         for flag, value in (("--max-lobes", args.max_lobes), ("--balance", args.balance),
                             ("--no-view-scale", args.no_view_scale or None),
-                            ("--no-view-roughness", args.no_view_roughness or None)):
+                            ("--no-view-roughness", args.no_view_roughness or None),
+                            ("--no-energy-curves", args.no_energy_curves or None)):
             if value is not None:
                 raise CLIError(f"{flag}: applies to --target lobes only, not {args.target}")
     check_output_path(args.output)
@@ -151,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
                             names=names, model=args.model, balance=args.balance,
                             target=args.target, materialx=materialx,
                             view_scale=not args.no_view_scale,
-                            view_roughness=not args.no_view_roughness)
+                            view_roughness=not args.no_view_roughness,
+                            energy_curves=not args.no_energy_curves)
     try:
         usd_export.write_atomic(args.output, result.data)
     except OSError as e:

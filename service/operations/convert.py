@@ -65,14 +65,15 @@ def convert_stacks(
     materialx: str | None = None,
     view_scale: bool = True,
     view_roughness: bool = True,
+    energy_curves: bool = True,
 ) -> usd_export.ConvertResult:
     """One material library of ``stacks`` for ``target`` (module docstring).
 
     ``balance=None``: the exporter's default colour balance; ``materialx=None``: the target's
     default (:func:`check_options`). ``max_lobes``, ``balance``, ``view_scale`` (the view
-    scales of ``usd_export.view``) and ``view_roughness`` (the lobes' roughness curves) apply
-    to the lobes target only. Returns the exporter's
-    result: ``data`` (bytes) and ``materials`` (one fit report per stack).
+    scales of ``usd_export.view``), ``view_roughness`` (the lobes' roughness curves) and
+    ``energy_curves`` (the lobes' own curves of N.V) apply to the lobes target only. Returns
+    the exporter's result: ``data`` (bytes) and ``materials`` (one fit report per stack).
     """
     version = check_options(target, materialx)
     if target == openpbr.TARGET:
@@ -84,18 +85,19 @@ def convert_stacks(
     return usd_export.convert(
         stacks, fmt, max_lobes=max_lobes, sphere=sphere, names=names, model=model,
         balance=balance, materialx=version, view_scale=view_scale, view_roughness=view_roughness,
+        energy_curves=energy_curves,
     )  # fmt: skip
 
 
 def convert_stack(
     stack: tm_core.Stack, fmt: str, max_lobes: int = DEFAULT_MAX_LOBES, model: str = DEFAULT_MODEL,
     target: str = DEFAULT_TARGET, materialx: str | None = None, view_scale: bool = True,
-    view_roughness: bool = True,
+    view_roughness: bool = True, energy_curves: bool = True,
 ) -> tuple[bytes, str]:
     """The file of one stack in format ``fmt`` and the name the exporter gave its material."""
     result = convert_stacks([stack], fmt, max_lobes=max_lobes, model=model, target=target,
                             materialx=materialx, view_scale=view_scale,
-                            view_roughness=view_roughness)
+                            view_roughness=view_roughness, energy_curves=energy_curves)
     return result.data, result.materials[0].name
 
 

@@ -102,6 +102,13 @@ class ConvertRequest(RequestModel):
         "curve of N.V; false keeps one roughness per lobe (fewer nodes, a less faithful BRDF). "
         "Ignored by openpbr.",
     )
+    energy_curves: StrictBool = Field(
+        True,
+        description="lobes target, with view_scale: a lobe whose albedo over the viewing angle "
+        "departs from its model lobes' (light under a medium) gets a grey curve of N.V of its "
+        "own; false leaves them out (about 50 fewer nodes, a less faithful BRDF). Ignored by "
+        "openpbr.",
+    )
 
     @model_validator(mode="after")
     def _target_options(self) -> ConvertRequest:
@@ -145,7 +152,7 @@ async def convert(body: ConvertRequest, request: Request) -> Response:
     stack = core_stack(body.stack, body.model)
     data, name = await run_cpu(
         request, convert_stack, stack, body.format, body.max_lobes, body.model, body.target,
-        body.materialx, body.view_scale, body.view_roughness,
+        body.materialx, body.view_scale, body.view_roughness, body.energy_curves,
     )
     filename = safe_filename(name, body.format)
     return Response(

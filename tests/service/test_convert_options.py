@@ -170,6 +170,36 @@ def test_the_roughness_curves_are_on_by_default_and_off_with_one_spelling(
     assert r.status_code == 422 and _problems(r)[0][0] == "view_roughness"
 
 
+#: A thin forward-scattering medium over rough aluminium: its back-scattered lobes' albedo rises
+#: towards grazing faster than a Schlick curve, so they get energy curves by default.
+THIN_MEDIUM = {"name": "thin_medium", "layers": [
+    {"type": "medium", "thickness": 0.1, "sigma_s": 1.0, "sigma_a": 0.0, "g": 0.5},
+    {"type": "conductor", "material": "aluminium", "alpha": 0.2}]}
+
+
+def test_the_energy_curves_are_on_by_default_and_off_with_one_spelling(
+        tmp_path: Path, client: TestClient, capsys: pytest.CaptureFixture[str]) -> None:
+    stack = parse_stack(json.dumps(THIN_MEDIUM).encode())
+    on, off = (usd_export.convert([stack], "mtlx", energy_curves=v) for v in (True, False))
+    # more curves (view scales) with them; the total albedo is the model's either way
+    assert on.data.count(b"_low\"") > off.data.count(b"_low\"") > 0
+    assert on.materials[0].errors.brdf_rel_l1 < 0.5 * off.materials[0].errors.brdf_rel_l1
+    assert max(m.errors.albedo_max for m in (*on.materials, *off.materials)) <= 0.005
+    src = tmp_path / "thin_medium.json"
+    src.write_text(json.dumps(THIN_MEDIUM))
+    out = tmp_path / "x.mtlx"
+    assert main(["convert", str(src), "-o", str(out), "--no-energy-curves"]) == 0
+    assert out.read_bytes() == off.data
+    assert main(["convert", str(src), "-o", str(out), "--target", "openpbr",
+                 "--no-energy-curves"]) == 2
+    assert "--no-energy-curves: applies to --target lobes only" in capsys.readouterr().err
+    for body, want in (({}, on.data), ({"energy_curves": False}, off.data)):
+        r = client.post("/v1/convert", json={"stack": THIN_MEDIUM, "format": "mtlx", **body})
+        assert r.status_code == 200 and r.content == want
+    r = client.post("/v1/convert", json={"stack": THIN_MEDIUM, "energy_curves": "yes"})
+    assert r.status_code == 422 and _problems(r)[0][0] == "energy_curves"
+
+
 # ------------------------------------------------------------------------------ HTTP
 
 @pytest.mark.slow
