@@ -28,7 +28,7 @@ import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -465,7 +465,7 @@ VIEW_EXTRA_DEG = (85.0, 87.0, 88.5, 89.5, 89.9)
 #: curves' five (``ALPHA_KNOTS_DEG``). Those five alone gave the same BRDF (the study's 57
 #: stacks' mean rel. L1 0.0846) but, between the fit angles 84 and 86, 0.0013 more albedo
 #: error: random36 0.0063 from its Monte Carlo reference at 85 deg (with these eight 0.0054,
-#: as without the curves; all 15 knots: the same, with 25 more nodes per curve).
+#: as without the curves; all 15 knots: the same, with 14 more nodes per curve, 38 for 24).
 LOBE_KNOTS_DEG = (88.0, 86.0, 84.0, 82.0, 75.0, 65.0, 55.0, 40.0)
 LOBE_KNOTS = tuple(float(np.cos(np.radians(t))) for t in LOBE_KNOTS_DEG)
 #: A base lobe's energy curve (its grey view scale, :func:`_lobe_scales`) is written only where it
@@ -478,11 +478,11 @@ def _lobe_scales(parts: tuple[Node, ...], exported: np.ndarray, targets: np.ndar
                  cos_v: np.ndarray, flags: tuple[bool, ...] | None
                  ) -> tuple[tuple[Node, ...], np.ndarray]:
     """Each base leaf times a grey curve of N.V (a :class:`Scale` on the knots ``LOBE_KNOTS``)
-    that brings its albedo (the channels' mean;
-    ``exported`` (K, M, C), as the network has it there) to its model group's, ``targets``
-    (K, M, C), at view cosines ``cos_v``; ``flags`` which leaves get one (a topology's), or
-    None: those whose curve departs from 1 by more than ``LOBE_SCALE_MIN``, when there is more
-    than one leaf. Returns the parts and the factors (K, M, 1) applied."""
+    that brings its albedo (the channels' mean of ``exported`` (K, M, C), as the network has it)
+    to its model group's, ``targets`` (K, M, C), at view cosines ``cos_v``; ``flags`` which
+    leaves get one (a topology's), or None: those whose curve departs from 1 by more than
+    ``LOBE_SCALE_MIN``, when there is more than one leaf. Returns the parts and the factors
+    (K, M, 1) applied."""
     out, factors = [], []
     for k, (part, e, t) in enumerate(zip(parts, exported, targets, strict=True)):
         if (flags is None and len(parts) == 1) or (flags is not None and not flags[k]):
@@ -515,7 +515,7 @@ def _lobe_scale_flags(topology: tuple[object, ...] | None) -> tuple[bool, ...] |
 
 def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: np.ndarray,
             total: np.ndarray, members: tuple[tuple[int, ...], ...],
-            flags: tuple[bool, ...] | bool | None) -> tuple[Network, np.ndarray]:
+            flags: tuple[bool, ...] | Literal[False] | None) -> tuple[Network, np.ndarray]:
     """``net`` with view scales (:mod:`usd_export.view`) and its leaves' albedos (K, M, C) at the
     fit angles times them; ``lobes`` and ``total`` (M, C) are the model's there, ``members`` the
     model lobes behind each leaf, ``flags`` which base leaves get an energy curve (None:
@@ -547,9 +547,9 @@ def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: n
     base = root.base if isinstance(root, Layer) else root
     parts = base.parts if isinstance(base, Add) else (base,)
     targets = np.stack([model_per[:, list(g), :n_ch].sum(axis=1) for g in members[coated:]])
-    decide = None if flags is None or flags is True else (
-        tuple(False for _ in parts) if flags is False else flags)
-    parts, g_all = _lobe_scales(parts, per_all[coated:], targets, both, decide)
+    if flags is False:
+        flags = tuple(False for _ in parts)
+    parts, g_all = _lobe_scales(parts, per_all[coated:], targets, both, flags)
     base = Add(parts) if len(parts) > 1 else parts[0]
     per_all = np.concatenate([per_all[:coated], per_all[coated:] * g_all])
     per = np.concatenate([per[:coated], per[coated:] * g_all[:, :m]])
@@ -682,8 +682,9 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
                                                                    or topology is not None),
                                             environment=scaled)
     if scaled:
-        flags = (_lobe_scale_flags(topology) if topology is not None
-                 else None if energy_curves else False)
+        flags: tuple[bool, ...] | Literal[False] | None = (
+            _lobe_scale_flags(topology) if topology is not None
+            else None if energy_curves else False)
         net, per_lobe = _scaled(stack, model, lobes, net, per_lobe, albedo_model, tuple(members),
                                 flags)
     lap.lap("fit")
