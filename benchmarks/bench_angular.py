@@ -6,6 +6,7 @@ Run::
         [--samples S] [--cache PATH] [--stacks a,b,...] [--recheck N] [--verbose]
     .venv/bin/python benchmarks/bench_angular.py cost [--orders M] [--n-mu N]
     .venv/bin/python benchmarks/bench_angular.py lobes
+    .venv/bin/python benchmarks/bench_angular.py masking
 
 ``accuracy``: for each stack of ``examples/validation/`` (read with ``service.schema``), f against
 ``tm_core.mc.brdf`` (``S`` walks per direction pair, seed 1) at theta_i = 0, 30, 60, 80 degrees,
@@ -26,6 +27,11 @@ turn) over an absorbing medium, over a rough conductor (K = 3, 5, 9: the growth 
 
 ``lobes``: tm6, tmx and tmx with its lobes fitted to the angular solution (``Features(fit=True)``)
 against the angular solution in-plane and off-plane (:func:`lobes`).
+
+``masking``: tmx's lobes against the angular solution as ``lobes`` measures them, and the same
+lobes masked with the height-correlated Smith G2 (MaterialX's; every lobe but the exact top
+lobe, each rescaled to its own energy at the incident angle): whether the model's lobes would
+lose anything by masking the way the exporter's target renders (:func:`masking`).
 """
 
 from __future__ import annotations
@@ -234,9 +240,75 @@ def lobes(args: argparse.Namespace) -> None:
         print(f"{m:4s} {p:3s}-plane mean {np.mean(v):.3f} max {np.max(v):.3f}")
 
 
+def masking(args: argparse.Namespace) -> None:
+    """tmx's lobes (uncorrelated Smith G2 = G1 G1, as its interfaces and ``tm_core.mc``) against
+    the same lobes with the height-correlated G2 = 1 / (1 + Lambda_i + Lambda_o), each lobe but
+    the exact top lobe rescaled to its own hemispherical energy at the incident angle (on
+    ``usd_export.pipeline.brdf_grid``): relative L1 of f cos against the angular solution,
+    in-plane and off-plane as in :func:`lobes`, at theta_i 30 and 60."""
+    import dataclasses
+
+    import tm_core
+    from tm_core import bsdf
+    from tm_core.kernels.ggx import smith_lambda
+    from usd_export import pipeline
+
+    _, wo_g, w_g = pipeline.brdf_grid()
+    r_in = np.radians(np.arange(-85.0, 86.0, 5.0))
+    r_off = np.radians(np.arange(5.0, 86.0, 5.0))
+    planes = {"in": np.stack([np.sin(r_in), 0 * r_in, np.cos(r_in)], axis=-1),
+              "off": np.stack([0 * r_off, np.sin(r_off), np.cos(r_off)], axis=-1)}
+
+    def ratio(mi: np.ndarray, mo: np.ndarray, a: float) -> np.ndarray:
+        li, lo = smith_lambda(mi, np.asarray(a)), smith_lambda(mo, np.asarray(a))
+        with np.errstate(invalid="ignore"):  # inf / inf at grazing, where f is 0
+            return np.nan_to_num((1.0 + li) * (1.0 + lo) / (1.0 + li + lo), nan=0.0)
+
+    err: dict[tuple[str, str], list[float]] = {}
+    print(f"{'stack@theta_i':28s} {'in G1G1':>8s} {'in corr':>8s} {'off G1G1':>9s} "
+          f"{'off corr':>9s}")
+    for name, stack in stacks(list(LOBE_STACKS)).items():
+        ref = angular.solve(stack)
+        for t in (30.0, 60.0):
+            k = list(pipeline.BRDF_THETA_I_DEG).index(t)
+            ti = np.radians(t)
+            wi1 = np.array([np.sin(ti), 0.0, np.cos(ti)])
+            lob = tm_core.lobes(stack, np.array([np.cos(ti)]), model="tmx")
+            n_l = lob.energy.shape[-2]
+            row = []
+            for p, wo in planes.items():
+                wi = np.broadcast_to(wi1, wo.shape)
+                truth = ref.f(wi, wo) * wo[:, 2:3]
+                unc, cor = np.zeros_like(truth), np.zeros_like(truth)
+                for j in range(n_l):
+                    keep = np.arange(n_l) == j
+                    one = dataclasses.replace(lob, energy=np.where(keep[:, None], lob.energy, 0.0))
+                    f = (bsdf.evaluate(one, wi, wo) * wo[:, 2:3]).reshape(truth.shape)
+                    unc += f
+                    if j == 0 and lob.top is not None:  # the interface's own reflection
+                        cor += f
+                        continue
+                    a = float(np.asarray(lob.alpha)[..., j].ravel()[0])
+                    fg = bsdf.evaluate(one, np.broadcast_to(wi1, wo_g[k].shape), wo_g[k])
+                    fg = fg * wo_g[k][:, 2:3]
+                    rg = ratio(np.cos(ti), wo_g[k][:, 2], a)[:, None]
+                    e_u = np.sum(w_g[k][:, None] * fg, axis=0)
+                    e_c = np.sum(w_g[k][:, None] * fg * rg, axis=0)
+                    scale = np.divide(e_u, e_c, out=np.zeros_like(e_u), where=e_c > 0)
+                    cor += f * ratio(np.cos(ti), wo[:, 2], a)[:, None] * scale
+                for m, x in (("G1G1", unc), ("corr", cor)):
+                    e = float(np.abs(x - truth).sum() / truth.sum())
+                    err.setdefault((m, p), []).append(e)
+                    row.append(e)
+            print(f"{name + '@' + format(t, 'g'):28s} {row[0]:8.3f} {row[1]:8.3f} {row[2]:9.3f} "
+                  f"{row[3]:9.3f}")
+    for (m, p), v in err.items():
+        print(f"{m:4s} {p:3s}-plane mean {np.mean(v):.3f} max {np.max(v):.3f}")
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("what", choices=("accuracy", "cost", "lobes"))
+    p.add_argument("what", choices=("accuracy", "cost", "lobes", "masking"))
     p.add_argument("--orders", type=int, default=angular.DEFAULT_ORDERS)
     p.add_argument("--n-mu", type=int, default=angular.DEFAULT_N_MU)
     p.add_argument("--samples", type=int, default=20_000)
@@ -246,7 +318,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--recheck", type=int, default=0,
                    help="re-estimate failing pairs with this many walks (seed 7)")
     args = p.parse_args(argv)
-    {"accuracy": accuracy, "cost": cost, "lobes": lobes}[args.what](args)
+    {"accuracy": accuracy, "cost": cost, "lobes": lobes, "masking": masking}[args.what](args)
 
 
 if __name__ == "__main__":

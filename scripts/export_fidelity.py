@@ -9,6 +9,7 @@ fields (docs/export.md section 11, docs/bake.md section 6):
     .venv/bin/python scripts/export_fidelity.py mc
     .venv/bin/python scripts/export_fidelity.py bare
     .venv/bin/python scripts/export_fidelity.py g2
+    .venv/bin/python scripts/export_fidelity.py retro [STACK]
 
 ``table``: every stack of examples/*.json and examples/validation/*.json through
 ``usd_export.fit_stack`` (tmx, default options); per stack the largest |exported albedo - model
@@ -45,6 +46,12 @@ report's grid and norm, ``pipeline.brdf_grid``) between the model and the same l
 height-correlated G2, each lobe rescaled at every incident angle to its own model energy: an
 export with exactly the model's energies, roughnesses and centres scores this; next to it the
 default export's L1 (about 3 s of CPU).
+
+``retro``: what could stand for a stack's retro-centred model lobes (default backscatter_gold)
+in a file without ``retroreflective``: the BRDF rel. L1 (as ``g2``) of the model with those
+lobes replaced by one node of each kind as MaterialX renders it, rescaled at every incident
+angle to their energy (everything else the model's): forward and retroreflective
+``generalized_schlick_bsdf`` at two roughnesses, ``oren_nayar_diffuse_bsdf`` at sigma 0-4.
 """
 
 from __future__ import annotations
@@ -111,6 +118,41 @@ def g2_floor(stack: tm_core.Stack) -> float:
         e_f, e_g = (np.sum(w * x, axis=1, keepdims=True) for x in (f, g))
         alt += g * np.divide(e_f, e_g, out=np.zeros_like(e_f), where=e_g > 0)
     return float(np.sum(w * np.abs(alt - ref)) / np.sum(w * np.abs(ref)))
+
+
+def retro(name: str) -> None:
+    from tm_core import bsdf
+
+    path = ROOT / "examples" / "validation" / f"{name}.json"
+    if not path.exists():
+        path = ROOT / "examples" / f"{name}.json"
+    if not path.exists():
+        raise SystemExit(f"retro: no stack {name!r} in examples/ or examples/validation/")
+    stack = parse_stack(path.read_bytes())
+    wi, wo, weight = pipeline.brdf_grid()
+    w = weight[..., None]
+    lobes = tm_core.lobes(stack, wi[..., 2], model="tmx")
+    back = np.asarray(lobes.retro, dtype=bool)
+    if not back.any():
+        print(f"{name}: no retro-centred lobe")
+        return
+    ref = bsdf.evaluate(lobes, wi, wo) * wo[..., 2:3]
+    one = dataclasses.replace(lobes, energy=np.where(back[:, None], lobes.energy, 0.0))
+    r = bsdf.evaluate(one, wi, wo) * wo[..., 2:3]
+    e_r = np.sum(w * r, axis=1, keepdims=True)
+    print(f"{name}: retro lobes {np.flatnonzero(back).tolist()}, alpha "
+          f"{np.round(np.asarray(lobes.alpha)[0, 0, back], 3).tolist()} at 0 deg")
+    nodes = [(f"forward GGX alpha {a}", network.GSLobe((1.0,) * 3, (1.0,) * 3, 5.0, a))
+             for a in (0.7, 0.85)]
+    nodes += [(f"retroreflective GGX alpha {a} (1.39.5)",
+               network.GSLobe((1.0,) * 3, (1.0,) * 3, 5.0, a, True)) for a in (0.7, 0.85)]
+    nodes += [(f"Oren-Nayar sigma {x:g}", network.OrenNayarBsdf((1.0,) * 3, x))
+              for x in (0.0, 0.5, 1.0, 2.0, 4.0)]
+    for label, leaf in nodes:
+        g = network.evaluate(network.Network(leaf), wi, wo)
+        e_g = np.sum(w * g, axis=1, keepdims=True)
+        alt = ref - r + g * np.divide(e_r, e_g, out=np.zeros_like(e_r), where=e_g > 0)
+        print(f"  {label:40s} {float(np.sum(w * np.abs(alt - ref)) / np.sum(w * ref)):.3f}")
 
 
 def g2() -> None:
@@ -225,6 +267,9 @@ def main() -> int:
     sub.add_parser("mc", help="the export against the accuracy study's Monte Carlo references")
     sub.add_parser("bare", help="bare conductors: the two-lobe export against one lobe")
     sub.add_parser("g2", help="the BRDF error MaterialX's height-correlated masking alone makes")
+    r = sub.add_parser("retro", help="what could stand for retro lobes without retroreflective")
+    r.add_argument("stack", nargs="?", default="backscatter_gold",
+                   help="a stack of examples/ or examples/validation/ (default backscatter_gold)")
     args = ap.parse_args()
     if args.command == "table":
         table()
@@ -234,6 +279,8 @@ def main() -> int:
         bare()
     elif args.command == "g2":
         g2()
+    elif args.command == "retro":
+        retro(args.stack)
     else:
         continuity(args.file, args.points, args.flag)
     return 0
