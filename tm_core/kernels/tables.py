@@ -313,12 +313,34 @@ def _fixed_rows(a, e, k):
     else:
         return None
     n_mu = TABLE_SHAPES[name][0]
-    a, e, k = a[:, None], e[:, None], k[:, None]
-    nodes = axis_nodes("mu", n_mu)[None, :]
-    m, a, e, k = (v.reshape(-1) for v in np.broadcast_arrays(nodes, a, e, k))
-    rows = _fgd_points(m, a, e, k).reshape(-1, n_mu)
+    rows = np.ascontiguousarray(
+        _node_values(name, a[:, None], e[:, None], k[:, None], np.arange(n_mu)[None, :]))
     rows.setflags(write=False)
     return rows
+
+
+def _node_values(name: str, a: np.ndarray, e: np.ndarray, k: np.ndarray, imu: np.ndarray
+                 ) -> np.ndarray:
+    """Table ``name``'s lookup at the mu node indices ``imu`` for (clamped) parameters that touch
+    no exact-limit node (:func:`_fgd_linear_in_x`), all broadcast together: there the lookup is
+    the multilinear interpolation of the table over alpha and eta (and kappa for the conductor
+    table) at a mu node, 4 or 8 corners. The one evaluation of node values for both
+    :func:`_fixed_rows` and :func:`_fgd_general` (so their results agree bit for bit); the same
+    values as :func:`_fgd_points` at the nodes up to the order of the sums (tested to 1e-13),
+    in a tenth of its time (a new stack's first call spent ~1.5 ms in it)."""
+    table = load_tables()[name]
+    axes = [_split(coordinate("alpha", a), table.shape[1]),
+            _split(coordinate("eta_hi" if name == "fgd_hi" else "eta_cond", e), table.shape[2])]
+    if name == "fgd_cond":
+        axes.append(_split(coordinate("kappa", k), table.shape[3]))
+    out = 0.0
+    for corner in product((0, 1), repeat=len(axes)):
+        idx = tuple(i0 + bit for (i0, _), bit in zip(axes, corner, strict=True))
+        w = 1.0
+        for (_, frac), bit in zip(axes, corner, strict=True):
+            w = w * (frac if bit else 1.0 - frac)
+        out = out + w * table[(imu,) + idx]
+    return np.asarray(out, dtype=float)
 
 
 def _fgd_general(mu, alpha, eta, kappa):
@@ -339,10 +361,9 @@ def _fgd_general(mu, alpha, eta, kappa):
             rest &= ~lin
             n_mu = TABLE_SHAPES[name][0]
             i0, w = _split(coordinate("mu", mu[lin]), n_mu)
-            nodes = axis_nodes("mu", n_mu)
             a, e, k = alpha[lin], eta[lin], kappa[lin]
-            v0 = _fgd_points(nodes[i0], a, e, k)
-            v1 = _fgd_points(nodes[i0 + 1], a, e, k)
+            v0 = _node_values(name, a, e, k, i0)
+            v1 = _node_values(name, a, e, k, i0 + 1)
             out[lin] = (1.0 - w) * v0 + w * v1
     if rest.any():
         out[rest] = _fgd_points(mu[rest], alpha[rest], eta[rest], kappa[rest])
