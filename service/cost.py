@@ -135,30 +135,32 @@ class Estimate:
 
 
 # tmx: the least upper bound of the measured cold jobs (bench_cost.py --fit) x 1.15 (its terms; the
-# per-component term is not fitted), in seconds,
-# refitted after tmx's set-up got 1.6-1.9x faster (the previous law was 2.5-8x its jobs). At load 1
-# the 34 bench jobs are then estimated at 1.18-7.4x (median 1.95); the 1.15 leaves room for a busy
-# machine, which inflates CPU time (up to 1.5-2x when the other core is busy)
-_TMX_BASE = 0.032
+# per-component term is not fitted), in seconds. Refitted after tmx's first call got 0.86x as
+# long (the quadratures in place, the FGD node values by one gather) and the export gained its
+# energy curves: the previous law then estimated the 35 jobs at 1.28-12.5x, median 2.74, on a
+# quiet machine (load 0.7-1.1); the 1.15 leaves room for a busy machine, which inflates CPU time
+# (up to 1.5-2x when the other core is busy)
+_TMX_BASE = 0.0124
 _TMX_COMPONENT = 0.008  # per active component, whatever the ordinates (63 smooth coats: 1.55 s)
-_TMX_ROUGH = 0.014  # per rough interface x (ordinates / 64)^2
-_TMX_SMOOTH = 0.0085  # per smooth interface x (ordinates / 64)^2
-_TMX_MEDIUM = 0.01  # per medium x (ordinates / 64)^2
-_TMX_PARTIAL = 0.2  # x (components / 64)^2
-_TMX_ANGLE = 3.8e-5  # per angle x component
-_TMX_DIRECTION = 1.3e-6  # per outgoing direction x component (4096 x 64: 1.3-3.4 s)
+_TMX_ROUGH = 0.0082  # per rough interface x (ordinates / 64)^2
+_TMX_SMOOTH = 0.0053  # per smooth interface x (ordinates / 64)^2
+_TMX_MEDIUM = 0.0066  # per medium x (ordinates / 64)^2
+_TMX_PARTIAL = 0.216  # x (components / 64)^2
+_TMX_ANGLE = 4.5e-5  # per angle x component
+_TMX_DIRECTION = 3.8e-6  # per outgoing direction x component (4096 x 64: 1.5-2.3 s)
 # tm6 and belcour (one set of coefficients: the larger of the two)
 _TM6_BASE = 0.022
 _TM6_ANGLE = 1e-4  # per angle x component (31 coat+medium pairs, 256 angles: 0.78-1.6 s)
 _TM6_DIRECTION = 3.5e-6  # per outgoing direction x component
 # angular: per direction pair (table look-up and cosine series; docs/angular.md)
 _ANGULAR_PAIR = 1e-5
-# the lobe network's fit (convert, preview); 0.01 of the base is the view scales', set when they
-# came (usd_export.view: fit_stack 29.7 against 22.7 ms per stack over the 18 examples and suite
-# stacks in one run, and the writers' 76 more nodes); kept after the roughness curves and the
-# fit for both lighting paths (bench_cost.py --quick: min 0.94x, median 1.69x)
-_FIT_BASE = 0.028
-_FIT_COMPONENT = 0.0076
+# the lobe network's fit (convert, preview), refitted with the tmx terms above: bench_cost.py
+# --fit's least upper bound moved between two runs (0.0533 + 0.00776 per component, then
+# 0.0285 + 0.016), and the 3-layer conversion measured 96 and 129 ms; the base is set so that
+# the latter is estimated at 1.15x. It holds the view scales, the roughness and energy curves
+# and the writers' nodes (the energy curves' ~50 more nodes made the USD writers ~40 % slower)
+_FIT_BASE = 0.075
+_FIT_COMPONENT = 0.0089
 # a lone conductor's two-lobe fit (usd_export.pair), added when the base is the only component
 # and the conversion has no view scales (with them a bare conductor is one lobe): 68-101 ms of
 # CPU for the pair alone, 67-116 ms for its whole fit_stack against 16-30 ms with one lobe

@@ -170,7 +170,9 @@ def test_every_route_job_is_estimated_from_its_named_arguments() -> None:
 def test_the_estimate_names_what_drives_the_cost() -> None:
     big = parse_stack(json.dumps(deep()))
     e = cost.estimate(cost.Work(big, "tmx", angles=256))
-    assert e.loc == "stack" and e.setup > 3.0 and e.seconds > e.setup
+    # the set-up is most of it (bench_cost.py: this job measured 2.1-2.3 s in all on a quiet
+    # machine; the law's set-up 2.8 s)
+    assert e.loc == "stack" and e.setup > 2.0 and e.seconds > e.setup
     assert "64-layer stack (63 rough interfaces, 64 distinct indices)" in e.what
     e = cost.estimate(cost.Work(big, "tm6", directions=4096))
     assert e.loc == "wo_deg" and "4096 directions" in e.what
