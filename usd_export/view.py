@@ -91,9 +91,8 @@ class ViewScale:
         the written product applies it: clamp(g, 0, 1) + clamp(g - 1, 0, 1) (``above_one``),
         else clamp(g, 0, 1)."""
         mu = np.clip(np.asarray(cos_v, dtype=float), 0.0, 1.0)[..., None]
-        g = np.asarray(self.c0) + np.asarray(self.c1) * mu
-        for x, b in zip(self.knots, self.b, strict=True):
-            g = g + np.asarray(b) * np.maximum(x - mu, 0.0)
+        hinge = np.maximum(np.asarray(self.knots) - mu, 0.0)              # (..., K)
+        g = np.asarray(self.c0) + np.asarray(self.c1) * mu + hinge @ np.asarray(self.b)
         low = np.clip(g, 0.0, 1.0)
         return low + np.clip(g - 1.0, 0.0, 1.0) if self.above_one else low
 
