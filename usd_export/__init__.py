@@ -314,9 +314,10 @@ def convert(stacks: Sequence[tm_core.Stack], fmt: str, *, max_lobes: int = DEFAU
     view_roughness : bool                 with the view scales, a lobe whose model roughness
                                           varies with the angle gets a roughness curve of N.V
                                           (default True; ``fit_stack``)
-    energy_curves : bool                  with the view scales, a lobe whose albedo departs
-                                          from its model lobes' gets a grey curve of N.V of
-                                          its own (default True; ``fit_stack``)
+    energy_curves : bool                  with the view scales, each lobe of a sum of two or
+                                          more gets a grey curve of N.V of its own that brings
+                                          its albedo to its model lobes' (default True;
+                                          ``fit_stack``)
 
     Returns
     -------

@@ -185,12 +185,11 @@ def roughness_nodes(curve: ViewScale, prefix: str, hinges: Sequence[str]
     return tuple(out)
 
 
-def view_nodes(view: ViewScale, bsdf: str, prefix: str, hinges: str | Sequence[str]
+def view_nodes(view: ViewScale, bsdf: str, prefix: str, hinges: Sequence[str]
                ) -> tuple[WrittenNode, ...]:
     """The nodes of ``bsdf`` times g(N.V) (:mod:`usd_export.view`), named ``<prefix>_...``, the
-    last one the product; they read ``view_d`` (``_VIEW_GEOMETRY``) and the hinges
-    ``<hinges>_hinge<k>`` (:func:`hinge_nodes`; or one hinge node name per knot), written once
-    per material.
+    last one the product; they read ``view_d`` (``_VIEW_GEOMETRY``) and ``hinges``, the hinge
+    node of each knot (:func:`hinge_nodes`), written once per material.
 
     g = (c0 + (-c1) d) + sum_k b_k hinge_k with d = -N.V, by ``<prefix>_sum<k>`` =
     ``<prefix>_sum<k-1>`` + ``<prefix>_term<k>``. MaterialX's ``multiply`` of a BSDF by a
@@ -199,9 +198,7 @@ def view_nodes(view: ViewScale, bsdf: str, prefix: str, hinges: str | Sequence[s
     (exact for g in [0, 2] whether a renderer clamps there or not), else
     ``multiply(bsdf, clamp(g, 0, 1))``."""
     p = prefix
-    names = ([f"{hinges}_hinge{k}" for k in range(len(view.knots))] if isinstance(hinges, str)
-             else list(hinges))
-    out = _curve_nodes(view, p, names, "color3")
+    out = _curve_nodes(view, p, hinges, "color3")
     g = f"{p}_sum{len(view.knots)}"
     unit = (("low", "float", 0.0), ("high", "float", 1.0))
     if not view.above_one:

@@ -468,10 +468,6 @@ VIEW_EXTRA_DEG = (85.0, 87.0, 88.5, 89.5, 89.9)
 #: as without the curves; all 15 knots: the same, with 14 more nodes per curve, 38 for 24).
 LOBE_KNOTS_DEG = (88.0, 86.0, 84.0, 82.0, 75.0, 65.0, 55.0, 40.0)
 LOBE_KNOTS = tuple(float(np.cos(np.radians(t))) for t in LOBE_KNOTS_DEG)
-#: A base lobe's energy curve (its grey view scale, :func:`_lobe_scales`) is written only where it
-#: departs from 1 by more than this somewhere (else the lobe's own Schlick curve follows its
-#: model group well enough, and the sum's scale does the rest).
-LOBE_SCALE_MIN = 0.02
 
 
 def _lobe_scales(parts: tuple[Node, ...], exported: np.ndarray, targets: np.ndarray,
@@ -480,24 +476,22 @@ def _lobe_scales(parts: tuple[Node, ...], exported: np.ndarray, targets: np.ndar
     """Each base leaf times a grey curve of N.V (a :class:`Scale` on the knots ``LOBE_KNOTS``)
     that brings its albedo (the channels' mean of ``exported`` (K, M, C), as the network has it)
     to its model group's, ``targets`` (K, M, C), at view cosines ``cos_v``; ``flags`` which
-    leaves get one (a topology's), or None: those whose curve departs from 1 by more than
-    ``LOBE_SCALE_MIN``, when there is more than one leaf. Returns the parts and the factors
-    (K, M, 1) applied."""
+    leaves get one (a topology's), or None: every leaf when there are two or more (a lone
+    leaf's curve would be the sum's). Returns the parts and the factors (K, M, 1) applied.
+    (A threshold that left out curves within 0.02 of 1 changed none of the 57 study stacks'
+    networks: it was taken out.)"""
+    if flags is None:
+        flags = (len(parts) > 1,) * len(parts)
     out, factors = [], []
-    for k, (part, e, t) in enumerate(zip(parts, exported, targets, strict=True)):
-        if (flags is None and len(parts) == 1) or (flags is not None and not flags[k]):
+    for part, e, t, on in zip(parts, exported, targets, flags, strict=True):
+        if not on:
             out.append(part)
             factors.append(np.ones((cos_v.size, 1)))
             continue
         curve = fit_view_scale(cos_v, e.mean(-1, keepdims=True), t.mean(-1, keepdims=True),
                                LOBE_KNOTS)
-        g = curve.at(cos_v)[:, :1]
-        if flags is None and float(np.max(np.abs(g - 1.0))) <= LOBE_SCALE_MIN:
-            out.append(part)
-            factors.append(np.ones((cos_v.size, 1)))
-            continue
         out.append(Scale(part, curve))
-        factors.append(g)
+        factors.append(curve.at(cos_v)[:, :1])
     return tuple(out), np.stack(factors)
 
 
@@ -506,11 +500,7 @@ def _lobe_scale_flags(topology: tuple[object, ...] | None) -> tuple[bool, ...] |
     base's), or None without a topology (then :func:`_lobe_scales` decides)."""
     if topology is None:
         return None
-    base = topology[2] if topology[0] == "layer" else topology
-    if isinstance(base, tuple) and base[:1] == (VIEW_SCALE,):
-        base = base[3]
-    parts = base[1:] if isinstance(base, tuple) and base[:1] == ("add",) else (base,)
-    return tuple(isinstance(p, tuple) and p[:1] == (VIEW_SCALE,) for p in parts)
+    return tuple(isinstance(p, tuple) and p[:1] == (VIEW_SCALE,) for p in _base_parts(topology))
 
 
 def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: np.ndarray,
@@ -567,8 +557,11 @@ def _scaled(stack: tm_core.Stack, model: str, lobes: Lobes, net: Network, per: n
 
 
 def _base_parts(topology: tuple[object, ...]) -> tuple[object, ...]:
-    """The GS leaves' topologies under (or without) the coat."""
+    """The GS leaves' topologies under (or without) the coat (inside the base's view scale, if
+    it has one)."""
     base = topology[2] if topology[0] == "layer" else topology
+    if isinstance(base, tuple) and base[:1] == (VIEW_SCALE,):
+        base = base[3]
     return base[1:] if isinstance(base, tuple) and base and base[0] == "add" else (base,)
 
 
@@ -640,9 +633,10 @@ def fit_stack(stack: tm_core.Stack, max_lobes: int = DEFAULT_MAX_LOBES, model: s
     (``GSLobe.alpha_view``, ``usd_export.fit.alpha_curve``; the 18 stacks' mean BRDF rel. L1
     0.103 -> 0.084 before section 15's fit, 0.099 -> 0.061 with it); False keeps one
     roughness per lobe (fewer nodes). ``energy_curves`` (default True; only with the view
-    scales): a lobe under the sum's curve whose albedo departs from its model group's gets a
-    grey curve of N.V of its own (:func:`_lobe_scales`; the 18 stacks' mean BRDF rel. L1
-    0.061 -> 0.035, docs/export.md section 16); False leaves them out (about 50 fewer nodes).
+    scales): each lobe of a sum of two or more under the sum's curve gets a grey curve of N.V
+    of its own that brings its albedo to its model group's (:func:`_lobe_scales`; the 18
+    stacks' mean BRDF rel. L1 0.061 -> 0.035, docs/export.md section 16); False leaves them
+    out (about 50 fewer nodes).
     With a ``topology``, the topology decides all three.
 
     Raises

@@ -104,10 +104,10 @@ class ConvertRequest(RequestModel):
     )
     energy_curves: StrictBool = Field(
         True,
-        description="lobes target, with view_scale: a lobe whose albedo over the viewing angle "
-        "departs from its model lobes' (light under a medium) gets a grey curve of N.V of its "
-        "own; false leaves them out (about 50 fewer nodes, a less faithful BRDF). Ignored by "
-        "openpbr.",
+        description="lobes target, with view_scale: each lobe of a sum of two or more gets a "
+        "grey curve of N.V of its own that brings its albedo over the viewing angle to its "
+        "model lobes' (light under a medium); false leaves them out (about 50 fewer nodes, a "
+        "less faithful BRDF). Ignored by openpbr.",
     )
 
     @model_validator(mode="after")

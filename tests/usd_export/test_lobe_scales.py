@@ -125,10 +125,9 @@ def test_a_fit_into_the_written_tree_gives_the_same_network():
         assert again.network == f.network
 
 
-def test_a_lone_lobe_and_a_lobe_already_right_get_no_curve():
-    """A bare rough conductor is one lobe: the sum's curve is its own. smooth_coat_smooth_gold's
-    lobes under the coat follow their groups within LOBE_SCALE_MIN without one."""
-    f = fit_stack(_stack("bare_rough_gold"))
-    assert not any(isinstance(p, Scale) for p in _base_parts(f.network))
-    g = fit_stack(_stack("smooth_coat_smooth_gold"))
-    assert not any(isinstance(p, Scale) for p in _base_parts(g.network))
+def test_a_lone_lobe_gets_no_curve():
+    """A bare rough conductor is one lobe, and smooth_coat_smooth_gold one lobe under its coat:
+    the sum's curve is that lobe's own."""
+    for name in ("bare_rough_gold", "smooth_coat_smooth_gold"):
+        parts = _base_parts(fit_stack(_stack(name)).network)
+        assert len(parts) == 1 and not isinstance(parts[0], Scale), name

@@ -327,7 +327,8 @@ def _node_values(name: str, a: np.ndarray, e: np.ndarray, k: np.ndarray, imu: np
     table) at a mu node, 4 or 8 corners. The one evaluation of node values for both
     :func:`_fixed_rows` and :func:`_fgd_general` (so their results agree bit for bit); the same
     values as :func:`_fgd_points` at the nodes up to the order of the sums (tested to 1e-13),
-    in a tenth of its time (a new stack's first call spent ~1.5 ms in it)."""
+    with fewer corners and array operations (a new stack's first call spent 1.5 ms in the rows
+    through it, 0.4 ms now)."""
     table = load_tables()[name]
     axes = [_split(coordinate("alpha", a), table.shape[1]),
             _split(coordinate("eta_hi" if name == "fgd_hi" else "eta_cond", e), table.shape[2])]
